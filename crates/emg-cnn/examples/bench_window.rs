@@ -1,0 +1,69 @@
+//! Times Table I (or a given model file) per window, for `bench/peers`.
+//!
+//! `cargo run --release -p emg-cnn --example bench_window -- [--model FILE] [--threads N]
+//!  [--batch N] [--iters N] [--warmup N]`
+//!
+//! Prints one line of JSON: per-window latency samples summarised as median and p99 (ms), the
+//! batch, the thread count and the model's FLOP count.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use emg_cnn::{Model, ModelSpec, Session, SessionConfig};
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<(), String> {
+    let mut model_path = None;
+    let (mut threads, mut batch, mut iters, mut warmup) = (1usize, 1usize, 200usize, 20usize);
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut val = || args.next().ok_or_else(|| format!("{a} needs a value"));
+        match a.as_str() {
+            "--model" => model_path = Some(val()?),
+            "--threads" => threads = val()?.parse().map_err(|e| format!("--threads: {e}"))?,
+            "--batch" => batch = val()?.parse().map_err(|e| format!("--batch: {e}"))?,
+            "--iters" => iters = val()?.parse().map_err(|e| format!("--iters: {e}"))?,
+            "--warmup" => warmup = val()?.parse().map_err(|e| format!("--warmup: {e}"))?,
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    let model = match &model_path {
+        Some(p) => Model::load(p).map_err(|e| e.to_string())?,
+        None => Model::random(ModelSpec::table1(), 1).map_err(|e| e.to_string())?,
+    };
+    let flops = model.spec().flops().map_err(|e| e.to_string())?;
+    let model = Arc::new(model);
+    let n = model.window_len();
+    let classes = model.num_classes();
+    let mut session = Session::new(model, SessionConfig { threads, max_batch: batch });
+    let input: Vec<f32> = (0..n * batch).map(|i| ((i * 7919) % 2003) as f32 / 2003.0 - 0.5).collect();
+    let mut out = vec![0.0f32; classes * batch];
+    for _ in 0..warmup {
+        session.run(&input, batch, &mut out).map_err(|e| e.to_string())?;
+    }
+    let mut ms = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let t = Instant::now();
+        session.run(&input, batch, &mut out).map_err(|e| e.to_string())?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3 / batch as f64);
+    }
+    ms.sort_by(f64::total_cmp);
+    let median = ms[ms.len() / 2];
+    let p99 = ms[((ms.len() as f64 * 0.99).ceil() as usize).min(ms.len()) - 1];
+    println!(
+        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"iters\": {iters}, \
+         \"median_ms_per_window\": {median:.4}, \"p99_ms_per_window\": {p99:.4}, \"gflops\": {:.1}, \"out0\": {:.6}}}",
+        flops as f64 / (median * 1e-3) / 1e9,
+        out[0]
+    );
+    Ok(())
+}

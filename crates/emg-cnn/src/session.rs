@@ -1,0 +1,273 @@
+//! [`Session`]: the scratch buffers and the forward pass.
+
+use std::sync::Arc;
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::error::RunError;
+use crate::model::Model;
+use crate::spec::{Activation, LayerPlan};
+
+/// How a session runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SessionConfig {
+    /// Threads for the matrix products. 1 runs on the calling thread with no pool at all.
+    pub threads: usize,
+    /// Largest batch (windows per call) the session allocates for.
+    pub max_batch: usize,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        SessionConfig { threads: 1, max_batch: 1 }
+    }
+}
+
+/// Layout of one activation tensor between compute layers, per window.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    /// Floats per window, padding included.
+    window_stride: usize,
+    /// Offset of the first real value in a window (left padding * channels).
+    offset: usize,
+    /// Real floats per window (time * channels, or the flat length).
+    len: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Step {
+    Conv { layer: usize },
+    Dense { layer: usize },
+}
+
+/// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
+///
+/// The padding regions of the convolution input buffers are zeroed once here and never written
+/// again, so "same" padding costs nothing per call.
+#[derive(Debug)]
+pub struct Session {
+    model: Arc<Model>,
+    config: SessionConfig,
+    par: Par,
+    steps: Vec<Step>,
+    /// `slots[i]` is the input of `steps[i]`; the last one is the output.
+    slots: Vec<Slot>,
+    bufs: Vec<Vec<f32>>,
+    softmax: bool,
+}
+
+impl Session {
+    /// Allocates the buffers for `model` and runs one warm-up pass, so that the matrix kernels'
+    /// own per-thread buffers exist before the first real call.
+    pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
+        let config = SessionConfig { threads: config.threads.max(1), max_batch: config.max_batch.max(1) };
+        let par = if config.threads == 1 { Par::Seq } else { Par::rayon(config.threads) };
+        let mut steps = Vec::new();
+        let mut slots = Vec::new();
+        let spec = model.spec();
+        let mut cur_len = spec.input.time * spec.input.channels;
+        let mut softmax = false;
+        for (i, p) in model.plan().iter().enumerate() {
+            match p {
+                LayerPlan::Conv(c) => {
+                    let window_stride = (c.pad_left + c.in_time + c.pad_right) * c.in_channels;
+                    debug_assert!((c.out_time - 1) * c.stride + c.kernel <= c.pad_left + c.in_time + c.pad_right);
+                    slots.push(Slot { window_stride, offset: c.pad_left * c.in_channels, len: c.in_time * c.in_channels });
+                    steps.push(Step::Conv { layer: i });
+                    cur_len = c.out_time * c.filters;
+                }
+                LayerPlan::Dense(d) => {
+                    slots.push(Slot { window_stride: d.inputs, offset: 0, len: d.inputs });
+                    steps.push(Step::Dense { layer: i });
+                    cur_len = d.units;
+                }
+                LayerPlan::Softmax => softmax = true,
+                LayerPlan::Flatten { .. } | LayerPlan::Identity => {}
+            }
+        }
+        slots.push(Slot { window_stride: cur_len, offset: 0, len: cur_len });
+        let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride * config.max_batch]).collect();
+        let mut session = Session { model, config, par, steps, slots, bufs, softmax };
+        session.forward(1, None);
+        session
+    }
+
+    /// The model this session runs.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> SessionConfig {
+        self.config
+    }
+
+    /// Classifies `batch` windows. `input` is `[batch, time, channels]` row-major f32
+    /// (channels-last, as samples arrive); `output` receives `[batch, classes]` probabilities
+    /// (or raw outputs if the model has no softmax).
+    pub fn run(&mut self, input: &[f32], batch: usize, output: &mut [f32]) -> Result<(), RunError> {
+        self.run_inner(input, batch, output, None)
+    }
+
+    fn run_inner(
+        &mut self,
+        input: &[f32],
+        batch: usize,
+        output: &mut [f32],
+        times: Option<&mut [std::time::Duration]>,
+    ) -> Result<(), RunError> {
+        let spec = self.model.spec();
+        let (time, channels) = (spec.input.time, spec.input.channels);
+        let classes = spec.class_names.len();
+        if batch == 0 {
+            return Err(RunError::EmptyBatch);
+        }
+        if batch > self.config.max_batch {
+            return Err(RunError::BatchTooLarge { found: batch, max: self.config.max_batch });
+        }
+        let expected = batch * time * channels;
+        if input.len() != expected {
+            return Err(RunError::InputLength { found: input.len(), expected, batch, time, channels });
+        }
+        if output.len() != batch * classes {
+            return Err(RunError::OutputLength { found: output.len(), expected: batch * classes, batch, classes });
+        }
+        let s0 = self.slots[0];
+        for (b, window) in input.chunks_exact(s0.len).enumerate() {
+            let at = b * s0.window_stride + s0.offset;
+            self.bufs[0][at..at + s0.len].copy_from_slice(window);
+        }
+        self.forward(batch, times);
+        let last = self.slots.len() - 1;
+        let sl = self.slots[last];
+        for (b, out) in output.chunks_exact_mut(classes).enumerate() {
+            let at = b * sl.window_stride;
+            out.copy_from_slice(&self.bufs[last][at..at + classes]);
+        }
+        Ok(())
+    }
+
+    /// Classifies one `[time, channels]` window into `output` (`[classes]`).
+    pub fn run_one(&mut self, window: &[f32], output: &mut [f32]) -> Result<(), RunError> {
+        self.run(window, 1, output)
+    }
+
+    /// Number of compute steps (convolution and dense layers), for [`Session::run_timed`].
+    pub fn num_steps(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Like [`Session::run`], and also writes the wall time of each compute step into `times`
+    /// (`times.len()` must be [`Session::num_steps`]). For profiling; allocates nothing either.
+    pub fn run_timed(
+        &mut self,
+        input: &[f32],
+        batch: usize,
+        output: &mut [f32],
+        times: &mut [std::time::Duration],
+    ) -> Result<(), RunError> {
+        if times.len() != self.steps.len() {
+            return Err(RunError::TimesLength { found: times.len(), expected: self.steps.len() });
+        }
+        self.run_inner(input, batch, output, Some(times))
+    }
+
+    fn forward(&mut self, batch: usize, mut times: Option<&mut [std::time::Duration]>) {
+        let model = Arc::clone(&self.model);
+        for (si, step) in self.steps.iter().enumerate() {
+            let t0 = times.as_ref().map(|_| std::time::Instant::now());
+            let (src_slot, dst_slot) = (self.slots[si], self.slots[si + 1]);
+            let (head, tail) = self.bufs.split_at_mut(si + 1);
+            let src = &head[si];
+            let dst = &mut tail[0];
+            match *step {
+                Step::Conv { layer } => {
+                    let LayerPlan::Conv(c) = model.plan()[layer] else { unreachable!() };
+                    let Some(p) = model.params(layer) else { unreachable!() };
+                    let k = c.kernel * c.in_channels;
+                    // Weights as the N x K matrix W^T over [K, N] row-major memory.
+                    let w = MatRef::from_row_major_slice(&p.weight, k, c.filters).transpose();
+                    for b in 0..batch {
+                        // The patch matrix is a strided view of the padded input: row i starts at
+                        // i * stride * C and spans kernel * C contiguous floats. No im2col copy.
+                        let base = b * src_slot.window_stride;
+                        let patches = MatRef::from_row_major_slice_with_stride(
+                            &src[base..base + src_slot.window_stride],
+                            c.out_time,
+                            k,
+                            c.stride * c.in_channels,
+                        );
+                        let out_at = b * dst_slot.window_stride + dst_slot.offset;
+                        let out = &mut dst[out_at..out_at + c.out_time * c.filters];
+                        // out^T [N, M] = W^T [N, K] * patches^T [K, M]; out^T is column-major,
+                        // which is the channels-last [M, N] output the next layer reads.
+                        let out_t = MatMut::from_row_major_slice_mut(out, c.out_time, c.filters).transpose_mut();
+                        matmul(out_t, Accum::Replace, w, patches.transpose(), 1.0f32, self.par);
+                        bias_activation(out, &p.bias, c.activation);
+                    }
+                }
+                Step::Dense { layer } => {
+                    let LayerPlan::Dense(d) = model.plan()[layer] else { unreachable!() };
+                    let Some(p) = model.params(layer) else { unreachable!() };
+                    let w = MatRef::from_row_major_slice(&p.weight, d.inputs, d.units);
+                    let x = MatRef::from_row_major_slice_with_stride(
+                        &src[..(batch - 1) * src_slot.window_stride + d.inputs],
+                        batch,
+                        d.inputs,
+                        src_slot.window_stride,
+                    );
+                    let out = &mut dst[..batch * dst_slot.window_stride];
+                    let out_m = MatMut::from_row_major_slice_mut(out, batch, d.units);
+                    matmul(out_m.transpose_mut(), Accum::Replace, w.transpose(), x.transpose(), 1.0f32, self.par);
+                    bias_activation(out, &p.bias, d.activation);
+                }
+            }
+            if let (Some(t), Some(t0)) = (times.as_deref_mut(), t0) {
+                t[si] = t0.elapsed();
+            }
+        }
+        if self.softmax {
+            let last = self.slots.len() - 1;
+            let sl = self.slots[last];
+            for b in 0..batch {
+                softmax(&mut self.bufs[last][b * sl.window_stride..b * sl.window_stride + sl.len]);
+            }
+        }
+    }
+}
+
+/// Adds the bias to every row of `out` (`[rows, bias.len()]`) and applies the activation, in one
+/// pass over memory the product just wrote.
+fn bias_activation(out: &mut [f32], bias: &[f32], act: Activation) {
+    match act {
+        Activation::Relu => {
+            for row in out.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v = (*v + b).max(0.0);
+                }
+            }
+        }
+        Activation::None => {
+            for row in out.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+        }
+    }
+}
+
+/// Numerically stable softmax in place.
+fn softmax(x: &mut [f32]) {
+    let max = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0f32;
+    for v in x.iter_mut() {
+        *v = (*v - max).exp();
+        sum += *v;
+    }
+    let inv = 1.0 / sum;
+    for v in x.iter_mut() {
+        *v *= inv;
+    }
+}

@@ -1,0 +1,6 @@
+//! # emg-io
+//!
+//! EMG sample sources, windowing, MCAP recording and replay.
+//!
+//! **Not built yet.** This crate is a placeholder in the workspace layout; it exports nothing
+//! and claims nothing. See ARCHITECTURE.md for what it will hold and which issue builds it.
