@@ -76,6 +76,7 @@
 
 mod error;
 mod model;
+mod pool;
 mod session;
 pub mod spec;
 

@@ -6,8 +6,9 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::error::RunError;
+use crate::pool::Pool;
 use crate::model::Model;
-use crate::spec::{Activation, LayerPlan};
+use crate::spec::{Activation, ConvPlan, LayerPlan};
 
 /// How a session runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,7 +50,8 @@ enum Step {
 pub struct Session {
     model: Arc<Model>,
     config: SessionConfig,
-    par: Par,
+    /// `None` for one thread: everything runs on the caller, no pool exists.
+    pool: Option<Pool>,
     steps: Vec<Step>,
     /// `slots[i]` is the input of `steps[i]`; the last one is the output.
     slots: Vec<Slot>,
@@ -62,7 +64,7 @@ impl Session {
     /// own per-thread buffers exist before the first real call.
     pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
         let config = SessionConfig { threads: config.threads.max(1), max_batch: config.max_batch.max(1) };
-        let par = if config.threads == 1 { Par::Seq } else { Par::rayon(config.threads) };
+        let pool = (config.threads > 1).then(|| Pool::new(config.threads));
         let mut steps = Vec::new();
         let mut slots = Vec::new();
         let spec = model.spec();
@@ -88,7 +90,7 @@ impl Session {
         }
         slots.push(Slot { window_stride: cur_len, offset: 0, len: cur_len });
         let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride * config.max_batch]).collect();
-        let mut session = Session { model, config, par, steps, slots, bufs, softmax };
+        let mut session = Session { model, config, pool, steps, slots, bufs, softmax };
         session.forward(1, None);
         session
     }
@@ -185,26 +187,27 @@ impl Session {
                 Step::Conv { layer } => {
                     let LayerPlan::Conv(c) = model.plan()[layer] else { unreachable!() };
                     let Some(p) = model.params(layer) else { unreachable!() };
-                    let k = c.kernel * c.in_channels;
-                    // Weights as the N x K matrix W^T over [K, N] row-major memory.
-                    let w = MatRef::from_row_major_slice(&p.weight, k, c.filters).transpose();
-                    for b in 0..batch {
-                        // The patch matrix is a strided view of the padded input: row i starts at
-                        // i * stride * C and spans kernel * C contiguous floats. No im2col copy.
-                        let base = b * src_slot.window_stride;
-                        let patches = MatRef::from_row_major_slice_with_stride(
-                            &src[base..base + src_slot.window_stride],
-                            c.out_time,
-                            k,
-                            c.stride * c.in_channels,
-                        );
-                        let out_at = b * dst_slot.window_stride + dst_slot.offset;
-                        let out = &mut dst[out_at..out_at + c.out_time * c.filters];
-                        // out^T [N, M] = W^T [N, K] * patches^T [K, M]; out^T is column-major,
-                        // which is the channels-last [M, N] output the next layer reads.
-                        let out_t = MatMut::from_row_major_slice_mut(out, c.out_time, c.filters).transpose_mut();
-                        matmul(out_t, Accum::Replace, w, patches.transpose(), 1.0f32, self.par);
-                        bias_activation(out, &p.bias, c.activation);
+                    let job = ConvJob {
+                        conv: c,
+                        weight: &p.weight,
+                        bias: &p.bias,
+                        src,
+                        src_stride: src_slot.window_stride,
+                        dst: dst.as_mut_ptr(),
+                        dst_len: dst.len(),
+                        dst_stride: dst_slot.window_stride,
+                        dst_offset: dst_slot.offset,
+                        batch,
+                    };
+                    match &self.pool {
+                        None => job.run(0, c.filters),
+                        Some(pool) => {
+                            let parts = pool.threads();
+                            pool.run(&|i| {
+                                let (n0, n1) = split(c.filters, parts, i);
+                                job.run(n0, n1);
+                            });
+                        }
                     }
                 }
                 Step::Dense { layer } => {
@@ -219,7 +222,8 @@ impl Session {
                     );
                     let out = &mut dst[..batch * dst_slot.window_stride];
                     let out_m = MatMut::from_row_major_slice_mut(out, batch, d.units);
-                    matmul(out_m.transpose_mut(), Accum::Replace, w.transpose(), x.transpose(), 1.0f32, self.par);
+                    // Dense layers are small (Table I: 2048 x 64 and 64 x 15): one thread.
+                    matmul(out_m.transpose_mut(), Accum::Replace, w.transpose(), x.transpose(), 1.0f32, Par::Seq);
                     bias_activation(out, &p.bias, d.activation);
                 }
             }
@@ -232,6 +236,73 @@ impl Session {
             let sl = self.slots[last];
             for b in 0..batch {
                 softmax(&mut self.bufs[last][b * sl.window_stride..b * sl.window_stride + sl.len]);
+            }
+        }
+    }
+}
+
+/// Output channels `[n0, n1)` of part `i` of `parts`, on 16-float (one AVX-512 register)
+/// boundaries where possible.
+fn split(n: usize, parts: usize, i: usize) -> (usize, usize) {
+    let edge = |j: usize| if j >= parts { n } else { ((n * j / parts + 8) / 16 * 16).min(n) };
+    (edge(i), edge(i + 1))
+}
+
+/// One convolution over a batch, splittable by output channel across threads.
+struct ConvJob<'a> {
+    conv: ConvPlan,
+    weight: &'a [f32],
+    bias: &'a [f32],
+    src: &'a [f32],
+    src_stride: usize,
+    /// The destination buffer. Parts write disjoint column ranges of it, so it is shared as a
+    /// raw pointer rather than a `&mut`.
+    dst: *mut f32,
+    dst_len: usize,
+    dst_stride: usize,
+    dst_offset: usize,
+    batch: usize,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+unsafe impl Sync for ConvJob<'_> {}
+
+impl ConvJob<'_> {
+    /// Computes output channels `[n0, n1)` of every window.
+    fn run(&self, n0: usize, n1: usize) {
+        let c = &self.conv;
+        if n0 >= n1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let nf = n1 - n0;
+        // Weights as the N x K matrix W^T over [K, N] row-major memory; this part's rows.
+        let w = MatRef::from_row_major_slice(self.weight, k, c.filters).transpose().subrows(n0, nf);
+        for b in 0..self.batch {
+            // The patch matrix is a strided view of the padded input: row i starts at
+            // i * stride * C and spans kernel * C contiguous floats. No im2col copy.
+            let base = b * self.src_stride;
+            let patches = MatRef::from_row_major_slice_with_stride(
+                &self.src[base..base + self.src_stride],
+                c.out_time,
+                k,
+                c.stride * c.in_channels,
+            );
+            let out_at = b * self.dst_stride + self.dst_offset + n0;
+            let span = (c.out_time - 1) * c.filters + nf;
+            assert!(out_at + span <= self.dst_len, "conv output out of bounds");
+            // SAFETY: in bounds (checked above); parts write disjoint channel ranges, and the
+            // caller waits for all of them before touching the buffer again.
+            let out_t = unsafe {
+                MatMut::from_raw_parts_mut(self.dst.add(out_at), nf, c.out_time, 1, c.filters as isize)
+            };
+            // out^T [N, M] = W^T [N, K] * patches^T [K, M]; out^T is column-major, which is
+            // the channels-last [M, N] output the next layer reads.
+            matmul(out_t, Accum::Replace, w, patches.transpose(), 1.0f32, Par::Seq);
+            for t in 0..c.out_time {
+                // SAFETY: the same in-bounds, disjoint range, one output time step at a time.
+                let row = unsafe { std::slice::from_raw_parts_mut(self.dst.add(out_at + t * c.filters), nf) };
+                bias_activation(row, &self.bias[n0..n1], c.activation);
             }
         }
     }

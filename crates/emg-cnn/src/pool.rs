@@ -1,0 +1,228 @@
+//! The session's own worker threads.
+//!
+//! faer's multi-threaded products allocate on every call (hundreds of allocations per Table I
+//! window, measured by `tests/alloc.rs`), so a session with `threads > 1` splits each
+//! convolution's output channels itself and runs every part as a single-threaded product.
+//! `threads - 1` workers live as long as the session; dispatching a job allocates nothing:
+//! an atomic generation counter, a short spin, then a futex-backed `Condvar`.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long an idle worker (or the waiting caller) spins before it sleeps.
+const SPIN: Duration = Duration::from_micros(200);
+
+type Job = *const (dyn Fn(usize) + Sync);
+
+struct Shared {
+    generation: AtomicU64,
+    remaining: AtomicUsize,
+    panicked: AtomicBool,
+    shutdown: AtomicBool,
+    /// Written by the caller only while no worker runs (before `generation` moves on).
+    job: UnsafeCell<Option<Job>>,
+    lock: Mutex<()>,
+    wake: Condvar,
+    done: Condvar,
+}
+
+// SAFETY: `job` is written only by `Pool::run` while every worker is idle (remaining == 0) and
+// read by workers only after they observe the new generation (release/acquire on `generation`).
+unsafe impl Sync for Shared {}
+unsafe impl Send for Shared {}
+
+pub(crate) struct Pool {
+    shared: Arc<Shared>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pool").field("threads", &(self.workers.len() + 1)).finish()
+    }
+}
+
+impl Pool {
+    /// A pool running jobs on `threads` threads: the caller plus `threads - 1` workers.
+    pub fn new(threads: usize) -> Pool {
+        let shared = Arc::new(Shared {
+            generation: AtomicU64::new(0),
+            remaining: AtomicUsize::new(0),
+            panicked: AtomicBool::new(false),
+            shutdown: AtomicBool::new(false),
+            job: UnsafeCell::new(None),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+            done: Condvar::new(),
+        });
+        let workers = (1..threads.max(1))
+            .filter_map(|index| {
+                let shared = Arc::clone(&shared);
+                std::thread::Builder::new()
+                    .name(format!("emg-cnn-{index}"))
+                    .spawn(move || worker(&shared, index))
+                    .ok()
+            })
+            .collect();
+        Pool { shared, workers }
+    }
+
+    /// Threads that take part in a job (the caller included).
+    pub fn threads(&self) -> usize {
+        self.workers.len() + 1
+    }
+
+    /// Runs `f(0)` on the caller and `f(1) .. f(threads - 1)` on the workers; returns when all
+    /// are done. A panic in a worker is re-raised here, after every part has finished.
+    pub fn run(&self, f: &(dyn Fn(usize) + Sync)) {
+        let n = self.workers.len();
+        if n == 0 {
+            f(0);
+            return;
+        }
+        // SAFETY: the lifetime is erased only for the duration of this call: we do not return
+        // (nor unwind, see `WaitGuard`) before every worker has finished with `f`.
+        let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(f) };
+        // SAFETY: all workers are idle here (the previous run waited for remaining == 0).
+        unsafe { *self.shared.job.get() = Some(job) };
+        self.shared.remaining.store(n, Ordering::Release);
+        {
+            let _g = self.shared.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.shared.generation.fetch_add(1, Ordering::AcqRel);
+        }
+        self.shared.wake.notify_all();
+        let guard = WaitGuard(&self.shared);
+        f(0);
+        drop(guard);
+        if self.shared.panicked.swap(false, Ordering::AcqRel) {
+            std::panic::resume_unwind(Box::new("emg-cnn worker thread panicked"));
+        }
+    }
+}
+
+/// Waits for the workers, also when the caller's own part unwinds.
+struct WaitGuard<'a>(&'a Shared);
+
+impl Drop for WaitGuard<'_> {
+    fn drop(&mut self) {
+        let s = self.0;
+        let t0 = Instant::now();
+        let mut spins = 0u32;
+        while s.remaining.load(Ordering::Acquire) != 0 {
+            std::hint::spin_loop();
+            spins += 1;
+            if spins % 64 == 0 && t0.elapsed() > SPIN {
+                let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+                while s.remaining.load(Ordering::Acquire) != 0 {
+                    g = s.done.wait(g).unwrap_or_else(|e| e.into_inner());
+                }
+                break;
+            }
+        }
+        // SAFETY: every worker has finished with the job.
+        unsafe { *s.job.get() = None };
+    }
+}
+
+fn worker(s: &Shared, index: usize) {
+    let mut seen = 0u64;
+    loop {
+        let t0 = Instant::now();
+        let mut spins = 0u32;
+        while s.generation.load(Ordering::Acquire) == seen && !s.shutdown.load(Ordering::Acquire) {
+            std::hint::spin_loop();
+            spins += 1;
+            if spins % 64 == 0 && t0.elapsed() > SPIN {
+                let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+                while s.generation.load(Ordering::Acquire) == seen && !s.shutdown.load(Ordering::Acquire) {
+                    g = s.wake.wait(g).unwrap_or_else(|e| e.into_inner());
+                }
+                break;
+            }
+        }
+        if s.shutdown.load(Ordering::Acquire) {
+            return;
+        }
+        seen = s.generation.load(Ordering::Acquire);
+        // SAFETY: the caller wrote the job before publishing this generation and keeps it alive
+        // until `remaining` reaches zero.
+        if let Some(job) = unsafe { *s.job.get() } {
+            let job = unsafe { &*job };
+            if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(index))).is_err() {
+                s.panicked.store(true, Ordering::Release);
+            }
+        }
+        if s.remaining.fetch_sub(1, Ordering::AcqRel) == 1 {
+            let _g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+            s.done.notify_all();
+        }
+    }
+}
+
+impl Drop for Pool {
+    fn drop(&mut self) {
+        {
+            let _g = self.shared.lock.lock().unwrap_or_else(|e| e.into_inner());
+            self.shared.shutdown.store(true, Ordering::Release);
+        }
+        self.shared.wake.notify_all();
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_part_runs_once_per_job() {
+        let pool = Pool::new(3);
+        assert_eq!(pool.threads(), 3);
+        let hits: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(0)).collect();
+        for _ in 0..1000 {
+            pool.run(&|i| {
+                hits[i].fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        for h in &hits {
+            assert_eq!(h.load(Ordering::Relaxed), 1000);
+        }
+    }
+
+    #[test]
+    fn jobs_after_a_sleep_still_run() {
+        let pool = Pool::new(2);
+        let hits = AtomicUsize::new(0);
+        for _ in 0..3 {
+            std::thread::sleep(Duration::from_millis(2)); // workers go to sleep on the condvar
+            pool.run(&|_| {
+                hits.fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        assert_eq!(hits.load(Ordering::Relaxed), 6);
+    }
+
+    #[test]
+    fn worker_panic_reaches_the_caller() {
+        let pool = Pool::new(2);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.run(&|i| {
+                if i == 1 {
+                    panic!("boom");
+                }
+            })
+        }));
+        assert!(r.is_err());
+        // And the pool keeps working.
+        let hits = AtomicUsize::new(0);
+        pool.run(&|_| {
+            hits.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(hits.load(Ordering::Relaxed), 2);
+    }
+}
