@@ -13,5 +13,9 @@ fi
 echo "== cargo test (workspace)"
 cargo test --workspace --locked
 
+echo "== hand-hal builds without std (drivers only) and with the Linux backend"
+cargo build --locked -p hand-hal --no-default-features
+cargo build --locked -p hand-hal --features linux --examples
+
 echo "== pytest"
 .venv/bin/python -m pytest -q tests/python
