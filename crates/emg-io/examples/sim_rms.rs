@@ -1,0 +1,53 @@
+//! Prints what the simulator's gestures look like: per-channel RMS (uV) per gesture during the
+//! hold, for one subject, and the same for a second subject.
+//!
+//! `cargo run --release -p emg-io --example sim_rms [subject_seed ...]`
+
+use emg_io::sim::{Schedule, SimConfig, Simulator, GESTURES};
+use emg_io::Source;
+
+const NAMES: [&str; 15] = [
+    "Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
+    "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Middle-Ring", "Middle-Ring-Little",
+];
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let seeds: Vec<u64> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let seeds = if seeds.is_empty() { vec![1, 2] } else { seeds };
+    for subject in seeds {
+        let cfg = SimConfig {
+            subject_seed: subject,
+            schedule: Schedule::Paper { reps: 1, hold_s: 4.0, rest_s: 2.0 },
+            ..SimConfig::default()
+        };
+        let mut sim = Simulator::new(cfg)?;
+        let c = sim.info().channels;
+        let mut sums = vec![vec![0.0f64; c]; GESTURES + 1];
+        let mut counts = vec![0usize; GESTURES + 1];
+        let (mut buf, mut labels) = (vec![0.0f32; 200 * c], vec![None; 200]);
+        while let Some(ch) = sim.read(&mut buf, &mut labels)? {
+            for i in 0..ch.frames {
+                let k = labels[i].map_or(GESTURES, |g| g as usize);
+                counts[k] += 1;
+                for e in 0..c {
+                    sums[k][e] += (buf[i * c + e] as f64).powi(2);
+                }
+            }
+        }
+        println!("subject {subject}: RMS per electrode, uV");
+        print!("{:<20}", "gesture");
+        for e in 0..c {
+            print!("{:>7}", format!("e{e}"));
+        }
+        println!();
+        for k in 0..=GESTURES {
+            print!("{:<20}", if k < GESTURES { NAMES[k] } else { "(rest)" });
+            for e in 0..c {
+                print!("{:>7.0}", (sums[k][e] / counts[k].max(1) as f64).sqrt() * 1000.0);
+            }
+            println!();
+        }
+        println!();
+    }
+    Ok(())
+}

@@ -1,0 +1,328 @@
+//! CSV recordings: one file per trial, one column per channel, and a file-name pattern that
+//! carries the gesture and the repetition.
+//!
+//! Examples: the LibEMG Myo layout `R_{rep}_C_{class}_EMG.csv` at 200 Hz, or a 4 kHz
+//! 8-channel recording such as Khushaba & Kodagoda's finger data read with `decimate: 2` to get
+//! the paper's 2 kHz.
+
+use std::path::{Path, PathBuf};
+
+use crate::stream::{Chunk, Label, Source, StreamInfo};
+
+/// How to read the files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CsvOptions {
+    /// Field separator.
+    pub delimiter: u8,
+    /// Whether the first line is a header (skipped, but its column count is checked).
+    pub header: bool,
+    /// Sample rate of the file, Hz.
+    pub sample_rate_hz: f64,
+    /// Keep one row in `decimate` ("by jumping"); the stream's rate is divided accordingly.
+    pub decimate: usize,
+    /// Columns to read, in order (`None`: all).
+    pub columns: Option<Vec<usize>>,
+    /// Multiply every value by this (e.g. 1000 for files in volts, to get mV).
+    pub scale_to_mv: f64,
+}
+
+impl Default for CsvOptions {
+    fn default() -> Self {
+        CsvOptions { delimiter: b',', header: false, sample_rate_hz: 2000.0, decimate: 1, columns: None, scale_to_mv: 1.0 }
+    }
+}
+
+/// A CSV file that cannot be read. Names the file, and the line and column where relevant.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CsvError {
+    /// Unreadable file.
+    #[error("{file}: {reason}")]
+    Io {
+        /// Path.
+        file: String,
+        /// OS error text.
+        reason: String,
+    },
+    /// A field that is not a finite number.
+    #[error("{file}:{line}: column {column}: {value:?} is not a finite number")]
+    Number {
+        /// Path.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// The text found.
+        value: String,
+    },
+    /// A row with a different number of columns.
+    #[error("{file}:{line}: {found} columns, expected {expected}")]
+    Columns {
+        /// Path.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// Columns found.
+        found: usize,
+        /// Columns expected.
+        expected: usize,
+    },
+    /// No data rows.
+    #[error("{file}: no data rows")]
+    Empty {
+        /// Path.
+        file: String,
+    },
+    /// Bad options.
+    #[error("CSV options: {0}")]
+    Options(String),
+    /// A file name that does not match the pattern.
+    #[error("{file}: name does not match pattern {pattern:?}")]
+    Pattern {
+        /// Path.
+        file: String,
+        /// The pattern.
+        pattern: String,
+    },
+}
+
+/// A whole trial held in memory, served as a [`Source`].
+#[derive(Debug, Clone)]
+pub struct CsvSource {
+    info: StreamInfo,
+    data: Vec<f32>,
+    label: Label,
+    pos: usize,
+}
+
+impl CsvSource {
+    /// Reads and checks the whole file. `label` is the gesture every frame carries (from the file
+    /// name, see [`TrialPattern`]), or `None`.
+    pub fn open(path: impl AsRef<Path>, opts: &CsvOptions, label: Label) -> Result<Self, CsvError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| CsvError::Io { file: file.clone(), reason: e.to_string() })?;
+        Self::parse(&text, &file, opts, label)
+    }
+
+    /// Parses CSV text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str, opts: &CsvOptions, label: Label) -> Result<Self, CsvError> {
+        if opts.decimate == 0 {
+            return Err(CsvError::Options("decimate must be >= 1, found 0".into()));
+        }
+        if !(opts.sample_rate_hz.is_finite() && opts.sample_rate_hz > 0.0) {
+            return Err(CsvError::Options(format!("sample rate must be positive, found {}", opts.sample_rate_hz)));
+        }
+        if !(opts.scale_to_mv.is_finite() && opts.scale_to_mv != 0.0) {
+            return Err(CsvError::Options(format!("scale must be a non-zero number, found {}", opts.scale_to_mv)));
+        }
+        let delim = opts.delimiter as char;
+        let mut width: Option<usize> = None;
+        let mut data = Vec::new();
+        let mut kept_rows = 0usize;
+        let mut row_index = 0usize;
+        for (i, line) in text.lines().enumerate() {
+            let lineno = i + 1;
+            let line = line.trim_end_matches('\r');
+            if line.trim().is_empty() {
+                continue;
+            }
+            let fields: Vec<&str> = line.split(delim).collect();
+            match width {
+                None => width = Some(fields.len()),
+                Some(w) if w != fields.len() => {
+                    return Err(CsvError::Columns { file: file.into(), line: lineno, found: fields.len(), expected: w })
+                }
+                _ => {}
+            }
+            if opts.header && i == 0 {
+                continue;
+            }
+            let keep = row_index % opts.decimate == 0;
+            row_index += 1;
+            let cols: Vec<usize> = match &opts.columns {
+                Some(c) => c.clone(),
+                None => (0..fields.len()).collect(),
+            };
+            for &c in &cols {
+                let Some(f) = fields.get(c) else {
+                    return Err(CsvError::Columns { file: file.into(), line: lineno, found: fields.len(), expected: c + 1 });
+                };
+                let v: f64 = f.trim().parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| CsvError::Number {
+                    file: file.into(),
+                    line: lineno,
+                    column: c + 1,
+                    value: f.trim().to_string(),
+                })?;
+                if keep {
+                    data.push((v * opts.scale_to_mv) as f32);
+                }
+            }
+            if keep {
+                kept_rows += 1;
+            }
+        }
+        if kept_rows == 0 {
+            return Err(CsvError::Empty { file: file.into() });
+        }
+        let channels = data.len() / kept_rows;
+        Ok(CsvSource {
+            info: StreamInfo { channels, sample_rate_hz: opts.sample_rate_hz / opts.decimate as f64, units: "mV".into() },
+            data,
+            label,
+            pos: 0,
+        })
+    }
+
+    /// Frames in the file (after decimation).
+    pub fn frames(&self) -> usize {
+        self.data.len() / self.info.channels
+    }
+}
+
+impl Source for CsvSource {
+    type Error = std::convert::Infallible;
+
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+
+    fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, Self::Error> {
+        let c = self.info.channels;
+        let total = self.frames();
+        let n = (frames.len() / c).min(labels.len()).min(total - self.pos);
+        if n == 0 {
+            return Ok(None);
+        }
+        frames[..n * c].copy_from_slice(&self.data[self.pos * c..(self.pos + n) * c]);
+        labels[..n].iter_mut().for_each(|l| *l = self.label);
+        let first_seq = self.pos as u64;
+        self.pos += n;
+        Ok(Some(Chunk { frames: n, first_seq, timestamp_ns: (first_seq as f64 * self.info.frame_period_ns()).round() as u64 }))
+    }
+}
+
+/// A file-name pattern with `{class}` (a number), `{gesture}` (a name from a list) and `{rep}`
+/// (a number) placeholders, e.g. `R_{rep}_C_{class}_EMG.csv`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialPattern {
+    pattern: String,
+    names: Vec<String>,
+}
+
+/// A trial file found by [`TrialPattern::discover`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Trial {
+    /// Path.
+    pub path: PathBuf,
+    /// Gesture class.
+    pub class: u8,
+    /// Repetition.
+    pub rep: u32,
+}
+
+impl TrialPattern {
+    /// A pattern; `gesture_names` resolves `{gesture}` to a class index.
+    pub fn new(pattern: &str, gesture_names: &[&str]) -> Result<Self, CsvError> {
+        let has_class = pattern.contains("{class}") || pattern.contains("{gesture}");
+        if !has_class {
+            return Err(CsvError::Options(format!("pattern {pattern:?} needs a {{class}} or {{gesture}} placeholder")));
+        }
+        Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect() })
+    }
+
+    /// (class, rep) of a file name, if it matches.
+    pub fn parse(&self, name: &str) -> Option<(u8, u32)> {
+        let mut rest = name;
+        let mut pat = self.pattern.as_str();
+        let (mut class, mut rep) = (None, 0u32);
+        while !pat.is_empty() {
+            if let Some(p) = pat.strip_prefix('{') {
+                let end = p.find('}')?;
+                let key = &p[..end];
+                pat = &p[end + 1..];
+                // The placeholder runs up to the next literal character of the pattern.
+                let stop = pat.chars().next();
+                let len = match stop {
+                    Some(ch) => rest.find(ch)?,
+                    None => rest.len(),
+                };
+                let value = &rest[..len];
+                rest = &rest[len..];
+                match key {
+                    "class" => class = Some(value.parse::<u8>().ok()?),
+                    "rep" => rep = value.parse().ok()?,
+                    "gesture" => class = Some(self.names.iter().position(|n| n == value)? as u8),
+                    _ => return None,
+                }
+            } else {
+                let ch = pat.chars().next()?;
+                rest = rest.strip_prefix(ch)?;
+                pat = &pat[ch.len_utf8()..];
+            }
+        }
+        if rest.is_empty() { class.map(|c| (c, rep)) } else { None }
+    }
+
+    /// Matching files in `dir`, sorted by (class, rep).
+    pub fn discover(&self, dir: impl AsRef<Path>) -> Result<Vec<Trial>, CsvError> {
+        let dir = dir.as_ref();
+        let entries = std::fs::read_dir(dir).map_err(|e| CsvError::Io { file: dir.display().to_string(), reason: e.to_string() })?;
+        let mut out = Vec::new();
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().to_string();
+            if let Some((class, rep)) = self.parse(&name) {
+                out.push(Trial { path: entry.path(), class, rep });
+            }
+        }
+        out.sort_by_key(|t| (t.class, t.rep));
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str, opts: &CsvOptions) -> String {
+        CsvSource::parse(text, "trial.csv", opts, None).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_file_line_and_column() {
+        let o = CsvOptions::default();
+        assert_eq!(err("1,2,3\n4,x,6\n", &o), "trial.csv:2: column 2: \"x\" is not a finite number");
+        assert_eq!(err("1,2,3\n4,5\n", &o), "trial.csv:2: 2 columns, expected 3");
+        assert_eq!(err("1,2,3\n4,nan,6\n", &o), "trial.csv:2: column 2: \"nan\" is not a finite number");
+        assert_eq!(err("", &o), "trial.csv: no data rows");
+        assert_eq!(err("a;b\n", &CsvOptions { header: true, delimiter: b';', ..o.clone() }), "trial.csv: no data rows");
+        assert!(err("1\n", &CsvOptions { decimate: 0, ..o }).contains("decimate"));
+    }
+
+    #[test]
+    fn header_delimiter_decimation_and_columns() {
+        let text = "t;a;b\n0;1;10\n1;2;20\n2;3;30\n3;4;40\n";
+        let opts = CsvOptions { delimiter: b';', header: true, sample_rate_hz: 4000.0, decimate: 2, columns: Some(vec![1, 2]), scale_to_mv: 1.0 };
+        let mut s = CsvSource::parse(text, "f.csv", &opts, Some(3)).unwrap();
+        assert_eq!(s.info().sample_rate_hz, 2000.0);
+        assert_eq!(s.info().channels, 2);
+        let (mut buf, mut labels) = ([0.0f32; 8], [None; 4]);
+        let c = s.read(&mut buf, &mut labels).unwrap().unwrap();
+        assert_eq!(c.frames, 2);
+        assert_eq!(&buf[..4], &[1.0, 10.0, 3.0, 30.0]);
+        assert_eq!(&labels[..2], &[Some(3), Some(3)]);
+        assert!(s.read(&mut buf, &mut labels).unwrap().is_none());
+    }
+
+    #[test]
+    fn patterns() {
+        let p = TrialPattern::new("R_{rep}_C_{class}_EMG.csv", &[]).unwrap();
+        assert_eq!(p.parse("R_2_C_11_EMG.csv"), Some((11, 2)));
+        assert_eq!(p.parse("R_2_C_11_EMG.txt"), None);
+        assert_eq!(p.parse("R_x_C_1_EMG.csv"), None);
+        let p = TrialPattern::new("{gesture}-{rep}.csv", &["Thumb", "Index"]).unwrap();
+        assert_eq!(p.parse("Index-3.csv"), Some((1, 3)));
+        assert_eq!(p.parse("Ring-3.csv"), None);
+        assert!(TrialPattern::new("trial_{rep}.csv", &[]).is_err());
+    }
+}
