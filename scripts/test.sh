@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Runs every test of the project, Rust and Python, on a fresh machine: it installs what the tests
-# need (Python packages into ./.venv) and then runs them. CI calls exactly this (.ci/run).
+# need (Python packages into ./.venv, the emg_hand package built from crates/py-bindings) and then
+# runs them. CI calls exactly this (.ci/run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+root=$(pwd)
 
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
@@ -10,12 +12,15 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
 
-echo "== cargo test (workspace)"
-cargo test --workspace --locked
+echo "== cargo test (workspace; the Python bindings are tested through pytest below)"
+cargo test --workspace --locked --exclude py-bindings
 
 echo "== hand-hal builds without std (drivers only) and with the Linux backend"
 cargo build --locked -p hand-hal --no-default-features
 cargo build --locked -p hand-hal --features linux --examples
 
+echo "== build the emg_hand Python package into .venv"
+VIRTUAL_ENV="$root/.venv" .venv/bin/maturin develop --quiet --locked -m crates/py-bindings/Cargo.toml
+
 echo "== pytest"
-.venv/bin/python -m pytest -q tests/python
+.venv/bin/python -m pytest -q tests/python crates/py-bindings/tests

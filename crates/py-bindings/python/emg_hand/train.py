@@ -1,0 +1,399 @@
+"""Training the Table I network in PyTorch on simulated (or recorded) EMG, and export to the
+engine. Needs the ``train`` extra (PyTorch).
+
+    emg-hand-train --out models/table1-sim.safetensors            # train on the simulator
+    emg-hand-train --finetune models/table1-sim.safetensors --session me.mcap --out mine.safetensors
+
+Splits follow the paper: of each training subject's three repetitions, two train and the third
+validates; held-out subjects test. The optimiser is Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8 by
+default). ``same`` padding is TensorFlow's (the engine's), done with an explicit ``F.pad``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from . import Model, Voter, read_session, simulate, table1_spec
+from .export import from_torch_state_dict
+
+
+def same_pads(n: int, k: int, s: int) -> Tuple[int, int, int]:
+    out = math.ceil(n / s)
+    total = max((out - 1) * s + k - n, 0)
+    return out, total // 2, total - total // 2
+
+
+class SpecNet(nn.Module):
+    """A PyTorch network for an engine architecture (conv1d / flatten / dense / dropout /
+    softmax). Input [N, T, C] like the engine; internally [N, C, T]; flatten is PyTorch's own
+    (c * T + t), which ``export.from_torch_state_dict`` reorders for the engine. ``forward``
+    returns logits (softmax is left to the loss)."""
+
+    def __init__(self, spec: Mapping[str, Any], dropout: float = 0.5, input_scale: float = 1.0):
+        super().__init__()
+        self.spec = dict(spec)
+        # Raw sEMG is a fraction of a mV: training sees x * input_scale, and the export folds the
+        # scale into the first layer's weights, so the engine still takes raw mV.
+        self.input_scale = float(input_scale)
+        self.blocks = nn.ModuleList()
+        self.plan: List[Tuple[str, Any]] = []
+        t, c = spec["input"]["time"], spec["input"]["channels"]
+        flat = None
+        for layer in spec["layers"]:
+            kind = layer["type"]
+            if kind == "conv1d":
+                k, s = layer["kernel"], layer["stride"]
+                if layer["padding"] == "same":
+                    out, left, right = same_pads(t, k, s)
+                else:
+                    out, left, right = (t - k) // s + 1, 0, 0
+                self.blocks.append(nn.Conv1d(c, layer["filters"], k, stride=s))
+                self.plan.append(("conv", (len(self.blocks) - 1, left, right, layer.get("activation") == "relu")))
+                t, c = out, layer["filters"]
+            elif kind == "flatten":
+                flat = t * c
+                self.plan.append(("flatten", None))
+            elif kind == "dense":
+                n_in = flat if flat is not None else c
+                self.blocks.append(nn.Linear(n_in, layer["units"]))
+                self.plan.append(("dense", (len(self.blocks) - 1, layer.get("activation") == "relu")))
+                flat = layer["units"]
+            elif kind == "dropout":
+                self.plan.append(("dropout", nn.Dropout(dropout)))
+            elif kind == "softmax":
+                pass
+        self.drops = nn.ModuleList([p[1] for p in self.plan if p[0] == "dropout"])
+        # He initialisation keeps the activations' scale through the six ReLU convolutions
+        # (PyTorch's default shrinks it about 6x in variance per layer, and training stalls).
+        for b in self.blocks:
+            nn.init.kaiming_normal_(b.weight, nonlinearity="relu")
+            nn.init.zeros_(b.bias)
+        # A small output layer starts the loss near ln(classes) instead of far above it.
+        with torch.no_grad():
+            self.blocks[-1].weight.mul_(0.1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.transpose(1, 2) * self.input_scale
+        for kind, arg in self.plan:
+            if kind == "conv":
+                i, left, right, relu = arg
+                x = self.blocks[i](F.pad(x, (left, right)))
+                x = F.relu(x) if relu else x
+            elif kind == "flatten":
+                x = x.flatten(1)
+            elif kind == "dense":
+                i, relu = arg
+                x = self.blocks[i](x)
+                x = F.relu(x) if relu else x
+            elif kind == "dropout":
+                x = arg(x)
+        return x
+
+    def weight_keys(self) -> List[Tuple[str, str]]:
+        return [(f"blocks.{i}.weight", f"blocks.{i}.bias") for i in range(len(self.blocks))]
+
+    def to_engine(self, threads: int = 1, max_batch: int = 64) -> Model:
+        sd = {k: v.detach().float().clone() for k, v in self.state_dict().items()}
+        first = self.weight_keys()[0][0]
+        sd[first] = sd[first] * self.input_scale
+        arrays = from_torch_state_dict(self.spec, sd, self.weight_keys())
+        return Model.from_arrays(self.spec, arrays, threads=threads, max_batch=max_batch)
+
+    def load_engine(self, model: Model) -> None:
+        """Copies an engine model's weights in (the inverse of ``to_engine``)."""
+        names = [f"layers.{i}" for i, l in enumerate(self.spec["layers"]) if l["type"] in ("conv1d", "dense")]
+        t, c = self.spec["input"]["time"], self.spec["input"]["channels"]
+        flat_tc = None
+        for layer in self.spec["layers"]:
+            if layer["type"] == "conv1d":
+                t = math.ceil(t / layer["stride"]) if layer["padding"] == "same" else (t - layer["kernel"]) // layer["stride"] + 1
+                c = layer["filters"]
+            elif layer["type"] == "flatten" and flat_tc is None:
+                flat_tc = (t, c)
+        first_dense = True
+        first_layer = True
+        with torch.no_grad():
+            for block, name in zip(self.blocks, names):
+                w = model.tensor(name + ".weight")
+                if isinstance(block, nn.Conv1d):
+                    w = w.transpose(2, 1, 0)
+                else:
+                    w = w.T
+                    if first_dense and flat_tc is not None and w.shape[1] == flat_tc[0] * flat_tc[1]:
+                        tt, cc = flat_tc
+                        w = w.reshape(w.shape[0], tt, cc).transpose(0, 2, 1).reshape(w.shape[0], tt * cc)
+                    first_dense = False
+                if first_layer:
+                    w = w / self.input_scale
+                    first_layer = False
+                block.weight.copy_(torch.from_numpy(np.ascontiguousarray(w, dtype=np.float32)))
+                block.bias.copy_(torch.from_numpy(model.tensor(name + ".bias")))
+
+
+# ---------------------------------------------------------------- data
+
+
+@dataclass
+class Windows:
+    """Windows as start indices into a recording (nothing copied until a batch is built)."""
+    data: np.ndarray  # [N, C] float32
+    starts: np.ndarray  # int64
+    labels: np.ndarray  # int64, one per window
+    window: int
+
+    def batch(self, idx: np.ndarray) -> Tuple[torch.Tensor, torch.Tensor]:
+        rows = self.starts[idx][:, None] + np.arange(self.window)[None, :]
+        return torch.from_numpy(self.data[rows]), torch.from_numpy(self.labels[idx])
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+
+def windows_of(data: np.ndarray, labels: np.ndarray, keep: np.ndarray, window: int, hop: int) -> Windows:
+    """Windows of `window` frames every `hop` whose frames all carry the same gesture label and
+    satisfy `keep`."""
+    n = len(labels)
+    starts = np.arange(0, n - window + 1, hop)
+    first, last = labels[starts], labels[starts + window - 1]
+    ok = (first >= 0) & (first == last) & keep[starts] & keep[starts + window - 1]
+    starts = starts[ok]
+    return Windows(data=data, starts=starts.astype(np.int64), labels=labels[starts].astype(np.int64), window=window)
+
+
+def concat(ws: Sequence[Windows]) -> Windows:
+    offsets = np.cumsum([0] + [len(w.data) for w in ws[:-1]])
+    return Windows(
+        data=np.concatenate([w.data for w in ws]),
+        starts=np.concatenate([w.starts + o for w, o in zip(ws, offsets)]),
+        labels=np.concatenate([w.labels for w in ws]),
+        window=ws[0].window,
+    )
+
+
+@dataclass
+class DataConfig:
+    train_subjects: List[int] = field(default_factory=lambda: list(range(1, 7)))
+    test_subjects: List[int] = field(default_factory=lambda: [101, 102])
+    hold_s: float = 20.0
+    rest_s: float = 2.0
+    hop: int = 20
+    eval_hop: int = 100
+    window: int = 200
+
+
+def simulated_splits(cfg: DataConfig) -> Dict[str, Windows]:
+    """train: reps 0-1 of the training subjects; val: their rep 2; test: held-out subjects."""
+    train, val, test = [], [], []
+    for s in cfg.train_subjects:
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s)
+        labels = labels.astype(np.int64)
+        train.append(windows_of(data, labels, reps < 2, cfg.window, cfg.hop))
+        val.append(windows_of(data, labels, reps == 2, cfg.window, cfg.eval_hop))
+    for s in cfg.test_subjects:
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s)
+        test.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.eval_hop))
+    return {"train": concat(train), "val": concat(val), "test": concat(test)}
+
+
+# ---------------------------------------------------------------- evaluation
+
+
+def evaluate(model: Model, w: Windows, fifo: int = 5, batch: int = 64) -> Dict[str, Any]:
+    """Window accuracy before and after the voter (run over consecutive windows of each
+    constant-gesture segment), and the confusion matrix, using the Rust engine."""
+    k = len(model.class_names)
+    preds = np.empty(len(w), dtype=np.int64)
+    for i in range(0, len(w), batch):
+        x, _ = w.batch(np.arange(i, min(i + batch, len(w))))
+        preds[i : i + len(x)] = model.predict(x.numpy()).argmax(axis=1)
+    conf = np.zeros((k, k), dtype=np.int64)
+    np.add.at(conf, (w.labels, preds), 1)
+    # Segments: runs of consecutive windows (one hop apart) with the same label.
+    voted = np.empty_like(preds)
+    if len(w) > 1:
+        d = np.diff(w.starts)
+        hop = d.min()
+        cut = np.flatnonzero((np.diff(w.labels) != 0) | (d != hop)) + 1
+    else:
+        cut = np.array([], dtype=np.int64)
+    bounds = [0] + cut.tolist() + [len(w)]
+    constant_ok = 0
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        v = Voter.vote_sequence(preds[a:b].tolist(), fifo, k)
+        voted[a:b] = v
+        constant_ok += int(all(c == w.labels[a] for c in v[fifo:]))
+    return {
+        "windows": int(len(w)),
+        "accuracy": float((preds == w.labels).mean()),
+        "voted_accuracy": float((voted == w.labels).mean()),
+        "segments": len(bounds) - 1,
+        "segments_constant_after_fill": constant_ok,
+        "confusion": conf.tolist(),
+    }
+
+
+# ---------------------------------------------------------------- training
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 10
+    windows_per_epoch: int = 30000
+    batch: int = 128
+    lr: float = 1e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    eps: float = 1e-8
+    bf16: bool = True
+    threads: int = 2
+    seed: int = 0
+    dropout: float = 0.5
+    val_windows: int = 1500
+    out_dir: str = "train-out"
+
+
+def _progress(it, total: int, desc: str):
+    try:
+        from tqdm import tqdm  # type: ignore
+
+        return tqdm(it, total=total, desc=desc, file=sys.stderr, leave=False)
+    except ImportError:
+        def gen():
+            t0 = time.time()
+            for i, x in enumerate(it):
+                if i % max(1, total // 20) == 0:
+                    print(f"\r{desc} {i}/{total} ({time.time() - t0:.0f}s)", end="", file=sys.stderr, flush=True)
+                yield x
+            print(file=sys.stderr)
+
+        return gen()
+
+
+def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print) -> List[Dict[str, Any]]:
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
+    os.makedirs(cfg.out_dir, exist_ok=True)
+    history = []
+    tr = splits["train"]
+    for epoch in range(cfg.epochs):
+        net.train()
+        n = min(cfg.windows_per_epoch, len(tr))
+        order = rng.permutation(len(tr))[:n]
+        t0 = time.time()
+        total_loss, correct = 0.0, 0
+        steps = range(0, n, cfg.batch)
+        for i in _progress(steps, len(steps), f"epoch {epoch + 1}/{cfg.epochs}"):
+            x, y = tr.batch(order[i : i + cfg.batch])
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                logits = net(x)
+            loss = F.cross_entropy(logits.float(), y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total_loss += float(loss.detach()) * len(y)
+            correct += int((logits.argmax(1) == y).sum())
+        net.eval()
+        val = None
+        if "val" in splits and len(splits["val"]):
+            # A fixed random subset, through the engine, keeps epochs short.
+            v = splits["val"]
+            pick = np.sort(np.random.default_rng(1).permutation(len(v))[: cfg.val_windows])
+            sub = Windows(v.data, v.starts[pick], v.labels[pick], v.window)
+            val = evaluate(net.to_engine(threads=cfg.threads), sub)
+        rec = {
+            "epoch": epoch + 1,
+            "loss": total_loss / n,
+            "train_accuracy": correct / n,
+            "val_accuracy": val["accuracy"] if val else None,
+            "seconds": time.time() - t0,
+        }
+        history.append(rec)
+        log(json.dumps(rec))
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
+    return history
+
+
+def session_windows(path: str, window: int, hop: int) -> Windows:
+    s = read_session(path)
+    return windows_of(s["data"], s["labels"].astype(np.int64), np.ones(len(s["labels"]), bool), window, hop)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="emg-hand-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, help="engine weights file to write (.safetensors)")
+    ap.add_argument("--out-dir", default="train-out", help="checkpoints and report")
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--windows-per-epoch", type=int, default=30000)
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--input-scale", type=float, default=10.0, help="training-time input scale, folded into the first layer on export")
+    ap.add_argument("--val-windows", type=int, default=1500)
+    ap.add_argument("--beta1", type=float, default=0.9)
+    ap.add_argument("--beta2", type=float, default=0.999)
+    ap.add_argument("--eps", type=float, default=1e-8)
+    ap.add_argument("--no-bf16", action="store_true", help="train in float32 (slower on CPU)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dropout", type=float, default=0.5, help="rate of the two dropout layers of Table I")
+    ap.add_argument("--train-subjects", type=int, nargs="+", default=list(range(1, 7)))
+    ap.add_argument("--test-subjects", type=int, nargs="+", default=[101, 102])
+    ap.add_argument("--hold-s", type=float, default=20.0)
+    ap.add_argument("--hop", type=int, default=20, help="training window hop in samples (20 = the paper's 10 ms)")
+    ap.add_argument("--eval-hop", type=int, default=100, help="validation / test window hop in samples")
+    ap.add_argument("--dtype", default="f16", choices=["f32", "f16", "bf16"], help="storage of the exported file")
+    ap.add_argument("--finetune", help="start from this engine weights file")
+    ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
+    args = ap.parse_args(argv)
+
+    t_start = time.time()
+    spec = table1_spec()
+    net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
+    if args.finetune:
+        net.load_engine(Model.load(args.finetune))
+    cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
+                      beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
+                      seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir)
+    if args.session:
+        ws = [session_windows(p, spec["input"]["time"], args.hop) for p in args.session]
+        allw = concat(ws)
+        # Fine-tuning split: every third constant-gesture window block validates.
+        block = (allw.starts // (spec["input"]["time"] * 10)) % 3
+        pick = lambda m: Windows(allw.data, allw.starts[m], allw.labels[m], allw.window)
+        splits = {"train": pick(block != 2), "val": pick(block == 2)}
+        data_cfg = {"sessions": args.session}
+    else:
+        dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop)
+        splits = simulated_splits(dc)
+        data_cfg = asdict(dc)
+    print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
+    history = train(net, splits, cfg)
+    net.eval()
+    engine = net.to_engine(threads=args.threads)
+    report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
+    for name in ("val", "test"):
+        if name in splits and len(splits[name]):
+            report[name] = evaluate(engine, splits[name])
+    report["wall_seconds"] = time.time() - t_start
+    meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
+    engine.save(args.out, args.dtype, meta)
+    with open(os.path.join(args.out_dir, "report.json"), "w") as f:
+        json.dump(report, f, indent=1)
+    print(json.dumps({k: (v["accuracy"], v["voted_accuracy"]) for k, v in report.items() if isinstance(v, dict) and "accuracy" in v}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
