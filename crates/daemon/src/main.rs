@@ -1,16 +1,187 @@
-//! The emg-hand daemon.
+//! `daemon`: the emg-hand real-time pipeline.
 //!
-//! **Not built yet.** The real-time pipeline (simulated subject -> CNN -> voter -> look-up
-//! table -> simulated hand, over iceoryx2) arrives with its own issue. Until then this binary
-//! says so and exits with status 2 rather than pretending to run anything.
+//! ```text
+//! daemon --sim [--config FILE] [--model FILE] [--hop N] [--duration S] [--record FILE.mcap] [--quiet]
+//! daemon config generate
+//! daemon record --out FILE.mcap [--duration S] [--instance NAME]
+//! daemon replay FILE.mcap [--config FILE] [--model FILE]
+//! ```
 
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use emg_daemon::config::Config;
+use emg_daemon::monitor::{observe, View};
+use emg_daemon::{replay, run_pipeline, RunOptions};
+use iceoryx2::prelude::*;
+
+#[derive(Debug, Parser)]
+#[command(name = "daemon", version, about = "emg-hand: raw EMG -> CNN -> voter -> look-up table -> hand, in real time")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Cmd>,
+    /// Run with the simulated subject and the simulated hand (the default source and hand).
+    #[arg(long)]
+    sim: bool,
+    /// Configuration file (TOML); flags override it.
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Weights file (default: the shipped models/table1-sim.safetensors).
+    #[arg(long, global = true)]
+    model: Option<PathBuf>,
+    /// Window hop in samples (20 = 10 ms, 200 = 100 ms).
+    #[arg(long)]
+    hop: Option<usize>,
+    /// Engine threads.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Record the session to this MCAP file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Plain log lines instead of the live view.
+    #[arg(long)]
+    quiet: bool,
+    /// Service instance name (emg_hand/<instance>/...).
+    #[arg(long, global = true)]
+    instance: Option<String>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Configuration helpers.
+    Config {
+        #[command(subcommand)]
+        what: ConfigCmd,
+    },
+    /// Record a running daemon's services to MCAP, from a separate process.
+    Record {
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// Replay a recorded session and check every decision against the recording.
+    Replay {
+        /// The session.
+        file: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ConfigCmd {
+    /// Print the default configuration.
+    Generate,
+}
+
+fn config(cli: &Cli) -> anyhow::Result<Config> {
+    let mut cfg = match &cli.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    if let Some(m) = &cli.model {
+        cfg.model.path = m.clone();
+    }
+    if let Some(h) = cli.hop {
+        cfg.window.hop = h;
+    }
+    if let Some(t) = cli.threads {
+        cfg.model.threads = t;
+    }
+    if let Some(i) = &cli.instance {
+        cfg.ipc.instance = i.clone();
+    }
+    cfg.validate("<command line>")?;
+    Ok(cfg)
+}
+
+fn seconds(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
+    s.map(|v| Duration::try_from_secs_f64(v).map_err(|_| anyhow::anyhow!("--duration must be a non-negative number of seconds, found {v}")))
+        .transpose()
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match &cli.command {
+        Some(Cmd::Config { what: ConfigCmd::Generate }) => {
+            print!("{}", Config::generate());
+            Ok(())
+        }
+        Some(Cmd::Record { out, duration }) => {
+            let cfg = config(&cli)?;
+            let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+            let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
+            let stop = AtomicBool::new(false);
+            let rep = observe::<ipc::Service>(&cfg, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
+            eprintln!("recorded {} predictions to {}", rep.predictions, out.display());
+            Ok(())
+        }
+        Some(Cmd::Replay { file }) => {
+            let cfg = config(&cli)?;
+            let r = replay::replay(&cfg, file)?;
+            println!(
+                "{}: {} predictions and {} votes compared{}; {} windows not classified live",
+                file.display(), r.predictions, r.votes, if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" }, r.skipped_live
+            );
+            match r.first_mismatch {
+                None => {
+                    println!("every decision matches the recording bit for bit");
+                    Ok(())
+                }
+                Some(m) => anyhow::bail!("first difference: {m}"),
+            }
+        }
+        None => {
+            let cfg = config(&cli)?;
+            let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
+            let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
+            println!(
+                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks",
+                rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
+                rep.latency.quantile_ms(0.99), rep.latency.max_ms(), rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks
+            );
+            if let Some(r) = &cli.record {
+                println!("recorded to {}", r.display());
+            }
+            Ok(())
+        }
+    }
+}
 
 fn main() -> ExitCode {
-    eprintln!(
-        "emg-hand daemon {}: the real-time pipeline (--sim, --hal, record, replay) is not built yet.\n\
-         What works today: the inference engine. Try `cargo bench -p emg-cnn` or see README.md.",
-        env!("CARGO_PKG_VERSION")
-    );
-    ExitCode::from(2)
+    // iceoryx2 warns that it runs on its built-in defaults; that is how the daemon uses it.
+    set_log_level(LogLevel::Error);
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cli_parses() {
+        let c = Cli::try_parse_from(["daemon", "--sim", "--hop", "200", "--duration", "3", "--quiet"]).unwrap();
+        assert!(c.sim && c.quiet);
+        let cfg = config(&c).unwrap();
+        assert_eq!(cfg.window.hop, 200);
+        assert!(Cli::try_parse_from(["daemon", "--hop", "x"]).is_err());
+        let c = Cli::try_parse_from(["daemon", "replay", "s.mcap", "--model", "m.safetensors"]).unwrap();
+        assert!(matches!(c.command, Some(Cmd::Replay { .. })));
+        let c = Cli::try_parse_from(["daemon", "--hop", "0"]).unwrap();
+        assert!(config(&c).unwrap_err().to_string().contains("window.hop"));
+    }
 }

@@ -321,7 +321,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             "seconds": time.time() - t0,
         }
         history.append(rec)
-        log(json.dumps(rec))
+        log(json.dumps(rec), flush=True)
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
     return history
 
@@ -355,6 +355,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--eval-hop", type=int, default=100, help="validation / test window hop in samples")
     ap.add_argument("--dtype", default="f16", choices=["f32", "f16", "bf16"], help="storage of the exported file")
     ap.add_argument("--finetune", help="start from this engine weights file")
+    ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
     args = ap.parse_args(argv)
 
@@ -363,6 +364,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
     if args.finetune:
         net.load_engine(Model.load(args.finetune))
+    if args.from_checkpoint:
+        ckpt = torch.load(args.from_checkpoint, map_location="cpu", weights_only=False)
+        net.load_state_dict(ckpt["model"])
+        print(json.dumps({"resumed_from": args.from_checkpoint, "epoch": ckpt.get("epoch")}), file=sys.stderr)
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir)

@@ -1,0 +1,344 @@
+//! The daemon's TOML configuration. Defaults are [`Config::default`]; `daemon config generate`
+//! prints them. Unknown fields and bad values are refused naming the file, line and field.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Everything the daemon needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Where samples come from.
+    pub source: SourceConfig,
+    /// Windowing.
+    pub window: WindowConfig,
+    /// The CNN.
+    pub model: ModelConfig,
+    /// The voter.
+    pub voter: VoterConfig,
+    /// The class -> fingers table.
+    pub table: TableConfig,
+    /// The command limiter.
+    pub limiter: LimiterConfig,
+    /// Safe state and fault detection.
+    pub safety: SafetyConfig,
+    /// The hand.
+    pub hal: HalConfig,
+    /// iceoryx2 services.
+    pub ipc: IpcConfig,
+}
+
+/// Sample source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// `sim` (the only source this build drives live; recorded sessions go through `daemon replay`).
+    pub kind: String,
+    /// Simulated subject.
+    pub subject_seed: u64,
+    /// Simulated session.
+    pub session_seed: u64,
+    /// Each simulated gesture is held for a uniform time in this range, seconds.
+    pub hold_s: [f64; 2],
+    /// Rest between simulated gestures, seconds.
+    pub rest_s: f64,
+    /// Pace the source in real time (false: as fast as the pipeline goes).
+    pub realtime: bool,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        SourceConfig { kind: "sim".into(), subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true }
+    }
+}
+
+/// Windowing.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WindowConfig {
+    /// Hop in samples: 20 = 10 ms (100 decisions/s), 200 = the paper's 100 ms real-time loop.
+    pub hop: usize,
+}
+
+impl Default for WindowConfig {
+    fn default() -> Self {
+        WindowConfig { hop: 20 }
+    }
+}
+
+/// The CNN.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Weights file.
+    pub path: PathBuf,
+    /// Engine threads (1 = no pool).
+    pub threads: usize,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig { path: default_model_path(), threads: 2 }
+    }
+}
+
+/// The shipped model, found relative to the workspace (for `cargo run`) or the current directory.
+pub fn default_model_path() -> PathBuf {
+    let in_repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
+    if in_repo.exists() {
+        in_repo
+    } else {
+        PathBuf::from("models/table1-sim.safetensors")
+    }
+}
+
+/// The voter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VoterConfig {
+    /// FIFO size (odd).
+    pub fifo: usize,
+    /// Reject predictions whose top probability is below this (0 = off, as in the paper).
+    pub reject_below: f32,
+    /// Class pushed on rejection.
+    pub rest_class: usize,
+}
+
+impl Default for VoterConfig {
+    fn default() -> Self {
+        VoterConfig { fifo: 5, reject_below: 0.0, rest_class: 0 }
+    }
+}
+
+/// The look-up table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct TableConfig {
+    /// A table file; empty for the built-in default (Table VI, "Hand Close" = all ones).
+    pub path: Option<PathBuf>,
+}
+
+/// The limiter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimiterConfig {
+    /// Strokes per second.
+    pub max_rate: f32,
+    /// Strokes per second squared.
+    pub max_accel: f32,
+}
+
+impl Default for LimiterConfig {
+    fn default() -> Self {
+        LimiterConfig { max_rate: 4.0, max_accel: 40.0 }
+    }
+}
+
+/// Safety.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// `relax` (all fingers to 0) or `hold`.
+    pub safe_state: String,
+    /// Safe state when no command arrived for this long; 0 = two hops plus 5 ms.
+    pub watchdog_ms: f64,
+    /// A channel whose standard deviation over a window is below this (uV) is flat.
+    pub flat_uv: f32,
+    /// A window with more than this fraction of samples at the rail on a channel is saturated.
+    pub saturation_fraction: f32,
+    /// The amplifier rail, mV.
+    pub rail_mv: f32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig { safe_state: "relax".into(), watchdog_ms: 0.0, flat_uv: 1.0, saturation_fraction: 0.02, rail_mv: 5.0 }
+    }
+}
+
+/// The hand.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HalConfig {
+    /// `sim`; `i2c` is not wired into this daemon build yet (see README).
+    pub kind: String,
+}
+
+impl Default for HalConfig {
+    fn default() -> Self {
+        HalConfig { kind: "sim".into() }
+    }
+}
+
+/// IPC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Services are named `emg_hand/<instance>/...`.
+    pub instance: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        IpcConfig { instance: "default".into() }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            source: SourceConfig::default(),
+            window: WindowConfig::default(),
+            model: ModelConfig::default(),
+            voter: VoterConfig::default(),
+            table: TableConfig::default(),
+            limiter: LimiterConfig::default(),
+            safety: SafetyConfig::default(),
+            hal: HalConfig::default(),
+            ipc: IpcConfig::default(),
+        }
+    }
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable.
+    #[error("{file}: {reason}")]
+    Io {
+        /// Path.
+        file: String,
+        /// OS error.
+        reason: String,
+    },
+    /// TOML syntax, an unknown field, or a wrong type.
+    #[error("{file}:{line}: {reason}")]
+    Parse {
+        /// Path.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// Parser message.
+        reason: String,
+    },
+    /// A value out of range.
+    #[error("{file}: field `{field}`: {reason}")]
+    Value {
+        /// Path (or `<command line>`).
+        file: String,
+        /// Dotted field name.
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+impl Config {
+    /// The watchdog timeout in force.
+    pub fn watchdog(&self) -> std::time::Duration {
+        // The simulator and the shipped model run at 2 kHz: a hop of h samples is h / 2 ms.
+        let hop_ms = self.window.hop as f64 / 2.0;
+        let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { 2.0 * hop_ms + 5.0 };
+        std::time::Duration::from_secs_f64(ms / 1000.0)
+    }
+
+    /// Reads and validates a file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: file.clone(), reason: e.to_string() })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parses and validates TOML text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.into(),
+            line: e.span().map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1),
+            reason: e.message().to_string(),
+        })?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    /// The defaults as TOML.
+    pub fn generate() -> String {
+        let body = toml::to_string_pretty(&Config::default()).unwrap_or_default();
+        format!("# emg-hand daemon configuration (the defaults). `daemon --config FILE` reads it.\n\n{body}")
+    }
+
+    /// Checks every value.
+    pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let bad = |field, reason: String| Err(ConfigError::Value { file: file.into(), field, reason });
+        if self.source.kind != "sim" {
+            return bad("source.kind", format!("only \"sim\" is a live source in this build, found {:?} (recorded sessions: `daemon replay FILE`)", self.source.kind));
+        }
+        let [lo, hi] = self.source.hold_s;
+        if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
+            return bad("source.hold_s", format!("needs 0 < min <= max, found [{lo}, {hi}]"));
+        }
+        if !(self.source.rest_s >= 0.0 && self.source.rest_s.is_finite()) {
+            return bad("source.rest_s", format!("must be >= 0, found {}", self.source.rest_s));
+        }
+        if self.window.hop == 0 || self.window.hop > 2000 {
+            return bad("window.hop", format!("must be in 1..=2000 samples, found {}", self.window.hop));
+        }
+        if self.model.threads == 0 || self.model.threads > 64 {
+            return bad("model.threads", format!("must be in 1..=64, found {}", self.model.threads));
+        }
+        if aggregator::FifoSize::new(self.voter.fifo).is_err() {
+            return bad("voter.fifo", format!("must be an odd number >= 1, found {}", self.voter.fifo));
+        }
+        if !(0.0..=1.0).contains(&self.voter.reject_below) {
+            return bad("voter.reject_below", format!("must be in [0, 1], found {}", self.voter.reject_below));
+        }
+        if !(self.limiter.max_rate > 0.0 && self.limiter.max_rate.is_finite()) {
+            return bad("limiter.max_rate", format!("must be positive, found {}", self.limiter.max_rate));
+        }
+        if !(self.limiter.max_accel > 0.0 && self.limiter.max_accel.is_finite()) {
+            return bad("limiter.max_accel", format!("must be positive, found {}", self.limiter.max_accel));
+        }
+        if self.safety.safe_state != "relax" && self.safety.safe_state != "hold" {
+            return bad("safety.safe_state", format!("must be \"relax\" or \"hold\", found {:?}", self.safety.safe_state));
+        }
+        if !(self.safety.watchdog_ms >= 0.0 && self.safety.watchdog_ms <= 1000.0) {
+            return bad("safety.watchdog_ms", format!("must be in [0, 1000] (0 = automatic), found {}", self.safety.watchdog_ms));
+        }
+        if !(self.safety.saturation_fraction > 0.0 && self.safety.saturation_fraction <= 1.0) {
+            return bad("safety.saturation_fraction", format!("must be in (0, 1], found {}", self.safety.saturation_fraction));
+        }
+        if !(self.safety.flat_uv >= 0.0 && self.safety.rail_mv > 0.0) {
+            return bad("safety.flat_uv", format!("flat_uv must be >= 0 and rail_mv > 0, found {} and {}", self.safety.flat_uv, self.safety.rail_mv));
+        }
+        if self.hal.kind != "sim" {
+            return bad("hal.kind", format!("only \"sim\" is wired into this daemon build, found {:?}; the I2C hand lives in the hand-hal crate", self.hal.kind));
+        }
+        if self.ipc.instance.is_empty() || !self.ipc.instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+            return bad("ipc.instance", format!("must be non-empty letters, digits, '_' or '-', found {:?}", self.ipc.instance));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generated_defaults_parse_back() {
+        let text = Config::generate();
+        assert_eq!(Config::parse(&text, "gen.toml").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let e = Config::parse("[window]\nhop = 20\nlength = 5\n", "d.toml").unwrap_err().to_string();
+        assert!(e.starts_with("d.toml:3: unknown field `length`"), "{e}");
+        let e = Config::parse("[voter]\nfifo = 4\n", "d.toml").unwrap_err().to_string();
+        assert_eq!(e, "d.toml: field `voter.fifo`: must be an odd number >= 1, found 4");
+        let e = Config::parse("[safety]\nsafe_state = \"drop\"\n", "d.toml").unwrap_err().to_string();
+        assert!(e.contains("field `safety.safe_state`"), "{e}");
+        let e = Config::parse("[window]\nhop = \"fast\"\n", "d.toml").unwrap_err().to_string();
+        assert!(e.starts_with("d.toml:2: invalid type"), "{e}");
+    }
+}

@@ -1,0 +1,194 @@
+//! The processing behind the stages, free of threads and IPC, so that the live pipeline and
+//! `daemon replay` run exactly the same code.
+
+use std::sync::Arc;
+
+use aggregator::{FifoSize, FingerTable, Rejection, Vote, Voter};
+use emg_cnn::{Model, Session, SessionConfig};
+use emg_io::{WindowConfig, Windower};
+
+use crate::config::Config;
+use crate::payload::FaultKind;
+
+/// Window length the model expects.
+pub fn window_len(model: &Model) -> usize {
+    model.spec().input.time
+}
+
+/// Signal checks on one window.
+#[derive(Debug, Clone, Copy)]
+pub struct SignalCheck {
+    flat_mv: f32,
+    rail_mv: f32,
+    saturation_fraction: f32,
+}
+
+impl SignalCheck {
+    /// From the safety configuration.
+    pub fn new(cfg: &Config) -> Self {
+        SignalCheck { flat_mv: cfg.safety.flat_uv / 1000.0, rail_mv: cfg.safety.rail_mv, saturation_fraction: cfg.safety.saturation_fraction }
+    }
+
+    /// The first fault in a channels-last window, with its channel.
+    pub fn check(&self, window: &[f32], channels: usize) -> Option<(FaultKind, usize)> {
+        let frames = window.len() / channels;
+        for c in 0..channels {
+            let (mut sum, mut sq, mut railed) = (0.0f64, 0.0f64, 0usize);
+            for f in 0..frames {
+                let v = window[f * channels + c];
+                if !v.is_finite() {
+                    return Some((FaultKind::NotANumber, c));
+                }
+                sum += v as f64;
+                sq += (v as f64) * (v as f64);
+                if v.abs() >= 0.99 * self.rail_mv {
+                    railed += 1;
+                }
+            }
+            let mean = sum / frames as f64;
+            let std = (sq / frames as f64 - mean * mean).max(0.0).sqrt();
+            if railed as f32 > self.saturation_fraction * frames as f32 {
+                return Some((FaultKind::Saturation, c));
+            }
+            if std < self.flat_mv as f64 {
+                return Some((FaultKind::FlatLine, c));
+            }
+        }
+        None
+    }
+}
+
+/// What the classifier made of one window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Classified {
+    /// Probabilities are in [`Classifier::probabilities`].
+    Ok {
+        /// Arg-max.
+        class: usize,
+    },
+    /// The window failed a signal check and was not classified.
+    Fault {
+        /// What.
+        kind: FaultKind,
+        /// Channel.
+        channel: usize,
+    },
+}
+
+/// Windowing, signal checks and the CNN.
+#[derive(Debug)]
+pub struct Classifier {
+    windower: Windower,
+    session: Session,
+    check: SignalCheck,
+    channels: usize,
+    window: Vec<f32>,
+    window_seq: u64,
+    probs: Vec<f32>,
+}
+
+impl Classifier {
+    /// Allocates everything once.
+    pub fn new(cfg: &Config, model: Arc<Model>) -> anyhow::Result<Self> {
+        let channels = model.spec().input.channels;
+        let w = window_len(&model);
+        let windower = Windower::new(WindowConfig { window: w, hop: cfg.window.hop, decimate: 1 }, channels)?;
+        let classes = model.num_classes();
+        let session = Session::new(model, SessionConfig { threads: cfg.model.threads, max_batch: 1 });
+        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, probs: vec![0.0; classes] })
+    }
+
+    /// Channels per frame.
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// Pushes one frame; returns the sequence number of a window that is now due (its data is
+    /// copied aside; classify it with [`Classifier::classify`]).
+    pub fn push(&mut self, seq: u64, frame: &[f32]) -> anyhow::Result<Option<u64>> {
+        Ok(match self.windower.push(seq, frame)? {
+            Some(w) => {
+                self.window.copy_from_slice(w.data);
+                self.window_seq = w.last_seq;
+                Some(w.last_seq)
+            }
+            None => None,
+        })
+    }
+
+    /// Forgets the window history (after a gap).
+    pub fn reset(&mut self) {
+        self.windower.reset();
+    }
+
+    /// Only the signal checks of the last due window.
+    pub fn check_only(&self) -> Option<(FaultKind, usize)> {
+        self.check.check(&self.window, self.channels)
+    }
+
+    /// Checks and classifies the last due window.
+    pub fn classify(&mut self) -> Classified {
+        if let Some((kind, channel)) = self.check.check(&self.window, self.channels) {
+            return Classified::Fault { kind, channel };
+        }
+        // Shapes were fixed at construction, so the run cannot fail.
+        if self.session.run_one(&self.window, &mut self.probs).is_err() {
+            return Classified::Fault { kind: FaultKind::StageStall, channel: 0 };
+        }
+        let mut best = 0;
+        for (i, p) in self.probs.iter().enumerate() {
+            if *p > self.probs[best] {
+                best = i;
+            }
+        }
+        Classified::Ok { class: best }
+    }
+
+    /// Probabilities of the last classified window.
+    pub fn probabilities(&self) -> &[f32] {
+        &self.probs
+    }
+
+    /// Replaces the model (hot reload): a new session, built off the hot path by the caller.
+    pub fn set_session(&mut self, session: Session) {
+        self.probs = vec![0.0; session.model().num_classes()];
+        self.session = session;
+    }
+}
+
+/// The voter and the look-up table.
+#[derive(Debug)]
+pub struct Decision {
+    voter: Voter,
+    table: FingerTable,
+}
+
+impl Decision {
+    /// From the configuration.
+    pub fn new(cfg: &Config, classes: usize) -> anyhow::Result<Self> {
+        let mut voter = Voter::new(FifoSize::new(cfg.voter.fifo)?, classes)?;
+        if cfg.voter.reject_below > 0.0 {
+            voter = voter.with_rejection(Rejection::new(cfg.voter.reject_below, cfg.voter.rest_class)?)?;
+        }
+        let table = match &cfg.table.path {
+            Some(p) => FingerTable::load(p)?,
+            None => FingerTable::default(),
+        };
+        if table.len() < classes {
+            anyhow::bail!("look-up table has {} classes, the model {classes}", table.len());
+        }
+        Ok(Decision { voter, table })
+    }
+
+    /// Votes on a classified window's probabilities and maps the result to fingers.
+    pub fn decide(&mut self, probs: &[f32]) -> anyhow::Result<(Vote, [f32; 5])> {
+        let vote = self.voter.push_probabilities(probs)?;
+        let fingers = self.table.command(vote.class).map(|c| c.values()).unwrap_or([0.0; 5]);
+        Ok((vote, fingers))
+    }
+
+    /// After a fault: the FIFO must not carry windows from before it.
+    pub fn reset(&mut self) {
+        self.voter.reset();
+    }
+}

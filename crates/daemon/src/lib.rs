@@ -1,0 +1,123 @@
+//! # emg_daemon
+//!
+//! The real-time pipeline of emg-hand: source -> windowing -> CNN -> voter -> look-up table ->
+//! limiter -> hand. Each stage runs in its own thread and publishes its output on an iceoryx2
+//! publish-subscribe service ([`payload`] lists them), so any other process (a recorder, a
+//! monitor, Python) can subscribe without the daemon changing. Stages are generic over the
+//! iceoryx2 service type: `local::Service` in one-process tests, `ipc::Service` in the binary.
+//!
+//! Nothing received over IPC commands the hand: the hand stage listens only to the decision
+//! stage's command service of its own instance, and external commands are not supported.
+
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod decide;
+pub mod monitor;
+pub mod payload;
+pub mod stages;
+
+/// `CLOCK_MONOTONIC` in nanoseconds.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the struct we pass; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+pub mod replay;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use iceoryx2::prelude::*;
+
+/// How to run the pipeline.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Stop after this long (None: until Ctrl-C).
+    pub duration: Option<Duration>,
+    /// Record the session here.
+    pub record: Option<PathBuf>,
+    /// Terminal view.
+    pub view: monitor::View,
+    /// Inject a source fault.
+    pub fault: Option<stages::InjectedFault>,
+}
+
+/// A short, stable fingerprint of a file (FNV-1a, 64 bit), for session metadata.
+pub fn file_fingerprint(path: &std::path::Path) -> String {
+    match std::fs::read(path) {
+        Ok(bytes) => {
+            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+            for b in bytes {
+                h ^= u64::from(b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+            format!("fnv1a64:{h:016x}")
+        }
+        Err(e) => format!("unreadable: {e}"),
+    }
+}
+
+/// Runs source, inference, decision and hand stages in their own threads, connected by `S`
+/// services, and observes them from the calling thread.
+pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
+    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).with_context(|| format!("loading the model (set model.path or --model)"))?);
+    if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
+        anyhow::bail!("the model's {} channels / {} classes exceed the payload limits", model.spec().input.channels, model.num_classes());
+    }
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    // Resources left by a killed daemon are reclaimed here.
+    let _ = node.try_cleanup_dead_nodes();
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(stages::Counters::default());
+    let classes = model.num_classes();
+    let mut handles = Vec::new();
+    {
+        let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
+        handles.push(("hand", std::thread::spawn(move || stages::hand_stage::<S>(&cfg, &stop))));
+    }
+    {
+        let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
+        handles.push(("decision", std::thread::spawn(move || stages::decision_stage::<S>(&cfg, classes, &stop))));
+    }
+    {
+        let (cfg, stop, counters, model) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model));
+        handles.push(("inference", std::thread::spawn(move || stages::inference_stage::<S>(&cfg, model, &stop, &counters))));
+    }
+    // Give subscribers a moment to connect before samples flow.
+    std::thread::sleep(Duration::from_millis(100));
+    let meta = BTreeMap::from([
+        ("software_version".to_string(), format!("emg-hand daemon {}", env!("CARGO_PKG_VERSION"))),
+        ("config".to_string(), toml::to_string(cfg).unwrap_or_default()),
+        ("model_path".to_string(), cfg.model.path.display().to_string()),
+        ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
+    ]);
+    let obs_stop = Arc::new(AtomicBool::new(false));
+    let (obs_cfg, obs_opts, obs_counters, obs_stop2) = (cfg.clone(), opts.clone(), Arc::clone(&counters), Arc::clone(&obs_stop));
+    {
+        let (cfg, stop, fault) = (cfg.clone(), Arc::clone(&stop), opts.fault);
+        handles.push(("source", std::thread::spawn(move || stages::source_stage::<S>(&cfg, &stop, None, fault))));
+    }
+    let report = monitor::observe::<S>(&obs_cfg, &node, obs_opts.view, obs_opts.record.as_deref(), meta, obs_opts.duration, &obs_stop2, Some(obs_counters));
+    stop.store(true, Ordering::Relaxed);
+    obs_stop.store(true, Ordering::Relaxed);
+    let mut first_err = None;
+    for (name, h) in handles {
+        match h.join() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => first_err = first_err.or(Some(e.context(format!("{name} stage")))),
+            Err(_) => first_err = first_err.or(Some(anyhow::anyhow!("{name} stage panicked"))),
+        }
+    }
+    let report = report?;
+    if let Some(e) = first_err {
+        return Err(e);
+    }
+    Ok(report)
+}

@@ -1,0 +1,328 @@
+//! The observer side: subscribes to every service, keeps statistics, draws the live view or
+//! prints log lines, and records to MCAP. Used in-process by `daemon --sim` and as a separate
+//! process by `daemon record`.
+
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use emg_io::mcap_io::{Compression, EventMsg, FingersMsg, PredictionMsg, Recorder, VoteMsg};
+use emg_io::{Chunk, StreamInfo};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::config::Config;
+use crate::now_ns;
+use crate::payload::*;
+use crate::stages::{open, Counters};
+
+/// A fixed-bin latency histogram (10 us bins up to 200 ms), allocation-free after creation.
+#[derive(Debug, Clone)]
+pub struct Histogram {
+    bins: Vec<u64>,
+    count: u64,
+    max_ns: u64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram { bins: vec![0; 20_000], count: 0, max_ns: 0 }
+    }
+}
+
+impl Histogram {
+    /// Adds one sample.
+    pub fn add(&mut self, ns: u64) {
+        let i = ((ns / 10_000) as usize).min(self.bins.len() - 1);
+        self.bins[i] += 1;
+        self.count += 1;
+        self.max_ns = self.max_ns.max(ns);
+    }
+    /// Samples.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+    /// The q-quantile in ms (upper bin edge).
+    pub fn quantile_ms(&self, q: f64) -> f64 {
+        if self.count == 0 {
+            return 0.0;
+        }
+        let target = ((self.count as f64) * q).ceil().max(1.0) as u64;
+        let mut acc = 0;
+        for (i, b) in self.bins.iter().enumerate() {
+            acc += b;
+            if acc >= target {
+                return (i + 1) as f64 * 0.01;
+            }
+        }
+        self.max_ns as f64 / 1e6
+    }
+    /// Largest sample, ms.
+    pub fn max_ms(&self) -> f64 {
+        self.max_ns as f64 / 1e6
+    }
+}
+
+/// What a run saw.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    /// Windows classified (predictions seen).
+    pub predictions: u64,
+    /// Predictions whose class equals the true gesture (windows with a label).
+    pub predictions_correct: u64,
+    /// Predictions with a label.
+    pub predictions_labelled: u64,
+    /// Votes whose class equals the true gesture.
+    pub votes_correct: u64,
+    /// Votes with a label.
+    pub votes_labelled: u64,
+    /// End-to-end latency, last sample of a window in -> command out.
+    pub latency: Histogram,
+    /// Commands later than one hop after their window's last sample.
+    pub deadline_misses: u64,
+    /// Windows the inference stage skipped.
+    pub dropped_windows: u64,
+    /// Raw chunks lost.
+    pub dropped_chunks: u64,
+    /// Fault events seen (health with a fault code), by kind name.
+    pub faults: BTreeMap<&'static str, u64>,
+    /// Hand-state samples in the safe state.
+    pub safe_samples: u64,
+    /// Hand-state samples.
+    pub hand_samples: u64,
+    /// Last hand output.
+    pub last_output: [f32; 5],
+}
+
+impl Report {
+    /// Window accuracy before the voter.
+    pub fn accuracy(&self) -> f64 {
+        self.predictions_correct as f64 / self.predictions_labelled.max(1) as f64
+    }
+    /// Accuracy after the voter.
+    pub fn voted_accuracy(&self) -> f64 {
+        self.votes_correct as f64 / self.votes_labelled.max(1) as f64
+    }
+}
+
+/// How the monitor presents itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// A redrawn terminal view.
+    Live,
+    /// A plain log line per second.
+    Log,
+    /// Nothing.
+    Silent,
+}
+
+impl View {
+    /// Live on a terminal unless quiet.
+    pub fn auto(quiet: bool) -> View {
+        if !quiet && std::io::stdout().is_terminal() { View::Live } else { View::Log }
+    }
+}
+
+struct Subs<S: Service> {
+    raw: Subscriber<S, RawFrames, ()>,
+    pred: Subscriber<S, Prediction, ()>,
+    vote: Subscriber<S, Vote, ()>,
+    cmd: Subscriber<S, Command, ()>,
+    hand: Subscriber<S, HandState, ()>,
+    health: Subscriber<S, Health, ()>,
+}
+
+fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str, n: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
+    open::<S, T>(node, inst, leaf, n)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
+}
+
+const NAMES: [&str; 15] = [
+    "Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
+    "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Mid-Ring", "Mid-Ring-Little",
+];
+
+fn name(c: i64) -> &'static str {
+    usize::try_from(c).ok().and_then(|c| NAMES.get(c)).copied().unwrap_or("-")
+}
+
+/// Observes the instance until `stop` is set or `duration` passes (or the node is told to
+/// terminate, e.g. Ctrl-C), recording to `record` if given.
+pub fn observe<S: Service>(
+    cfg: &Config,
+    node: &Node<S>,
+    view: View,
+    record: Option<&Path>,
+    session_meta: BTreeMap<String, String>,
+    duration: Option<Duration>,
+    stop: &AtomicBool,
+    counters: Option<Arc<Counters>>,
+) -> anyhow::Result<Report> {
+    let inst = &cfg.ipc.instance;
+    let subs: Subs<S> = Subs {
+        raw: sub(node, inst, "raw", 64)?,
+        pred: sub(node, inst, "prediction", 16)?,
+        vote: sub(node, inst, "vote", 16)?,
+        cmd: sub(node, inst, "command", 16)?,
+        hand: sub(node, inst, "hand", 16)?,
+        health: sub(node, inst, "health", 16)?,
+    };
+    let mut rec = match record {
+        Some(p) => {
+            let mut r = Recorder::create(p, Compression::Zstd)?;
+            r.metadata("session", session_meta)?;
+            Some(r)
+        }
+        None => None,
+    };
+    let hop_ns = cfg.window.hop as u64 * 500_000;
+    let mut rep = Report::default();
+    let start = now_ns();
+    let mut last_draw = start;
+    let mut last_label: i16 = i16::MIN;
+    let mut activity = [0.0f32; MAX_CHANNELS];
+    let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
+    let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
+    let mut fault_now: u32 = 0;
+    let stream_start = now_ns();
+    loop {
+        if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
+            break;
+        }
+        if node.wait(Duration::from_millis(2)).is_err() {
+            break; // SIGINT / SIGTERM
+        }
+        while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let r = *s;
+            let c = r.channels as usize;
+            for ch in 0..c {
+                let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
+                activity[ch] = 0.9 * activity[ch] + 0.1 * ms.sqrt();
+            }
+            if let Some(rec) = rec.as_mut() {
+                let info = StreamInfo { channels: c, sample_rate_hz: 2000.0, units: "mV".into() };
+                let labels: Vec<Option<u8>> = r.labels[..r.frames as usize].iter().map(|&l| u8::try_from(l).ok()).collect();
+                let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
+                rec.raw(&info, &chunk, &r.data[..r.frames as usize * c], &labels)?;
+                if r.labels[0] != last_label {
+                    last_label = r.labels[0];
+                    rec.event(&EventMsg { timestamp_ns: r.stream_ns, kind: "label".into(), detail: name(last_label as i64).into(), label: Some(last_label as i32) })?;
+                }
+            }
+        }
+        while let Some(s) = subs.pred.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let p = *s;
+            rep.predictions += 1;
+            last_pred = p.class as i64;
+            last_truth = p.truth as i64;
+            if p.truth >= 0 {
+                rep.predictions_labelled += 1;
+                rep.predictions_correct += u64::from(p.class as i32 == p.truth);
+            }
+            if let Some(rec) = rec.as_mut() {
+                let ts = p.window_seq * 500_000;
+                rec.prediction(&PredictionMsg { timestamp_ns: ts, window_seq: p.window_seq, class: p.class, probabilities: p.probabilities[..p.classes as usize].to_vec() })?;
+            }
+        }
+        while let Some(s) = subs.vote.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let v = *s;
+            last_vote = v.class as i64;
+            if v.truth >= 0 {
+                rep.votes_labelled += 1;
+                rep.votes_correct += u64::from(v.class as i32 == v.truth);
+            }
+            if let Some(rec) = rec.as_mut() {
+                rec.vote(&VoteMsg { timestamp_ns: v.window_seq * 500_000, class: v.class, majority: v.majority != 0 })?;
+            }
+        }
+        while let Some(s) = subs.cmd.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let c = *s;
+            if c.fault == 0 {
+                let lat = c.published_ns.saturating_sub(c.ingest_ns);
+                rep.latency.add(lat);
+                if lat > hop_ns {
+                    rep.deadline_misses += 1;
+                }
+                if let Some(rec) = rec.as_mut() {
+                    rec.command(&FingersMsg::new(c.window_seq * 500_000, c.fingers))?;
+                }
+            }
+        }
+        while let Some(s) = subs.hand.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            hand_state = *s;
+            rep.hand_samples += 1;
+            rep.safe_samples += u64::from(hand_state.safe != 0);
+            rep.last_output = hand_state.output;
+            if let Some(rec) = rec.as_mut() {
+                rec.position(&FingersMsg::new(hand_state.time_ns - stream_start.min(hand_state.time_ns), hand_state.positions))?;
+            }
+        }
+        while let Some(s) = subs.health.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let h = *s;
+            if h.fault != fault_now {
+                let kind = FaultKind::from_code(h.fault);
+                if h.fault != 0 {
+                    *rep.faults.entry(kind.name()).or_default() += 1;
+                }
+                if let Some(rec) = rec.as_mut() {
+                    let (k, detail) = if h.fault != 0 {
+                        ("fault", format!("{} on channel {}", kind.name(), h.channel))
+                    } else {
+                        ("recovered", format!("signal good again after {}", FaultKind::from_code(fault_now).name()))
+                    };
+                    rec.event(&EventMsg { timestamp_ns: now_ns() - stream_start, kind: k.into(), detail, label: None })?;
+                }
+                fault_now = h.fault;
+            }
+        }
+        if let Some(c) = &counters {
+            rep.dropped_windows = c.dropped_windows.load(Ordering::Relaxed);
+            rep.dropped_chunks = c.dropped_chunks.load(Ordering::Relaxed);
+        }
+        let t = now_ns();
+        let period = if view == View::Live { 200_000_000 } else { 1_000_000_000 };
+        if view != View::Silent && t - last_draw >= period {
+            last_draw = t;
+            let secs = (t - start) as f64 / 1e9;
+            let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting"][hand_state.safe.min(3) as usize];
+            let fault = FaultKind::from_code(fault_now).name();
+            if view == View::Live {
+                let mut o = String::new();
+                o.push_str("\x1b[H\x1b[2J");
+                o.push_str(&format!("emg-hand daemon --sim   {secs:7.1} s   instance {}   hop {} ms\n\n", cfg.ipc.instance, cfg.window.hop / 2));
+                o.push_str("channel activity (RMS, mV)\n");
+                for (i, a) in activity.iter().enumerate() {
+                    let bar = "#".repeat(((a * 40.0).min(40.0)) as usize);
+                    o.push_str(&format!("  e{i} {a:6.3} {bar}\n"));
+                }
+                o.push_str(&format!("\ntrue gesture   {:<18}\npredicted      {:<18}\nvoted          {:<18}\n", name(last_truth), name(last_pred), name(last_vote)));
+                o.push_str("\nfinger   command  position\n");
+                for (i, f) in ["thumb", "index", "middle", "ring", "little"].iter().enumerate() {
+                    o.push_str(&format!("  {f:<7} {:6.2}   {:6.2}\n", hand_state.output[i], hand_state.positions[i]));
+                }
+                o.push_str(&format!(
+                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   misses {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}\n\nCtrl-C to stop.\n",
+                    100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.predictions,
+                    rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
+                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks
+                ));
+                let mut out = std::io::stdout().lock();
+                let _ = out.write_all(o.as_bytes());
+                let _ = out.flush();
+            } else {
+                println!(
+                    "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms misses={} dropped={} lost_chunks={} hand={safe} fault={fault} truth={} voted_class={}",
+                    rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(),
+                    rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
+                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, name(last_truth), name(last_vote)
+                );
+            }
+        }
+    }
+    if let Some(r) = rec {
+        r.finish()?;
+    }
+    Ok(rep)
+}

@@ -1,0 +1,187 @@
+//! The fixed-size `#[repr(C)]` payloads published on the daemon's iceoryx2 services.
+//!
+//! | service (`emg_hand/<instance>/...`) | payload | published by | rate |
+//! |---|---|---|---|
+//! | `raw` | [`RawFrames`] | source stage | every 10 ms chunk (20 frames at 2 kHz) |
+//! | `prediction` | [`Prediction`] | inference stage | every hop |
+//! | `vote` | [`Vote`] | decision stage | every hop |
+//! | `command` | [`Command`] | decision stage (or a fault) | every hop |
+//! | `hand` | [`HandState`] | hand stage | every hand tick (1 ms) when changed, at least every hop |
+//! | `health` | [`Health`] | any stage | on faults and once a second |
+//!
+//! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::now_ns`]), comparable across processes
+//! on one machine.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Frames per raw payload.
+pub const CHUNK_FRAMES: usize = 20;
+/// Maximum channels.
+pub const MAX_CHANNELS: usize = 8;
+/// Maximum classes.
+pub const MAX_CLASSES: usize = 32;
+
+/// A chunk of raw EMG.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct RawFrames {
+    /// Sequence number of the first frame.
+    pub seq: u64,
+    /// Stream timestamp of the first frame, ns from the stream's start.
+    pub stream_ns: u64,
+    /// Monotonic time the chunk was published.
+    pub published_ns: u64,
+    /// Frames used (<= CHUNK_FRAMES).
+    pub frames: u32,
+    /// Channels used (<= MAX_CHANNELS).
+    pub channels: u32,
+    /// Samples, channels-last, mV.
+    pub data: [f32; CHUNK_FRAMES * MAX_CHANNELS],
+    /// True gesture per frame (simulation), -1 for none.
+    pub labels: [i16; CHUNK_FRAMES],
+}
+
+/// One CNN decision.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Prediction {
+    /// Sequence number of the window's last frame.
+    pub window_seq: u64,
+    /// Stream time of the window's last frame, ns.
+    pub stream_ns: u64,
+    /// When the window's last frame reached the daemon (monotonic ns).
+    pub ingest_ns: u64,
+    /// When the prediction was published.
+    pub published_ns: u64,
+    /// Arg-max class.
+    pub class: u32,
+    /// Classes used.
+    pub classes: u32,
+    /// True gesture of the window's last frame, -1 for none.
+    pub truth: i32,
+    /// Probabilities.
+    pub probabilities: [f32; MAX_CLASSES],
+}
+
+/// One voter decision.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Vote {
+    /// Window.
+    pub window_seq: u64,
+    /// Stream time.
+    pub stream_ns: u64,
+    /// Ingest time of the window's last frame.
+    pub ingest_ns: u64,
+    /// Voted class.
+    pub class: u32,
+    /// 1 if from a majority, 0 if the latest-class fallback.
+    pub majority: u32,
+    /// True gesture, -1 for none.
+    pub truth: i32,
+    /// Padding.
+    pub _pad: u32,
+}
+
+/// Finger commands from the look-up table, or a fault.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Command {
+    /// Window.
+    pub window_seq: u64,
+    /// Ingest time of the window's last frame.
+    pub ingest_ns: u64,
+    /// When the command was published.
+    pub published_ns: u64,
+    /// Finger commands in [0, 1].
+    pub fingers: [f32; 5],
+    /// 0 = normal command; otherwise a [`FaultKind`] code: the hand must enter its safe state.
+    pub fault: u32,
+}
+
+/// What the hand stage did.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct HandState {
+    /// Monotonic time.
+    pub time_ns: u64,
+    /// Ingest time of the window behind the last command (0 if none).
+    pub ingest_ns: u64,
+    /// Output sent to the actuators (after the limiter).
+    pub output: [f32; 5],
+    /// Positions read back.
+    pub positions: [f32; 5],
+    /// 0 = active, 1 = safe state (watchdog), 2 = safe state (fault), 3 = safe state (startup).
+    pub safe: u32,
+    /// Hand errors since start.
+    pub hand_errors: u32,
+}
+
+/// Signal and stage faults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FaultKind {
+    /// No fault.
+    None = 0,
+    /// A channel is flat (disconnected or shorted).
+    FlatLine = 1,
+    /// A channel sits at the amplifier rail.
+    Saturation = 2,
+    /// NaN or infinite samples.
+    NotANumber = 3,
+    /// No samples within the timeout.
+    SourceStall = 4,
+    /// A stage stopped producing.
+    StageStall = 5,
+    /// The hand reported an error.
+    Hand = 6,
+}
+
+impl FaultKind {
+    /// From a payload code.
+    pub fn from_code(c: u32) -> FaultKind {
+        match c {
+            1 => FaultKind::FlatLine,
+            2 => FaultKind::Saturation,
+            3 => FaultKind::NotANumber,
+            4 => FaultKind::SourceStall,
+            5 => FaultKind::StageStall,
+            6 => FaultKind::Hand,
+            _ => FaultKind::None,
+        }
+    }
+    /// Name for logs and recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::None => "none",
+            FaultKind::FlatLine => "flat line",
+            FaultKind::Saturation => "saturation",
+            FaultKind::NotANumber => "not a number",
+            FaultKind::SourceStall => "source stall",
+            FaultKind::StageStall => "stage stall",
+            FaultKind::Hand => "hand error",
+        }
+    }
+}
+
+/// Health and metrics.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Health {
+    /// Monotonic time.
+    pub time_ns: u64,
+    /// Windows classified since start.
+    pub windows: u64,
+    /// Windows that missed the deadline (end-to-end latency above one hop).
+    pub deadline_misses: u64,
+    /// Raw chunks lost (sequence gaps seen by the inference stage).
+    pub dropped_chunks: u64,
+    /// Current fault, as a [`FaultKind`] code (0 for none).
+    pub fault: u32,
+    /// Channel of the fault, or -1.
+    pub channel: i32,
+    /// Inference time of the last window, us.
+    pub infer_us: f32,
+    /// Padding.
+    pub _pad: u32,
+}

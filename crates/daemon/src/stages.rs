@@ -1,0 +1,279 @@
+//! The pipeline's threads, generic over the iceoryx2 service type `S`.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use emg_cnn::Model;
+use emg_io::pacing::Paced;
+use emg_io::sim::{Schedule, SimConfig, Simulator};
+use emg_io::Source;
+use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
+use hand_hal::sim::{SimHand, SimHandConfig};
+use hand_hal::Hand;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+
+use crate::config::Config;
+use crate::decide::{Classified, Classifier, Decision};
+use crate::now_ns;
+use crate::payload::*;
+
+/// Service name `emg_hand/<instance>/<leaf>`.
+pub fn service_name(instance: &str, leaf: &str) -> anyhow::Result<ServiceName> {
+    let name = format!("emg_hand/{instance}/{leaf}");
+    ServiceName::new(&name).map_err(|e| anyhow::anyhow!("service name {name}: {e:?}"))
+}
+
+/// Opens (or creates) a service with the daemon's settings: room for 4 publishers and 8
+/// subscribers (recorders, monitors), a small buffer per subscriber.
+pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<S>,
+    instance: &str,
+    leaf: &str,
+    buffer: usize,
+) -> anyhow::Result<PortFactory<S, T, ()>> {
+    node.service_builder(&service_name(instance, leaf)?)
+        .publish_subscribe::<T>()
+        .max_publishers(4)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("service emg_hand/{instance}/{leaf}: {e:?}"))
+}
+
+fn publisher<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>) -> anyhow::Result<Publisher<S, T, ()>> {
+    f.publisher_builder().create().map_err(|e| anyhow::anyhow!("publisher: {e:?}"))
+}
+
+fn subscriber<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>, buffer: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
+    f.subscriber_builder().buffer_size(buffer).create().map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))
+}
+
+fn send<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(p: &Publisher<S, T, ()>, v: T) -> anyhow::Result<()> {
+    let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+    s.write_payload(v).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    Ok(())
+}
+
+/// Counters shared with the monitor (read off the hot path).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Windows classified.
+    pub windows: AtomicU64,
+    /// Windows skipped because a newer one was already due (inference fell behind).
+    pub dropped_windows: AtomicU64,
+    /// Raw chunks missing (sequence gaps).
+    pub dropped_chunks: AtomicU64,
+    /// Last inference time, ns.
+    pub infer_ns: AtomicU64,
+}
+
+/// Simulated subject -> `raw`. Ends at `stop`, or after `max_frames` frames if given.
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Option<u64>, fault: Option<InjectedFault>) -> anyhow::Result<()> {
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+    let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
+    let sim_cfg = SimConfig {
+        subject_seed: cfg.source.subject_seed,
+        session_seed: cfg.source.session_seed,
+        schedule: Schedule::Random { hold_s: (cfg.source.hold_s[0], cfg.source.hold_s[1]), rest_s: cfg.source.rest_s, count: None },
+        ..SimConfig::default()
+    };
+    let sim = Simulator::new(sim_cfg).context("simulator")?;
+    let channels = sim.info().channels;
+    if channels > MAX_CHANNELS {
+        anyhow::bail!("{channels} channels, the raw payload holds {MAX_CHANNELS}");
+    }
+    let mut src: Box<dyn Source<Error = std::convert::Infallible>> = if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) };
+    let mut buf = vec![0.0f32; CHUNK_FRAMES * channels];
+    let mut labels = vec![None; CHUNK_FRAMES];
+    while !stop.load(Ordering::Relaxed) {
+        let Ok(Some(chunk)) = src.read(&mut buf, &mut labels) else { break };
+        if let Some(f) = fault {
+            let t = chunk.first_seq as f64 / 2000.0;
+            if t >= f.from_s && t < f.to_s {
+                match f.kind {
+                    FaultKind::SourceStall => continue,
+                    FaultKind::FlatLine => buf.iter_mut().skip(f.channel).step_by(channels).for_each(|v| *v = 0.0),
+                    FaultKind::Saturation => buf.iter_mut().skip(f.channel).step_by(channels).for_each(|v| *v = 5.0),
+                    FaultKind::NotANumber => buf[f.channel] = f32::NAN,
+                    _ => {}
+                }
+            }
+        }
+        let mut p = RawFrames {
+            seq: chunk.first_seq,
+            stream_ns: chunk.timestamp_ns,
+            published_ns: 0,
+            frames: chunk.frames as u32,
+            channels: channels as u32,
+            data: [0.0; CHUNK_FRAMES * MAX_CHANNELS],
+            labels: [-1; CHUNK_FRAMES],
+        };
+        p.data[..chunk.frames * channels].copy_from_slice(&buf[..chunk.frames * channels]);
+        for (d, l) in p.labels.iter_mut().zip(&labels[..chunk.frames]) {
+            *d = l.map_or(-1, i16::from);
+        }
+        p.published_ns = now_ns();
+        send(&raw, p)?;
+        if max_frames.is_some_and(|m| chunk.first_seq + chunk.frames as u64 >= m) {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// A fault injected into the source (for tests and demonstrations).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InjectedFault {
+    /// What.
+    pub kind: FaultKind,
+    /// Channel.
+    pub channel: usize,
+    /// From, seconds of stream time.
+    pub from_s: f64,
+    /// To.
+    pub to_s: f64,
+}
+
+/// `raw` -> windowing, signal checks, CNN -> `prediction` (or a fault on `command`).
+pub fn inference_stage<S: Service>(cfg: &Config, model: Arc<Model>, stop: &AtomicBool, counters: &Counters) -> anyhow::Result<()> {
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+    let inst = &cfg.ipc.instance;
+    let raw = subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64)?, 64)?;
+    let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16)?)?;
+    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
+    let classes = model.num_classes();
+    let mut clf = Classifier::new(cfg, model)?;
+    let c = clf.channels();
+    let mut next_seq: Option<u64> = None;
+    let mut fault_active = false;
+    while !stop.load(Ordering::Relaxed) {
+        let mut due: Option<(u64, u64, i32)> = None; // (window seq, ingest ns, truth)
+        let mut got = false;
+        while let Some(s) = raw.receive().map_err(|e| anyhow::anyhow!("receive raw: {e:?}"))? {
+            got = true;
+            let r = *s;
+            if next_seq.is_some_and(|n| r.seq != n) {
+                counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
+                clf.reset();
+            }
+            next_seq = Some(r.seq + r.frames as u64);
+            for i in 0..r.frames as usize {
+                if let Some(wseq) = clf.push(r.seq + i as u64, &r.data[i * c..(i + 1) * c])? {
+                    if due.is_some() {
+                        counters.dropped_windows.fetch_add(1, Ordering::Relaxed);
+                    }
+                    due = Some((wseq, r.published_ns, r.labels[i] as i32));
+                }
+            }
+        }
+        let Some((wseq, ingest_ns, truth)) = due else {
+            if !got {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            continue;
+        };
+        let t0 = now_ns();
+        match clf.classify() {
+            Classified::Ok { class } => {
+                counters.infer_ns.store(now_ns() - t0, Ordering::Relaxed);
+                counters.windows.fetch_add(1, Ordering::Relaxed);
+                if fault_active {
+                    fault_active = false;
+                    send(&health, Health { time_ns: now_ns(), windows: 0, deadline_misses: 0, dropped_chunks: 0, fault: 0, channel: -1, infer_us: 0.0, _pad: 0 })?;
+                }
+                let mut p = Prediction { window_seq: wseq, stream_ns: 0, ingest_ns, published_ns: 0, class: class as u32, classes: classes as u32, truth, probabilities: [0.0; MAX_CLASSES] };
+                p.probabilities[..classes].copy_from_slice(clf.probabilities());
+                p.published_ns = now_ns();
+                send(&pred, p)?;
+            }
+            Classified::Fault { kind, channel } => {
+                fault_active = true;
+                send(&cmd, Command { window_seq: wseq, ingest_ns, published_ns: now_ns(), fingers: [0.0; 5], fault: kind as u32 })?;
+                send(&health, Health { time_ns: now_ns(), windows: 0, deadline_misses: 0, dropped_chunks: 0, fault: kind as u32, channel: channel as i32, infer_us: 0.0, _pad: 0 })?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `prediction` -> voter, look-up table -> `vote`, `command`.
+pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBool) -> anyhow::Result<()> {
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+    let inst = &cfg.ipc.instance;
+    let pred = subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16)?, 16)?;
+    let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16)?)?;
+    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
+    let cmd_sub = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
+    let mut d = Decision::new(cfg, classes)?;
+    while !stop.load(Ordering::Relaxed) {
+        // A fault command from the inference stage empties the FIFO.
+        while let Some(c) = cmd_sub.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
+            if c.fault != 0 {
+                d.reset();
+            }
+        }
+        let Some(s) = pred.receive().map_err(|e| anyhow::anyhow!("receive prediction: {e:?}"))? else {
+            std::thread::sleep(Duration::from_micros(100));
+            continue;
+        };
+        let p = *s;
+        let (v, fingers) = d.decide(&p.probabilities[..p.classes as usize])?;
+        send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, _pad: 0 })?;
+        send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: now_ns(), fingers, fault: 0 })?;
+    }
+    Ok(())
+}
+
+/// `command` -> limiter, safe state, watchdog -> the (simulated) hand -> `hand`.
+pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool) -> anyhow::Result<()> {
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+    let inst = &cfg.ipc.instance;
+    let cmd = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
+    let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16)?)?;
+    let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
+    let safe = if cfg.safety.safe_state == "hold" { SafeState::Hold } else { SafeState::Relax };
+    let start = now_ns();
+    let mut sup = Supervisor::new(limiter, safe, cfg.watchdog());
+    let mut hand = SimHand::new(SimHandConfig::default());
+    let mut positions = [0.0f32; 5];
+    let mut last_ingest = 0u64;
+    let mut errors = 0u32;
+    let tick = Duration::from_millis(1);
+    let mut last_publish = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let now = Duration::from_nanos(now_ns() - start);
+        while let Some(c) = cmd.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
+            if c.fault != 0 {
+                sup.fault(now);
+            } else if sup.command(c.fingers, now).is_ok() {
+                last_ingest = c.ingest_ns;
+            }
+        }
+        let out = sup.tick(now);
+        if hand.set_command(&out).is_err() || hand.read_positions(&mut positions).is_err() {
+            errors += 1;
+            sup.fault(now);
+        }
+        hand.advance(tick);
+        let t = now_ns();
+        if t - last_publish >= 5_000_000 {
+            last_publish = t;
+            let safe = match sup.safe() {
+                None => 0,
+                Some(SafeReason::Watchdog) => 1,
+                Some(SafeReason::Fault) => 2,
+                Some(SafeReason::Startup) => 3,
+            };
+            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, output: out, positions, safe, hand_errors: errors })?;
+        }
+        std::thread::sleep(tick);
+    }
+    Ok(())
+}

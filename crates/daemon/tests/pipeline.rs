@@ -1,0 +1,120 @@
+//! The whole pipeline: in one process over `local` iceoryx2 services (accuracy, faults, replay)
+//! and across processes over `ipc` services (daemon + separate recorder).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use emg_daemon::config::Config;
+use emg_daemon::monitor::View;
+use emg_daemon::payload::FaultKind;
+use emg_daemon::stages::InjectedFault;
+use emg_daemon::{replay, run_pipeline, RunOptions};
+use iceoryx2::prelude::*;
+
+/// Voted accuracy the shipped model must reach on a simulated subject it was trained on, over
+/// whole gesture holds including the switching delay after each change.
+const VOTED_ACCURACY_FLOOR: f64 = 0.5;
+
+/// The pipeline tests share two cores: one at a time, so that none starves another.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The paper's real-time loop (100 ms hop, one engine thread), which leaves CPU to spare on a
+/// shared 2-core machine; the 10 ms hop is exercised by `ten_ms_hop_runs` and the benchmark.
+fn cfg(instance: &str) -> Config {
+    let mut c = Config::default();
+    c.window.hop = 200;
+    c.model.threads = 1;
+    c.ipc.instance = format!("{instance}_{}", std::process::id());
+    c.source.subject_seed = 1; // a training subject
+    c.source.session_seed = 11; // a session the model has not seen
+    c.source.hold_s = [1.5, 2.5];
+    c
+}
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("emg-daemon-{}-{name}", std::process::id()))
+}
+
+#[test]
+fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
+    let _g = serial();
+    let c = cfg("acc");
+    let rec = tmp("session.mcap");
+    let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert!(r.predictions > 150, "{} windows in 20 s at a 100 ms hop", r.predictions);
+    assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} (window {:.3})", r.voted_accuracy(), r.accuracy());
+    assert!(r.latency.count() > 150);
+    assert!(r.faults.is_empty(), "no faults on a clean signal: {:?}", r.faults);
+    // The recording replays to the same decisions.
+    let rep = replay::replay(&c, &rec).unwrap();
+    assert!(rep.predictions > 150 && rep.votes > 150, "{rep:?}");
+    assert_eq!(rep.first_mismatch, None);
+}
+
+fn with_fault(kind: FaultKind, name: &str) -> emg_daemon::monitor::Report {
+    let _g = serial();
+    let c = cfg(name);
+    let fault = InjectedFault { kind, channel: 3, from_s: 2.0, to_s: 3.0 };
+    let opts = RunOptions { duration: Some(Duration::from_secs(5)), record: None, view: View::Silent, fault: Some(fault) };
+    run_pipeline::<local::Service>(&c, &opts).unwrap()
+}
+
+#[test]
+fn flat_line_saturation_and_nan_put_the_hand_in_its_safe_state_and_recover() {
+    for (kind, name) in [(FaultKind::FlatLine, "flat"), (FaultKind::Saturation, "sat"), (FaultKind::NotANumber, "nan")] {
+        let r = with_fault(kind, name);
+        assert_eq!(r.faults.get(kind.name()).copied().unwrap_or(0), 1, "{kind:?}: {:?}", r.faults);
+        assert!(r.safe_samples > 20, "{kind:?}: {} safe samples", r.safe_samples);
+        assert!(r.safe_samples < r.hand_samples / 2, "{kind:?}: recovered after the fault");
+    }
+}
+
+#[test]
+fn source_stall_trips_the_watchdog() {
+    let r = with_fault(FaultKind::SourceStall, "stall");
+    // About 1 s of the 5 s without samples: the hand sat in its safe state for it.
+    assert!(r.safe_samples > 100, "{} of {} hand samples safe", r.safe_samples, r.hand_samples);
+    assert!(r.safe_samples < r.hand_samples * 3 / 5);
+}
+
+#[test]
+fn ten_ms_hop_runs() {
+    let _g = serial();
+    let mut c = cfg("hop10");
+    c.window.hop = 20;
+    c.model.threads = 2;
+    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    // Skipped windows are counted, never hidden: every due window is classified or dropped.
+    assert!(r.predictions > 100, "{} windows classified in 4 s ({} dropped)", r.predictions, r.dropped_windows);
+}
+
+#[test]
+fn daemon_and_a_separate_recorder_process() {
+    let _g = serial();
+    let inst = format!("mp_{}", std::process::id());
+    let out = tmp("mp.mcap");
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let mut daemon = std::process::Command::new(exe)
+        .args(["--sim", "--quiet", "--duration", "6", "--hop", "200", "--threads", "1", "--instance", &inst])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let rec = std::process::Command::new(exe)
+        .args(["record", "--out", out.to_str().unwrap(), "--duration", "3", "--instance", &inst])
+        .output()
+        .unwrap();
+    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
+    assert!(daemon.wait().unwrap().success());
+    let s = emg_io::mcap_io::read_session(&out).unwrap();
+    assert!(s.recovery.complete);
+    let raw = s.raw().count();
+    let preds = s.messages.iter().filter(|(_, m)| matches!(m, emg_io::mcap_io::SessionMessage::Prediction(_))).count();
+    assert!(raw > 100 && preds > 15, "{raw} raw chunks, {preds} predictions recorded from the other process");
+}
