@@ -130,8 +130,10 @@ pub struct LimiterConfig {
 }
 
 impl Default for LimiterConfig {
+    /// hand-hal's defaults.
     fn default() -> Self {
-        LimiterConfig { max_rate: 4.0, max_accel: 40.0 }
+        let d = hand_hal::safety::LimiterConfig::default();
+        LimiterConfig { max_rate: d.max_rate, max_accel: d.max_accel }
     }
 }
 

@@ -151,7 +151,8 @@ impl Classifier {
 
     /// Replaces the model (hot reload): a new session, built off the hot path by the caller.
     pub fn set_session(&mut self, session: Session) {
-        self.probs = vec![0.0; session.model().num_classes()];
+        // The reload thread checked that the class count is unchanged: no reallocation here.
+        debug_assert_eq!(session.model().num_classes(), self.probs.len());
         self.session = session;
     }
 }

@@ -17,6 +17,25 @@ pub mod monitor;
 pub mod payload;
 pub mod stages;
 
+static RELOAD: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sighup(_: libc::c_int) {
+    RELOAD.store(true, Ordering::SeqCst); // async-signal-safe: one atomic store
+}
+
+/// Makes SIGHUP request a model reload (instead of ending the process).
+pub fn install_sighup() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGHUP, on_sighup as *const () as libc::sighandler_t);
+    }
+}
+
+/// Asks the running pipeline to reload its model file (what SIGHUP does).
+pub fn request_reload() {
+    RELOAD.store(true, Ordering::SeqCst);
+}
+
 /// `CLOCK_MONOTONIC` in nanoseconds.
 pub fn now_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -76,6 +95,11 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     let _ = node.try_cleanup_dead_nodes();
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(stages::Counters::default());
+    install_sighup();
+    RELOAD.store(false, Ordering::SeqCst);
+    // Model reload: validated and turned into a session here, off the hot path; the inference
+    // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
+    let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
     let classes = model.num_classes();
     let mut handles = Vec::new();
     {
@@ -88,7 +112,38 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     }
     {
         let (cfg, stop, counters, model) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model));
-        handles.push(("inference", std::thread::spawn(move || stages::inference_stage::<S>(&cfg, model, &stop, &counters))));
+        handles.push(("inference", std::thread::spawn(move || stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx))));
+    }
+    {
+        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
+        let expected = (model.spec().input, model.num_classes());
+        handles.push(("reload", std::thread::spawn(move || -> anyhow::Result<()> {
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(20));
+                if !RELOAD.swap(false, Ordering::SeqCst) {
+                    continue;
+                }
+                let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
+                    if (m.spec().input, m.num_classes()) != expected {
+                        anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
+                    }
+                    Ok(m)
+                });
+                match loaded {
+                    Ok(m) => {
+                        let session = emg_cnn::Session::new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 });
+                        if reload_tx.send(session).is_ok() {
+                            counters.reloads.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(e) => {
+                        counters.reload_failures.fetch_add(1, Ordering::Relaxed);
+                        eprintln!("model reload refused, the running model stays: {e:#}");
+                    }
+                }
+            }
+            Ok(())
+        })));
     }
     // Give subscribers a moment to connect before samples flow.
     std::thread::sleep(Duration::from_millis(100));

@@ -81,12 +81,16 @@ pub struct Report {
     pub votes_labelled: u64,
     /// End-to-end latency, last sample of a window in -> command out.
     pub latency: Histogram,
+    /// iceoryx2 delivery time of raw chunks, publisher send -> this subscriber's receive.
+    pub ipc_hop: Histogram,
     /// Commands later than one hop after their window's last sample.
     pub deadline_misses: u64,
     /// Windows the inference stage skipped.
     pub dropped_windows: u64,
     /// Raw chunks lost.
     pub dropped_chunks: u64,
+    /// Model reloads swapped in / refused.
+    pub reloads: (u64, u64),
     /// Fault events seen (health with a fault code), by kind name.
     pub faults: BTreeMap<&'static str, u64>,
     /// Hand-state samples in the safe state.
@@ -196,6 +200,7 @@ pub fn observe<S: Service>(
         }
         while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let r = *s;
+            rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
             let c = r.channels as usize;
             for ch in 0..c {
                 let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
@@ -280,6 +285,7 @@ pub fn observe<S: Service>(
         if let Some(c) = &counters {
             rep.dropped_windows = c.dropped_windows.load(Ordering::Relaxed);
             rep.dropped_chunks = c.dropped_chunks.load(Ordering::Relaxed);
+            rep.reloads = (c.reloads.load(Ordering::Relaxed), c.reload_failures.load(Ordering::Relaxed));
         }
         let t = now_ns();
         let period = if view == View::Live { 200_000_000 } else { 1_000_000_000 };

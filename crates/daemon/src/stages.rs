@@ -71,6 +71,10 @@ pub struct Counters {
     pub dropped_chunks: AtomicU64,
     /// Last inference time, ns.
     pub infer_ns: AtomicU64,
+    /// Model reloads swapped in.
+    pub reloads: AtomicU64,
+    /// Model reloads refused (bad file).
+    pub reload_failures: AtomicU64,
 }
 
 /// Simulated subject -> `raw`. Ends at `stop`, or after `max_frames` frames if given.
@@ -141,7 +145,13 @@ pub struct InjectedFault {
 }
 
 /// `raw` -> windowing, signal checks, CNN -> `prediction` (or a fault on `command`).
-pub fn inference_stage<S: Service>(cfg: &Config, model: Arc<Model>, stop: &AtomicBool, counters: &Counters) -> anyhow::Result<()> {
+pub fn inference_stage<S: Service>(
+    cfg: &Config,
+    model: Arc<Model>,
+    stop: &AtomicBool,
+    counters: &Counters,
+    reload: &std::sync::mpsc::Receiver<emg_cnn::Session>,
+) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let raw = subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64)?, 64)?;
@@ -154,6 +164,9 @@ pub fn inference_stage<S: Service>(cfg: &Config, model: Arc<Model>, stop: &Atomi
     let mut next_seq: Option<u64> = None;
     let mut fault_active = false;
     while !stop.load(Ordering::Relaxed) {
+        if let Ok(session) = reload.try_recv() {
+            clf.set_session(session); // between two windows: none is dropped
+        }
         let mut due: Option<(u64, u64, i32)> = None; // (window seq, ingest ns, truth)
         let mut got = false;
         while let Some(s) = raw.receive().map_err(|e| anyhow::anyhow!("receive raw: {e:?}"))? {

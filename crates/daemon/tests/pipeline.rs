@@ -118,3 +118,29 @@ fn daemon_and_a_separate_recorder_process() {
     let preds = s.messages.iter().filter(|(_, m)| matches!(m, emg_io::mcap_io::SessionMessage::Prediction(_))).count();
     assert!(raw > 100 && preds > 15, "{raw} raw chunks, {preds} predictions recorded from the other process");
 }
+
+#[test]
+fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
+    let _g = serial();
+    let mut c = cfg("reload");
+    let path = tmp("reload-model.safetensors");
+    std::fs::copy(&c.model.path, &path).unwrap();
+    c.model.path = path.clone();
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, view: View::Silent, fault: None };
+    let good = std::fs::read(&path).unwrap();
+    let p2 = path.clone();
+    let t = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500));
+        std::fs::write(&p2, &good[..good.len() / 2]).unwrap(); // truncated: must be refused
+        emg_daemon::request_reload();
+        std::thread::sleep(Duration::from_millis(1000));
+        std::fs::write(&p2, &good).unwrap();
+        // SIGHUP does what request_reload does.
+        unsafe { libc::raise(libc::SIGHUP) };
+    });
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    t.join().unwrap();
+    assert_eq!(r.reloads, (1, 1), "one refused, one swapped in");
+    // 6 s at a 100 ms hop is at most 60 windows; the loop kept going through both reloads.
+    assert!(r.predictions > 20, "kept classifying through both: {}", r.predictions);
+}

@@ -1,0 +1,56 @@
+#!/usr/bin/env python3
+"""Writes models/README.md (the model card) from a training report.json.
+
+    python3 models/make_card.py train-out/report.json > models/README.md
+"""
+import json
+import sys
+
+NAMES = ["Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
+         "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Middle-Ring", "Middle-Ring-Little"]
+
+
+def main():
+    r = json.load(open(sys.argv[1]))
+    cmd = r.get("command", "see below")
+    out = []
+    out.append("# Model card: `table1-sim.safetensors`\n")
+    out.append("The network of Jafarzadeh, Hussey & Tadesse (2019), Table I (16,650,255 parameters), trained on the "
+               "emg-io simulator. Stored as float16 (computed in float32 by the engine). The daemon's `--sim` loads it by default.\n")
+    out.append("## Reproduce\n")
+    out.append(f"```sh\n{cmd}\n```\n")
+    t = r["train"]
+    d = r["data"]
+    out.append("## Data and training\n")
+    out.append(f"- Training subjects (simulator subject seeds): {d.get('train_subjects')}; held-out test subjects: {d.get('test_subjects')}.")
+    out.append(f"- Paper schedule per subject: 15 gestures x 3 repetitions x {d.get('hold_s')} s; repetitions 1-2 train, repetition 3 validates; "
+               f"held-out subjects test (all repetitions). Windows 200 x 8, training hop {d.get('hop')} samples, evaluation hop {d.get('eval_hop')}.")
+    out.append(f"- Adam lr {t['lr']}, betas ({t['beta1']}, {t['beta2']}), eps {t['eps']}; batch {t['batch']}; dropout {t['dropout']}; "
+               f"bf16 autocast on CPU: {t['bf16']}; seed {t['seed']}.")
+    epochs = r.get("history", [])
+    seen = sum(1 for _ in epochs)
+    out.append(f"- Epochs of {t['windows_per_epoch']} random training windows: {r.get('epochs_done', seen)}; wall time {r.get('wall_seconds_total', r.get('wall_seconds', 0)) / 60:.0f} min on 2 CPU cores (no GPU was available to this task).\n")
+    out.append("## Results (window accuracy, Rust engine on the exported file)\n")
+    out.append("| split | windows | before the voter | after the voter (n = 5) | constant-gesture segments constant after the FIFO fills |")
+    out.append("|---|---|---|---|---|")
+    for k in ("val", "test"):
+        if k in r:
+            e = r[k]
+            out.append(f"| {'within subjects (rep 3)' if k == 'val' else 'held-out subjects'} | {e['windows']} | {100 * e['accuracy']:.1f} % | {100 * e['voted_accuracy']:.1f} % | {e['segments_constant_after_fill']} / {e['segments']} |")
+    out.append("")
+    if "val" in r:
+        out.append("## Confusion matrix (within subjects; rows = true, columns = predicted)\n")
+        conf = r["val"]["confusion"]
+        out.append("| true \\ pred | " + " | ".join(str(i) for i in range(15)) + " |")
+        out.append("|---" * 16 + "|")
+        for i, row in enumerate(conf):
+            out.append(f"| {i} {NAMES[i]} | " + " | ".join(str(v) for v in row) + " |")
+        out.append("")
+    if "notes" in r:
+        out.append("## Notes\n")
+        out.append(r["notes"] + "\n")
+    print("\n".join(out))
+
+
+if __name__ == "__main__":
+    main()
