@@ -27,6 +27,29 @@ pub struct Config {
     pub hal: HalConfig,
     /// iceoryx2 services.
     pub ipc: IpcConfig,
+    /// Real-time options for the inference and hand stages.
+    pub realtime: RealtimeConfig,
+}
+
+/// Real-time scheduling. Each option that the system does not permit is reported as a warning
+/// and the daemon runs on without it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Run the inference and hand stages under SCHED_FIFO.
+    pub sched_fifo: bool,
+    /// SCHED_FIFO priority (1..=99).
+    pub priority: i32,
+    /// Lock all memory (mlockall) so the hot path never page-faults.
+    pub mlockall: bool,
+    /// Pin the inference stage to these CPUs (empty: no pinning).
+    pub cpus: Vec<usize>,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        RealtimeConfig { sched_fifo: false, priority: 50, mlockall: false, cpus: Vec::new() }
+    }
 }
 
 /// Sample source.
@@ -199,6 +222,7 @@ impl Default for Config {
             safety: SafetyConfig::default(),
             hal: HalConfig::default(),
             ipc: IpcConfig::default(),
+            realtime: RealtimeConfig::default(),
         }
     }
 }
@@ -317,6 +341,12 @@ impl Config {
         }
         if self.ipc.instance.is_empty() || !self.ipc.instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
             return bad("ipc.instance", format!("must be non-empty letters, digits, '_' or '-', found {:?}", self.ipc.instance));
+        }
+        if !(1..=99).contains(&self.realtime.priority) {
+            return bad("realtime.priority", format!("must be in 1..=99, found {}", self.realtime.priority));
+        }
+        if let Some(c) = self.realtime.cpus.iter().find(|c| **c >= 1024) {
+            return bad("realtime.cpus", format!("CPU {c} is out of range"));
         }
         Ok(())
     }

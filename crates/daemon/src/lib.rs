@@ -36,6 +36,40 @@ pub fn request_reload() {
     RELOAD.store(true, Ordering::SeqCst);
 }
 
+/// Applies the real-time options to the calling thread; returns one warning per option the
+/// system refused.
+pub fn apply_realtime(rt: &config::RealtimeConfig, pin: bool) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if rt.sched_fifo {
+        let param = libc::sched_param { sched_priority: rt.priority };
+        // SAFETY: plain syscall on the calling thread (pid 0) with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            warnings.push(format!("SCHED_FIFO priority {} not permitted ({}); running with normal scheduling (needs root or CAP_SYS_NICE)", rt.priority, std::io::Error::last_os_error()));
+        }
+    }
+    if pin && !rt.cpus.is_empty() {
+        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it (cpus < 1024 is validated).
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for &c in &rt.cpus {
+                libc::CPU_SET(c, &mut set);
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc != 0 {
+            warnings.push(format!("pinning to CPUs {:?} refused ({})", rt.cpus, std::io::Error::last_os_error()));
+        }
+    }
+    warnings
+}
+
+/// Tells systemd (if it started us with `Type=notify`) something: `READY=1`, `WATCHDOG=1`.
+pub fn sd_notify(state: &str) {
+    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };
+    let Ok(sock) = std::os::unix::net::UnixDatagram::unbound() else { return };
+    let _ = sock.send_to(state.as_bytes(), path);
+}
+
 /// `CLOCK_MONOTONIC` in nanoseconds.
 pub fn now_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
@@ -97,6 +131,12 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     let counters = Arc::new(stages::Counters::default());
     install_sighup();
     RELOAD.store(false, Ordering::SeqCst);
+    if cfg.realtime.mlockall {
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            eprintln!("warning: mlockall not permitted ({}); memory is not locked", std::io::Error::last_os_error());
+        }
+    }
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
@@ -104,7 +144,12 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     let mut handles = Vec::new();
     {
         let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
-        handles.push(("hand", std::thread::spawn(move || stages::hand_stage::<S>(&cfg, &stop))));
+        handles.push(("hand", std::thread::spawn(move || {
+            for w in apply_realtime(&cfg.realtime, false) {
+                eprintln!("warning: hand stage: {w}");
+            }
+            stages::hand_stage::<S>(&cfg, &stop)
+        })));
     }
     {
         let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
@@ -112,7 +157,12 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     }
     {
         let (cfg, stop, counters, model) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model));
-        handles.push(("inference", std::thread::spawn(move || stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx))));
+        handles.push(("inference", std::thread::spawn(move || {
+            for w in apply_realtime(&cfg.realtime, true) {
+                eprintln!("warning: inference stage: {w}");
+            }
+            stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx)
+        })));
     }
     {
         let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
@@ -159,6 +209,7 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         let (cfg, stop, fault) = (cfg.clone(), Arc::clone(&stop), opts.fault);
         handles.push(("source", std::thread::spawn(move || stages::source_stage::<S>(&cfg, &stop, None, fault))));
     }
+    sd_notify("READY=1");
     let report = monitor::observe::<S>(&obs_cfg, &node, obs_opts.view, obs_opts.record.as_deref(), meta, obs_opts.duration, &obs_stop2, Some(obs_counters));
     stop.store(true, Ordering::Relaxed);
     obs_stop.store(true, Ordering::Relaxed);

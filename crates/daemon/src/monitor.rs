@@ -185,6 +185,7 @@ pub fn observe<S: Service>(
     let mut rep = Report::default();
     let start = now_ns();
     let mut last_draw = start;
+    let mut last_ping = start;
     let mut last_label: i16 = i16::MIN;
     let mut activity = [0.0f32; MAX_CHANNELS];
     let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
@@ -288,6 +289,10 @@ pub fn observe<S: Service>(
             rep.reloads = (c.reloads.load(Ordering::Relaxed), c.reload_failures.load(Ordering::Relaxed));
         }
         let t = now_ns();
+        if t - last_ping >= 1_000_000_000 {
+            last_ping = t;
+            crate::sd_notify("WATCHDOG=1"); // the observer loop is alive and so are its inputs
+        }
         let period = if view == View::Live { 200_000_000 } else { 1_000_000_000 };
         if view != View::Silent && t - last_draw >= period {
             last_draw = t;
