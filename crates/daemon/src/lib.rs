@@ -19,6 +19,21 @@ pub mod stages;
 
 static RELOAD: AtomicBool = AtomicBool::new(false);
 
+thread_local! {
+    static STAGE_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the calling thread is a pipeline stage past its start-up (ports created, buffers
+/// allocated). Reading it never allocates, so a counting allocator can use it to prove that the
+/// steady state allocates nothing (`tests/steady_state_alloc.rs`).
+pub fn on_stage_thread() -> bool {
+    STAGE_THREAD.with(|s| s.get())
+}
+
+pub(crate) fn mark_stage_thread() {
+    STAGE_THREAD.with(|s| s.set(true));
+}
+
 extern "C" fn on_sighup(_: libc::c_int) {
     RELOAD.store(true, Ordering::SeqCst); // async-signal-safe: one atomic store
 }

@@ -81,7 +81,8 @@ pub struct Report {
     pub votes_labelled: u64,
     /// End-to-end latency, last sample of a window in -> command out.
     pub latency: Histogram,
-    /// iceoryx2 delivery time of raw chunks, publisher send -> this subscriber's receive.
+    /// Delivery time of raw chunks, publisher send -> this observer's receive (iceoryx2 plus the
+    /// observer's 2 ms poll: an upper bound of the iceoryx2 hop).
     pub ipc_hop: Histogram,
     /// Commands later than one hop after their window's last sample.
     pub deadline_misses: u64,

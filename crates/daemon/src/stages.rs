@@ -54,7 +54,14 @@ fn subscriber<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortF
     f.subscriber_builder().buffer_size(buffer).create().map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))
 }
 
+/// Samples loaned from iceoryx2 by all stages. iceoryx2 0.10's `loan_uninit` makes one heap
+/// allocation per sample (its per-sample shared state; measured: 100 loans, 100 allocations,
+/// for both `local` and `ipc` services); `tests/steady_state_alloc.rs` checks that the stages
+/// add nothing beyond that.
+pub static LOANS: AtomicU64 = AtomicU64::new(0);
+
 fn send<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(p: &Publisher<S, T, ()>, v: T) -> anyhow::Result<()> {
+    LOANS.fetch_add(1, Ordering::Relaxed);
     let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
     s.write_payload(v).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
     Ok(())
@@ -95,6 +102,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Opt
     let mut src: Box<dyn Source<Error = std::convert::Infallible>> = if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) };
     let mut buf = vec![0.0f32; CHUNK_FRAMES * channels];
     let mut labels = vec![None; CHUNK_FRAMES];
+    crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         let Ok(Some(chunk)) = src.read(&mut buf, &mut labels) else { break };
         if let Some(f) = fault {
@@ -163,6 +171,7 @@ pub fn inference_stage<S: Service>(
     let c = clf.channels();
     let mut next_seq: Option<u64> = None;
     let mut fault_active = false;
+    crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         if let Ok(session) = reload.try_recv() {
             clf.set_session(session); // between two windows: none is dropped
@@ -225,6 +234,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBoo
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
     let cmd_sub = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
     let mut d = Decision::new(cfg, classes)?;
+    crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         // A fault command from the inference stage empties the FIFO.
         while let Some(c) = cmd_sub.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
@@ -260,6 +270,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool) -> anyhow::Result
     let mut errors = 0u32;
     let tick = Duration::from_millis(1);
     let mut last_publish = 0u64;
+    crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         let now = Duration::from_nanos(now_ns() - start);
         while let Some(c) = cmd.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
