@@ -5,8 +5,8 @@ batch 1 and 16, in one run, pinned to CPU 0 (1 engine thread).
     taskset -c 0 .venv/bin/python bench/py_overhead.py [--iters N]
 
 The native figure comes from crates/emg-cnn/examples/bench_window (built in release by this
-script); the Python figure from the installed emg_hand package (build it in release for a fair
-comparison: `VIRTUAL_ENV=$PWD/.venv .venv/bin/maturin develop --release -m crates/py-bindings/Cargo.toml`).
+script), in its own process; the Python figure from the installed emg_hand package, which must be
+a release build for a fair comparison (`pip install ./crates/py-bindings` is one).
 """
 import argparse
 import json
@@ -27,17 +27,12 @@ def main():
     args = ap.parse_args()
     subprocess.run(["cargo", "build", "--release", "--locked", "-p", "emg-cnn", "--example", "bench_window"], check=True, cwd=ROOT)
     exe = ROOT / "target" / "release" / "examples" / "bench_window"
-    spec = emg_hand.table1_spec()
     rng = np.random.default_rng(1)
-    arrays = {}
-    model = None
-    # Random Table I weights, saved once so both sides run the same file.
-    path = ROOT / "bench" / "peers" / "out"
-    path.mkdir(parents=True, exist_ok=True)
-    f = path / "table1-overhead.safetensors"
+    # The random Table I weights of bench/peers (run bench/peers/run.sh once to write them), so
+    # both sides run the same file.
+    f = ROOT / "bench" / "peers" / "out" / "table1.safetensors"
     if not f.exists():
-        subprocess.run([str(ROOT / ".venv" / "bin" / "python"), str(ROOT / "bench" / "peers" / "run.py"), "--iters", "1", "--warmup", "0", "--threads", "1"], check=False, cwd=ROOT, capture_output=True)
-        f = path / "table1.safetensors"
+        raise SystemExit(f"{f} is missing: run bench/peers/run.sh first")
     print(f"{'batch':>5} {'native ms/call':>15} {'python ms/call':>15} {'overhead':>9}")
     for batch in (1, 16):
         native = json.loads(subprocess.run([str(exe), "--model", str(f), "--threads", "1", "--batch", str(batch), "--iters", str(args.iters)],
