@@ -135,7 +135,7 @@ pub fn file_fingerprint(path: &std::path::Path) -> String {
 /// Runs source, inference, decision and hand stages in their own threads, connected by `S`
 /// services, and observes them from the calling thread.
 pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
-    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).with_context(|| format!("loading the model (set model.path or --model)"))?);
+    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).context("loading the model (set model.path or --model)")?);
     if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
         anyhow::bail!("the model's {} channels / {} classes exceed the payload limits", model.spec().input.channels, model.num_classes());
     }
@@ -218,16 +218,14 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         ("model_path".to_string(), cfg.model.path.display().to_string()),
         ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
     ]);
-    let obs_stop = Arc::new(AtomicBool::new(false));
-    let (obs_cfg, obs_opts, obs_counters, obs_stop2) = (cfg.clone(), opts.clone(), Arc::clone(&counters), Arc::clone(&obs_stop));
     {
         let (cfg, stop, fault) = (cfg.clone(), Arc::clone(&stop), opts.fault);
-        handles.push(("source", std::thread::spawn(move || stages::source_stage::<S>(&cfg, &stop, None, fault))));
+        handles.push(("source", std::thread::spawn(move || stages::source_stage::<S>(&cfg, &stop, fault))));
     }
     sd_notify("READY=1");
-    let report = monitor::observe::<S>(&obs_cfg, &node, obs_opts.view, obs_opts.record.as_deref(), meta, obs_opts.duration, &obs_stop2, Some(obs_counters));
+    // The observer runs on this thread until the duration or Ctrl-C; then the stages stop.
+    let report = monitor::observe::<S>(cfg, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &stop, Some(Arc::clone(&counters)));
     stop.store(true, Ordering::Relaxed);
-    obs_stop.store(true, Ordering::Relaxed);
     let mut first_err = None;
     for (name, h) in handles {
         match h.join() {

@@ -84,8 +84,8 @@ pub struct Counters {
     pub reload_failures: AtomicU64,
 }
 
-/// Simulated subject -> `raw`. Ends at `stop`, or after `max_frames` frames if given.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Option<u64>, fault: Option<InjectedFault>) -> anyhow::Result<()> {
+/// Simulated subject -> `raw`, until `stop`.
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, fault: Option<InjectedFault>) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
     let sim_cfg = SimConfig {
@@ -96,6 +96,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Opt
     };
     let sim = Simulator::new(sim_cfg).context("simulator")?;
     let channels = sim.info().channels;
+    let rate = sim.info().sample_rate_hz;
     if channels > MAX_CHANNELS {
         anyhow::bail!("{channels} channels, the raw payload holds {MAX_CHANNELS}");
     }
@@ -106,7 +107,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Opt
     while !stop.load(Ordering::Relaxed) {
         let Ok(Some(chunk)) = src.read(&mut buf, &mut labels) else { break };
         if let Some(f) = fault {
-            let t = chunk.first_seq as f64 / 2000.0;
+            let t = chunk.first_seq as f64 / rate;
             if t >= f.from_s && t < f.to_s {
                 match f.kind {
                     FaultKind::SourceStall => continue,
@@ -132,9 +133,6 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, max_frames: Opt
         }
         p.published_ns = now_ns();
         send(&raw, p)?;
-        if max_frames.is_some_and(|m| chunk.first_seq + chunk.frames as u64 >= m) {
-            break;
-        }
     }
     Ok(())
 }
