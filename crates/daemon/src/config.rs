@@ -186,13 +186,61 @@ impl Default for SafetyConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HalConfig {
-    /// `sim`; `i2c` is not wired into this daemon build yet (see README).
+    /// `sim` (the simulated hand) or `i2c` (the paper's boards, see `crate::hal`).
     pub kind: String,
+    /// For `i2c`: the Linux bus device, e.g. `/dev/i2c-1`, or `sim` for the simulated bus.
+    pub bus: String,
+    /// The actuator DAC (LTC2605).
+    pub dac: DacConfig,
+    /// The flex-sensor ADCs (ADS112C04, single-ended AIN0, gain 1).
+    pub flex: FlexConfig,
 }
 
 impl Default for HalConfig {
     fn default() -> Self {
-        HalConfig { kind: "sim".into() }
+        HalConfig { kind: "sim".into(), bus: "/dev/i2c-1".into(), dac: DacConfig::default(), flex: FlexConfig::default() }
+    }
+}
+
+/// The actuator DAC.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DacConfig {
+    /// 7-bit I2C address (0x10: CA2..CA0 to GND).
+    pub address: u8,
+    /// DAC channel (A..H) of each finger: thumb, index, middle, ring, little.
+    pub channels: [String; 5],
+    /// DAC reference, volts.
+    pub vref_volts: f32,
+    /// Actuator input for a full stroke, volts (<= the reference).
+    pub full_scale_volts: f32,
+}
+
+impl Default for DacConfig {
+    fn default() -> Self {
+        DacConfig { address: 0x10, channels: ["A", "B", "C", "D", "E"].map(String::from), vref_volts: 4.0, full_scale_volts: 4.0 }
+    }
+}
+
+/// The flex sensors. The default calibration is a placeholder: measure each finger relaxed and
+/// fully flexed on your hand.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlexConfig {
+    /// 7-bit address of each finger's ADC (thumb..little).
+    pub addresses: [u8; 5],
+    /// Reading with the finger relaxed, mV.
+    pub relaxed_mv: [f32; 5],
+    /// Reading with the finger fully flexed, mV.
+    pub contracted_mv: [f32; 5],
+    /// Readings up to this fraction of the stroke outside the calibration count as the end
+    /// position; further out they are a sensor fault (0..=0.5).
+    pub tolerance: f32,
+}
+
+impl Default for FlexConfig {
+    fn default() -> Self {
+        FlexConfig { addresses: [0x48, 0x49, 0x4A, 0x4B, 0x4C], relaxed_mv: [200.0; 5], contracted_mv: [1800.0; 5], tolerance: 0.05 }
     }
 }
 
@@ -336,8 +384,33 @@ impl Config {
         if !(self.safety.flat_uv >= 0.0 && self.safety.rail_mv > 0.0) {
             return bad("safety.flat_uv", format!("flat_uv must be >= 0 and rail_mv > 0, found {} and {}", self.safety.flat_uv, self.safety.rail_mv));
         }
-        if self.hal.kind != "sim" {
-            return bad("hal.kind", format!("only \"sim\" is wired into this daemon build, found {:?}; the I2C hand lives in the hand-hal crate", self.hal.kind));
+        match self.hal.kind.as_str() {
+            "sim" => {}
+            "i2c" => {
+                if self.hal.bus.is_empty() {
+                    return bad("hal.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
+                }
+                let addrs = std::iter::once(("hal.dac.address", self.hal.dac.address)).chain(self.hal.flex.addresses.iter().map(|a| ("hal.flex.addresses", *a)));
+                for (i, (field, a)) in addrs.clone().enumerate() {
+                    if !(0x08..=0x77).contains(&a) {
+                        return bad(field, format!("0x{a:02x} is not a 7-bit device address (0x08..=0x77)"));
+                    }
+                    if addrs.clone().take(i).any(|(_, b)| b == a) {
+                        return bad(field, format!("address 0x{a:02x} is used twice on the bus"));
+                    }
+                }
+                if let Err(reason) = crate::hal::boards(&self.hal) {
+                    let field = if reason.starts_with("hal.dac.channels") {
+                        "hal.dac.channels"
+                    } else if reason.starts_with("hal.dac") {
+                        "hal.dac"
+                    } else {
+                        "hal.flex"
+                    };
+                    return bad(field, reason.split_once(": ").map_or(reason.clone(), |(_, r)| r.to_string()));
+                }
+            }
+            other => return bad("hal.kind", format!("must be \"sim\" or \"i2c\", found {other:?}")),
         }
         if self.ipc.instance.is_empty() || !self.ipc.instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
             return bad("ipc.instance", format!("must be non-empty letters, digits, '_' or '-', found {:?}", self.ipc.instance));
@@ -372,5 +445,21 @@ mod tests {
         assert!(e.contains("field `safety.safe_state`"), "{e}");
         let e = Config::parse("[window]\nhop = \"fast\"\n", "d.toml").unwrap_err().to_string();
         assert!(e.starts_with("d.toml:2: invalid type"), "{e}");
+    }
+
+    #[test]
+    fn i2c_hand_settings_are_checked() {
+        let ok = Config::parse("[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-3\"\n[hal.dac]\naddress = 0x12\nchannels = [\"H\", \"G\", \"F\", \"E\", \"D\"]\n", "h.toml").unwrap();
+        assert_eq!((ok.hal.bus.as_str(), ok.hal.dac.address, ok.hal.dac.channels[0].as_str()), ("/dev/i2c-3", 0x12, "H"));
+        let err = |t: &str| Config::parse(&format!("[hal]\nkind = \"i2c\"\n{t}"), "h.toml").unwrap_err().to_string();
+        assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"), "h.toml: field `hal.dac.channels`: finger 4: \"Q\" is not a DAC channel (A..H)");
+        assert!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"A\"]\n").contains("field `hal.dac.channels`"));
+        assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 0x10]\n"), "h.toml: field `hal.flex.addresses`: address 0x10 is used twice on the bus");
+        assert_eq!(err("[hal.dac]\naddress = 0x7f\n"), "h.toml: field `hal.dac.address`: 0x7f is not a 7-bit device address (0x08..=0x77)");
+        assert!(err("[hal.dac]\nfull_scale_volts = 5.0\n").contains("field `hal.dac`: DAC range: full scale 5 V"));
+        assert!(err("[hal.flex]\nrelaxed_mv = [200.0, 200.0, 1800.0, 200.0, 200.0]\n").contains("field `hal.flex`: board configuration: finger 2 flex calibration"));
+        assert!(err("[hal.dac]\naddress = 300\n").starts_with("h.toml:4:"), "u8 range is a parse error with its line");
+        let e = Config::parse("[hal]\nkind = \"can\"\n", "h.toml").unwrap_err().to_string();
+        assert_eq!(e, "h.toml: field `hal.kind`: must be \"sim\" or \"i2c\", found \"can\"");
     }
 }

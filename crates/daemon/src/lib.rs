@@ -13,6 +13,7 @@
 
 pub mod config;
 pub mod decide;
+pub mod hal;
 pub mod monitor;
 pub mod payload;
 pub mod stages;
@@ -156,27 +157,38 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
     let classes = model.num_classes();
+    // The hand is opened (bus, chips, relaxed fingers) before anything runs: a missing bus or a
+    // chip that does not answer stops the start with its name.
+    let hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
+    let hand_name = hand.describe();
     let mut handles = Vec::new();
+    // A stage that fails stops the others (and the observer) instead of leaving them running.
+    let guard = |stop: Arc<AtomicBool>, r: anyhow::Result<()>| {
+        if r.is_err() {
+            stop.store(true, Ordering::SeqCst);
+        }
+        r
+    };
     {
-        let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
+        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
         handles.push(("hand", std::thread::spawn(move || {
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: hand stage: {w}");
             }
-            stages::hand_stage::<S>(&cfg, &stop)
+            guard(Arc::clone(&stop), stages::hand_stage::<S>(&cfg, &stop, &counters, hand))
         })));
     }
     {
-        let (cfg, stop) = (cfg.clone(), Arc::clone(&stop));
-        handles.push(("decision", std::thread::spawn(move || stages::decision_stage::<S>(&cfg, classes, &stop))));
+        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
+        handles.push(("decision", std::thread::spawn(move || guard(Arc::clone(&stop), stages::decision_stage::<S>(&cfg, classes, &stop, &counters)))));
     }
     {
-        let (cfg, stop, counters, model) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model));
+        let (cfg, stop, counters, model, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model), opts.fault);
         handles.push(("inference", std::thread::spawn(move || {
             for w in apply_realtime(&cfg.realtime, true) {
                 eprintln!("warning: inference stage: {w}");
             }
-            stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx)
+            guard(Arc::clone(&stop), stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx, fault))
         })));
     }
     {
@@ -217,10 +229,11 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         ("config".to_string(), toml::to_string(cfg).unwrap_or_default()),
         ("model_path".to_string(), cfg.model.path.display().to_string()),
         ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
+        ("hand".to_string(), hand_name.to_string()),
     ]);
     {
-        let (cfg, stop, fault) = (cfg.clone(), Arc::clone(&stop), opts.fault);
-        handles.push(("source", std::thread::spawn(move || stages::source_stage::<S>(&cfg, &stop, fault))));
+        let (cfg, stop, counters, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), opts.fault);
+        handles.push(("source", std::thread::spawn(move || guard(Arc::clone(&stop), stages::source_stage::<S>(&cfg, &stop, &counters, fault)))));
     }
     sd_notify("READY=1");
     // The observer runs on this thread until the duration or Ctrl-C; then the stages stop.

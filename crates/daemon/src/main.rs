@@ -1,7 +1,7 @@
 //! `daemon`: the emg-hand real-time pipeline.
 //!
 //! ```text
-//! daemon --sim [--config FILE] [--model FILE] [--hop N] [--duration S] [--record FILE.mcap] [--quiet]
+//! daemon --sim [--hal sim|i2c] [--config FILE] [--model FILE] [--hop N] [--duration S] [--record FILE.mcap] [--quiet]
 //! daemon config generate
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
@@ -24,9 +24,12 @@ use iceoryx2::prelude::*;
 struct Cli {
     #[command(subcommand)]
     command: Option<Cmd>,
-    /// Run with the simulated subject and the simulated hand (the default source and hand).
+    /// Run with the simulated subject and the simulated hand (unless --hal says otherwise).
     #[arg(long)]
     sim: bool,
+    /// The hand: `sim`, or `i2c` (bus, addresses and channel map from [hal] of the config).
+    #[arg(long, value_parser = ["sim", "i2c"])]
+    hal: Option<String>,
     /// Configuration file (TOML); flags override it.
     #[arg(long, global = true)]
     config: Option<PathBuf>,
@@ -98,6 +101,13 @@ fn config(cli: &Cli) -> anyhow::Result<Config> {
     }
     if let Some(i) = &cli.instance {
         cfg.ipc.instance = i.clone();
+    }
+    if cli.sim {
+        cfg.source.kind = "sim".into();
+        cfg.hal.kind = "sim".into();
+    }
+    if let Some(h) = &cli.hal {
+        cfg.hal.kind = h.clone();
     }
     cfg.validate("<command line>")?;
     Ok(cfg)
@@ -184,5 +194,8 @@ mod tests {
         assert!(matches!(c.command, Some(Cmd::Replay { .. })));
         let c = Cli::try_parse_from(["daemon", "--hop", "0"]).unwrap();
         assert!(config(&c).unwrap_err().to_string().contains("window.hop"));
+        let c = Cli::try_parse_from(["daemon", "--sim", "--hal", "i2c"]).unwrap();
+        assert_eq!(config(&c).unwrap().hal.kind, "i2c", "--hal overrides what --sim implies");
+        assert!(Cli::try_parse_from(["daemon", "--hal", "can"]).is_err());
     }
 }

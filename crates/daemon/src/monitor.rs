@@ -94,12 +94,18 @@ pub struct Report {
     pub reloads: (u64, u64),
     /// Fault events seen (health with a fault code), by kind name.
     pub faults: BTreeMap<&'static str, u64>,
+    /// Stall events seen, by the name of the stage that stopped producing.
+    pub stalls: BTreeMap<&'static str, u64>,
     /// Hand-state samples in the safe state.
     pub safe_samples: u64,
     /// Hand-state samples.
     pub hand_samples: u64,
     /// Last hand output.
     pub last_output: [f32; 5],
+    /// Largest finger position read back from the hand.
+    pub peak_position: f32,
+    /// Hand errors the hand stage reported (last count seen).
+    pub hand_errors: u32,
 }
 
 impl Report {
@@ -191,8 +197,13 @@ pub fn observe<S: Service>(
     let mut activity = [0.0f32; MAX_CHANNELS];
     let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
     let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
-    let mut fault_now: u32 = 0;
-    let stream_start = now_ns();
+    // Faults are tracked per publishing stage (see `Health`).
+    let mut fault_now = [0u32; 4];
+    // Every timestamp in the recording is stream time (ns since the stream's first sample);
+    // monotonic times (hand states, health events) are mapped through the latest raw chunk's
+    // publish time, so that an in-process and a separate recorder write the same time base.
+    let mut wall_minus_stream: Option<u64> = None;
+    let to_stream = |off: Option<u64>, wall: u64| off.map_or(0, |o| wall.saturating_sub(o));
     loop {
         if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
             break;
@@ -203,6 +214,7 @@ pub fn observe<S: Service>(
         while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let r = *s;
             rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
+            wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + (r.frames.max(1) as u64 - 1) * 500_000));
             let c = r.channels as usize;
             for ch in 0..c {
                 let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
@@ -262,26 +274,40 @@ pub fn observe<S: Service>(
             rep.hand_samples += 1;
             rep.safe_samples += u64::from(hand_state.safe != 0);
             rep.last_output = hand_state.output;
+            rep.hand_errors = hand_state.hand_errors;
+            rep.peak_position = hand_state.positions.iter().fold(rep.peak_position, |m, p| m.max(*p));
             if let Some(rec) = rec.as_mut() {
-                rec.position(&FingersMsg::new(hand_state.time_ns - stream_start.min(hand_state.time_ns), hand_state.positions))?;
+                rec.position(&FingersMsg::new(to_stream(wall_minus_stream, hand_state.time_ns), hand_state.positions))?;
             }
         }
         while let Some(s) = subs.health.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let h = *s;
-            if h.fault != fault_now {
+            let Some(stage) = Stage::from_code(h.stage) else { continue };
+            if stage == Stage::Inference && counters.is_none() {
+                // A separate process learns the inference stage's counters from its metrics.
+                rep.dropped_windows = h.dropped_windows;
+                rep.dropped_chunks = h.dropped_chunks;
+            }
+            let slot = &mut fault_now[stage as usize];
+            if h.fault != *slot {
                 let kind = FaultKind::from_code(h.fault);
+                let stalled = Stage::from_code(h.stalled);
                 if h.fault != 0 {
                     *rep.faults.entry(kind.name()).or_default() += 1;
+                    if let Some(st) = stalled {
+                        *rep.stalls.entry(st.name()).or_default() += 1;
+                    }
                 }
                 if let Some(rec) = rec.as_mut() {
-                    let (k, detail) = if h.fault != 0 {
-                        ("fault", format!("{} on channel {}", kind.name(), h.channel))
-                    } else {
-                        ("recovered", format!("signal good again after {}", FaultKind::from_code(fault_now).name()))
+                    let (k, detail) = match (h.fault != 0, stalled) {
+                        (true, Some(st)) => ("fault", format!("{}: the {} stage stopped producing; hand in its safe state", kind.name(), st.name())),
+                        (true, None) if h.channel >= 0 => ("fault", format!("{} on channel {}", kind.name(), h.channel)),
+                        (true, None) => ("fault", kind.name().to_string()),
+                        (false, _) => ("recovered", format!("{} stage: good again after {}", stage.name(), FaultKind::from_code(*slot).name())),
                     };
-                    rec.event(&EventMsg { timestamp_ns: now_ns() - stream_start, kind: k.into(), detail, label: None })?;
+                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: k.into(), detail, label: None })?;
                 }
-                fault_now = h.fault;
+                *slot = h.fault;
             }
         }
         if let Some(c) = &counters {
@@ -299,7 +325,7 @@ pub fn observe<S: Service>(
             last_draw = t;
             let secs = (t - start) as f64 / 1e9;
             let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting"][hand_state.safe.min(3) as usize];
-            let fault = FaultKind::from_code(fault_now).name();
+            let fault = fault_now.iter().find(|f| **f != 0).map_or("none", |f| FaultKind::from_code(*f).name());
             if view == View::Live {
                 let mut o = String::new();
                 o.push_str("\x1b[H\x1b[2J");

@@ -7,7 +7,7 @@
 //! | `vote` | [`Vote`] | decision stage | every hop |
 //! | `command` | [`Command`] | decision stage (or a fault) | every hop |
 //! | `hand` | [`HandState`] | hand stage | every hand tick (1 ms) when changed, at least every hop |
-//! | `health` | [`Health`] | any stage | on faults and once a second |
+//! | `health` | [`Health`] | inference stage (once a second and on signal faults), hand stage (stalls, hand errors) | see [`Health`] |
 //!
 //! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::now_ns`]), comparable across processes
 //! on one machine.
@@ -164,7 +164,41 @@ impl FaultKind {
     }
 }
 
-/// Health and metrics.
+/// Which stage a [`Health`] message speaks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Stage {
+    /// The sample source.
+    Source = 0,
+    /// Windowing, signal checks, CNN.
+    Inference = 1,
+    /// Voter and look-up table.
+    Decision = 2,
+    /// Limiter, safe state, the hand.
+    Hand = 3,
+}
+
+impl Stage {
+    /// The stage of a payload code.
+    pub fn from_code(c: u32) -> Option<Stage> {
+        [Stage::Source, Stage::Inference, Stage::Decision, Stage::Hand].into_iter().find(|s| *s as u32 == c)
+    }
+    /// Name for logs and recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Source => "source",
+            Stage::Inference => "inference",
+            Stage::Decision => "decision",
+            Stage::Hand => "hand",
+        }
+    }
+}
+
+/// Health and metrics. The inference stage publishes one every second (metrics, `fault` = its
+/// current signal fault) and one at every change of its fault; the hand stage publishes one when
+/// it enters or leaves a safe state for a stall (`fault` = source or stage stall, `stalled` =
+/// the [`Stage`] that stopped producing) or a hand error. Each publishing stage's faults are
+/// independent: a subscriber tracks them per `stage`.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
 pub struct Health {
@@ -172,16 +206,38 @@ pub struct Health {
     pub time_ns: u64,
     /// Windows classified since start.
     pub windows: u64,
-    /// Windows that missed the deadline (end-to-end latency above one hop).
-    pub deadline_misses: u64,
+    /// Windows skipped because inference fell behind (a newer window was due).
+    pub dropped_windows: u64,
     /// Raw chunks lost (sequence gaps seen by the inference stage).
     pub dropped_chunks: u64,
-    /// Current fault, as a [`FaultKind`] code (0 for none).
+    /// Current fault of the publishing stage, as a [`FaultKind`] code (0 for none).
     pub fault: u32,
-    /// Channel of the fault, or -1.
+    /// Channel of a signal fault, or -1.
     pub channel: i32,
+    /// The publishing [`Stage`].
+    pub stage: u32,
+    /// For a stall: the [`Stage`] that stopped producing; otherwise `u32::MAX`.
+    pub stalled: u32,
     /// Inference time of the last window, us.
     pub infer_us: f32,
     /// Padding.
     pub _pad: u32,
+}
+
+impl Health {
+    /// A message from `stage` with no metrics.
+    pub fn event(stage: Stage, fault: FaultKind, channel: i32, stalled: Option<Stage>) -> Health {
+        Health {
+            time_ns: crate::now_ns(),
+            windows: 0,
+            dropped_windows: 0,
+            dropped_chunks: 0,
+            fault: fault as u32,
+            channel,
+            stage: stage as u32,
+            stalled: stalled.map_or(u32::MAX, |s| s as u32),
+            infer_us: 0.0,
+            _pad: 0,
+        }
+    }
 }

@@ -10,8 +10,6 @@ use emg_io::pacing::Paced;
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::Source;
 use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
-use hand_hal::sim::{SimHand, SimHandConfig};
-use hand_hal::Hand;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -19,6 +17,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::Config;
 use crate::decide::{Classified, Classifier, Decision};
+use crate::hal::DaemonHand;
 use crate::now_ns;
 use crate::payload::*;
 
@@ -82,10 +81,16 @@ pub struct Counters {
     pub reloads: AtomicU64,
     /// Model reloads refused (bad file).
     pub reload_failures: AtomicU64,
+    /// When the source stage last published samples (monotonic ns), for stall detection.
+    pub source_ns: AtomicU64,
+    /// When the inference stage last finished a window.
+    pub inference_ns: AtomicU64,
+    /// When the decision stage last published a command.
+    pub decision_ns: AtomicU64,
 }
 
 /// Simulated subject -> `raw`, until `stop`.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, fault: Option<InjectedFault>) -> anyhow::Result<()> {
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, fault: Option<InjectedFault>) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
     let sim_cfg = SimConfig {
@@ -133,6 +138,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, fault: Option<I
         }
         p.published_ns = now_ns();
         send(&raw, p)?;
+        counters.source_ns.store(p.published_ns, Ordering::Relaxed);
     }
     Ok(())
 }
@@ -150,13 +156,15 @@ pub struct InjectedFault {
     pub to_s: f64,
 }
 
-/// `raw` -> windowing, signal checks, CNN -> `prediction` (or a fault on `command`).
+/// `raw` -> windowing, signal checks, CNN -> `prediction` (or a fault on `command`); metrics on
+/// `health` once a second. An injected [`FaultKind::StageStall`] freezes this stage once.
 pub fn inference_stage<S: Service>(
     cfg: &Config,
     model: Arc<Model>,
     stop: &AtomicBool,
     counters: &Counters,
     reload: &std::sync::mpsc::Receiver<emg_cnn::Session>,
+    fault: Option<InjectedFault>,
 ) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
@@ -165,20 +173,39 @@ pub fn inference_stage<S: Service>(
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
     let classes = model.num_classes();
+    let rate = model.spec().sample_rate_hz;
     let mut clf = Classifier::new(cfg, model)?;
     let c = clf.channels();
     let mut next_seq: Option<u64> = None;
-    let mut fault_active = false;
+    let mut fault_active: Option<(FaultKind, usize)> = None;
+    let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);
+    let mut last_metrics = now_ns();
+    let metrics = |fault_active: Option<(FaultKind, usize)>| {
+        let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
+        h.windows = counters.windows.load(Ordering::Relaxed);
+        h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
+        h.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
+        h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
+        h
+    };
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         if let Ok(session) = reload.try_recv() {
             clf.set_session(session); // between two windows: none is dropped
+        }
+        if now_ns() - last_metrics >= 1_000_000_000 {
+            last_metrics = now_ns();
+            send(&health, metrics(fault_active))?;
         }
         let mut due: Option<(u64, u64, i32)> = None; // (window seq, ingest ns, truth)
         let mut got = false;
         while let Some(s) = raw.receive().map_err(|e| anyhow::anyhow!("receive raw: {e:?}"))? {
             got = true;
             let r = *s;
+            if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
+                stall = None;
+                std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
+            }
             if next_seq.is_some_and(|n| r.seq != n) {
                 counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
                 clf.reset();
@@ -202,11 +229,13 @@ pub fn inference_stage<S: Service>(
         let t0 = now_ns();
         match clf.classify() {
             Classified::Ok { class } => {
-                counters.infer_ns.store(now_ns() - t0, Ordering::Relaxed);
+                let t1 = now_ns();
+                counters.infer_ns.store(t1 - t0, Ordering::Relaxed);
                 counters.windows.fetch_add(1, Ordering::Relaxed);
-                if fault_active {
-                    fault_active = false;
-                    send(&health, Health { time_ns: now_ns(), windows: 0, deadline_misses: 0, dropped_chunks: 0, fault: 0, channel: -1, infer_us: 0.0, _pad: 0 })?;
+                counters.inference_ns.store(t1, Ordering::Relaxed);
+                if fault_active.is_some() {
+                    fault_active = None;
+                    send(&health, metrics(None))?;
                 }
                 let mut p = Prediction { window_seq: wseq, stream_ns: 0, ingest_ns, published_ns: 0, class: class as u32, classes: classes as u32, truth, probabilities: [0.0; MAX_CLASSES] };
                 p.probabilities[..classes].copy_from_slice(clf.probabilities());
@@ -214,9 +243,12 @@ pub fn inference_stage<S: Service>(
                 send(&pred, p)?;
             }
             Classified::Fault { kind, channel } => {
-                fault_active = true;
+                counters.inference_ns.store(now_ns(), Ordering::Relaxed);
                 send(&cmd, Command { window_seq: wseq, ingest_ns, published_ns: now_ns(), fingers: [0.0; 5], fault: kind as u32 })?;
-                send(&health, Health { time_ns: now_ns(), windows: 0, deadline_misses: 0, dropped_chunks: 0, fault: kind as u32, channel: channel as i32, infer_us: 0.0, _pad: 0 })?;
+                if fault_active != Some((kind, channel)) {
+                    fault_active = Some((kind, channel));
+                    send(&health, metrics(fault_active))?;
+                }
             }
         }
     }
@@ -224,7 +256,7 @@ pub fn inference_stage<S: Service>(
 }
 
 /// `prediction` -> voter, look-up table -> `vote`, `command`.
-pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBool) -> anyhow::Result<()> {
+pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBool, counters: &Counters) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let pred = subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16)?, 16)?;
@@ -247,25 +279,44 @@ pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBoo
         let p = *s;
         let (v, fingers) = d.decide(&p.probabilities[..p.classes as usize])?;
         send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, _pad: 0 })?;
-        send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: now_ns(), fingers, fault: 0 })?;
+        let t = now_ns();
+        send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers, fault: 0 })?;
+        counters.decision_ns.store(t, Ordering::Relaxed);
     }
     Ok(())
 }
 
-/// `command` -> limiter, safe state, watchdog -> the (simulated) hand -> `hand`.
-pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool) -> anyhow::Result<()> {
+/// Which stage stopped producing, judged from the progress stamps: the first one (upstream
+/// first) whose last output is older than `watchdog_ns`.
+pub fn stalled_stage(counters: &Counters, now: u64, watchdog_ns: u64) -> (FaultKind, Stage) {
+    let stale = |a: &AtomicU64| now.saturating_sub(a.load(Ordering::Relaxed)) > watchdog_ns;
+    if stale(&counters.source_ns) {
+        (FaultKind::SourceStall, Stage::Source)
+    } else if stale(&counters.inference_ns) {
+        (FaultKind::StageStall, Stage::Inference)
+    } else {
+        (FaultKind::StageStall, Stage::Decision)
+    }
+}
+
+/// `command` -> limiter, safe state, watchdog -> the hand -> `hand`. A watchdog trip (no command
+/// in time) or a hand error is published on `health`, naming the stalled stage.
+pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, mut hand: DaemonHand) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let cmd = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
     let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
     let safe = if cfg.safety.safe_state == "hold" { SafeState::Hold } else { SafeState::Relax };
     let start = now_ns();
+    let watchdog_ns = cfg.watchdog().as_nanos() as u64;
     let mut sup = Supervisor::new(limiter, safe, cfg.watchdog());
-    let mut hand = SimHand::new(SimHandConfig::default());
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
     let mut errors = 0u32;
+    let mut hand_fault = false;
+    let mut stall_reported = false;
     let tick = Duration::from_millis(1);
     let mut last_publish = 0u64;
     crate::mark_stage_thread();
@@ -279,9 +330,25 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool) -> anyhow::Result
             }
         }
         let out = sup.tick(now);
+        let watchdog = sup.safe() == Some(SafeReason::Watchdog);
+        if watchdog && !stall_reported {
+            stall_reported = true;
+            let (kind, stage) = stalled_stage(counters, now_ns(), watchdog_ns);
+            send(&health, Health::event(Stage::Hand, kind, -1, Some(stage)))?;
+        } else if !watchdog && stall_reported {
+            stall_reported = false;
+            send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
+        }
         if hand.set_command(&out).is_err() || hand.read_positions(&mut positions).is_err() {
-            errors += 1;
+            errors = errors.saturating_add(1);
             sup.fault(now);
+            if !hand_fault {
+                hand_fault = true;
+                send(&health, Health::event(Stage::Hand, FaultKind::Hand, -1, None))?;
+            }
+        } else if hand_fault {
+            hand_fault = false;
+            send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
         hand.advance(tick);
         let t = now_ns();

@@ -81,6 +81,37 @@ fn source_stall_trips_the_watchdog() {
     // About 1 s of the 5 s without samples: the hand sat in its safe state for it.
     assert!(r.safe_samples > 100, "{} of {} hand samples safe", r.safe_samples, r.hand_samples);
     assert!(r.safe_samples < r.hand_samples * 3 / 5);
+    // ... and the health service said why.
+    assert_eq!(r.faults.get("source stall"), Some(&1), "{:?}", r.faults);
+    assert_eq!(r.stalls.get("source"), Some(&1), "{:?}", r.stalls);
+}
+
+#[test]
+fn a_stalled_inference_stage_trips_the_watchdog_and_is_named() {
+    // The source keeps producing; the inference stage freezes for 1 s.
+    let r = with_fault(FaultKind::StageStall, "stage");
+    assert_eq!(r.stalls.get("inference"), Some(&1), "faults {:?}, stalls {:?}", r.faults, r.stalls);
+    assert!(r.safe_samples > 100, "{} of {} hand samples safe", r.safe_samples, r.hand_samples);
+    assert!(r.safe_samples < r.hand_samples * 3 / 5, "control resumed after the stall");
+    assert!(r.dropped_chunks > 0, "the raw chunks lost while it was frozen are counted");
+}
+
+#[test]
+fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
+    let _g = serial();
+    let mut c = cfg("i2c");
+    c.hal.kind = "i2c".into();
+    c.hal.bus = "sim".into();
+    c.hal.dac.channels = ["E", "D", "C", "B", "A"].map(String::from); // a rewired board
+    let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert_eq!(r.hand_errors, 0);
+    assert!(r.peak_position > 0.5, "the flex sensors read the fingers moving: peak {}", r.peak_position);
+    assert!(r.safe_samples < r.hand_samples / 4, "{} of {} safe", r.safe_samples, r.hand_samples);
+    // A bus that does not exist stops the start and is named.
+    c.hal.bus = "/dev/i2c-emg-hand-missing".into();
+    let e = run_pipeline::<local::Service>(&c, &opts).unwrap_err();
+    assert!(format!("{e:#}").contains("/dev/i2c-emg-hand-missing"), "{e:#}");
 }
 
 #[test]
@@ -118,6 +149,14 @@ fn daemon_and_a_separate_recorder_process() {
     let raw = s.raw().count();
     let preds = s.messages.iter().filter(|(_, m)| matches!(m, emg_io::mcap_io::SessionMessage::Prediction(_))).count();
     assert!(raw > 100 && preds > 15, "{raw} raw chunks, {preds} predictions recorded from the other process");
+    // One time base: hand positions (stamped with monotonic time in the daemon) land inside the
+    // stream time of the raw EMG recorded next to them.
+    let raw_ts: Vec<u64> = s.raw().map(|r| r.timestamp_ns).collect();
+    let (lo, hi) = (raw_ts[0], *raw_ts.last().unwrap());
+    let pos: Vec<u64> = s.messages.iter().filter_map(|(_, m)| if let emg_io::mcap_io::SessionMessage::Position(p) = m { Some(p.timestamp_ns) } else { None }).collect();
+    assert!(pos.len() > 100, "{} positions", pos.len());
+    let outside = pos.iter().filter(|t| **t + 200_000_000 < lo || **t > hi + 200_000_000).count();
+    assert_eq!(outside, 0, "positions outside the raw stream's time [{lo}, {hi}] ns: {outside} of {}", pos.len());
 }
 
 #[test]

@@ -280,11 +280,17 @@ def _progress(it, total: int, desc: str):
         return gen()
 
 
-def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print) -> List[Dict[str, Any]]:
-    torch.manual_seed(cfg.seed)
+def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print,
+          opt_state: Optional[Mapping[str, Any]] = None, first_epoch: int = 0) -> List[Dict[str, Any]]:
+    """Train `net` in place; `opt_state` resumes Adam's moments (the lr, betas and eps of `cfg` win)."""
+    torch.manual_seed(cfg.seed + first_epoch)
     torch.set_num_threads(cfg.threads)
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + first_epoch)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
+    if opt_state is not None:
+        opt.load_state_dict(opt_state)
+        for g in opt.param_groups:
+            g.update(lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
     os.makedirs(cfg.out_dir, exist_ok=True)
     history = []
     tr = splits["train"]
@@ -314,7 +320,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             sub = Windows(v.data, v.starts[pick], v.labels[pick], v.window)
             val = evaluate(net.to_engine(threads=cfg.threads), sub)
         rec = {
-            "epoch": epoch + 1,
+            "epoch": first_epoch + epoch + 1,
             "loss": total_loss / n,
             "train_accuracy": correct / n,
             "val_accuracy": val["accuracy"] if val else None,
@@ -322,7 +328,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         }
         history.append(rec)
         log(json.dumps(rec), flush=True)
-        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
     return history
 
 
@@ -364,9 +370,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
     if args.finetune:
         net.load_engine(Model.load(args.finetune))
+    opt_state, first_epoch = None, 0
     if args.from_checkpoint:
         ckpt = torch.load(args.from_checkpoint, map_location="cpu", weights_only=False)
         net.load_state_dict(ckpt["model"])
+        opt_state, first_epoch = ckpt.get("optimizer"), int(ckpt.get("epoch") or 0)
         print(json.dumps({"resumed_from": args.from_checkpoint, "epoch": ckpt.get("epoch")}), file=sys.stderr)
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
@@ -384,7 +392,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         splits = simulated_splits(dc)
         data_cfg = asdict(dc)
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
-    history = train(net, splits, cfg)
+    history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch)
     net.eval()
     engine = net.to_engine(threads=args.threads)
     report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}

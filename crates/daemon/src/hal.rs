@@ -1,0 +1,213 @@
+//! The hand the daemon drives: the simulated hand (`hal.kind = "sim"`), or the paper's boards
+//! over I2C (`hal.kind = "i2c"`): an LTC2605 DAC driving five actuators and five ADS112C04s
+//! reading the flex sensors, with bus, addresses, channel map, voltage range and flex calibration
+//! from `[hal]` of the configuration.
+//!
+//! `hal.bus = "sim"` runs the same drivers and boards against register models of the chips on a
+//! simulated bus, with a simulated hand between the DAC outputs and the flex-sensor inputs: the
+//! whole I2C path of the daemon, testable without hardware.
+
+use std::time::Duration;
+
+use hand_hal::boards::{ActuatorBoard, AdcChannel, BoardError, FlexCalibration, I2cHand, PositionBoard};
+use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
+use hand_hal::drivers::ltc2605::{Channel, VoltageRange};
+use hand_hal::linux::{open_bus, I2cdev};
+use hand_hal::sim::{SimAdc, SimBus, SimDac, SimHand, SimHandConfig};
+use hand_hal::{Fingers, Hand};
+
+use crate::config::HalConfig;
+
+/// A hand error, as text (it names the bus, the device address and the register or command).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct HalError(pub String);
+
+/// The boards a `[hal]` section describes, checked.
+pub fn boards(cfg: &HalConfig) -> Result<(ActuatorBoard, PositionBoard), String> {
+    let mut map = [Channel::A; 5];
+    for (i, name) in cfg.dac.channels.iter().enumerate() {
+        map[i] = match name.as_str() {
+            "A" => Channel::A,
+            "B" => Channel::B,
+            "C" => Channel::C,
+            "D" => Channel::D,
+            "E" => Channel::E,
+            "F" => Channel::F,
+            "G" => Channel::G,
+            "H" => Channel::H,
+            other => return Err(format!("hal.dac.channels: finger {i}: {other:?} is not a DAC channel (A..H)")),
+        };
+    }
+    let range = VoltageRange::new(cfg.dac.vref_volts, cfg.dac.full_scale_volts).map_err(|e| format!("hal.dac: {e}"))?;
+    let actuators = ActuatorBoard::new(cfg.dac.address, map, range).map_err(|e| format!("hal.dac.channels: {e}"))?;
+    let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Avss, Gain::G1) };
+    let mut cal = [FlexCalibration { relaxed_mv: 0.0, contracted_mv: 0.0 }; 5];
+    for (i, c) in cal.iter_mut().enumerate() {
+        *c = FlexCalibration { relaxed_mv: cfg.flex.relaxed_mv[i], contracted_mv: cfg.flex.contracted_mv[i] };
+    }
+    let positions = PositionBoard::new(cfg.flex.addresses.map(ch), cal, cfg.flex.tolerance).map_err(|e| format!("hal.flex: {e}"))?;
+    Ok((actuators, positions))
+}
+
+/// The simulated bus with the configured chips and a simulated hand behind them.
+#[derive(Debug)]
+pub struct BusModel {
+    physics: SimHand,
+    cfg: HalConfig,
+}
+
+impl BusModel {
+    fn bus(cfg: &HalConfig) -> SimBus {
+        let mut bus = SimBus::default();
+        bus.dacs.insert(cfg.dac.address, SimDac::default());
+        for (i, a) in cfg.flex.addresses.iter().enumerate() {
+            bus.adcs.insert(*a, SimAdc { input_mv: cfg.flex.relaxed_mv[i], ..SimAdc::default() });
+        }
+        bus
+    }
+
+    /// The actuators follow the DAC outputs; the flex sensors report where the fingers are.
+    fn step(&mut self, bus: &mut SimBus, dt: Duration) {
+        let out = bus.dacs.get(&self.cfg.dac.address).map(|d| d.output).unwrap_or_default();
+        let mut target = [0.0f32; 5];
+        for (i, name) in self.cfg.dac.channels.iter().enumerate() {
+            let idx = name.bytes().next().map_or(0, |b| b.saturating_sub(b'A')) as usize;
+            let volts = f32::from(out[idx.min(7)]) / 65535.0 * self.cfg.dac.vref_volts;
+            // The physical stroke saturates at the actuator's full-scale voltage.
+            target[i] = (volts / self.cfg.dac.full_scale_volts).clamp(0.0, 1.0);
+        }
+        let _ = self.physics.set_command(&target);
+        self.physics.advance(dt);
+        let pos = self.physics.true_positions();
+        for (i, a) in self.cfg.flex.addresses.iter().enumerate() {
+            if let Some(adc) = bus.adcs.get_mut(a) {
+                adc.input_mv = self.cfg.flex.relaxed_mv[i] + pos[i] * (self.cfg.flex.contracted_mv[i] - self.cfg.flex.relaxed_mv[i]);
+            }
+        }
+    }
+}
+
+/// The hand the hand stage drives.
+pub enum DaemonHand {
+    /// `hal.kind = "sim"`.
+    Sim(SimHand),
+    /// `hal.kind = "i2c"` on a Linux bus.
+    I2c(I2cHand<I2cdev>),
+    /// `hal.kind = "i2c"`, `hal.bus = "sim"`.
+    I2cSim(Box<(I2cHand<SimBus>, BusModel)>),
+}
+
+impl std::fmt::Debug for DaemonHand {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.describe())
+    }
+}
+
+impl DaemonHand {
+    /// Opens the configured hand: for I2C, opens the bus, starts the flex ADCs (reset, configure
+    /// with read-back, start) and relaxes the fingers. Errors name the bus and the device.
+    pub fn open(cfg: &HalConfig) -> Result<DaemonHand, HalError> {
+        match cfg.kind.as_str() {
+            "sim" => Ok(DaemonHand::Sim(SimHand::new(SimHandConfig::default()))),
+            "i2c" => {
+                let (actuators, positions) = boards(cfg).map_err(HalError)?;
+                let err = |e: BoardError| HalError(e.to_string());
+                if cfg.bus == "sim" {
+                    let hand = I2cHand::new(BusModel::bus(cfg), "sim", actuators, positions).map_err(err)?;
+                    let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone() };
+                    Ok(DaemonHand::I2cSim(Box::new((hand, model))))
+                } else {
+                    let bus = open_bus(&cfg.bus).map_err(err)?;
+                    Ok(DaemonHand::I2c(I2cHand::new(bus, cfg.bus.clone(), actuators, positions).map_err(err)?))
+                }
+            }
+            other => Err(HalError(format!("hal.kind: unknown hand {other:?}"))),
+        }
+    }
+
+    /// Sends a command (each value in [0, 1]).
+    pub fn set_command(&mut self, c: &Fingers) -> Result<(), HalError> {
+        match self {
+            DaemonHand::Sim(h) => h.set_command(c).map_err(|e| HalError(e.to_string())),
+            DaemonHand::I2c(h) => h.set_command(c).map_err(|e| HalError(e.to_string())),
+            DaemonHand::I2cSim(b) => b.0.set_command(c).map_err(|e| HalError(e.to_string())),
+        }
+    }
+
+    /// Reads the five positions.
+    pub fn read_positions(&mut self, out: &mut Fingers) -> Result<(), HalError> {
+        match self {
+            DaemonHand::Sim(h) => h.read_positions(out).map_err(|e| HalError(e.to_string())),
+            DaemonHand::I2c(h) => h.read_positions(out).map_err(|e| HalError(e.to_string())),
+            DaemonHand::I2cSim(b) => b.0.read_positions(out).map_err(|e| HalError(e.to_string())),
+        }
+    }
+
+    /// Lets simulated physics run for `dt` (a real hand moves on its own).
+    pub fn advance(&mut self, dt: Duration) {
+        match self {
+            DaemonHand::Sim(h) => h.advance(dt),
+            DaemonHand::I2c(_) => {}
+            DaemonHand::I2cSim(b) => {
+                let (hand, model) = &mut **b;
+                model.step(hand.bus_mut(), dt);
+            }
+        }
+    }
+
+    /// A short name for logs.
+    pub fn describe(&self) -> &'static str {
+        match self {
+            DaemonHand::Sim(_) => "simulated hand",
+            DaemonHand::I2c(_) => "I2C hand (LTC2605 + ADS112C04 flex sensors)",
+            DaemonHand::I2cSim(_) => "I2C hand on a simulated bus",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn i2c_sim() -> HalConfig {
+        let mut c = Config::default().hal;
+        c.kind = "i2c".into();
+        c.bus = "sim".into();
+        c
+    }
+
+    #[test]
+    fn the_i2c_hand_on_the_bus_model_follows_commands() {
+        let mut h = DaemonHand::open(&i2c_sim()).unwrap();
+        h.set_command(&[1.0, 0.0, 0.5, 0.0, 1.0]).unwrap();
+        for _ in 0..2000 {
+            h.advance(Duration::from_millis(1));
+        }
+        let mut p = [0.0; 5];
+        h.read_positions(&mut p).unwrap();
+        for (got, want) in p.iter().zip([1.0, 0.0, 0.5, 0.0, 1.0]) {
+            assert!((got - want).abs() < 0.02, "{p:?}");
+        }
+        assert!(h.set_command(&[1.2, 0.0, 0.0, 0.0, 0.0]).is_err(), "out-of-range commands are refused");
+    }
+
+    #[test]
+    fn a_missing_bus_is_named() {
+        let mut c = i2c_sim();
+        c.bus = "/dev/i2c-does-not-exist".into();
+        let e = DaemonHand::open(&c).unwrap_err().to_string();
+        assert!(e.contains("/dev/i2c-does-not-exist"), "{e}");
+    }
+
+    #[test]
+    fn a_chip_that_does_not_answer_is_named() {
+        let mut c = i2c_sim();
+        let cfg = c.clone();
+        c.flex.addresses[2] = 0x4E; // not on the simulated bus: the model only has cfg's chips
+        let (a, p) = boards(&c).unwrap();
+        let e = I2cHand::new(BusModel::bus(&cfg), "sim", a, p).unwrap_err().to_string();
+        assert!(e.contains("sim") && e.contains("0x4e"), "{e}");
+    }
+}
