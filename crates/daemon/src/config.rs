@@ -194,11 +194,15 @@ pub struct HalConfig {
     pub dac: DacConfig,
     /// The flex-sensor ADCs (ADS112C04, single-ended AIN0, gain 1).
     pub flex: FlexConfig,
+    /// Control period of the hand stage, ms: the limiter and watchdog run, the actuators are
+    /// written and the positions read this often (and at every new command). Five DAC writes
+    /// and five ADC reads take about 1.7 ms on a 400 kHz bus.
+    pub period_ms: f64,
 }
 
 impl Default for HalConfig {
     fn default() -> Self {
-        HalConfig { kind: "sim".into(), bus: "/dev/i2c-1".into(), dac: DacConfig::default(), flex: FlexConfig::default() }
+        HalConfig { kind: "sim".into(), bus: "/dev/i2c-1".into(), dac: DacConfig::default(), flex: FlexConfig::default(), period_ms: 5.0 }
     }
 }
 
@@ -383,6 +387,9 @@ impl Config {
         }
         if !(self.safety.flat_uv >= 0.0 && self.safety.rail_mv > 0.0) {
             return bad("safety.flat_uv", format!("flat_uv must be >= 0 and rail_mv > 0, found {} and {}", self.safety.flat_uv, self.safety.rail_mv));
+        }
+        if !(self.hal.period_ms >= 1.0 && self.hal.period_ms <= 100.0) {
+            return bad("hal.period_ms", format!("must be in [1, 100] ms, found {}", self.hal.period_ms));
         }
         match self.hal.kind.as_str() {
             "sim" => {}

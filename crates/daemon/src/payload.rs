@@ -6,7 +6,7 @@
 //! | `prediction` | [`Prediction`] | inference stage | every hop |
 //! | `vote` | [`Vote`] | decision stage | every hop |
 //! | `command` | [`Command`] | decision stage (or a fault) | every hop |
-//! | `hand` | [`HandState`] | hand stage | every hand tick (1 ms) when changed, at least every hop |
+//! | `hand` | [`HandState`] | hand stage | every control period (`hal.period_ms`, 5 ms) |
 //! | `health` | [`Health`] | inference stage (once a second and on signal faults), hand stage (stalls, hand errors) | see [`Health`] |
 //!
 //! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::now_ns`]), comparable across processes

@@ -10,6 +10,8 @@ use emg_io::pacing::Paced;
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::Source;
 use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -44,6 +46,42 @@ pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
         .open_or_create()
         .map_err(|e| anyhow::anyhow!("service emg_hand/{instance}/{leaf}: {e:?}"))
 }
+
+/// The wake-up event paired with a data service, `emg_hand/<instance>/<leaf>_ready`: publishers
+/// notify it after sending, so that a stage blocks until it has input instead of polling (a
+/// polling thread wakes thousands of times a second and takes a core from the engine's workers).
+pub fn open_event<S: Service>(node: &Node<S>, instance: &str, leaf: &str) -> anyhow::Result<EventFactory<S>> {
+    node.service_builder(&service_name(instance, &format!("{leaf}_ready"))?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(8)
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("event service emg_hand/{instance}/{leaf}_ready: {e:?}"))
+}
+
+type EventFactory<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+fn notifier<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Notifier<S>> {
+    f.notifier_builder().create().map_err(|e| anyhow::anyhow!("notifier: {e:?}"))
+}
+
+fn listener<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Listener<S>> {
+    f.listener_builder().create().map_err(|e| anyhow::anyhow!("listener: {e:?}"))
+}
+
+/// Blocks until the paired publisher notifies or `timeout` passes.
+fn wait<S: Service>(l: &Listener<S>, timeout: Duration) -> anyhow::Result<()> {
+    l.timed_wait(|_| {}, timeout).map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+    Ok(())
+}
+
+fn notify<S: Service>(n: &Notifier<S>) -> anyhow::Result<()> {
+    n.notify().map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
+    Ok(())
+}
+
+/// How long a stage waiting for input blocks before it looks at its stop flag again.
+const IDLE_WAIT: Duration = Duration::from_millis(20);
 
 fn publisher<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>) -> anyhow::Result<Publisher<S, T, ()>> {
     f.publisher_builder().create().map_err(|e| anyhow::anyhow!("publisher: {e:?}"))
@@ -93,6 +131,7 @@ pub struct Counters {
 pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, fault: Option<InjectedFault>) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
+    let raw_ready = notifier(&open_event(&node, &cfg.ipc.instance, "raw")?)?;
     let sim_cfg = SimConfig {
         subject_seed: cfg.source.subject_seed,
         session_seed: cfg.source.session_seed,
@@ -138,6 +177,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Coun
         }
         p.published_ns = now_ns();
         send(&raw, p)?;
+        notify(&raw_ready)?;
         counters.source_ns.store(p.published_ns, Ordering::Relaxed);
     }
     Ok(())
@@ -169,8 +209,11 @@ pub fn inference_stage<S: Service>(
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let raw = subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64)?, 64)?;
+    let raw_ready = listener(&open_event(&node, inst, "raw")?)?;
     let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16)?)?;
+    let pred_ready = notifier(&open_event(&node, inst, "prediction")?)?;
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
+    let cmd_ready = notifier(&open_event(&node, inst, "command")?)?;
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
     let classes = model.num_classes();
     let rate = model.spec().sample_rate_hz;
@@ -222,7 +265,7 @@ pub fn inference_stage<S: Service>(
         }
         let Some((wseq, ingest_ns, truth)) = due else {
             if !got {
-                std::thread::sleep(Duration::from_micros(200));
+                wait(&raw_ready, IDLE_WAIT)?;
             }
             continue;
         };
@@ -241,10 +284,13 @@ pub fn inference_stage<S: Service>(
                 p.probabilities[..classes].copy_from_slice(clf.probabilities());
                 p.published_ns = now_ns();
                 send(&pred, p)?;
+                notify(&pred_ready)?;
             }
             Classified::Fault { kind, channel } => {
                 counters.inference_ns.store(now_ns(), Ordering::Relaxed);
                 send(&cmd, Command { window_seq: wseq, ingest_ns, published_ns: now_ns(), fingers: [0.0; 5], fault: kind as u32 })?;
+                notify(&pred_ready)?; // the decision stage empties its FIFO now
+                notify(&cmd_ready)?;
                 if fault_active != Some((kind, channel)) {
                     fault_active = Some((kind, channel));
                     send(&health, metrics(fault_active))?;
@@ -260,8 +306,10 @@ pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBoo
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let pred = subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16)?, 16)?;
+    let pred_ready = listener(&open_event(&node, inst, "prediction")?)?;
     let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16)?)?;
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
+    let cmd_ready = notifier(&open_event(&node, inst, "command")?)?;
     let cmd_sub = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
     let mut d = Decision::new(cfg, classes)?;
     crate::mark_stage_thread();
@@ -273,7 +321,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBoo
             }
         }
         let Some(s) = pred.receive().map_err(|e| anyhow::anyhow!("receive prediction: {e:?}"))? else {
-            std::thread::sleep(Duration::from_micros(100));
+            wait(&pred_ready, IDLE_WAIT)?;
             continue;
         };
         let p = *s;
@@ -281,6 +329,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBoo
         send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, _pad: 0 })?;
         let t = now_ns();
         send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers, fault: 0 })?;
+        notify(&cmd_ready)?;
         counters.decision_ns.store(t, Ordering::Relaxed);
     }
     Ok(())
@@ -305,6 +354,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let inst = &cfg.ipc.instance;
     let cmd = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
+    let cmd_ready = listener(&open_event(&node, inst, "command")?)?;
     let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16)?)?;
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
@@ -317,11 +367,22 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
     let mut errors = 0u32;
     let mut hand_fault = false;
     let mut stall_reported = false;
-    let tick = Duration::from_millis(1);
-    let mut last_publish = 0u64;
+    let period = Duration::from_secs_f64(cfg.hal.period_ms / 1000.0);
+    let mut next_tick = now_ns();
+    let mut last_advance = now_ns();
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
-        let now = Duration::from_nanos(now_ns() - start);
+        // Sleep until the next control period, or until a command arrives.
+        let t = now_ns();
+        if t < next_tick {
+            wait(&cmd_ready, Duration::from_nanos(next_tick - t))?;
+        }
+        let t = now_ns();
+        let on_tick = t >= next_tick;
+        if on_tick {
+            next_tick = (next_tick + period.as_nanos() as u64).max(t);
+        }
+        let now = Duration::from_nanos(t - start);
         while let Some(c) = cmd.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
             if c.fault != 0 {
                 sup.fault(now);
@@ -350,10 +411,9 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
             hand_fault = false;
             send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
-        hand.advance(tick);
-        let t = now_ns();
-        if t - last_publish >= 5_000_000 {
-            last_publish = t;
+        hand.advance(Duration::from_nanos(t - last_advance));
+        last_advance = t;
+        if on_tick {
             let safe = match sup.safe() {
                 None => 0,
                 Some(SafeReason::Watchdog) => 1,
@@ -362,7 +422,6 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
             };
             send(&state, HandState { time_ns: t, ingest_ns: last_ingest, output: out, positions, safe, hand_errors: errors })?;
         }
-        std::thread::sleep(tick);
     }
     Ok(())
 }
