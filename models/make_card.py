@@ -1,10 +1,15 @@
 #!/usr/bin/env python3
-"""Writes models/README.md (the model card) from a training report.json.
+"""Writes models/README.md (the model card) from a training report.json, and the confusion
+matrices as PNGs next to it (models/table1-sim.confusion-{val,test}.png).
 
     python3 models/make_card.py train-out/report.json > models/README.md
 """
 import json
+import os
 import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from confusion_png import write_png  # noqa: E402
 
 NAMES = ["Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
          "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Middle-Ring", "Middle-Ring-Little"]
@@ -38,6 +43,17 @@ def main():
             e = r[k]
             out.append(f"| {'within subjects (rep 3)' if k == 'val' else 'held-out subjects'} | {e['windows']} | {100 * e['accuracy']:.1f} % | {100 * e['voted_accuracy']:.1f} % | {e['segments_constant_after_fill']} / {e['segments']} |")
     out.append("")
+    here = os.path.dirname(os.path.abspath(__file__))
+    pngs = []
+    for k in ("val", "test"):
+        if k in r:
+            name = f"table1-sim.confusion-{k}.png"
+            write_png(os.path.join(here, name), r[k]["confusion"])
+            pngs.append(f"![{'within subjects' if k == 'val' else 'held-out subjects'}]({name})")
+    if pngs:
+        out.append("## Confusion matrices (row-normalised; rows = true class, columns = predicted)\n")
+        out.append("Within subjects (left) and held-out subjects (right):\n")
+        out.append(" ".join(pngs) + "\n")
     if "val" in r:
         out.append("## Confusion matrix (within subjects; rows = true, columns = predicted)\n")
         conf = r["val"]["confusion"]

@@ -56,7 +56,8 @@ impl Default for RealtimeConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SourceConfig {
-    /// `sim` (the only source this build drives live; recorded sessions go through `daemon replay`).
+    /// `sim` (the simulated subject) or `i2c` (the paper's EMG board, `[source.i2c]`). Recorded
+    /// sessions go through `daemon replay`.
     pub kind: String,
     /// Simulated subject.
     pub subject_seed: u64,
@@ -68,11 +69,31 @@ pub struct SourceConfig {
     pub rest_s: f64,
     /// Pace the source in real time (false: as fast as the pipeline goes).
     pub realtime: bool,
+    /// The EMG board, for `kind = "i2c"`.
+    pub i2c: I2cSourceConfig,
+}
+
+/// The paper's EMG board: one ADS112C04 per electrode (AIN0-AIN1, gain 1, 2000 SPS turbo).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct I2cSourceConfig {
+    /// Linux bus device, or `sim` for converter models fed by the simulated subject.
+    pub bus: String,
+    /// 7-bit address of each electrode's converter, in channel order.
+    pub addresses: [u8; 8],
+    /// Gain of the instrumentation amplifier in front of the converters (660 in the paper).
+    pub front_end_gain: f32,
+}
+
+impl Default for I2cSourceConfig {
+    fn default() -> Self {
+        I2cSourceConfig { bus: "/dev/i2c-1".into(), addresses: [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47], front_end_gain: 660.0 }
+    }
 }
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { kind: "sim".into(), subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true }
+        SourceConfig { kind: "sim".into(), subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, i2c: I2cSourceConfig::default() }
     }
 }
 
@@ -348,8 +369,29 @@ impl Config {
     /// Checks every value.
     pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
         let bad = |field, reason: String| Err(ConfigError::Value { file: file.into(), field, reason });
-        if self.source.kind != "sim" {
-            return bad("source.kind", format!("only \"sim\" is a live source in this build, found {:?} (recorded sessions: `daemon replay FILE`)", self.source.kind));
+        match self.source.kind.as_str() {
+            "sim" => {}
+            "i2c" => {
+                let s = &self.source.i2c;
+                if s.bus.is_empty() {
+                    return bad("source.i2c.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
+                }
+                if !(s.front_end_gain.is_finite() && s.front_end_gain > 0.0) {
+                    return bad("source.i2c.front_end_gain", format!("must be positive, found {}", s.front_end_gain));
+                }
+                // On a shared bus the hand's chips count too.
+                let shared = self.hal.kind == "i2c" && self.hal.bus == s.bus;
+                let hand: Vec<u8> = if shared { std::iter::once(self.hal.dac.address).chain(self.hal.flex.addresses).collect() } else { Vec::new() };
+                for (i, a) in s.addresses.iter().enumerate() {
+                    if !(0x08..=0x77).contains(a) {
+                        return bad("source.i2c.addresses", format!("0x{a:02x} is not a 7-bit device address (0x08..=0x77)"));
+                    }
+                    if s.addresses[..i].contains(a) || hand.contains(a) {
+                        return bad("source.i2c.addresses", format!("address 0x{a:02x} is used twice on bus {}", s.bus));
+                    }
+                }
+            }
+            other => return bad("source.kind", format!("must be \"sim\" or \"i2c\", found {other:?} (recorded sessions: `daemon replay FILE`)")),
         }
         let [lo, hi] = self.source.hold_s;
         if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
@@ -466,6 +508,10 @@ mod tests {
         assert!(err("[hal.dac]\nfull_scale_volts = 5.0\n").contains("field `hal.dac`: DAC range: full scale 5 V"));
         assert!(err("[hal.flex]\nrelaxed_mv = [200.0, 200.0, 1800.0, 200.0, 200.0]\n").contains("field `hal.flex`: board configuration: finger 2 flex calibration"));
         assert!(err("[hal.dac]\naddress = 300\n").starts_with("h.toml:4:"), "u8 range is a parse error with its line");
+        let e = Config::parse("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x41]\n", "s.toml").unwrap_err().to_string();
+        assert_eq!(e, "s.toml: field `source.i2c.addresses`: address 0x41 is used twice on bus /dev/i2c-1");
+        let e = Config::parse("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x10]\n[hal]\nkind = \"i2c\"\n", "s.toml").unwrap_err().to_string();
+        assert!(e.contains("address 0x10 is used twice"), "the DAC on the same bus: {e}");
         let e = Config::parse("[hal]\nkind = \"can\"\n", "h.toml").unwrap_err().to_string();
         assert_eq!(e, "h.toml: field `hal.kind`: must be \"sim\" or \"i2c\", found \"can\"");
     }

@@ -84,6 +84,7 @@ pub struct Classifier {
     channels: usize,
     window: Vec<f32>,
     window_seq: u64,
+    hop: u64,
     probs: Vec<f32>,
 }
 
@@ -92,10 +93,13 @@ impl Classifier {
     pub fn new(cfg: &Config, model: Arc<Model>) -> anyhow::Result<Self> {
         let channels = model.spec().input.channels;
         let w = window_len(&model);
-        let windower = Windower::new(WindowConfig { window: w, hop: cfg.window.hop, decimate: 1 }, channels)?;
+        // The windower offers every window; `push` keeps those ending on a multiple of the hop,
+        // so window boundaries depend on the sample index only: the same after a gap, in a
+        // recorder that joined late, and in replay.
+        let windower = Windower::new(WindowConfig { window: w, hop: 1, decimate: 1 }, channels)?;
         let classes = model.num_classes();
         let session = Session::new(model, SessionConfig { threads: cfg.model.threads, max_batch: 1 });
-        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, probs: vec![0.0; classes] })
+        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes] })
     }
 
     /// Channels per frame.
@@ -104,15 +108,17 @@ impl Classifier {
     }
 
     /// Pushes one frame; returns the sequence number of a window that is now due (its data is
-    /// copied aside; classify it with [`Classifier::classify`]).
+    /// copied aside; classify it with [`Classifier::classify`]). Windows end on the frames whose
+    /// sequence number + 1 is a multiple of the hop.
     pub fn push(&mut self, seq: u64, frame: &[f32]) -> anyhow::Result<Option<u64>> {
+        let hop = self.hop;
         Ok(match self.windower.push(seq, frame)? {
-            Some(w) => {
+            Some(w) if (w.last_seq + 1) % hop == 0 => {
                 self.window.copy_from_slice(w.data);
                 self.window_seq = w.last_seq;
                 Some(w.last_seq)
             }
-            None => None,
+            _ => None,
         })
     }
 

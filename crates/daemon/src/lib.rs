@@ -13,6 +13,7 @@
 
 pub mod config;
 pub mod decide;
+pub mod emg_source;
 pub mod hal;
 pub mod monitor;
 pub mod payload;
@@ -161,6 +162,11 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     // chip that does not answer stops the start with its name.
     let hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
     let hand_name = hand.describe();
+    let source = emg_source::LiveSource::open(cfg).context("opening the EMG source (see [source] in the configuration)")?;
+    if source.info().channels != model.spec().input.channels {
+        anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, model.spec().input.channels);
+    }
+    let source_name = source.describe();
     let mut handles = Vec::new();
     // A stage that fails stops the others (and the observer) instead of leaving them running.
     let guard = |stop: Arc<AtomicBool>, r: anyhow::Result<()>| {
@@ -230,10 +236,11 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         ("model_path".to_string(), cfg.model.path.display().to_string()),
         ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
         ("hand".to_string(), hand_name.to_string()),
+        ("source".to_string(), source_name.to_string()),
     ]);
     {
         let (cfg, stop, counters, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), opts.fault);
-        handles.push(("source", std::thread::spawn(move || guard(Arc::clone(&stop), stages::source_stage::<S>(&cfg, &stop, &counters, fault)))));
+        handles.push(("source", std::thread::spawn(move || guard(Arc::clone(&stop), stages::source_stage::<S>(&cfg, &stop, &counters, fault, source)))));
     }
     sd_notify("READY=1");
     // The observer runs on this thread until the duration or Ctrl-C; then the stages stop.

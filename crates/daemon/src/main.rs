@@ -153,10 +153,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
-                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, raw-chunk delivery to the observer (iceoryx2 plus its 2 ms poll) p50 {:.2} ms p99 {:.2} ms",
+                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
-                rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99)
+                rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms()
             );
             if let Some(r) = &cli.record {
                 println!("recorded to {}", r.display());

@@ -81,8 +81,8 @@ pub struct Report {
     pub votes_labelled: u64,
     /// End-to-end latency, last sample of a window in -> command out.
     pub latency: Histogram,
-    /// Delivery time of raw chunks, publisher send -> this observer's receive (iceoryx2 plus the
-    /// observer's 2 ms poll: an upper bound of the iceoryx2 hop).
+    /// Delivery time of raw chunks, publisher send -> this observer's receive: the iceoryx2 hop
+    /// including the event wake-up of a blocked subscriber.
     pub ipc_hop: Histogram,
     /// Commands later than one hop after their window's last sample.
     pub deadline_misses: u64,
@@ -180,6 +180,7 @@ pub fn observe<S: Service>(
         hand: sub(node, inst, "hand", 16)?,
         health: sub(node, inst, "health", 16)?,
     };
+    let raw_ready = crate::stages::open_event(node, inst, "raw")?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
     let mut rec = match record {
         Some(p) => {
             let mut r = Recorder::create(p, Compression::Zstd)?;
@@ -208,7 +209,10 @@ pub fn observe<S: Service>(
         if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
             break;
         }
-        if node.wait(Duration::from_millis(2)).is_err() {
+        // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time), at
+        // the latest every 20 ms.
+        raw_ready.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+        if node.wait(Duration::ZERO).is_err() {
             break; // SIGINT / SIGTERM
         }
         while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {

@@ -135,6 +135,8 @@ pub enum FaultKind {
     StageStall = 5,
     /// The hand reported an error.
     Hand = 6,
+    /// The source failed to read (a bus error on the EMG board).
+    SourceError = 7,
 }
 
 impl FaultKind {
@@ -147,6 +149,7 @@ impl FaultKind {
             4 => FaultKind::SourceStall,
             5 => FaultKind::StageStall,
             6 => FaultKind::Hand,
+            7 => FaultKind::SourceError,
             _ => FaultKind::None,
         }
     }
@@ -160,6 +163,7 @@ impl FaultKind {
             FaultKind::SourceStall => "source stall",
             FaultKind::StageStall => "stage stall",
             FaultKind::Hand => "hand error",
+            FaultKind::SourceError => "source error",
         }
     }
 }

@@ -37,22 +37,33 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
         .iter()
         .filter_map(|(_, m)| if let SessionMessage::Prediction(p) = m { Some((p.window_seq, (p.class, p.probabilities.clone()))) } else { None })
         .collect();
-    let votes: Vec<(u64, u32, bool)> = session
+    // Votes are stamped with their window's stream time (window_seq x 0.5 ms).
+    let votes: BTreeMap<u64, (u32, bool)> = session
         .messages
         .iter()
-        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some((v.timestamp_ns / 500_000, v.class, v.majority)) } else { None })
+        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some((v.timestamp_ns / 500_000, (v.class, v.majority))) } else { None })
         .collect();
-    let mut vote_iter = votes.iter();
+    let (first, last) = (recorded.keys().next().copied(), recorded.keys().next_back().copied());
+    // A recorder that joined a running daemon saw the voter with a FIFO already full: votes are
+    // comparable once the replay's FIFO holds as many recorded windows (and again after a fault).
+    let fifo = cfg.voter.fifo;
+    let mut warm = 0usize;
     let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete };
     let c = clf.channels();
     'outer: for raw in session.raw() {
         for i in 0..raw.frames as usize {
             let Some(wseq) = clf.push(raw.seq + i as u64, &raw.data[i * c..(i + 1) * c])? else { continue };
+            if first.is_none_or(|f| wseq < f) || last.is_some_and(|l| wseq > l) {
+                continue; // before the recorder joined, or after it left
+            }
             let Some((class, probs)) = recorded.get(&wseq) else {
                 // Not classified live: a fault (which emptied the FIFO there too) or a skip.
                 if clf.check_only().is_some() {
                     dec.reset();
+                    warm = 0;
                 } else {
+                    // Skipped live (inference fell behind): the live FIFO never saw it either. (A
+                    // recorder that lost a prediction message would make the votes differ here.)
                     rep.skipped_live += 1;
                 }
                 continue;
@@ -70,11 +81,12 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
                         break 'outer;
                     }
                     let (v, _) = dec.decide(clf.probabilities())?;
-                    if let Some((vseq, vclass, vmaj)) = vote_iter.next() {
+                    warm += 1;
+                    if let (true, Some((vclass, vmaj))) = (warm >= fifo, votes.get(&wseq)) {
                         rep.votes += 1;
                         let maj = v.source == aggregator::VoteSource::Majority;
-                        if *vseq != wseq || *vclass != v.class as u32 || *vmaj != maj {
-                            rep.first_mismatch = Some(format!("vote at sample {wseq}: recorded class {vclass} (majority {vmaj}) at {vseq}, replay {} (majority {maj})", v.class));
+                        if *vclass != v.class as u32 || *vmaj != maj {
+                            rep.first_mismatch = Some(format!("vote for the window ending at sample {wseq}: recorded class {vclass} (majority {vmaj}), replay {} (majority {maj})", v.class));
                             break 'outer;
                         }
                     }

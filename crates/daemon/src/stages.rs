@@ -4,11 +4,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Context;
 use emg_cnn::Model;
-use emg_io::pacing::Paced;
-use emg_io::sim::{Schedule, SimConfig, Simulator};
-use emg_io::Source;
 use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -19,6 +15,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::Config;
 use crate::decide::{Classified, Classifier, Decision};
+use crate::emg_source::LiveSource;
 use crate::hal::DaemonHand;
 use crate::now_ns;
 use crate::payload::*;
@@ -128,28 +125,49 @@ pub struct Counters {
 }
 
 /// Simulated subject -> `raw`, until `stop`.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, fault: Option<InjectedFault>) -> anyhow::Result<()> {
+/// The source (simulator or EMG board) -> `raw`, until `stop`. A read error is published on
+/// `health` (once, until reads succeed again) and reading goes on.
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, fault: Option<InjectedFault>, mut src: LiveSource) -> anyhow::Result<()> {
     let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
     let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
     let raw_ready = notifier(&open_event(&node, &cfg.ipc.instance, "raw")?)?;
-    let sim_cfg = SimConfig {
-        subject_seed: cfg.source.subject_seed,
-        session_seed: cfg.source.session_seed,
-        schedule: Schedule::Random { hold_s: (cfg.source.hold_s[0], cfg.source.hold_s[1]), rest_s: cfg.source.rest_s, count: None },
-        ..SimConfig::default()
-    };
-    let sim = Simulator::new(sim_cfg).context("simulator")?;
-    let channels = sim.info().channels;
-    let rate = sim.info().sample_rate_hz;
+    let health = publisher(&open::<S, Health>(&node, &cfg.ipc.instance, "health", 16)?)?;
+    let channels = src.info().channels;
+    let rate = src.info().sample_rate_hz;
     if channels > MAX_CHANNELS {
         anyhow::bail!("{channels} channels, the raw payload holds {MAX_CHANNELS}");
     }
-    let mut src: Box<dyn Source<Error = std::convert::Infallible>> = if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) };
     let mut buf = vec![0.0f32; CHUNK_FRAMES * channels];
     let mut labels = vec![None; CHUNK_FRAMES];
+    let mut failing = false;
     crate::mark_stage_thread();
+    let mut stream_s = 0.0f64;
     while !stop.load(Ordering::Relaxed) {
-        let Ok(Some(chunk)) = src.read(&mut buf, &mut labels) else { break };
+        if let Some(f) = fault.filter(|f| f.kind == FaultKind::SourceError && stream_s >= f.from_s && stream_s < f.to_s) {
+            if !src.inject_bus_error() {
+                anyhow::bail!("fault injection: {:?} needs the simulated EMG bus (source.i2c.bus = \"sim\")", f.kind);
+            }
+            // Let the stream's clock run on through the outage, as a real converter's does.
+            stream_s += CHUNK_FRAMES as f64 / rate;
+        }
+        let chunk = match src.read(&mut buf, &mut labels) {
+            Ok(Some(c)) => c,
+            Ok(None) => break,
+            Err(e) => {
+                if !failing {
+                    failing = true;
+                    eprintln!("source: {e}");
+                    send(&health, Health::event(Stage::Source, FaultKind::SourceError, -1, None))?;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+                continue;
+            }
+        };
+        stream_s = (chunk.first_seq + chunk.frames as u64) as f64 / rate;
+        if failing {
+            failing = false;
+            send(&health, Health::event(Stage::Source, FaultKind::None, -1, None))?;
+        }
         if let Some(f) = fault {
             let t = chunk.first_seq as f64 / rate;
             if t >= f.from_s && t < f.to_s {

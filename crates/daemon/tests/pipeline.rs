@@ -97,6 +97,42 @@ fn a_stalled_inference_stage_trips_the_watchdog_and_is_named() {
 }
 
 #[test]
+fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
+    // EMG board (8 x ADS112C04) and hand (LTC2605 + 5 x ADS112C04), real drivers, chip models.
+    let _g = serial();
+    let mut c = cfg("i2cboth");
+    c.source.kind = "i2c".into();
+    c.source.i2c.bus = "sim".into();
+    c.hal.kind = "i2c".into();
+    c.hal.bus = "sim".into();
+    let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: None, view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert!(r.predictions > 80, "{} windows", r.predictions);
+    assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} through the converters", r.voted_accuracy());
+    assert!(r.faults.is_empty(), "{:?}", r.faults);
+    assert!(r.peak_position > 0.5 && r.hand_errors == 0);
+    // A converter address that is not on the bus stops the start, named.
+    c.source.i2c.bus = "/dev/i2c-emg-board-missing".into();
+    let e = run_pipeline::<local::Service>(&c, &opts).unwrap_err();
+    assert!(format!("{e:#}").contains("/dev/i2c-emg-board-missing"), "{e:#}");
+}
+
+#[test]
+fn an_emg_bus_error_is_reported_puts_the_hand_safe_and_control_resumes() {
+    let _g = serial();
+    let mut c = cfg("i2cerr");
+    c.source.kind = "i2c".into();
+    c.source.i2c.bus = "sim".into();
+    let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, view: View::Silent, fault: Some(fault) };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert_eq!(r.faults.get("source error"), Some(&1), "{:?}", r.faults);
+    assert!(r.dropped_chunks > 0, "the lost frames are a gap in the stream, not glued together");
+    assert!(r.safe_samples > 100, "{} of {} hand samples safe", r.safe_samples, r.hand_samples);
+    assert!(r.safe_samples < r.hand_samples * 3 / 5, "control resumed");
+}
+
+#[test]
 fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
     let _g = serial();
     let mut c = cfg("i2c");
@@ -157,6 +193,13 @@ fn daemon_and_a_separate_recorder_process() {
     assert!(pos.len() > 100, "{} positions", pos.len());
     let outside = pos.iter().filter(|t| **t + 200_000_000 < lo || **t > hi + 200_000_000).count();
     assert_eq!(outside, 0, "positions outside the raw stream's time [{lo}, {hi}] ns: {outside} of {}", pos.len());
+    // The recorder joined 1.5 s into the run: its session still replays decision for decision.
+    let mut c = Config::default();
+    c.window.hop = 200;
+    c.model.threads = 1;
+    let rep = replay::replay(&c, &out).unwrap();
+    assert_eq!(rep.first_mismatch, None, "{rep:?}");
+    assert!(rep.predictions > 15 && rep.votes > 10, "{rep:?}");
 }
 
 #[test]

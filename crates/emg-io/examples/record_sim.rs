@@ -1,7 +1,10 @@
 //! Records a simulated session (raw EMG with true labels, and a label event at every gesture
 //! change) to MCAP.
 //!
-//! `cargo run -p emg-io --example record_sim -- OUT.mcap [--seconds S] [--subject N] [--killed]`
+//! `cargo run -p emg-io --example record_sim -- OUT.mcap [--seconds S] [--subject N] [--session N] [--reps N] [--killed]`
+//!
+//! The paper's schedule: each of the 15 gestures held `S / 15` seconds, `reps` times (the
+//! recording lasts `reps * S` seconds).
 //!
 //! `--killed` stops without writing the summary or footer, as a recorder killed mid-session
 //! would (chunks are flushed once a second of stream time).
@@ -24,21 +27,26 @@ fn main() -> std::process::ExitCode {
 
 fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let out = args.next().ok_or("usage: record_sim OUT.mcap [--seconds S] [--subject N] [--killed]")?;
+    let out = args.next().ok_or("usage: record_sim OUT.mcap [--seconds S] [--subject N] [--session N] [--reps N] [--killed]")?;
     let (mut seconds, mut subject, mut killed) = (15.0f64, 1u64, false);
+    let (mut session, mut reps) = (None::<u64>, 1usize);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--seconds" => seconds = args.next().ok_or("--seconds needs a value")?.parse()?,
             "--subject" => subject = args.next().ok_or("--subject needs a value")?.parse()?,
+            "--session" => session = Some(args.next().ok_or("--session needs a value")?.parse()?),
+            "--reps" => reps = args.next().ok_or("--reps needs a value")?.parse()?,
             "--killed" => killed = true,
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
     let cfg = SimConfig {
         subject_seed: subject,
-        schedule: Schedule::Paper { reps: 1, hold_s: seconds / 15.0, rest_s: 0.0 },
+        schedule: Schedule::Paper { reps, hold_s: seconds / 15.0, rest_s: 0.0 },
         ..SimConfig::default()
     };
+    let cfg = SimConfig { session_seed: session.unwrap_or(cfg.session_seed), ..cfg };
+    let session_seed = cfg.session_seed;
     let mut sim = Simulator::new(cfg)?;
     let info = sim.info().clone();
     let mut rec = Recorder::create(&out, Compression::Zstd)?;
@@ -46,7 +54,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
         "session",
         BTreeMap::from([
             ("software_version".to_string(), format!("emg-io {}", env!("CARGO_PKG_VERSION"))),
-            ("source".to_string(), format!("simulator subject {subject}")),
+            ("source".to_string(), format!("simulator subject {subject} session {session_seed}")),
             ("sample_rate_hz".to_string(), info.sample_rate_hz.to_string()),
         ]),
     )?;

@@ -333,8 +333,42 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
 
 
 def session_windows(path: str, window: int, hop: int) -> Windows:
+    """Windows of one recorded session, labelled from its `/emg/raw` labels; windows that span a
+    gesture change or an unlabelled frame are left out. A session without labels is refused."""
     s = read_session(path)
-    return windows_of(s["data"], s["labels"].astype(np.int64), np.ones(len(s["labels"]), bool), window, hop)
+    labels = s["labels"].astype(np.int64)
+    if not (labels >= 0).any():
+        raise ValueError(f"{path}: no labelled frames in /emg/raw; fine-tuning needs the gesture the subject performed")
+    w = windows_of(s["data"], labels, np.ones(len(labels), bool), window, hop)
+    # Frames lost in the recording (sequence gaps) would join two moments into one window.
+    seq = s["seq"].astype(np.int64)
+    ok = seq[w.starts + window - 1] - seq[w.starts] == window - 1
+    return Windows(w.data, w.starts[ok], w.labels[ok], window)
+
+
+def segments(w: Windows) -> np.ndarray:
+    """Segment index of every window: runs of consecutive windows (one hop apart) with one label."""
+    if len(w) == 0:
+        return np.zeros(0, dtype=np.int64)
+    d = np.diff(w.starts)
+    hop = d.min() if len(d) else 1
+    new = np.concatenate([[True], (np.diff(w.labels) != 0) | (d != hop)])
+    return np.cumsum(new) - 1
+
+
+def session_splits(w: Windows) -> Dict[str, Windows]:
+    """Fine-tuning split of recorded sessions by gesture hold: of each gesture's holds, every
+    third (the 3rd, 6th, ...) validates and the others train, so that no validation window
+    overlaps a training window. Gestures held fewer than three times only train."""
+    seg = segments(w)
+    val = np.zeros(len(w), dtype=bool)
+    for c in np.unique(w.labels):
+        segs = np.unique(seg[w.labels == c])
+        for k, sid in enumerate(segs):
+            if k % 3 == 2:
+                val |= seg == sid
+    pick = lambda m: Windows(w.data, w.starts[m], w.labels[m], w.window)
+    return {"train": pick(~val), "val": pick(val)}
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -363,6 +397,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--finetune", help="start from this engine weights file")
     ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
+    ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (e.g. a later session of the same person) before and after fine-tuning")
     args = ap.parse_args(argv)
 
     t_start = time.time()
@@ -379,14 +414,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir)
+    if args.eval_session and not args.session:
+        ap.error("--eval-session needs --session")
+    before: Dict[str, Any] = {}
     if args.session:
-        ws = [session_windows(p, spec["input"]["time"], args.hop) for p in args.session]
-        allw = concat(ws)
-        # Fine-tuning split: every third constant-gesture window block validates.
-        block = (allw.starts // (spec["input"]["time"] * 10)) % 3
-        pick = lambda m: Windows(allw.data, allw.starts[m], allw.labels[m], allw.window)
-        splits = {"train": pick(block != 2), "val": pick(block == 2)}
-        data_cfg = {"sessions": args.session}
+        T = spec["input"]["time"]
+        splits = session_splits(concat([session_windows(p, T, args.hop) for p in args.session]))
+        if args.eval_session:
+            splits["test"] = concat([session_windows(p, T, args.eval_hop) for p in args.eval_session])
+        data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "hop": args.hop, "eval_hop": args.eval_hop}
+        net.eval()
+        start_engine = net.to_engine(threads=args.threads)
+        before = {name: evaluate(start_engine, splits[name]) for name in ("val", "test") if name in splits and len(splits[name])}
     else:
         dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop)
         splits = simulated_splits(dc)
@@ -396,6 +435,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     net.eval()
     engine = net.to_engine(threads=args.threads)
     report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
+    if before:
+        report["before"] = before
     for name in ("val", "test"):
         if name in splits and len(splits[name]):
             report[name] = evaluate(engine, splits[name])
@@ -404,7 +445,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     engine.save(args.out, args.dtype, meta)
     with open(os.path.join(args.out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=1)
-    print(json.dumps({k: (v["accuracy"], v["voted_accuracy"]) for k, v in report.items() if isinstance(v, dict) and "accuracy" in v}))
+    summary = {k: (v["accuracy"], v["voted_accuracy"]) for k, v in report.items() if isinstance(v, dict) and "accuracy" in v}
+    if before:
+        summary["before"] = {k: (v["accuracy"], v["voted_accuracy"]) for k, v in before.items()}
+    print(json.dumps(summary))
     return 0
 
 
