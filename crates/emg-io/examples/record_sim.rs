@@ -29,7 +29,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let out = args.next().ok_or("usage: record_sim OUT.mcap [--seconds S] [--subject N] [--session N] [--reps N] [--killed]")?;
     let (mut seconds, mut subject, mut killed) = (15.0f64, 1u64, false);
-    let (mut session, mut reps) = (None::<u64>, 1usize);
+    let (mut session, mut reps) = (None::<u64>, 1u32);
     while let Some(a) = args.next() {
         match a.as_str() {
             "--seconds" => seconds = args.next().ok_or("--seconds needs a value")?.parse()?,
