@@ -8,6 +8,27 @@
 //!
 //! Nothing received over IPC commands the hand: the hand stage listens only to the decision
 //! stage's command service of its own instance, and external commands are not supported.
+//!
+//! The source is the simulated subject or the paper's EMG board over I2C ([`emg_source`]); the
+//! hand is the simulated hand or the paper's boards over I2C ([`hal`]); both I2C paths also run
+//! on register models of the chips (`bus = "sim"`), with the real drivers.
+//!
+//! ```
+//! use emg_daemon::config::Config;
+//!
+//! // The I2C hand on a rewired DAC, from a TOML file's text; bad values are named.
+//! let cfg = Config::parse(
+//!     "[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-1\"\n[hal.dac]\nchannels = [\"E\", \"D\", \"C\", \"B\", \"A\"]\n",
+//!     "hand.toml",
+//! )?;
+//! assert_eq!(cfg.hal.dac.channels[0], "E");
+//! let err = Config::parse("[voter]\nfifo = 4\n", "hand.toml").unwrap_err();
+//! assert_eq!(err.to_string(), "hand.toml: field `voter.fifo`: must be an odd number >= 1, found 4");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! [`run_pipeline`] runs the whole pipeline with such a configuration (`tests/pipeline.rs` runs
+//! it in one process over `local` services and across processes over `ipc` ones).
 
 #![warn(missing_docs)]
 
