@@ -275,11 +275,15 @@ impl Default for FlexConfig {
 pub struct IpcConfig {
     /// Services are named `emg_hand/<instance>/...`.
     pub instance: String,
+    /// Accept control commands (model reload) on `emg_hand/<instance>/control`. Off by default:
+    /// without it nothing another process publishes changes what the daemon does. No control
+    /// command moves the hand.
+    pub control: bool,
 }
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        IpcConfig { instance: "default".into() }
+        IpcConfig { instance: "default".into(), control: false }
     }
 }
 

@@ -222,8 +222,26 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
         let expected = (model.spec().input, model.num_classes());
         handles.push(("reload", std::thread::spawn(move || -> anyhow::Result<()> {
+            // Control commands, when enabled, arrive here (off the hot path).
+            let control = if cfg.ipc.control {
+                let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+                let f = stages::open::<S, payload::Control>(&node, &cfg.ipc.instance, "control", 4)?;
+                let sub = f.subscriber_builder().buffer_size(4).create().map_err(|e| anyhow::anyhow!("control subscriber: {e:?}"))?;
+                Some((node, sub))
+            } else {
+                None
+            };
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(Duration::from_millis(20));
+                if let Some((_, sub)) = &control {
+                    while let Some(c) = sub.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
+                        if c.kind == payload::Control::RELOAD_MODEL {
+                            RELOAD.store(true, Ordering::SeqCst);
+                        } else {
+                            eprintln!("control: unknown command {} ignored", c.kind);
+                        }
+                    }
+                }
                 if !RELOAD.swap(false, Ordering::SeqCst) {
                     continue;
                 }
@@ -275,9 +293,30 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
             Err(_) => first_err = first_err.or(Some(anyhow::anyhow!("{name} stage panicked"))),
         }
     }
-    let report = report?;
+    let mut report = report?;
+    // The counters' final values, after every stage has stopped.
+    report.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
+    report.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
+    report.reloads = (counters.reloads.load(Ordering::Relaxed), counters.reload_failures.load(Ordering::Relaxed));
     if let Some(e) = first_err {
         return Err(e);
     }
     Ok(report)
+}
+
+/// Sends a control command to a running daemon's instance; fails, naming the instance, when no
+/// daemon with `ipc.control = true` listens there.
+pub fn send_control<S: Service>(instance: &str, kind: u32) -> anyhow::Result<()> {
+    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let f = stages::open::<S, payload::Control>(&node, instance, "control", 4)?;
+    let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("control publisher: {e:?}"))?;
+    let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
+    let delivered = s.write_payload(payload::Control { sent_ns: now_ns(), kind, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    if delivered == 0 {
+        anyhow::bail!("no daemon listens for control commands on instance {instance:?} (start it with ipc.control = true)");
+    }
+    // The sample lives in this publisher's memory: a subscriber that has not taken it yet loses
+    // it when the publisher goes. The daemon looks every 20 ms.
+    std::thread::sleep(Duration::from_millis(200));
+    Ok(())
 }

@@ -5,6 +5,7 @@
 //! daemon config generate
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
+//! daemon control reload [--instance NAME]
 //! ```
 
 use std::path::PathBuf;
@@ -72,11 +73,22 @@ enum Cmd {
         #[arg(long)]
         duration: Option<f64>,
     },
+    /// Send a control command to a running daemon (it needs ipc.control = true).
+    Control {
+        #[command(subcommand)]
+        what: ControlCmd,
+    },
     /// Replay a recorded session and check every decision against the recording.
     Replay {
         /// The session.
         file: PathBuf,
     },
+}
+
+#[derive(Debug, Subcommand)]
+enum ControlCmd {
+    /// Reload the model file (what SIGHUP does).
+    Reload,
 }
 
 #[derive(Debug, Subcommand)]
@@ -133,6 +145,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             eprintln!("recorded {} predictions to {}", rep.predictions, out.display());
             Ok(())
         }
+        Some(Cmd::Control { what: ControlCmd::Reload }) => {
+            let cfg = config(&cli)?;
+            emg_daemon::send_control::<ipc::Service>(&cfg.ipc.instance, emg_daemon::payload::Control::RELOAD_MODEL)?;
+            println!("reload requested on instance {}", cfg.ipc.instance);
+            Ok(())
+        }
         Some(Cmd::Replay { file }) => {
             let cfg = config(&cli)?;
             let r = replay::replay(&cfg, file)?;
@@ -153,10 +171,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
-                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
+                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
-                rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms()
+                rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
             );
             if let Some(r) = &cli.record {
                 println!("recorded to {}", r.display());

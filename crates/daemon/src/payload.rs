@@ -7,6 +7,7 @@
 //! | `vote` | [`Vote`] | decision stage | every hop |
 //! | `command` | [`Command`] | decision stage (or a fault) | every hop |
 //! | `hand` | [`HandState`] | hand stage | every control period (`hal.period_ms`, 5 ms) |
+//! | `control` | [`Control`] | another process (`daemon control reload`) | read only with `ipc.control = true` |
 //! | `health` | [`Health`] | inference stage (once a second and on signal faults), hand stage (stalls, hand errors) | see [`Health`] |
 //!
 //! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::now_ns`]), comparable across processes
@@ -244,4 +245,21 @@ impl Health {
             _pad: 0,
         }
     }
+}
+
+/// A control command to the daemon, heeded only when `ipc.control = true`.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct Control {
+    /// When it was sent (monotonic ns).
+    pub sent_ns: u64,
+    /// [`Control::RELOAD_MODEL`].
+    pub kind: u32,
+    /// Padding.
+    pub _pad: u32,
+}
+
+impl Control {
+    /// Re-read `model.path`, validate it off the hot path and swap it in (what SIGHUP does).
+    pub const RELOAD_MODEL: u32 = 1;
 }

@@ -227,3 +227,28 @@ fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
     // 6 s at a 100 ms hop is at most 60 windows; the loop kept going through both reloads.
     assert!(r.predictions > 20, "kept classifying through both: {}", r.predictions);
 }
+
+#[test]
+fn a_control_command_reloads_the_model_only_when_enabled() {
+    let _g = serial();
+    for enabled in [false, true] {
+        let mut c = cfg(if enabled { "ctl_on" } else { "ctl_off" });
+        c.ipc.control = enabled;
+        let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, view: View::Silent, fault: None };
+        let inst = c.ipc.instance.clone();
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(1000));
+            emg_daemon::send_control::<local::Service>(&inst, emg_daemon::payload::Control::RELOAD_MODEL)
+        });
+        let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+        let sent = t.join().unwrap();
+        if enabled {
+            sent.unwrap();
+            assert_eq!(r.reloads, (1, 0), "the command swapped the model in");
+        } else {
+            let e = sent.unwrap_err().to_string();
+            assert!(e.contains("no daemon listens for control commands"), "{e}");
+            assert_eq!(r.reloads, (0, 0), "a daemon without ipc.control ignores the service");
+        }
+    }
+}
