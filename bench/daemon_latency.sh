@@ -11,5 +11,5 @@ cargo build --release --locked --bin daemon
 for hop in 20 200; do
   threads=2
   echo "== hop $hop samples ($((hop / 2)) ms), $secs s, $threads engine threads"
-  ./target/release/daemon --sim --quiet --hop "$hop" --threads "$threads" --duration "$secs" --instance "bench_$hop" | tail -n 1
+  ./target/release/daemon --sim --quiet --hop "$hop" --threads "$threads" --duration "$secs" --instance "bench_$hop" | tail -n 2
 done

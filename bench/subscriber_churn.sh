@@ -27,7 +27,7 @@ run() { # $1 = label, $2 = churn (0/1)
     done
   fi
   wait "$d"
-  echo "$1 (recorder joins: $joins): $(tail -n 1 "$out/$1.log")"
+  echo "$1 (recorder joins: $joins): $(tail -n 2 "$out/$1.log")"
 }
 for pass in 1 2; do
   run "alone-$pass" 0

@@ -176,6 +176,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
                 rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
             );
+            let q = |h: &emg_daemon::monitor::Histogram| format!("p50 {:.2} p99 {:.2} max {:.2} ms", h.quantile_ms(0.5), h.quantile_ms(0.99), h.max_ms());
+            println!(
+                "per stage: inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
+                q(&rep.inference_stage), q(&rep.decision_stage), q(&rep.hand_stage), q(&rep.to_hand)
+            );
             if let Some(r) = &cli.record {
                 println!("recorded to {}", r.display());
             }

@@ -81,6 +81,16 @@ pub struct Report {
     pub votes_labelled: u64,
     /// End-to-end latency, last sample of a window in -> command out.
     pub latency: Histogram,
+    /// Inference stage: last sample of a window in -> prediction published (waiting for the
+    /// engine, the signal checks and the CNN).
+    pub inference_stage: Histogram,
+    /// Decision stage: prediction published -> command published (voter, look-up table).
+    pub decision_stage: Histogram,
+    /// Hand stage: command published -> written to the hand (limiter, bus). Sampled once per
+    /// hand control period.
+    pub hand_stage: Histogram,
+    /// Last sample of a window in -> its command written to the hand.
+    pub to_hand: Histogram,
     /// Delivery time of raw chunks, publisher send -> this observer's receive: the iceoryx2 hop
     /// including the event wake-up of a blocked subscriber.
     pub ipc_hop: Histogram,
@@ -197,7 +207,9 @@ pub fn observe<S: Service>(
     let mut last_label: i16 = i16::MIN;
     let mut activity = [0.0f32; MAX_CHANNELS];
     let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
-    let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
+    let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, command_ns: 0, applied_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
+    // Publish time of recent predictions by window (to pair them with their commands).
+    let mut pred_published = [(u64::MAX, 0u64); 64];
     // Faults are tracked per publishing stage (see `Health`).
     let mut fault_now = [0u32; 4];
     // Every timestamp in the recording is stream time (ns since the stream's first sample);
@@ -238,6 +250,8 @@ pub fn observe<S: Service>(
         while let Some(s) = subs.pred.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let p = *s;
             rep.predictions += 1;
+            rep.inference_stage.add(p.published_ns.saturating_sub(p.ingest_ns));
+            pred_published[(p.window_seq % 64) as usize] = (p.window_seq, p.published_ns);
             last_pred = p.class as i64;
             last_truth = p.truth as i64;
             if p.truth >= 0 {
@@ -265,6 +279,10 @@ pub fn observe<S: Service>(
             if c.fault == 0 {
                 let lat = c.published_ns.saturating_sub(c.ingest_ns);
                 rep.latency.add(lat);
+                let (seq, published) = pred_published[(c.window_seq % 64) as usize];
+                if seq == c.window_seq {
+                    rep.decision_stage.add(c.published_ns.saturating_sub(published));
+                }
                 if lat > hop_ns {
                     rep.deadline_misses += 1;
                 }
@@ -274,7 +292,12 @@ pub fn observe<S: Service>(
             }
         }
         while let Some(s) = subs.hand.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-            hand_state = *s;
+            let h = *s;
+            if h.command_ns != 0 && h.command_ns != hand_state.command_ns {
+                rep.hand_stage.add(h.applied_ns.saturating_sub(h.command_ns));
+                rep.to_hand.add(h.applied_ns.saturating_sub(h.ingest_ns));
+            }
+            hand_state = h;
             rep.hand_samples += 1;
             rep.safe_samples += u64::from(hand_state.safe != 0);
             rep.last_output = hand_state.output;

@@ -108,6 +108,10 @@ pub struct HandState {
     pub time_ns: u64,
     /// Ingest time of the window behind the last command (0 if none).
     pub ingest_ns: u64,
+    /// When the last command applied was published by the decision stage (0 if none).
+    pub command_ns: u64,
+    /// When the hand stage wrote it to the hand (after the limiter).
+    pub applied_ns: u64,
     /// Output sent to the actuators (after the limiter).
     pub output: [f32; 5],
     /// Positions read back.

@@ -382,6 +382,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
     let mut sup = Supervisor::new(limiter, safe, cfg.watchdog());
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
+    let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);
     let mut errors = 0u32;
     let mut hand_fault = false;
     let mut stall_reported = false;
@@ -405,7 +406,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
             if c.fault != 0 {
                 sup.fault(now);
             } else if sup.command(c.fingers, now).is_ok() {
-                last_ingest = c.ingest_ns;
+                pending = Some((c.ingest_ns, c.published_ns));
             }
         }
         let out = sup.tick(now);
@@ -418,16 +419,21 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
             stall_reported = false;
             send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
-        if hand.set_command(&out).is_err() || hand.read_positions(&mut positions).is_err() {
+        if hand.set_command(&out).is_ok() && hand.read_positions(&mut positions).is_ok() {
+            if let Some((ingest, published)) = pending.take() {
+                (last_ingest, command_ns, applied_ns) = (ingest, published, now_ns());
+            }
+            if hand_fault {
+                hand_fault = false;
+                send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
+            }
+        } else {
             errors = errors.saturating_add(1);
             sup.fault(now);
             if !hand_fault {
                 hand_fault = true;
                 send(&health, Health::event(Stage::Hand, FaultKind::Hand, -1, None))?;
             }
-        } else if hand_fault {
-            hand_fault = false;
-            send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
         hand.advance(Duration::from_nanos(t - last_advance));
         last_advance = t;
@@ -438,7 +444,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
                 Some(SafeReason::Fault) => 2,
                 Some(SafeReason::Startup) => 3,
             };
-            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, output: out, positions, safe, hand_errors: errors })?;
+            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe, hand_errors: errors })?;
         }
     }
     Ok(())

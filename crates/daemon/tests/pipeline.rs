@@ -50,6 +50,11 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     assert!(r.predictions > 150, "{} windows in 20 s at a 100 ms hop", r.predictions);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} (window {:.3})", r.voted_accuracy(), r.accuracy());
     assert!(r.latency.count() > 150);
+    // Every stage's latency is measured: the inference stage per window, the decision stage
+    // per command, the hand stage once per control period that applied a new command.
+    assert!(r.inference_stage.count() > 150 && r.decision_stage.count() > 150, "{} {}", r.inference_stage.count(), r.decision_stage.count());
+    assert!(r.hand_stage.count() > 100 && r.to_hand.count() == r.hand_stage.count());
+    assert!(r.decision_stage.quantile_ms(0.5) < r.inference_stage.quantile_ms(0.5), "the voter is cheaper than the CNN");
     assert!(r.faults.is_empty(), "no faults on a clean signal: {:?}", r.faults);
     // The recording replays to the same decisions.
     let rep = replay::replay(&c, &rec).unwrap();
@@ -251,4 +256,26 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
             assert_eq!(r.reloads, (0, 0), "a daemon without ipc.control ignores the service");
         }
     }
+}
+
+#[test]
+fn a_killed_daemon_leaves_nothing_that_blocks_the_next_start() {
+    let _g = serial();
+    let inst = format!("kill_{}", std::process::id());
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let args = ["--sim", "--quiet", "--hop", "200", "--threads", "1", "--instance", &inst];
+    // More SIGKILLs than the services have publisher slots (4; `command` has two publishers per
+    // daemon): without dead-node cleanup the third start could not create its ports.
+    for round in 0..4 {
+        let mut d = std::process::Command::new(exe).args(args).stdout(std::process::Stdio::piped()).spawn().unwrap();
+        std::thread::sleep(Duration::from_millis(2500));
+        assert!(d.try_wait().unwrap().is_none(), "round {round}: the daemon exited early");
+        d.kill().unwrap(); // SIGKILL: no destructor runs, the iceoryx2 resources stay behind
+        d.wait().unwrap();
+    }
+    let out = std::process::Command::new(exe).args(args).args(["--duration", "3"]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}\n{}", text, String::from_utf8_lossy(&out.stderr));
+    let windows: u64 = text.split("stopped: ").nth(1).and_then(|t| t.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or(0);
+    assert!(windows > 15, "the fifth daemon classified {windows} windows:\n{text}");
 }
