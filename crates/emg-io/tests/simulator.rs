@@ -105,6 +105,7 @@ fn spatial_patterns_are_learnable_within_and_shift_across_subjects() {
         let (x, lx) = run(short(s, 1));
         across += centroid_accuracy(&train, &features(&x, &lx, 8)) / 3.0;
     }
+    eprintln!("RMS nearest-centroid trained on subject 1 session 1: subject 1 session 2 {within:.3}, subjects 2-4 {across:.3}");
     // A nearest-centroid on RMS alone already separates most gestures within a subject, but
     // falls far on other people (rotation, anatomy and strategy differ). Chance is 1/15.
     assert!(within > 0.6, "within-subject RMS-centroid accuracy {within}");
