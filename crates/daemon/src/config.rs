@@ -304,6 +304,44 @@ impl Default for Config {
     }
 }
 
+/// `address = 16` -> `address = 0x10`; `0.019999999552965164` (an f32 widened) -> `0.02`.
+fn tidy_line(line: &str) -> String {
+    let Some((key, value)) = line.split_once(" = ") else { return line.to_string() };
+    if value.contains('"') {
+        return line.to_string();
+    }
+    let hex = matches!(key.trim(), "address" | "addresses");
+    let fix = |tok: &str| -> String {
+        if hex {
+            if let Ok(v) = tok.parse::<u8>() {
+                return format!("0x{v:02x}");
+            }
+        }
+        if tok.contains('.') {
+            if let Ok(v) = tok.parse::<f64>() {
+                let f = v as f32;
+                if f64::from(f) == v {
+                    return format!("{f:?}");
+                }
+            }
+        }
+        tok.to_string()
+    };
+    let mut out = String::new();
+    let mut tok = String::new();
+    for ch in value.chars() {
+        if ch.is_ascii_alphanumeric() || matches!(ch, '.' | '-' | '+' | '_') {
+            tok.push(ch);
+        } else {
+            out.push_str(&fix(&tok));
+            tok.clear();
+            out.push(ch);
+        }
+    }
+    out.push_str(&fix(&tok));
+    format!("{key} = {out}")
+}
+
 /// A configuration that cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
@@ -364,10 +402,11 @@ impl Config {
         Ok(cfg)
     }
 
-    /// The defaults as TOML.
+    /// The defaults as TOML (I2C addresses in hex, single-precision values as written).
     pub fn generate() -> String {
-        let body = toml::to_string_pretty(&Config::default()).unwrap_or_default();
-        format!("# emg-hand daemon configuration (the defaults). `daemon --config FILE` reads it.\n\n{body}")
+        let body = toml::to_string(&Config::default()).unwrap_or_default();
+        let body: Vec<String> = body.lines().map(tidy_line).collect();
+        format!("# emg-hand daemon configuration (the defaults). `daemon --config FILE` reads it.\n\n{}\n", body.join("\n"))
     }
 
     /// Checks every value.
@@ -486,6 +525,8 @@ mod tests {
     fn generated_defaults_parse_back() {
         let text = Config::generate();
         assert_eq!(Config::parse(&text, "gen.toml").unwrap(), Config::default());
+        assert!(text.contains("address = 0x10\n") && text.contains("addresses = [0x48, 0x49, 0x4a, 0x4b, 0x4c]"), "{text}");
+        assert!(text.contains("saturation_fraction = 0.02\n"), "{text}");
     }
 
     #[test]
