@@ -191,6 +191,8 @@ pub fn observe<S: Service>(
         health: sub(node, inst, "health", 16)?,
     };
     let raw_ready = crate::stages::open_event(node, inst, "raw")?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
+    let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
+    let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let mut rec = match record {
         Some(p) => {
             let mut r = Recorder::create(p, Compression::Zstd)?;
@@ -356,7 +358,7 @@ pub fn observe<S: Service>(
             if view == View::Live {
                 let mut o = String::new();
                 o.push_str("\x1b[H\x1b[2J");
-                o.push_str(&format!("emg-hand daemon --sim   {secs:7.1} s   instance {}   hop {} ms\n\n", cfg.ipc.instance, cfg.window.hop / 2));
+                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {} ms\n{source} -> {hand}\n\n", cfg.ipc.instance, cfg.window.hop / 2));
                 o.push_str("channel activity (RMS, mV)\n");
                 for (i, a) in activity.iter().enumerate() {
                     let bar = "#".repeat(((a * 40.0).min(40.0)) as usize);
