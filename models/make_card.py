@@ -34,7 +34,10 @@ def main():
                f"bf16 autocast on CPU: {t['bf16']}; seed {t['seed']}.")
     epochs = r.get("history", [])
     seen = sum(1 for _ in epochs)
-    out.append(f"- Epochs of {t['windows_per_epoch']} random training windows: {r.get('epochs_done', seen)}; wall time {r.get('wall_seconds_total', r.get('wall_seconds', 0)) / 60:.0f} min on 2 CPU cores (no GPU was available to this task).\n")
+    out.append(f"- Epochs of {t['windows_per_epoch']} random training windows: {r.get('epochs_done', seen)}; wall time {r.get('wall_minutes_total', r.get('wall_seconds', 0) / 60):.0f} min on 2 CPU cores (no GPU was available to this task).")
+    for ph in r.get("phases", []):
+        out.append(f"  - epochs {ph['epochs']}: subjects {ph['train_subjects']}, lr {ph['lr']}" + (f", {ph['wall_min']} min" if "wall_min" in ph else ""))
+    out.append("")
     out.append("## Results (window accuracy, Rust engine on the exported file)\n")
     out.append("| split | windows | before the voter | after the voter (n = 5) | constant-gesture segments constant after the FIFO fills |")
     out.append("|---|---|---|---|---|")
@@ -43,6 +46,8 @@ def main():
             e = r[k]
             out.append(f"| {'within subjects (rep 3)' if k == 'val' else 'held-out subjects'} | {e['windows']} | {100 * e['accuracy']:.1f} % | {100 * e['voted_accuracy']:.1f} % | {e['segments_constant_after_fill']} / {e['segments']} |")
     out.append("")
+    if "extra_results" in r:
+        out.append(r["extra_results"] + "\n")
     here = os.path.dirname(os.path.abspath(__file__))
     pngs = []
     for k in ("val", "test"):
