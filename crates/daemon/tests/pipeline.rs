@@ -13,8 +13,9 @@ use iceoryx2::prelude::*;
 
 /// Voted accuracy the shipped model must reach on a training subject's new session, over whole
 /// gesture holds including the switching delay after each change (chance is 1/15 = 0.067). The
-/// shipped model is under-trained (see models/README.md); measured: 0.49 on this run.
-const VOTED_ACCURACY_FLOOR: f64 = 0.35;
+/// shipped model is under-trained (see models/README.md); measured: 0.719 on this run with the
+/// model of session 2 (0.49 with session 1's).
+const VOTED_ACCURACY_FLOOR: f64 = 0.6;
 
 /// The pipeline tests share two cores: one at a time, so that none starves another.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -114,6 +115,7 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 80, "{} windows", r.predictions);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} through the converters", r.voted_accuracy());
+    eprintln!("voted accuracy through the converters: {:.3}", r.voted_accuracy());
     assert!(r.faults.is_empty(), "{:?}", r.faults);
     assert!(r.peak_position > 0.5 && r.hand_errors == 0);
     // A converter address that is not on the bus stops the start, named.
