@@ -27,7 +27,7 @@ pub struct Config {
     pub hal: HalConfig,
     /// iceoryx2 services.
     pub ipc: IpcConfig,
-    /// Real-time options for the inference and hand stages.
+    /// Real-time options for the inference, decision and hand stages.
     pub realtime: RealtimeConfig,
 }
 
@@ -36,7 +36,7 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RealtimeConfig {
-    /// Run the inference and hand stages under SCHED_FIFO.
+    /// Run the inference, decision and hand stages under SCHED_FIFO.
     pub sched_fifo: bool,
     /// SCHED_FIFO priority (1..=99).
     pub priority: i32,

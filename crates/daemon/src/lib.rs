@@ -207,7 +207,14 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     }
     {
         let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
-        handles.push(("decision", std::thread::spawn(move || guard(Arc::clone(&stop), stages::decision_stage::<S>(&cfg, classes, &stop, &counters)))));
+        handles.push(("decision", std::thread::spawn(move || {
+            // Under SCHED_FIFO the engine's threads would starve a normal-priority decision
+            // stage (measured: decision p99 13.5 ms, max 175 ms), so it runs real-time too.
+            for w in apply_realtime(&cfg.realtime, false) {
+                eprintln!("warning: decision stage: {w}");
+            }
+            guard(Arc::clone(&stop), stages::decision_stage::<S>(&cfg, classes, &stop, &counters))
+        })));
     }
     {
         let (cfg, stop, counters, model, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model), opts.fault);
