@@ -55,6 +55,8 @@ pub fn boards(cfg: &HalConfig) -> Result<(ActuatorBoard, PositionBoard), String>
 pub struct BusModel {
     physics: SimHand,
     cfg: HalConfig,
+    /// DAC channel index (A = 0) of each finger, parsed once from `cfg.dac.channels`.
+    dac_index: [usize; 5],
 }
 
 impl BusModel {
@@ -71,9 +73,8 @@ impl BusModel {
     fn step(&mut self, bus: &mut SimBus, dt: Duration) {
         let out = bus.dacs.get(&self.cfg.dac.address).map(|d| d.output).unwrap_or_default();
         let mut target = [0.0f32; 5];
-        for (i, name) in self.cfg.dac.channels.iter().enumerate() {
-            let idx = name.bytes().next().map_or(0, |b| b.saturating_sub(b'A')) as usize;
-            let volts = f32::from(out[idx.min(7)]) / 65535.0 * self.cfg.dac.vref_volts;
+        for (i, &idx) in self.dac_index.iter().enumerate() {
+            let volts = f32::from(out[idx]) / 65535.0 * self.cfg.dac.vref_volts;
             // The physical stroke saturates at the actuator's full-scale voltage.
             target[i] = (volts / self.cfg.dac.full_scale_volts).clamp(0.0, 1.0);
         }
@@ -115,7 +116,9 @@ impl DaemonHand {
                 let err = |e: BoardError| HalError(e.to_string());
                 if cfg.bus == "sim" {
                     let hand = I2cHand::new(BusModel::bus(cfg), "sim", actuators, positions).map_err(err)?;
-                    let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone() };
+                    // `boards` checked every name is one of A..H.
+                    let dac_index = cfg.dac.channels.clone().map(|n| usize::from(n.as_bytes()[0] - b'A'));
+                    let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone(), dac_index };
                     Ok(DaemonHand::I2cSim(Box::new((hand, model))))
                 } else {
                     let bus = open_bus(&cfg.bus).map_err(err)?;
