@@ -107,6 +107,16 @@ impl Classifier {
         self.channels
     }
 
+    /// Classes the model tells apart.
+    pub fn classes(&self) -> usize {
+        self.probs.len()
+    }
+
+    /// The model's sample rate.
+    pub fn sample_rate_hz(&self) -> f64 {
+        self.session.model().spec().sample_rate_hz
+    }
+
     /// Pushes one frame; returns the sequence number of a window that is now due (its data is
     /// copied aside; classify it with [`Classifier::classify`]). Windows end on the frames whose
     /// sequence number + 1 is a multiple of the hop.
@@ -168,6 +178,7 @@ impl Classifier {
 pub struct Decision {
     voter: Voter,
     table: FingerTable,
+    classes: usize,
 }
 
 impl Decision {
@@ -184,7 +195,12 @@ impl Decision {
         if table.len() < classes {
             anyhow::bail!("look-up table has {} classes, the model {classes}", table.len());
         }
-        Ok(Decision { voter, table })
+        Ok(Decision { voter, table, classes })
+    }
+
+    /// Classes voted on.
+    pub fn classes(&self) -> usize {
+        self.classes
     }
 
     /// Votes on a classified window's probabilities and maps the result to fingers.

@@ -6,8 +6,10 @@
 //! monitor, Python) can subscribe without the daemon changing. Stages are generic over the
 //! iceoryx2 service type: `local::Service` in one-process tests, `ipc::Service` in the binary.
 //!
-//! Nothing received over IPC commands the hand: the hand stage listens only to the decision
-//! stage's command service of its own instance, and external commands are not supported.
+//! Nothing received over IPC commands the hand: each stage accepts samples only from the one
+//! publisher of this daemon that feeds it ([`ipc::Trust`]), validates every payload before use,
+//! and other processes can only observe (and, with `ipc.control = true`, ask for a model
+//! reload). Any stage that fails stops the daemon with the hand in its safe state.
 //!
 //! The source is the simulated subject or the paper's EMG board over I2C ([`emg_source`]); the
 //! hand is the simulated hand or the paper's boards over I2C ([`hal`]); both I2C paths also run
@@ -36,11 +38,25 @@ pub mod config;
 pub mod decide;
 pub mod emg_source;
 pub mod hal;
+pub mod ipc;
 pub mod monitor;
+pub mod os;
 pub mod payload;
+pub mod replay;
 pub mod stages;
 
-static RELOAD: AtomicBool = AtomicBool::new(false);
+pub use os::{apply_realtime, now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context;
+use iceoryx2::prelude::*;
+
+use ipc::Open;
 
 thread_local! {
     static STAGE_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
@@ -56,76 +72,6 @@ pub fn on_stage_thread() -> bool {
 pub(crate) fn mark_stage_thread() {
     STAGE_THREAD.with(|s| s.set(true));
 }
-
-extern "C" fn on_sighup(_: libc::c_int) {
-    RELOAD.store(true, Ordering::SeqCst); // async-signal-safe: one atomic store
-}
-
-/// Makes SIGHUP request a model reload (instead of ending the process).
-pub fn install_sighup() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGHUP, on_sighup as *const () as libc::sighandler_t);
-    }
-}
-
-/// Asks the running pipeline to reload its model file (what SIGHUP does).
-pub fn request_reload() {
-    RELOAD.store(true, Ordering::SeqCst);
-}
-
-/// Applies the real-time options to the calling thread; returns one warning per option the
-/// system refused.
-pub fn apply_realtime(rt: &config::RealtimeConfig, pin: bool) -> Vec<String> {
-    let mut warnings = Vec::new();
-    if rt.sched_fifo {
-        let param = libc::sched_param { sched_priority: rt.priority };
-        // SAFETY: plain syscall on the calling thread (pid 0) with a valid parameter struct.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            warnings.push(format!("SCHED_FIFO priority {} not permitted ({}); running with normal scheduling (needs root or CAP_SYS_NICE)", rt.priority, std::io::Error::last_os_error()));
-        }
-    }
-    if pin && !rt.cpus.is_empty() {
-        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it (cpus < 1024 is validated).
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for &c in &rt.cpus {
-                libc::CPU_SET(c, &mut set);
-            }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        if rc != 0 {
-            warnings.push(format!("pinning to CPUs {:?} refused ({})", rt.cpus, std::io::Error::last_os_error()));
-        }
-    }
-    warnings
-}
-
-/// Tells systemd (if it started us with `Type=notify`) something: `READY=1`, `WATCHDOG=1`.
-pub fn sd_notify(state: &str) {
-    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else { return };
-    let Ok(sock) = std::os::unix::net::UnixDatagram::unbound() else { return };
-    let _ = sock.send_to(state.as_bytes(), path);
-}
-
-/// `CLOCK_MONOTONIC` in nanoseconds.
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes the struct we pass; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-pub mod replay;
-
-use std::collections::BTreeMap;
-use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
-
-use anyhow::Context;
-use iceoryx2::prelude::*;
 
 /// How to run the pipeline.
 #[derive(Debug, Clone)]
@@ -155,20 +101,99 @@ pub fn file_fingerprint(path: &std::path::Path) -> String {
     }
 }
 
+/// The data services of one instance with their buffer sizes and publisher counts: every
+/// internal edge has exactly one publisher (its stage), `health` one per publishing stage,
+/// `control` room for a few `daemon control` senders.
+const SERVICES: [(&str, usize, usize); 7] = [("raw", 64, 1), ("prediction", 16, 1), ("vote", 16, 1), ("command", 16, 1), ("hand", 16, 1), ("health", 16, 3), ("control", 4, 4)];
+
+/// Everything the daemon created for its instance, held for as long as it runs: while it
+/// exists no other daemon can start on the same instance.
+struct Claim<S: Service> {
+    _pubsub: Vec<Box<dyn std::any::Any>>,
+    _events: Vec<ipc::EventFactory<S>>,
+}
+
+fn claim<S: Service + 'static>(node: &Node<S>, instance: &str) -> anyhow::Result<Claim<S>> {
+    use payload::*;
+    fn one<S: Service + 'static, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str, buffer: usize, publishers: usize) -> anyhow::Result<Box<dyn std::any::Any>> {
+        Ok(Box::new(ipc::create::<S, T>(node, inst, leaf, buffer, publishers)?))
+    }
+    let mut pubsub = Vec::new();
+    for (leaf, buffer, publishers) in SERVICES {
+        pubsub.push(match leaf {
+            "raw" => one::<S, RawFrames>(node, instance, leaf, buffer, publishers)?,
+            "prediction" => one::<S, Prediction>(node, instance, leaf, buffer, publishers)?,
+            "vote" => one::<S, Vote>(node, instance, leaf, buffer, publishers)?,
+            "command" => one::<S, Command>(node, instance, leaf, buffer, publishers)?,
+            "hand" => one::<S, HandState>(node, instance, leaf, buffer, publishers)?,
+            "health" => one::<S, Health>(node, instance, leaf, buffer, publishers)?,
+            _ => one::<S, Control>(node, instance, leaf, buffer, publishers)?,
+        });
+    }
+    let mut events = Vec::new();
+    for leaf in ["raw", "prediction", "command"] {
+        events.push(ipc::open_event(node, instance, leaf, Open::Create)?);
+    }
+    Ok(Claim { _pubsub: pubsub, _events: events })
+}
+
+/// The first failure of any stage, and the flag that stops the others.
+#[derive(Debug, Default)]
+struct Supervision {
+    stop: AtomicBool,
+    failure: Mutex<Option<String>>,
+}
+
+impl Supervision {
+    fn fail(&self, what: String) {
+        if let Ok(mut f) = self.failure.lock() {
+            f.get_or_insert(what);
+        }
+        self.stop.store(true, Ordering::SeqCst);
+    }
+}
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_else(|| "(no message)".into())
+}
+
+/// Runs `body` as stage `name` on its own thread: an error or a panic is the daemon's failure,
+/// named, and stops every other stage.
+fn spawn_stage(name: &'static str, sup: &Arc<Supervision>, body: impl FnOnce(&AtomicBool) -> anyhow::Result<()> + Send + 'static) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let sup = Arc::clone(sup);
+    std::thread::Builder::new()
+        .name(format!("emg-{name}"))
+        .spawn(move || match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&sup.stop))) {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => sup.fail(format!("{name} stage failed: {e:#}")),
+            Err(p) => sup.fail(format!("{name} stage panicked: {}", panic_message(&*p))),
+        })
+        .with_context(|| format!("starting the {name} stage thread"))
+}
+
 /// Runs source, inference, decision and hand stages in their own threads, connected by `S`
-/// services, and observes them from the calling thread.
-pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
+/// services, and observes them from the calling thread. Everything that could fail later is
+/// built and checked first (model, classifier, voter, table, hand, source); a stage that fails
+/// or panics afterwards stops the pipeline with the hand in its safe state, and the error names
+/// the stage.
+pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
+    os::install_signal_handlers();
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).context("loading the model (set model.path or --model)")?);
     if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
-        anyhow::bail!("the model's {} channels / {} classes exceed the payload limits", model.spec().input.channels, model.num_classes());
+        anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", model.spec().input.channels, model.num_classes(), payload::MAX_CHANNELS, payload::MAX_CLASSES);
     }
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+    let classes = model.num_classes();
+    let classifier = decide::Classifier::new(cfg, Arc::clone(&model)).context("the classifier (model and [window])")?;
+    let decision = decide::Decision::new(cfg, classes).context("the decision stage ([voter] and [table])")?;
+    let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.
     let _ = node.try_cleanup_dead_nodes();
-    let stop = Arc::new(AtomicBool::new(false));
+    let _claim = claim::<S>(&node, &cfg.ipc.instance)?;
+    os::check_shared_memory()?;
+    let sup = Arc::new(Supervision::default());
     let counters = Arc::new(stages::Counters::default());
-    install_sighup();
-    RELOAD.store(false, Ordering::SeqCst);
+    let trust = Arc::new(ipc::Trust::default());
+    os::clear_reload();
     if cfg.realtime.mlockall {
         // SAFETY: plain syscall.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
@@ -178,10 +203,9 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
-    let classes = model.num_classes();
     // The hand is opened (bus, chips, relaxed fingers) before anything runs: a missing bus or a
     // chip that does not answer stops the start with its name.
-    let hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
+    let mut hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
     let hand_name = hand.describe();
     let source = emg_source::LiveSource::open(cfg).context("opening the EMG source (see [source] in the configuration)")?;
     if source.info().channels != model.spec().input.channels {
@@ -189,90 +213,47 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
     }
     let source_name = source.describe();
     let mut handles = Vec::new();
-    // A stage that fails stops the others (and the observer) instead of leaving them running.
-    let guard = |stop: Arc<AtomicBool>, r: anyhow::Result<()>| {
-        if r.is_err() {
-            stop.store(true, Ordering::SeqCst);
-        }
-        r
-    };
     {
-        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
-        handles.push(("hand", std::thread::spawn(move || {
+        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        handles.push(spawn_stage("hand", &sup, move |stop| {
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: hand stage: {w}");
             }
-            guard(Arc::clone(&stop), stages::hand_stage::<S>(&cfg, &stop, &counters, hand))
-        })));
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stages::hand_stage::<S>(&cfg, stop, &counters, &trust, &mut hand)));
+            if !matches!(r, Ok(Ok(()))) {
+                // The supervisor is gone with the failed stage: the safe output, directly.
+                stages::force_safe(&cfg, &mut hand);
+            }
+            match r {
+                Ok(r) => r,
+                Err(p) => std::panic::resume_unwind(p),
+            }
+        })?);
     }
     {
-        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
-        handles.push(("decision", std::thread::spawn(move || {
+        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        handles.push(spawn_stage("decision", &sup, move |stop| {
             // Under SCHED_FIFO the engine's threads would starve a normal-priority decision
             // stage (measured: decision p99 13.5 ms, max 175 ms), so it runs real-time too.
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: decision stage: {w}");
             }
-            guard(Arc::clone(&stop), stages::decision_stage::<S>(&cfg, classes, &stop, &counters))
-        })));
+            stages::decision_stage::<S>(&cfg, decision, stop, &counters, &trust)
+        })?);
     }
     {
-        let (cfg, stop, counters, model, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), Arc::clone(&model), opts.fault);
-        handles.push(("inference", std::thread::spawn(move || {
+        let (cfg, counters, trust, fault) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault);
+        handles.push(spawn_stage("inference", &sup, move |stop| {
             for w in apply_realtime(&cfg.realtime, true) {
                 eprintln!("warning: inference stage: {w}");
             }
-            guard(Arc::clone(&stop), stages::inference_stage::<S>(&cfg, model, &stop, &counters, &reload_rx, fault))
-        })));
+            stages::inference_stage::<S>(&cfg, classifier, stop, &counters, &trust, &reload_rx, fault)
+        })?);
     }
     {
-        let (cfg, stop, counters) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters));
+        let (cfg, counters) = (cfg.clone(), Arc::clone(&counters));
         let expected = (model.spec().input, model.num_classes());
-        handles.push(("reload", std::thread::spawn(move || -> anyhow::Result<()> {
-            // Control commands, when enabled, arrive here (off the hot path).
-            let control = if cfg.ipc.control {
-                let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
-                let f = stages::open::<S, payload::Control>(&node, &cfg.ipc.instance, "control", 4)?;
-                let sub = f.subscriber_builder().buffer_size(4).create().map_err(|e| anyhow::anyhow!("control subscriber: {e:?}"))?;
-                Some((node, sub))
-            } else {
-                None
-            };
-            while !stop.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(20));
-                if let Some((_, sub)) = &control {
-                    while let Some(c) = sub.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
-                        if c.kind == payload::Control::RELOAD_MODEL {
-                            RELOAD.store(true, Ordering::SeqCst);
-                        } else {
-                            eprintln!("control: unknown command {} ignored", c.kind);
-                        }
-                    }
-                }
-                if !RELOAD.swap(false, Ordering::SeqCst) {
-                    continue;
-                }
-                let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
-                    if (m.spec().input, m.num_classes()) != expected {
-                        anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
-                    }
-                    Ok(m)
-                });
-                match loaded {
-                    Ok(m) => {
-                        let session = emg_cnn::Session::new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 });
-                        if reload_tx.send(session).is_ok() {
-                            counters.reloads.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                    Err(e) => {
-                        counters.reload_failures.fetch_add(1, Ordering::Relaxed);
-                        eprintln!("model reload refused, the running model stays: {e:#}");
-                    }
-                }
-            }
-            Ok(())
-        })));
+        handles.push(spawn_stage("reload", &sup, move |stop| reload_loop::<S>(&cfg, stop, &counters, expected, &reload_tx))?);
     }
     // Give subscribers a moment to connect before samples flow.
     std::thread::sleep(Duration::from_millis(100));
@@ -285,37 +266,87 @@ pub fn run_pipeline<S: Service>(cfg: &config::Config, opts: &RunOptions) -> anyh
         ("source".to_string(), source_name.to_string()),
     ]);
     {
-        let (cfg, stop, counters, fault) = (cfg.clone(), Arc::clone(&stop), Arc::clone(&counters), opts.fault);
-        handles.push(("source", std::thread::spawn(move || guard(Arc::clone(&stop), stages::source_stage::<S>(&cfg, &stop, &counters, fault, source)))));
+        let (cfg, counters, trust, fault) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault);
+        handles.push(spawn_stage("source", &sup, move |stop| stages::source_stage::<S>(&cfg, stop, &counters, &trust, fault, source))?);
     }
     sd_notify("READY=1");
-    // The observer runs on this thread until the duration or Ctrl-C; then the stages stop.
-    let report = monitor::observe::<S>(cfg, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &stop, Some(Arc::clone(&counters)));
-    stop.store(true, Ordering::Relaxed);
-    let mut first_err = None;
-    for (name, h) in handles {
-        match h.join() {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => first_err = first_err.or(Some(e.context(format!("{name} stage")))),
-            Err(_) => first_err = first_err.or(Some(anyhow::anyhow!("{name} stage panicked"))),
-        }
+    // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
+    // then the stages stop (the hand stage last brings the hand to its safe state).
+    let report = monitor::observe::<S>(cfg, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)));
+    if let Err(e) = &report {
+        sup.fail(format!("observer (monitor and recorder) failed: {e:#}"));
+    }
+    sup.stop.store(true, Ordering::SeqCst);
+    for h in handles {
+        let _ = h.join(); // stage bodies catch their own panics
+    }
+    if let Some(f) = sup.failure.lock().ok().and_then(|mut f| f.take()) {
+        anyhow::bail!("{f}; the hand was put in its safe state and the pipeline stopped");
     }
     let mut report = report?;
     // The counters' final values, after every stage has stopped.
     report.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
     report.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
     report.reloads = (counters.reloads.load(Ordering::Relaxed), counters.reload_failures.load(Ordering::Relaxed));
-    if let Some(e) = first_err {
-        return Err(e);
-    }
+    report.rejected += trust.rejected();
+    report.stopped_safe = counters.stopped_safe.load(Ordering::SeqCst);
     Ok(report)
+}
+
+/// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
+/// checked against the running model's shapes and turned into a session here.
+fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stages::Counters, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
+    // Control commands, when enabled, arrive here.
+    let control = if cfg.ipc.control {
+        let node = ipc::node::<S>()?;
+        let f = ipc::open::<S, payload::Control>(&node, &cfg.ipc.instance, "control", 4, Open::Existing)?;
+        let sub = ipc::subscriber(&f, 4)?;
+        Some((node, sub))
+    } else {
+        None
+    };
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20));
+        if let Some((_, sub)) = &control {
+            while let Some(c) = sub.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
+                if c.kind == payload::Control::RELOAD_MODEL {
+                    request_reload();
+                } else {
+                    eprintln!("control: unknown command {} ignored", c.kind);
+                }
+            }
+        }
+        if !os::take_reload() {
+            continue;
+        }
+        let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
+            if (m.spec().input, m.num_classes()) != expected {
+                anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
+            }
+            Ok(m)
+        });
+        match loaded {
+            Ok(m) => {
+                let session = emg_cnn::Session::new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 });
+                if reload_tx.send(session).is_ok() {
+                    counters.reloads.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            Err(e) => {
+                counters.reload_failures.fetch_add(1, Ordering::Relaxed);
+                eprintln!("model reload refused, the running model stays: {e:#}");
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Sends a control command to a running daemon's instance; fails, naming the instance, when no
 /// daemon with `ipc.control = true` listens there.
 pub fn send_control<S: Service>(instance: &str, kind: u32) -> anyhow::Result<()> {
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
-    let f = stages::open::<S, payload::Control>(&node, instance, "control", 4)?;
+    let node = ipc::node::<S>()?;
+    let f = ipc::open::<S, payload::Control>(&node, instance, "control", 4, Open::Existing)
+        .map_err(|_| anyhow::anyhow!("no daemon listens for control commands on instance {instance:?} (is one running?)"))?;
     let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("control publisher: {e:?}"))?;
     let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
     let delivered = s.write_payload(payload::Control { sent_ns: now_ns(), kind, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;

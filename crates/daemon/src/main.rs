@@ -138,7 +138,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Some(Cmd::Record { out, duration }) => {
             let cfg = config(&cli)?;
-            let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))?;
+            emg_daemon::os::install_signal_handlers();
+            let node = emg_daemon::ipc::node::<ipc::Service>()?;
             let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
             let stop = AtomicBool::new(false);
             let rep = observe::<ipc::Service>(&cfg, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
@@ -171,16 +172,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
-                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
+                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
-                rep.dropped_windows, rep.dropped_chunks, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
+                rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
             );
             let q = |h: &emg_daemon::monitor::Histogram| format!("p50 {:.2} p99 {:.2} max {:.2} ms", h.quantile_ms(0.5), h.quantile_ms(0.99), h.max_ms());
             println!(
                 "per stage: inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
                 q(&rep.inference_stage), q(&rep.decision_stage), q(&rep.hand_stage), q(&rep.to_hand)
             );
+            if rep.stopped_safe {
+                println!("hand left in its safe state ({})", cfg.safety.safe_state);
+            } else {
+                println!("warning: the hand stage could not confirm the hand's safe state at stop");
+            }
             if let Some(r) = &cli.record {
                 println!("recorded to {}", r.display());
             }

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use emg_io::mcap_io::{Compression, EventMsg, FingersMsg, PredictionMsg, Recorder, VoteMsg};
@@ -17,7 +16,8 @@ use iceoryx2::prelude::*;
 use crate::config::Config;
 use crate::now_ns;
 use crate::payload::*;
-use crate::stages::{open, Counters};
+use crate::ipc::{open, Open, Trust};
+use crate::stages::Counters;
 
 /// A fixed-bin latency histogram (10 us bins up to 200 ms), allocation-free after creation.
 #[derive(Debug, Clone)]
@@ -116,6 +116,11 @@ pub struct Report {
     pub peak_position: f32,
     /// Hand errors the hand stage reported (last count seen).
     pub hand_errors: u32,
+    /// IPC messages refused: foreign publishers and malformed payloads (the stages' count, plus
+    /// what this observer itself could not use).
+    pub rejected: u64,
+    /// Whether the hand stage brought the hand to its safe state as the daemon stopped.
+    pub stopped_safe: bool,
 }
 
 impl Report {
@@ -157,7 +162,7 @@ struct Subs<S: Service> {
 }
 
 fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str, n: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
-    open::<S, T>(node, inst, leaf, n)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
+    open::<S, T>(node, inst, leaf, n, Open::Existing)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
 }
 
 const NAMES: [&str; 15] = [
@@ -179,7 +184,7 @@ pub fn observe<S: Service>(
     session_meta: BTreeMap<String, String>,
     duration: Option<Duration>,
     stop: &AtomicBool,
-    counters: Option<Arc<Counters>>,
+    counters: Option<(&Counters, &Trust)>,
 ) -> anyhow::Result<Report> {
     let inst = &cfg.ipc.instance;
     let subs: Subs<S> = Subs {
@@ -190,7 +195,7 @@ pub fn observe<S: Service>(
         hand: sub(node, inst, "hand", 16)?,
         health: sub(node, inst, "health", 16)?,
     };
-    let raw_ready = crate::stages::open_event(node, inst, "raw")?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
+    let raw_ready = crate::ipc::open_event(node, inst, "raw", Open::Existing)?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
     let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let mut rec = match record {
@@ -225,12 +230,21 @@ pub fn observe<S: Service>(
         }
         // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time), at
         // the latest every 20 ms.
-        raw_ready.timed_wait(|_| {}, Duration::from_millis(20)).map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
-        if node.wait(Duration::ZERO).is_err() {
+        crate::ipc::wait(&raw_ready, Duration::from_millis(20))?;
+        if crate::os::shutdown_requested() {
             break; // SIGINT / SIGTERM
         }
+        // In the daemon's own process only the stages' publishers are believed; a separate
+        // recorder checks what it can (shapes) and records what the services carried.
+        let foreign = |id: iceoryx2::identifiers::UniquePublisherId, slot: fn(&Trust) -> &std::sync::OnceLock<iceoryx2::identifiers::UniquePublisherId>| {
+            counters.is_some_and(|(_, t)| slot(t).get() != Some(&id))
+        };
         while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let r = *s;
+            if foreign(s.header().publisher_id(), |t| &t.raw) || r.frames as usize > CHUNK_FRAMES || r.channels == 0 || r.channels as usize > MAX_CHANNELS {
+                rep.rejected += 1;
+                continue;
+            }
             rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
             wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + (r.frames.max(1) as u64 - 1) * 500_000));
             let c = r.channels as usize;
@@ -251,6 +265,13 @@ pub fn observe<S: Service>(
         }
         while let Some(s) = subs.pred.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let p = *s;
+            if foreign(s.header().publisher_id(), |t| &t.prediction) || p.classes as usize > MAX_CLASSES || p.classes == 0 {
+                rep.rejected += 1;
+                continue;
+            }
+            if p.fault != 0 {
+                continue; // a window not classified (signal fault): health says which
+            }
             rep.predictions += 1;
             rep.inference_stage.add(p.published_ns.saturating_sub(p.ingest_ns));
             pred_published[(p.window_seq % 64) as usize] = (p.window_seq, p.published_ns);
@@ -278,6 +299,10 @@ pub fn observe<S: Service>(
         }
         while let Some(s) = subs.cmd.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let c = *s;
+            if foreign(s.header().publisher_id(), |t| &t.command) {
+                rep.rejected += 1;
+                continue;
+            }
             if c.fault == 0 {
                 let lat = c.published_ns.saturating_sub(c.ingest_ns);
                 rep.latency.add(lat);
@@ -316,6 +341,7 @@ pub fn observe<S: Service>(
                 // A separate process learns the inference stage's counters from its metrics.
                 rep.dropped_windows = h.dropped_windows;
                 rep.dropped_chunks = h.dropped_chunks;
+                rep.rejected = rep.rejected.max(h.rejected);
             }
             let slot = &mut fault_now[stage as usize];
             if h.fault != *slot {
@@ -339,7 +365,7 @@ pub fn observe<S: Service>(
                 *slot = h.fault;
             }
         }
-        if let Some(c) = &counters {
+        if let Some((c, _)) = &counters {
             rep.dropped_windows = c.dropped_windows.load(Ordering::Relaxed);
             rep.dropped_chunks = c.dropped_chunks.load(Ordering::Relaxed);
             rep.reloads = (c.reloads.load(Ordering::Relaxed), c.reload_failures.load(Ordering::Relaxed));
@@ -353,7 +379,7 @@ pub fn observe<S: Service>(
         if view != View::Silent && t - last_draw >= period {
             last_draw = t;
             let secs = (t - start) as f64 / 1e9;
-            let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting"][hand_state.safe.min(3) as usize];
+            let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting", "SAFE (stopped)"][hand_state.safe.min(4) as usize];
             let fault = fault_now.iter().find(|f| **f != 0).map_or("none", |f| FaultKind::from_code(*f).name());
             if view == View::Live {
                 let mut o = String::new();
@@ -370,20 +396,20 @@ pub fn observe<S: Service>(
                     o.push_str(&format!("  {f:<7} {:6.2}   {:6.2}\n", hand_state.output[i], hand_state.positions[i]));
                 }
                 o.push_str(&format!(
-                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   misses {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}\n\nCtrl-C to stop.\n",
+                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   misses {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}   rejected IPC messages: {}\n\nCtrl-C to stop.\n",
                     100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.predictions,
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks
+                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected())
                 ));
                 let mut out = std::io::stdout().lock();
                 let _ = out.write_all(o.as_bytes());
                 let _ = out.flush();
             } else {
                 println!(
-                    "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms misses={} dropped={} lost_chunks={} hand={safe} fault={fault} truth={} voted_class={}",
+                    "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms misses={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
                     rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(),
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, name(last_truth), name(last_vote)
+                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(last_truth), name(last_vote)
                 );
             }
         }

@@ -5,7 +5,7 @@
 //! | `raw` | [`RawFrames`] | source stage | every 10 ms chunk (20 frames at 2 kHz) |
 //! | `prediction` | [`Prediction`] | inference stage | every hop |
 //! | `vote` | [`Vote`] | decision stage | every hop |
-//! | `command` | [`Command`] | decision stage (or a fault) | every hop |
+//! | `command` | [`Command`] | decision stage (a finger command, or a fault: the hand goes safe) | every hop |
 //! | `hand` | [`HandState`] | hand stage | every control period (`hal.period_ms`, 5 ms) |
 //! | `control` | [`Control`] | another process (`daemon control reload`) | read only with `ipc.control = true` |
 //! | `health` | [`Health`] | inference stage (once a second and on signal faults), hand stage (stalls, hand errors) | see [`Health`] |
@@ -60,8 +60,62 @@ pub struct Prediction {
     pub classes: u32,
     /// True gesture of the window's last frame, -1 for none.
     pub truth: i32,
+    /// 0 when classified; otherwise the [`FaultKind`] code of the signal check the window
+    /// failed (not classified: `class` and `probabilities` are unused, the decision stage
+    /// empties its FIFO and commands the safe state).
+    pub fault: u32,
+    /// Channel of the signal fault, or -1.
+    pub fault_channel: i32,
     /// Probabilities.
     pub probabilities: [f32; MAX_CLASSES],
+}
+
+impl RawFrames {
+    /// Why this chunk cannot be used by a stream of `channels` channels, if it cannot.
+    pub fn check(&self, channels: usize) -> Result<(), &'static str> {
+        if self.frames == 0 || self.frames as usize > CHUNK_FRAMES {
+            return Err("raw chunk: frames outside 1..=CHUNK_FRAMES");
+        }
+        if self.channels as usize != channels {
+            return Err("raw chunk: channel count differs from the stream's");
+        }
+        Ok(())
+    }
+}
+
+impl Prediction {
+    /// Why this prediction cannot be used by a model of `classes` classes, if it cannot.
+    pub fn check(&self, classes: usize) -> Result<(), &'static str> {
+        if self.fault != 0 {
+            return match FaultKind::try_from_code(self.fault) {
+                Some(FaultKind::FlatLine | FaultKind::Saturation | FaultKind::NotANumber) => Ok(()),
+                _ => Err("prediction: unknown signal fault code"),
+            };
+        }
+        if self.classes as usize != classes {
+            return Err("prediction: class count differs from the model's");
+        }
+        if self.class as usize >= classes {
+            return Err("prediction: class out of range");
+        }
+        if self.probabilities[..classes].iter().any(|p| !p.is_finite() || *p < 0.0 || *p > 1.0 + 1e-4) {
+            return Err("prediction: probabilities not finite or outside [0, 1]");
+        }
+        Ok(())
+    }
+}
+
+impl Command {
+    /// Why this command cannot drive a hand, if it cannot.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if self.fault != 0 {
+            return FaultKind::try_from_code(self.fault).map(|_| ()).ok_or("command: unknown fault code");
+        }
+        if self.fingers.iter().any(|f| !f.is_finite() || *f < 0.0 || *f > 1.0) {
+            return Err("command: finger values not finite or outside [0, 1]");
+        }
+        Ok(())
+    }
 }
 
 /// One voter decision.
@@ -116,7 +170,8 @@ pub struct HandState {
     pub output: [f32; 5],
     /// Positions read back.
     pub positions: [f32; 5],
-    /// 0 = active, 1 = safe state (watchdog), 2 = safe state (fault), 3 = safe state (startup).
+    /// 0 = active, 1 = safe state (watchdog), 2 = safe state (fault), 3 = safe state (startup),
+    /// 4 = safe state (the daemon stopped: the last state it publishes).
     pub safe: u32,
     /// Hand errors since start.
     pub hand_errors: u32,
@@ -145,9 +200,15 @@ pub enum FaultKind {
 }
 
 impl FaultKind {
-    /// From a payload code.
+    /// From a payload code; unknown codes read as `None` (for display only: validation uses
+    /// [`FaultKind::try_from_code`]).
     pub fn from_code(c: u32) -> FaultKind {
-        match c {
+        FaultKind::try_from_code(c).unwrap_or(FaultKind::None)
+    }
+    /// From a payload code, `None` for a code that names no fault kind.
+    pub fn try_from_code(c: u32) -> Option<FaultKind> {
+        Some(match c {
+            0 => FaultKind::None,
             1 => FaultKind::FlatLine,
             2 => FaultKind::Saturation,
             3 => FaultKind::NotANumber,
@@ -155,8 +216,8 @@ impl FaultKind {
             5 => FaultKind::StageStall,
             6 => FaultKind::Hand,
             7 => FaultKind::SourceError,
-            _ => FaultKind::None,
-        }
+            _ => return None,
+        })
     }
     /// Name for logs and recordings.
     pub fn name(self) -> &'static str {
@@ -231,6 +292,11 @@ pub struct Health {
     pub infer_us: f32,
     /// Padding.
     pub _pad: u32,
+    /// IPC messages the stages refused since start: sent by a publisher other than the
+    /// daemon's own (a forged command, chunk or prediction), or malformed.
+    pub rejected: u64,
+    /// The low 64 bits of the last foreign publisher's iceoryx2 id, 0 if none.
+    pub foreign_publisher: u64,
 }
 
 impl Health {
@@ -247,6 +313,8 @@ impl Health {
             stalled: stalled.map_or(u32::MAX, |s| s as u32),
             infer_us: 0.0,
             _pad: 0,
+            rejected: 0,
+            foreign_publisher: 0,
         }
     }
 }

@@ -1,105 +1,22 @@
 //! The pipeline's threads, generic over the iceoryx2 service type `S`.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
-use emg_cnn::Model;
 use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
 use crate::config::Config;
 use crate::decide::{Classified, Classifier, Decision};
 use crate::emg_source::LiveSource;
 use crate::hal::DaemonHand;
+use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+pub use crate::ipc::LOANS;
 use crate::now_ns;
 use crate::payload::*;
 
-/// Service name `emg_hand/<instance>/<leaf>`.
-pub fn service_name(instance: &str, leaf: &str) -> anyhow::Result<ServiceName> {
-    let name = format!("emg_hand/{instance}/{leaf}");
-    ServiceName::new(&name).map_err(|e| anyhow::anyhow!("service name {name}: {e:?}"))
-}
-
-/// Opens (or creates) a service with the daemon's settings: room for 4 publishers and 8
-/// subscribers (recorders, monitors), a small buffer per subscriber.
-pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<S>,
-    instance: &str,
-    leaf: &str,
-    buffer: usize,
-) -> anyhow::Result<PortFactory<S, T, ()>> {
-    node.service_builder(&service_name(instance, leaf)?)
-        .publish_subscribe::<T>()
-        .max_publishers(4)
-        .max_subscribers(8)
-        .subscriber_max_buffer_size(buffer)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("service emg_hand/{instance}/{leaf}: {e:?}"))
-}
-
-/// The wake-up event paired with a data service, `emg_hand/<instance>/<leaf>_ready`: publishers
-/// notify it after sending, so that a stage blocks until it has input instead of polling (a
-/// polling thread wakes thousands of times a second and takes a core from the engine's workers).
-pub fn open_event<S: Service>(node: &Node<S>, instance: &str, leaf: &str) -> anyhow::Result<EventFactory<S>> {
-    node.service_builder(&service_name(instance, &format!("{leaf}_ready"))?)
-        .event()
-        .max_notifiers(4)
-        .max_listeners(8)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("event service emg_hand/{instance}/{leaf}_ready: {e:?}"))
-}
-
-type EventFactory<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
-
-fn notifier<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Notifier<S>> {
-    f.notifier_builder().create().map_err(|e| anyhow::anyhow!("notifier: {e:?}"))
-}
-
-fn listener<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Listener<S>> {
-    f.listener_builder().create().map_err(|e| anyhow::anyhow!("listener: {e:?}"))
-}
-
-/// Blocks until the paired publisher notifies or `timeout` passes.
-fn wait<S: Service>(l: &Listener<S>, timeout: Duration) -> anyhow::Result<()> {
-    l.timed_wait(|_| {}, timeout).map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
-    Ok(())
-}
-
-fn notify<S: Service>(n: &Notifier<S>) -> anyhow::Result<()> {
-    n.notify().map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
-    Ok(())
-}
-
 /// How long a stage waiting for input blocks before it looks at its stop flag again.
 const IDLE_WAIT: Duration = Duration::from_millis(20);
-
-fn publisher<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>) -> anyhow::Result<Publisher<S, T, ()>> {
-    f.publisher_builder().create().map_err(|e| anyhow::anyhow!("publisher: {e:?}"))
-}
-
-fn subscriber<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>, buffer: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
-    f.subscriber_builder().buffer_size(buffer).create().map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))
-}
-
-/// Samples loaned from iceoryx2 by all stages. iceoryx2 0.10's `loan_uninit` makes one heap
-/// allocation per sample (its per-sample shared state; measured: 100 loans, 100 allocations,
-/// for both `local` and `ipc` services); `tests/steady_state_alloc.rs` checks that the stages
-/// add nothing beyond that.
-pub static LOANS: AtomicU64 = AtomicU64::new(0);
-
-fn send<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(p: &Publisher<S, T, ()>, v: T) -> anyhow::Result<()> {
-    LOANS.fetch_add(1, Ordering::Relaxed);
-    let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-    s.write_payload(v).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
-    Ok(())
-}
 
 /// Counters shared with the monitor (read off the hot path).
 #[derive(Debug, Default)]
@@ -122,16 +39,19 @@ pub struct Counters {
     pub inference_ns: AtomicU64,
     /// When the decision stage last published a command.
     pub decision_ns: AtomicU64,
+    /// Set by the hand stage once the hand is in its safe state after `stop`.
+    pub stopped_safe: AtomicBool,
 }
 
 /// Simulated subject -> `raw`, until `stop`.
 /// The source (simulator or EMG board) -> `raw`, until `stop`. A read error is published on
 /// `health` (once, until reads succeed again) and reading goes on.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, fault: Option<InjectedFault>, mut src: LiveSource) -> anyhow::Result<()> {
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
-    let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64)?)?;
-    let raw_ready = notifier(&open_event(&node, &cfg.ipc.instance, "raw")?)?;
-    let health = publisher(&open::<S, Health>(&node, &cfg.ipc.instance, "health", 16)?)?;
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, trust: &Trust, fault: Option<InjectedFault>, mut src: LiveSource) -> anyhow::Result<()> {
+    let node = crate::ipc::node::<S>()?;
+    let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64, Open::Existing)?)?;
+    let _ = trust.raw.set(raw.id());
+    let raw_ready = notifier(&open_event(&node, &cfg.ipc.instance, "raw", Open::Existing)?)?;
+    let health = publisher(&open::<S, Health>(&node, &cfg.ipc.instance, "health", 16, Open::Existing)?)?;
     let channels = src.info().channels;
     let rate = src.info().sample_rate_hz;
     if channels > MAX_CHANNELS {
@@ -214,28 +134,30 @@ pub struct InjectedFault {
     pub to_s: f64,
 }
 
-/// `raw` -> windowing, signal checks, CNN -> `prediction` (or a fault on `command`); metrics on
-/// `health` once a second. An injected [`FaultKind::StageStall`] freezes this stage once.
+/// `raw` -> windowing, signal checks, CNN -> `prediction` (a classified window, or the signal
+/// fault that kept it from being classified); metrics on `health` once a second. Only chunks of
+/// this daemon's source stage are read ([`Trust`]); a malformed one is counted and handled as a
+/// gap. An injected [`FaultKind::StageStall`] freezes this stage once.
+#[allow(clippy::too_many_arguments)]
 pub fn inference_stage<S: Service>(
     cfg: &Config,
-    model: Arc<Model>,
+    mut clf: Classifier,
     stop: &AtomicBool,
     counters: &Counters,
+    trust: &Trust,
     reload: &std::sync::mpsc::Receiver<emg_cnn::Session>,
     fault: Option<InjectedFault>,
 ) -> anyhow::Result<()> {
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+    let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
-    let raw = subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64)?, 64)?;
-    let raw_ready = listener(&open_event(&node, inst, "raw")?)?;
-    let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16)?)?;
-    let pred_ready = notifier(&open_event(&node, inst, "prediction")?)?;
-    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
-    let cmd_ready = notifier(&open_event(&node, inst, "command")?)?;
-    let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
-    let classes = model.num_classes();
-    let rate = model.spec().sample_rate_hz;
-    let mut clf = Classifier::new(cfg, model)?;
+    let raw = Inbox::new(subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64, Open::Existing)?, 64)?, &trust.raw, trust);
+    let raw_ready = listener(&open_event(&node, inst, "raw", Open::Existing)?)?;
+    let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?)?;
+    let _ = trust.prediction.set(pred.id());
+    let pred_ready = notifier(&open_event(&node, inst, "prediction", Open::Existing)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    let classes = clf.classes();
+    let rate = clf.sample_rate_hz();
     let c = clf.channels();
     let mut next_seq: Option<u64> = None;
     let mut fault_active: Option<(FaultKind, usize)> = None;
@@ -247,6 +169,8 @@ pub fn inference_stage<S: Service>(
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
         h.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
         h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
+        h.rejected = trust.rejected();
+        h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);
         h
     };
     crate::mark_stage_thread();
@@ -260,9 +184,22 @@ pub fn inference_stage<S: Service>(
         }
         let mut due: Option<(u64, u64, i32)> = None; // (window seq, ingest ns, truth)
         let mut got = false;
-        while let Some(s) = raw.receive().map_err(|e| anyhow::anyhow!("receive raw: {e:?}"))? {
+        while let Some(received) = raw.receive(|r| r.check(c))? {
             got = true;
-            let r = *s;
+            let r = match received {
+                Received::Valid(r) => r,
+                Received::Invalid(_) => {
+                    // Never bridged: what follows is treated as after a gap.
+                    clf.reset();
+                    next_seq = None;
+                    due = None;
+                    continue;
+                }
+            };
+            if next_seq.is_some_and(|n| r.seq < n) {
+                trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
+                continue;
+            }
             if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
                 stall = None;
                 std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
@@ -288,6 +225,7 @@ pub fn inference_stage<S: Service>(
             continue;
         };
         let t0 = now_ns();
+        let mut p = Prediction { window_seq: wseq, stream_ns: 0, ingest_ns, published_ns: 0, class: 0, classes: classes as u32, truth, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
         match clf.classify() {
             Classified::Ok { class } => {
                 let t1 = now_ns();
@@ -298,52 +236,66 @@ pub fn inference_stage<S: Service>(
                     fault_active = None;
                     send(&health, metrics(None))?;
                 }
-                let mut p = Prediction { window_seq: wseq, stream_ns: 0, ingest_ns, published_ns: 0, class: class as u32, classes: classes as u32, truth, probabilities: [0.0; MAX_CLASSES] };
+                p.class = class as u32;
                 p.probabilities[..classes].copy_from_slice(clf.probabilities());
-                p.published_ns = now_ns();
-                send(&pred, p)?;
-                notify(&pred_ready)?;
             }
             Classified::Fault { kind, channel } => {
                 counters.inference_ns.store(now_ns(), Ordering::Relaxed);
-                send(&cmd, Command { window_seq: wseq, ingest_ns, published_ns: now_ns(), fingers: [0.0; 5], fault: kind as u32 })?;
-                notify(&pred_ready)?; // the decision stage empties its FIFO now
-                notify(&cmd_ready)?;
+                (p.fault, p.fault_channel) = (kind as u32, channel as i32);
                 if fault_active != Some((kind, channel)) {
                     fault_active = Some((kind, channel));
                     send(&health, metrics(fault_active))?;
                 }
             }
         }
+        p.published_ns = now_ns();
+        send(&pred, p)?;
+        notify(&pred_ready)?;
     }
     Ok(())
 }
 
-/// `prediction` -> voter, look-up table -> `vote`, `command`.
-pub fn decision_stage<S: Service>(cfg: &Config, classes: usize, stop: &AtomicBool, counters: &Counters) -> anyhow::Result<()> {
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+/// `prediction` -> voter, look-up table -> `vote`, `command`; a signal fault in a prediction
+/// empties the FIFO and commands the safe state. Only the inference stage's predictions are
+/// read ([`Trust`]); a malformed one is counted and treated as a fault.
+pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBool, counters: &Counters, trust: &Trust) -> anyhow::Result<()> {
+    let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
-    let pred = subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16)?, 16)?;
-    let pred_ready = listener(&open_event(&node, inst, "prediction")?)?;
-    let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16)?)?;
-    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16)?)?;
-    let cmd_ready = notifier(&open_event(&node, inst, "command")?)?;
-    let cmd_sub = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
-    let mut d = Decision::new(cfg, classes)?;
+    let classes = d.classes();
+    let pred = Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?, 16)?, &trust.prediction, trust);
+    let pred_ready = listener(&open_event(&node, inst, "prediction", Open::Existing)?)?;
+    let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16, Open::Existing)?)?;
+    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?)?;
+    let _ = trust.command.set(cmd.id());
+    let cmd_ready = notifier(&open_event(&node, inst, "command", Open::Existing)?)?;
+    let mut last_window: Option<u64> = None;
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
-        // A fault command from the inference stage empties the FIFO.
-        while let Some(c) = cmd_sub.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
-            if c.fault != 0 {
-                d.reset();
-            }
-        }
-        let Some(s) = pred.receive().map_err(|e| anyhow::anyhow!("receive prediction: {e:?}"))? else {
+        let Some(received) = pred.receive(|p| p.check(classes))? else {
             wait(&pred_ready, IDLE_WAIT)?;
             continue;
         };
-        let p = *s;
-        let (v, fingers) = d.decide(&p.probabilities[..p.classes as usize])?;
+        let t = now_ns();
+        let p = match received {
+            Received::Valid(p) if last_window.is_none_or(|l| p.window_seq > l) => p,
+            // Malformed, or a window from the past: not a decision anyone can trust.
+            _ => {
+                d.reset();
+                send(&cmd, Command { window_seq: last_window.unwrap_or(0), ingest_ns: t, published_ns: t, fingers: [0.0; 5], fault: FaultKind::StageStall as u32 })?;
+                notify(&cmd_ready)?;
+                continue;
+            }
+        };
+        last_window = Some(p.window_seq);
+        if p.fault != 0 {
+            // The FIFO must not carry windows from before the fault.
+            d.reset();
+            send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers: [0.0; 5], fault: p.fault })?;
+            notify(&cmd_ready)?;
+            counters.decision_ns.store(t, Ordering::Relaxed);
+            continue;
+        }
+        let (v, fingers) = d.decide(&p.probabilities[..classes])?;
         send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, _pad: 0 })?;
         let t = now_ns();
         send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers, fault: 0 })?;
@@ -366,20 +318,44 @@ pub fn stalled_stage(counters: &Counters, now: u64, watchdog_ns: u64) -> (FaultK
     }
 }
 
+/// The longest the hand stage spends bringing the hand to its safe state when the daemon stops
+/// (the limiter's rate; at the default 4 per second a fully closed finger relaxes in 0.25 s).
+pub const SHUTDOWN_RAMP: Duration = Duration::from_secs(2);
+
+/// The configured safe state.
+pub fn safe_state(cfg: &Config) -> SafeState {
+    if cfg.safety.safe_state == "hold" {
+        SafeState::Hold
+    } else {
+        SafeState::Relax
+    }
+}
+
+/// The hand's safe state written directly, without the limiter: what is left to do when the
+/// hand stage itself failed (a panic or an error) and its supervisor is gone.
+pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
+    if safe_state(cfg) == SafeState::Relax {
+        let _ = hand.set_command(&[0.0; 5]);
+    }
+}
+
 /// `command` -> limiter, safe state, watchdog -> the hand -> `hand`. A watchdog trip (no command
-/// in time) or a hand error is published on `health`, naming the stalled stage.
-pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, mut hand: DaemonHand) -> anyhow::Result<()> {
-    let node = NodeBuilder::new().create::<S>().map_err(|e| anyhow::anyhow!("node: {e:?}"))?;
+/// in time) or a hand error is published on `health`, naming the stalled stage. Only the
+/// decision stage's commands are heeded ([`Trust`]); a malformed one from it is a fault. When
+/// `stop` is set the hand is brought to its safe state through the limiter (at most
+/// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published.
+pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
+    let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
-    let cmd = subscriber(&open::<S, Command>(&node, inst, "command", 16)?, 16)?;
-    let cmd_ready = listener(&open_event(&node, inst, "command")?)?;
-    let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16)?)?;
-    let health = publisher(&open::<S, Health>(&node, inst, "health", 16)?)?;
+    let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
+    let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
+    let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16, Open::Existing)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
-    let safe = if cfg.safety.safe_state == "hold" { SafeState::Hold } else { SafeState::Relax };
+    let safe_state = safe_state(cfg);
     let start = now_ns();
     let watchdog_ns = cfg.watchdog().as_nanos() as u64;
-    let mut sup = Supervisor::new(limiter, safe, cfg.watchdog());
+    let mut sup = Supervisor::new(limiter, safe_state, cfg.watchdog());
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
     let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);
@@ -389,8 +365,14 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
     let period = Duration::from_secs_f64(cfg.hal.period_ms / 1000.0);
     let mut next_tick = now_ns();
     let mut last_advance = now_ns();
+    let mut out;
+    let mut stop_at: Option<u64> = None;
     crate::mark_stage_thread();
-    while !stop.load(Ordering::Relaxed) {
+    loop {
+        let stopping = stop.load(Ordering::Relaxed);
+        if stopping && stop_at.is_none() {
+            stop_at = Some(now_ns());
+        }
         // Sleep until the next control period, or until a command arrives.
         let t = now_ns();
         if t < next_tick {
@@ -402,14 +384,20 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
             next_tick = (next_tick + period.as_nanos() as u64).max(t);
         }
         let now = Duration::from_nanos(t - start);
-        while let Some(c) = cmd.receive().map_err(|e| anyhow::anyhow!("receive command: {e:?}"))? {
-            if c.fault != 0 {
-                sup.fault(now);
-            } else if sup.command(c.fingers, now).is_ok() {
-                pending = Some((c.ingest_ns, c.published_ns));
+        while let Some(received) = cmd.receive(Command::check)? {
+            match received {
+                Received::Valid(c) if c.fault == 0 && !stopping => {
+                    if sup.command(c.fingers, now).is_ok() {
+                        pending = Some((c.ingest_ns, c.published_ns));
+                    }
+                }
+                _ => sup.fault(now),
             }
         }
-        let out = sup.tick(now);
+        if stopping {
+            sup.fault(now);
+        }
+        out = sup.tick(now);
         let watchdog = sup.safe() == Some(SafeReason::Watchdog);
         if watchdog && !stall_reported {
             stall_reported = true;
@@ -437,15 +425,22 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
         }
         hand.advance(Duration::from_nanos(t - last_advance));
         last_advance = t;
+        let code = |sup: &Supervisor| match sup.safe() {
+            None => 0,
+            Some(SafeReason::Watchdog) => 1,
+            Some(SafeReason::Fault) => 2,
+            Some(SafeReason::Startup) => 3,
+        };
+        if stopping {
+            let settled = safe_state == SafeState::Hold || out.iter().all(|v| *v <= 1e-4);
+            if settled || Duration::from_nanos(t.saturating_sub(stop_at.unwrap_or(t))) > SHUTDOWN_RAMP {
+                counters.stopped_safe.store(!hand_fault, Ordering::SeqCst);
+                send(&state, HandState { time_ns: now_ns(), ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: 4, hand_errors: errors })?;
+                return Ok(());
+            }
+        }
         if on_tick {
-            let safe = match sup.safe() {
-                None => 0,
-                Some(SafeReason::Watchdog) => 1,
-                Some(SafeReason::Fault) => 2,
-                Some(SafeReason::Startup) => 3,
-            };
-            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe, hand_errors: errors })?;
+            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: code(&sup), hand_errors: errors })?;
         }
     }
-    Ok(())
 }
