@@ -178,6 +178,7 @@ fn spawn_stage(name: &'static str, sup: &Arc<Supervision>, body: impl FnOnce(&At
 /// the stage.
 pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
     os::install_signal_handlers();
+    cfg.validate("<configuration>")?;
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).context("loading the model (set model.path or --model)")?);
     if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
         anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", model.spec().input.channels, model.num_classes(), payload::MAX_CHANNELS, payload::MAX_CLASSES);

@@ -1,0 +1,227 @@
+//! The daemon as a hostile neighbour would try it: other processes publishing into its
+//! services, a second daemon on its instance, signals, a failing stage, other OS users at its
+//! shared memory. Each test runs the real binary (or the real pipeline) and asserts what a
+//! person wearing the hand relies on.
+
+use std::io::Read;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use emg_daemon::config::Config;
+use emg_daemon::ipc::{self, Open};
+use emg_daemon::monitor::View;
+use emg_daemon::payload::*;
+use emg_daemon::stages::InjectedFault;
+use emg_daemon::{run_pipeline, RunOptions};
+use iceoryx2::prelude::*;
+
+type Ipc = iceoryx2::prelude::ipc::Service;
+
+/// The daemons of these tests share two cores: one at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn instance(name: &str) -> String {
+    format!("{name}_{}", std::process::id())
+}
+
+fn daemon(inst: &str, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_daemon"))
+        .args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--instance", inst])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the daemon binary starts")
+}
+
+/// Waits until the daemon runs: its services are claimed and raw EMG flows (the source stage,
+/// the last to start, has its publisher), at most `limit`.
+fn wait_until_up(inst: &str, limit: Duration) {
+    let node = ipc::node::<Ipc>().unwrap();
+    let t0 = Instant::now();
+    let raw = loop {
+        if let Ok(f) = ipc::open::<Ipc, RawFrames>(&node, inst, "raw", 64, Open::Existing) {
+            break f;
+        }
+        assert!(t0.elapsed() < limit, "the daemon on {inst} did not come up within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let sub = ipc::subscriber(&raw, 64).unwrap();
+    while sub.receive().unwrap().is_none() {
+        assert!(t0.elapsed() < limit, "no raw EMG from the daemon on {inst} within {limit:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn finish(mut d: Child) -> (std::process::ExitStatus, String, String) {
+    let status = d.wait().unwrap();
+    let (mut out, mut err) = (String::new(), String::new());
+    d.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    d.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    (status, out, err)
+}
+
+fn signal(d: &Child, sig: libc::c_int) {
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(d.id() as libc::pid_t, sig) }, 0);
+}
+
+#[test]
+fn no_other_process_can_publish_into_the_pipeline_and_a_second_daemon_is_refused() {
+    let _g = serial();
+    let inst = instance("forge");
+    let d = daemon(&inst, &["--duration", "8"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let node = ipc::node::<Ipc>().unwrap();
+    // Every service that feeds a stage, or that observers believe, has one publisher: the
+    // daemon's own. A forger cannot get a port on any of them.
+    fn forge<T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<Ipc>, inst: &str, leaf: &str, buffer: usize) -> Result<(), String> {
+        let f = ipc::open::<Ipc, T>(node, inst, leaf, buffer, Open::Existing).map_err(|e| e.to_string())?;
+        match f.publisher_builder().create() {
+            Ok(_) => Err(format!("a foreign publisher on {leaf} was created")),
+            Err(e) => {
+                assert!(format!("{e:?}").contains("ExceedsMaxSupportedPublishers"), "{leaf}: {e:?}");
+                Ok(())
+            }
+        }
+    }
+    forge::<RawFrames>(&node, &inst, "raw", 64).unwrap();
+    forge::<Prediction>(&node, &inst, "prediction", 16).unwrap();
+    forge::<Vote>(&node, &inst, "vote", 16).unwrap();
+    forge::<emg_daemon::payload::Command>(&node, &inst, "command", 16).unwrap();
+    forge::<HandState>(&node, &inst, "hand", 16).unwrap();
+    forge::<Health>(&node, &inst, "health", 16).unwrap();
+    // A second daemon on the same instance is refused, saying why.
+    let second = Command::new(env!("CARGO_BIN_EXE_daemon")).args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--duration", "2", "--instance", &inst]).output().unwrap();
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(err.contains("another daemon holds instance"), "{err}");
+    // The first one ran on undisturbed and stopped cleanly.
+    let (status, out, err) = finish(d);
+    assert!(status.success(), "{out}\n{err}");
+    assert!(out.contains("0 rejected IPC messages"), "{out}");
+}
+
+#[test]
+fn a_recorder_or_control_without_a_daemon_fails_naming_the_instance() {
+    let inst = instance("nobody_home");
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let out = std::env::temp_dir().join(format!("emg-hostile-{}.mcap", std::process::id()));
+    let r = Command::new(exe).args(["record", "--out", out.to_str().unwrap(), "--duration", "1", "--instance", &inst]).output().unwrap();
+    assert!(!r.status.success(), "daemon record with no daemon must fail");
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(err.contains(&inst), "{err}");
+    let c = Command::new(exe).args(["control", "reload", "--instance", &inst]).output().unwrap();
+    assert!(!c.status.success());
+    assert!(String::from_utf8_lossy(&c.stderr).contains(&inst));
+}
+
+fn field(out: &str, after: &str) -> u64 {
+    out.split(after).nth(1).and_then(|t| t.split(|c: char| !c.is_ascii_digit()).next()).and_then(|n| n.parse().ok()).unwrap_or(u64::MAX)
+}
+
+#[test]
+fn sighup_reloads_sigstop_sigcont_resumes_sigterm_stops_cleanly_with_the_hand_safe() {
+    let _g = serial();
+    let inst = instance("signals");
+    let d = daemon(&inst, &[]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    // Ten reloads, each given time to finish (requests that arrive during a reload merge).
+    for i in 0..10 {
+        signal(&d, libc::SIGHUP);
+        std::thread::sleep(Duration::from_millis(1000));
+        assert!(signal_alive(&d), "the daemon ended after SIGHUP number {}", i + 1);
+    }
+    signal(&d, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(3));
+    signal(&d, libc::SIGCONT);
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(signal_alive(&d), "the daemon ended after SIGSTOP / SIGCONT");
+    signal(&d, libc::SIGTERM);
+    let (status, out, err) = finish(d);
+    assert!(status.success(), "SIGTERM: rc {status:?}\n{out}\n{err}");
+    assert!(out.contains("stopped: "), "the summary line is printed: {out}");
+    assert_eq!(field(&out, "model reloads "), 10, "{out}");
+    assert!(out.contains("hand left in its safe state (relax)"), "{out}");
+    // After the stop and resume the hand was driven again: the watchdog tripped and control
+    // returned with the next good windows.
+    assert!(out.contains("source stall") || field(&out, "stopped: ") > 30, "{out}");
+}
+
+fn signal_alive(d: &Child) -> bool {
+    let mut st = 0;
+    // SAFETY: non-blocking waitpid on our own child: 0 while it runs (or is stopped).
+    let r = unsafe { libc::waitpid(d.id() as libc::pid_t, &mut st, libc::WNOHANG) };
+    r == 0
+}
+
+#[test]
+fn a_stage_that_fails_stops_the_daemon_naming_it_with_the_hand_safe() {
+    let _g = serial();
+    let mut c = Config::default();
+    c.window.hop = 200;
+    c.model.threads = 1;
+    c.ipc.instance = instance("stagefail");
+    // A bus error injected into a source that has no bus makes the source stage fail 2 s in.
+    let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
+    let opts = RunOptions { duration: Some(Duration::from_secs(30)), record: None, view: View::Silent, fault: Some(fault) };
+    let t0 = Instant::now();
+    let e = run_pipeline::<local::Service>(&c, &opts).expect_err("a failed stage is a failed daemon");
+    let msg = format!("{e:#}");
+    assert!(msg.contains("source stage failed") && msg.contains("safe state"), "{msg}");
+    assert!(t0.elapsed() < Duration::from_secs(20), "stopped long before --duration: {:?}", t0.elapsed());
+}
+
+#[test]
+fn a_voter_fifo_that_would_overflow_is_refused_at_start_naming_the_field() {
+    let e = Config::parse("[voter]\nfifo = 9223372036854775807\n", "huge.toml").unwrap_err();
+    assert!(e.to_string().contains("voter.fifo"), "{e}");
+    // Built in code rather than read from a file: refused by the pipeline before any thread runs.
+    let mut c = Config::default();
+    c.voter.fifo = 9_223_372_036_854_775_807;
+    c.ipc.instance = instance("hugefifo");
+    let e = run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(2)), record: None, view: View::Silent, fault: None }).unwrap_err();
+    assert!(format!("{e:#}").contains("voter.fifo"), "{e:#}");
+}
+
+/// Every shared-memory file and directory the daemon creates is this user's alone; when the
+/// tests run as root, the `nobody` user is shown unable to read or write any of them.
+#[test]
+fn shared_memory_belongs_to_the_daemons_user_only() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let _g = serial();
+    let inst = instance("shm");
+    let d = daemon(&inst, &["--duration", "5"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let uid = unsafe { libc::getuid() };
+    let prefix = format!("iox2_emg{uid}_");
+    let shm: Vec<_> = std::fs::read_dir("/dev/shm").unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with(&prefix)).map(|e| e.path()).collect();
+    assert!(!shm.is_empty(), "the daemon's shared memory carries the per-user prefix {prefix}");
+    for p in &shm {
+        let m = std::fs::metadata(p).unwrap();
+        assert_eq!(m.uid(), uid, "{}", p.display());
+        assert_eq!(m.permissions().mode() & 0o077, 0, "{} has mode {:o}", p.display(), m.permissions().mode() & 0o777);
+    }
+    let root = emg_daemon::os::private_runtime_dir().unwrap();
+    assert_eq!(std::fs::metadata(&root).unwrap().permissions().mode() & 0o777, 0o700, "{}", root.display());
+    if uid == 0 && Command::new("runuser").arg("--help").output().is_ok() {
+        for p in &shm {
+            let tries = format!("cat {0} > /dev/null || exit 1; printf 'xxxxxxxxxxxxxxxx' >> {0} && exit 2; exit 0", p.display());
+            let r = Command::new("runuser").args(["-u", "nobody", "--", "sh", "-c", &tries]).output().unwrap();
+            assert_eq!(r.status.code(), Some(1), "user nobody could read {}: {:?}", p.display(), r);
+        }
+        let r = Command::new("runuser").args(["-u", "nobody", "--", "ls", root.to_str().unwrap()]).output().unwrap();
+        assert!(!r.status.success(), "user nobody could list {}", root.display());
+    } else {
+        eprintln!("not root (or no runuser): the other-user part of this test is skipped; modes were checked");
+    }
+    let (status, out, err) = finish(d);
+    assert!(status.success(), "{out}\n{err}");
+}
