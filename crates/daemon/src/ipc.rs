@@ -245,3 +245,45 @@ impl<'t, S: Service, T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<'
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::payload::Command;
+
+    fn command(fingers: [f32; 5]) -> Command {
+        Command { window_seq: 1, ingest_ns: 0, published_ns: 0, fingers, fault: 0 }
+    }
+
+    #[test]
+    fn an_inbox_reads_only_its_trusted_publisher_and_counts_the_rest() {
+        let node = NodeBuilder::new().create::<local::Service>().unwrap();
+        // Two publisher slots, so that a forger gets a port at all (the daemon's services have
+        // one): the trust rule alone must keep its samples out.
+        let f = create::<local::Service, Command>(&node, "inbox_test", "command", 16, 2).unwrap();
+        let (ours, forger) = (publisher(&f).unwrap(), publisher(&f).unwrap());
+        let trust = Trust::default();
+        trust.command.set(ours.id()).unwrap();
+        let inbox = Inbox::new(subscriber(&f, 16).unwrap(), &trust.command, &trust);
+        send(&forger, command([1.0; 5])).unwrap();
+        send(&ours, command([0.25; 5])).unwrap();
+        send(&forger, command([1.0; 5])).unwrap();
+        send(&ours, command([f32::NAN; 5])).unwrap();
+        let mut got = Vec::new();
+        while let Some(r) = inbox.receive(Command::check).unwrap() {
+            got.push(r);
+        }
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert!(matches!(got[0], Received::Valid(c) if c.fingers == [0.25; 5]));
+        assert!(matches!(got[1], Received::Invalid(_)));
+        assert_eq!(trust.foreign.load(Ordering::Relaxed), 2);
+        assert_eq!(trust.invalid.load(Ordering::Relaxed), 1);
+        assert_eq!(trust.last_foreign.load(Ordering::Relaxed), forger.id().value() as u64);
+        // Before the trusted publisher is registered, nothing is believed.
+        let nobody = Trust::default();
+        let inbox = Inbox::new(subscriber(&f, 16).unwrap(), &nobody.command, &nobody);
+        send(&ours, command([0.5; 5])).unwrap();
+        assert!(inbox.receive(Command::check).unwrap().is_none());
+        assert_eq!(nobody.foreign.load(Ordering::Relaxed), 1);
+    }
+}
