@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
+use serde::de::{DeserializeOwned, DeserializeSeed, Error as _, IgnoredAny, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// Everything the daemon needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,6 +65,7 @@ pub struct SourceConfig {
     /// Simulated session.
     pub session_seed: u64,
     /// Each simulated gesture is held for a uniform time in this range, seconds.
+    #[serde(deserialize_with = "exactly")]
     pub hold_s: [f64; 2],
     /// Rest between simulated gestures, seconds.
     pub rest_s: f64,
@@ -80,6 +82,7 @@ pub struct I2cSourceConfig {
     /// Linux bus device, or `sim` for converter models fed by the simulated subject.
     pub bus: String,
     /// 7-bit address of each electrode's converter, in channel order.
+    #[serde(deserialize_with = "exactly")]
     pub addresses: [u8; 8],
     /// Gain of the instrumentation amplifier in front of the converters (660 in the paper).
     pub front_end_gain: f32,
@@ -234,6 +237,7 @@ pub struct DacConfig {
     /// 7-bit I2C address (0x10: CA2..CA0 to GND).
     pub address: u8,
     /// DAC channel (A..H) of each finger: thumb, index, middle, ring, little.
+    #[serde(deserialize_with = "exactly")]
     pub channels: [String; 5],
     /// DAC reference, volts.
     pub vref_volts: f32,
@@ -253,10 +257,13 @@ impl Default for DacConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct FlexConfig {
     /// 7-bit address of each finger's ADC (thumb..little).
+    #[serde(deserialize_with = "exactly")]
     pub addresses: [u8; 5],
     /// Reading with the finger relaxed, mV.
+    #[serde(deserialize_with = "exactly")]
     pub relaxed_mv: [f32; 5],
     /// Reading with the finger fully flexed, mV.
+    #[serde(deserialize_with = "exactly")]
     pub contracted_mv: [f32; 5],
     /// Readings up to this fraction of the stroke outside the calibration count as the end
     /// position; further out they are a sensor fault (0..=0.5).
@@ -342,6 +349,100 @@ fn tidy_line(line: &str) -> String {
     format!("{key} = {out}")
 }
 
+/// The largest `voter.fifo`. The voter keeps one slot per entry and its decision lags by half
+/// the FIFO: 1001 entries at a 10 ms hop lag 5 s, no longer a control loop. (The aggregator sets
+/// no upper limit; an unchecked `usize::MAX / 2` made the decision stage panic allocating it.)
+pub const MAX_FIFO: usize = 1001;
+
+/// The longest simulated hold or rest, seconds.
+pub const MAX_SIM_SECONDS: f64 = 3600.0;
+
+/// A fixed-size array from a TOML array of exactly `N` values. serde's own `[T; N]` takes the
+/// first `N` values and ignores the rest, so `hold_s = [3.0, 6.0, "junk"]` would load.
+fn exactly<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+where
+    D: Deserializer<'de>,
+    T: DeserializeOwned,
+{
+    let values = Vec::<toml::Value>::deserialize(d)?;
+    if values.len() != N {
+        return Err(D::Error::custom(format!("expected {N} values, found {}", values.len())));
+    }
+    let parsed = values
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| T::deserialize(v).map_err(|e| D::Error::custom(format!("value {i}: {}", e.message()))))
+        .collect::<Result<Vec<T>, D::Error>>()?;
+    parsed.try_into().map_err(|_| D::Error::custom(format!("expected {N} values")))
+}
+
+/// 1-based line of byte `at`.
+fn line_of(text: &str, at: usize) -> usize {
+    text.as_bytes()[..at.min(text.len())].iter().filter(|b| **b == b'\n').count() + 1
+}
+
+/// The dotted name of the field whose value holds byte `at` of `text` (a parse error that points
+/// at a value: a wrong type, a wrong length, an integer out of its type's range); `None` when
+/// `at` is not inside a value (a syntax error, an unknown key).
+fn field_at(text: &str, at: usize) -> Option<String> {
+    let shape: toml::Table = toml::from_str(text).ok()?;
+    let mut found = None;
+    FieldFinder { shape: &shape, prefix: String::new(), at, found: &mut found }.deserialize(toml::Deserializer::new(text)).ok()?;
+    found
+}
+
+/// Walks a document: tables (as `shape`, the same document untyped, says) are entered, every
+/// other value is read with its span.
+struct FieldFinder<'a> {
+    shape: &'a toml::Table,
+    prefix: String,
+    at: usize,
+    found: &'a mut Option<String>,
+}
+
+impl<'de> DeserializeSeed<'de> for FieldFinder<'_> {
+    type Value = ();
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de> Visitor<'de> for FieldFinder<'_> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a table")
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+        let FieldFinder { shape, prefix, at, found } = self;
+        while let Some(key) = map.next_key::<String>()? {
+            let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+            match shape.get(&key) {
+                Some(toml::Value::Table(inner)) => map.next_value_seed(FieldFinder { shape: inner, prefix: path, at, found: &mut *found })?,
+                _ => {
+                    let v: toml::Spanned<IgnoredAny> = map.next_value()?;
+                    if v.span().contains(&at) {
+                        *found = Some(path);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The first 7-bit address outside 0x08..=0x77, or the first repeated one, naming both indices.
+fn check_addresses(addrs: &[u8]) -> Result<(), String> {
+    for (i, a) in addrs.iter().enumerate() {
+        if !(0x08..=0x77).contains(a) {
+            return Err(format!("value {i}: 0x{a:02x} is not a 7-bit device address (0x08..=0x77)"));
+        }
+        if let Some(j) = addrs[..i].iter().position(|b| b == a) {
+            return Err(format!("values {j} and {i} are both address 0x{a:02x}"));
+        }
+    }
+    Ok(())
+}
+
 /// A configuration that cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
@@ -376,12 +477,16 @@ pub enum ConfigError {
 }
 
 impl Config {
-    /// The watchdog timeout in force.
+    /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
+    /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
     pub fn watchdog(&self) -> std::time::Duration {
         // The simulator and the shipped model run at 2 kHz: a hop of h samples is h / 2 ms.
         let hop_ms = self.window.hop as f64 / 2.0;
-        let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { 2.0 * hop_ms + 5.0 };
-        std::time::Duration::from_secs_f64(ms / 1000.0)
+        let auto = 2.0 * hop_ms + 5.0;
+        let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
+        std::time::Duration::try_from_secs_f64(ms / 1000.0)
+            .or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0))
+            .unwrap_or(std::time::Duration::from_secs(1))
     }
 
     /// Reads and validates a file.
@@ -391,12 +496,17 @@ impl Config {
         Self::parse(&text, &file)
     }
 
-    /// Parses and validates TOML text; `file` names it in errors.
+    /// Parses and validates TOML text; `file` names it in errors. An error in a value names its
+    /// field: `d.toml:2: field `window.hop`: invalid type: ...`.
     pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.into(),
-            line: e.span().map_or(1, |s| text[..s.start.min(text.len())].matches('\n').count() + 1),
-            reason: e.message().to_string(),
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            let span = e.span();
+            let line = span.as_ref().map_or(1, |s| line_of(text, s.start));
+            let reason = match span.and_then(|s| field_at(text, s.start)) {
+                Some(field) => format!("field `{field}`: {}", e.message()),
+                None => e.message().to_string(),
+            };
+            ConfigError::Parse { file: file.into(), line, reason }
         })?;
         cfg.validate(file)?;
         Ok(cfg)
@@ -409,9 +519,56 @@ impl Config {
         format!("# emg-hand daemon configuration (the defaults). `daemon --config FILE` reads it.\n\n{}\n", body.join("\n"))
     }
 
+    /// Every floating-point field, each with its name and whether it is single precision.
+    fn floats(&self) -> Vec<(&'static str, Option<usize>, f64, bool)> {
+        let (s, h) = (&self.source, &self.hal);
+        let mut v = vec![
+            ("source.hold_s", Some(0), s.hold_s[0], false),
+            ("source.hold_s", Some(1), s.hold_s[1], false),
+            ("source.rest_s", None, s.rest_s, false),
+            ("source.i2c.front_end_gain", None, f64::from(s.i2c.front_end_gain), true),
+            ("voter.reject_below", None, f64::from(self.voter.reject_below), true),
+            ("limiter.max_rate", None, f64::from(self.limiter.max_rate), true),
+            ("limiter.max_accel", None, f64::from(self.limiter.max_accel), true),
+            ("safety.watchdog_ms", None, self.safety.watchdog_ms, false),
+            ("safety.flat_uv", None, f64::from(self.safety.flat_uv), true),
+            ("safety.saturation_fraction", None, f64::from(self.safety.saturation_fraction), true),
+            ("safety.rail_mv", None, f64::from(self.safety.rail_mv), true),
+            ("hal.period_ms", None, h.period_ms, false),
+            ("hal.dac.vref_volts", None, f64::from(h.dac.vref_volts), true),
+            ("hal.dac.full_scale_volts", None, f64::from(h.dac.full_scale_volts), true),
+            ("hal.flex.tolerance", None, f64::from(h.flex.tolerance), true),
+        ];
+        v.extend(h.flex.relaxed_mv.iter().enumerate().map(|(i, x)| ("hal.flex.relaxed_mv", Some(i), f64::from(*x), true)));
+        v.extend(h.flex.contracted_mv.iter().enumerate().map(|(i, x)| ("hal.flex.contracted_mv", Some(i), f64::from(*x), true)));
+        v
+    }
+
     /// Checks every value.
     pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
         let bad = |field, reason: String| Err(ConfigError::Value { file: file.into(), field, reason });
+        // Infinity and NaN pass many range checks (and `1e39` in a single-precision field is
+        // infinity): refuse them first, in every field, used or not. Below, every float is finite.
+        for (field, index, x, single) in self.floats() {
+            if !x.is_finite() {
+                let at = index.map_or(String::new(), |i| format!("value {i}: "));
+                let hint = if single && !x.is_nan() { " (single precision: |x| < 3.4e38)" } else { "" };
+                return bad(field, format!("{at}must be a finite number, found {x}{hint}"));
+            }
+        }
+        // Addresses are checked whether or not their board is in use.
+        if let Err(reason) = check_addresses(&self.source.i2c.addresses) {
+            return bad("source.i2c.addresses", reason);
+        }
+        if let Err(reason) = check_addresses(&self.hal.flex.addresses) {
+            return bad("hal.flex.addresses", reason);
+        }
+        if let Err(reason) = check_addresses(&[self.hal.dac.address]) {
+            return bad("hal.dac.address", reason.replacen("value 0: ", "", 1));
+        }
+        if let Some(i) = self.hal.flex.addresses.iter().position(|a| *a == self.hal.dac.address) {
+            return bad("hal.flex.addresses", format!("value {i}: address 0x{:02x} is hal.dac.address too", self.hal.dac.address));
+        }
         match self.source.kind.as_str() {
             "sim" => {}
             "i2c" => {
@@ -419,29 +576,28 @@ impl Config {
                 if s.bus.is_empty() {
                     return bad("source.i2c.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
                 }
-                if !(s.front_end_gain.is_finite() && s.front_end_gain > 0.0) {
+                if s.front_end_gain <= 0.0 {
                     return bad("source.i2c.front_end_gain", format!("must be positive, found {}", s.front_end_gain));
                 }
                 // On a shared bus the hand's chips count too.
-                let shared = self.hal.kind == "i2c" && self.hal.bus == s.bus;
-                let hand: Vec<u8> = if shared { std::iter::once(self.hal.dac.address).chain(self.hal.flex.addresses).collect() } else { Vec::new() };
-                for (i, a) in s.addresses.iter().enumerate() {
-                    if !(0x08..=0x77).contains(a) {
-                        return bad("source.i2c.addresses", format!("0x{a:02x} is not a 7-bit device address (0x08..=0x77)"));
-                    }
-                    if s.addresses[..i].contains(a) || hand.contains(a) {
-                        return bad("source.i2c.addresses", format!("address 0x{a:02x} is used twice on bus {}", s.bus));
+                if self.hal.kind == "i2c" && self.hal.bus == s.bus {
+                    let hand = std::iter::once(("hal.dac.address".to_string(), self.hal.dac.address))
+                        .chain(self.hal.flex.addresses.iter().enumerate().map(|(j, a)| (format!("hal.flex.addresses value {j}"), *a)));
+                    for (name, b) in hand {
+                        if let Some(i) = s.addresses.iter().position(|a| *a == b) {
+                            return bad("source.i2c.addresses", format!("value {i}: address 0x{b:02x} is {name} too, on the same bus {}", s.bus));
+                        }
                     }
                 }
             }
             other => return bad("source.kind", format!("must be \"sim\" or \"i2c\", found {other:?} (recorded sessions: `daemon replay FILE`)")),
         }
         let [lo, hi] = self.source.hold_s;
-        if !(lo > 0.0 && hi >= lo && hi.is_finite()) {
-            return bad("source.hold_s", format!("needs 0 < min <= max, found [{lo}, {hi}]"));
+        if !(lo > 0.0 && hi >= lo && hi <= MAX_SIM_SECONDS) {
+            return bad("source.hold_s", format!("needs 0 < min <= max <= {MAX_SIM_SECONDS} s, found [{lo}, {hi}]"));
         }
-        if !(self.source.rest_s >= 0.0 && self.source.rest_s.is_finite()) {
-            return bad("source.rest_s", format!("must be >= 0, found {}", self.source.rest_s));
+        if !(self.source.rest_s >= 0.0 && self.source.rest_s <= MAX_SIM_SECONDS) {
+            return bad("source.rest_s", format!("must be in [0, {MAX_SIM_SECONDS}] s, found {}", self.source.rest_s));
         }
         if self.window.hop == 0 || self.window.hop > 2000 {
             return bad("window.hop", format!("must be in 1..=2000 samples, found {}", self.window.hop));
@@ -452,13 +608,16 @@ impl Config {
         if aggregator::FifoSize::new(self.voter.fifo).is_err() {
             return bad("voter.fifo", format!("must be an odd number >= 1, found {}", self.voter.fifo));
         }
+        if self.voter.fifo > MAX_FIFO {
+            return bad("voter.fifo", format!("must be at most {MAX_FIFO}, found {}", self.voter.fifo));
+        }
         if !(0.0..=1.0).contains(&self.voter.reject_below) {
             return bad("voter.reject_below", format!("must be in [0, 1], found {}", self.voter.reject_below));
         }
-        if !(self.limiter.max_rate > 0.0 && self.limiter.max_rate.is_finite()) {
+        if self.limiter.max_rate <= 0.0 {
             return bad("limiter.max_rate", format!("must be positive, found {}", self.limiter.max_rate));
         }
-        if !(self.limiter.max_accel > 0.0 && self.limiter.max_accel.is_finite()) {
+        if self.limiter.max_accel <= 0.0 {
             return bad("limiter.max_accel", format!("must be positive, found {}", self.limiter.max_accel));
         }
         if self.safety.safe_state != "relax" && self.safety.safe_state != "hold" {
@@ -470,8 +629,11 @@ impl Config {
         if !(self.safety.saturation_fraction > 0.0 && self.safety.saturation_fraction <= 1.0) {
             return bad("safety.saturation_fraction", format!("must be in (0, 1], found {}", self.safety.saturation_fraction));
         }
-        if !(self.safety.flat_uv >= 0.0 && self.safety.rail_mv > 0.0) {
-            return bad("safety.flat_uv", format!("flat_uv must be >= 0 and rail_mv > 0, found {} and {}", self.safety.flat_uv, self.safety.rail_mv));
+        if self.safety.flat_uv < 0.0 {
+            return bad("safety.flat_uv", format!("must be >= 0, found {}", self.safety.flat_uv));
+        }
+        if self.safety.rail_mv <= 0.0 {
+            return bad("safety.rail_mv", format!("must be positive, found {}", self.safety.rail_mv));
         }
         if !(self.hal.period_ms >= 1.0 && self.hal.period_ms <= 100.0) {
             return bad("hal.period_ms", format!("must be in [1, 100] ms, found {}", self.hal.period_ms));
@@ -481,15 +643,6 @@ impl Config {
             "i2c" => {
                 if self.hal.bus.is_empty() {
                     return bad("hal.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
-                }
-                let addrs = std::iter::once(("hal.dac.address", self.hal.dac.address)).chain(self.hal.flex.addresses.iter().map(|a| ("hal.flex.addresses", *a)));
-                for (i, (field, a)) in addrs.clone().enumerate() {
-                    if !(0x08..=0x77).contains(&a) {
-                        return bad(field, format!("0x{a:02x} is not a 7-bit device address (0x08..=0x77)"));
-                    }
-                    if addrs.clone().take(i).any(|(_, b)| b == a) {
-                        return bad(field, format!("address 0x{a:02x} is used twice on the bus"));
-                    }
                 }
                 if let Err(reason) = crate::hal::boards(&self.hal) {
                     let field = if reason.starts_with("hal.dac.channels") {
@@ -510,8 +663,8 @@ impl Config {
         if !(1..=99).contains(&self.realtime.priority) {
             return bad("realtime.priority", format!("must be in 1..=99, found {}", self.realtime.priority));
         }
-        if let Some(c) = self.realtime.cpus.iter().find(|c| **c >= 1024) {
-            return bad("realtime.cpus", format!("CPU {c} is out of range"));
+        if let Some((i, c)) = self.realtime.cpus.iter().enumerate().find(|(_, c)| **c >= 1024) {
+            return bad("realtime.cpus", format!("value {i}: CPU {c} is out of range (0..1024)"));
         }
         Ok(())
     }
@@ -538,7 +691,7 @@ mod tests {
         let e = Config::parse("[safety]\nsafe_state = \"drop\"\n", "d.toml").unwrap_err().to_string();
         assert!(e.contains("field `safety.safe_state`"), "{e}");
         let e = Config::parse("[window]\nhop = \"fast\"\n", "d.toml").unwrap_err().to_string();
-        assert!(e.starts_with("d.toml:2: invalid type"), "{e}");
+        assert_eq!(e, "d.toml:2: field `window.hop`: invalid type: string \"fast\", expected usize");
     }
 
     #[test]
@@ -548,16 +701,156 @@ mod tests {
         let err = |t: &str| Config::parse(&format!("[hal]\nkind = \"i2c\"\n{t}"), "h.toml").unwrap_err().to_string();
         assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"), "h.toml: field `hal.dac.channels`: finger 4: \"Q\" is not a DAC channel (A..H)");
         assert!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"A\"]\n").contains("field `hal.dac.channels`"));
-        assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 0x10]\n"), "h.toml: field `hal.flex.addresses`: address 0x10 is used twice on the bus");
+        assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 0x10]\n"), "h.toml: field `hal.flex.addresses`: value 4: address 0x10 is hal.dac.address too");
         assert_eq!(err("[hal.dac]\naddress = 0x7f\n"), "h.toml: field `hal.dac.address`: 0x7f is not a 7-bit device address (0x08..=0x77)");
         assert!(err("[hal.dac]\nfull_scale_volts = 5.0\n").contains("field `hal.dac`: DAC range: full scale 5 V"));
         assert!(err("[hal.flex]\nrelaxed_mv = [200.0, 200.0, 1800.0, 200.0, 200.0]\n").contains("field `hal.flex`: board configuration: finger 2 flex calibration"));
         assert!(err("[hal.dac]\naddress = 300\n").starts_with("h.toml:4:"), "u8 range is a parse error with its line");
         let e = Config::parse("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x41]\n", "s.toml").unwrap_err().to_string();
-        assert_eq!(e, "s.toml: field `source.i2c.addresses`: address 0x41 is used twice on bus /dev/i2c-1");
+        assert_eq!(e, "s.toml: field `source.i2c.addresses`: values 1 and 7 are both address 0x41");
         let e = Config::parse("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x10]\n[hal]\nkind = \"i2c\"\n", "s.toml").unwrap_err().to_string();
-        assert!(e.contains("address 0x10 is used twice"), "the DAC on the same bus: {e}");
+        assert_eq!(e, "s.toml: field `source.i2c.addresses`: value 7: address 0x10 is hal.dac.address too, on the same bus /dev/i2c-1", "the DAC on the same bus");
         let e = Config::parse("[hal]\nkind = \"can\"\n", "h.toml").unwrap_err().to_string();
         assert_eq!(e, "h.toml: field `hal.kind`: must be \"sim\" or \"i2c\", found \"can\"");
+    }
+
+    fn err(text: &str) -> String {
+        Config::parse(text, "c.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn arrays_of_the_wrong_length_are_refused() {
+        // serde's [T; N] took the first N values and dropped the rest.
+        assert_eq!(err("[source]\nhold_s = [3.0, 6.0, 7.0, \"junk\", {a = 1}]\n"), "c.toml:2: field `source.hold_s`: expected 2 values, found 5");
+        assert_eq!(err("[source]\nhold_s = [3.0]\n"), "c.toml:2: field `source.hold_s`: expected 2 values, found 1");
+        assert_eq!(err("[source]\nhold_s = []\n"), "c.toml:2: field `source.hold_s`: expected 2 values, found 0");
+        let ten = "[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47, 0x40, 0x41]\n";
+        assert_eq!(err(ten), "c.toml:2: field `source.i2c.addresses`: expected 8 values, found 10");
+        assert_eq!(err(&format!("[source]\nkind = \"i2c\"\n{ten}")), "c.toml:4: field `source.i2c.addresses`: expected 8 values, found 10");
+        assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"E\", \"F\"]\n"), "c.toml:2: field `hal.dac.channels`: expected 5 values, found 6");
+        assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B]\n"), "c.toml:2: field `hal.flex.addresses`: expected 5 values, found 4");
+        assert_eq!(err("[hal.flex]\nrelaxed_mv = [200.0, 200.0, 200.0, 200.0, 200.0, 200.0]\n"), "c.toml:2: field `hal.flex.relaxed_mv`: expected 5 values, found 6");
+        assert_eq!(err("[hal.flex]\ncontracted_mv = [1800.0]\n"), "c.toml:2: field `hal.flex.contracted_mv`: expected 5 values, found 1");
+        // A multi-line array: the line where it starts.
+        assert_eq!(err("[source]\nhold_s = [\n  3.0,\n  6.0,\n  7.0,\n]\n"), "c.toml:2: field `source.hold_s`: expected 2 values, found 3");
+        // The right length with a bad value names the value.
+        assert_eq!(err("[source]\nhold_s = [3.0, \"x\"]\n"), "c.toml:2: field `source.hold_s`: value 1: invalid type: string \"x\", expected f64");
+        assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 300]\n"), "c.toml:2: field `hal.flex.addresses`: value 4: invalid value: integer `300`, expected u8");
+        assert_eq!(err("[source]\nhold_s = 3.0\n"), "c.toml:2: field `source.hold_s`: invalid type: floating point `3.0`, expected a sequence");
+        // The right length still loads, integers as floats too.
+        let ok = Config::parse("[source]\nhold_s = [1, 2.5]\n[hal.flex]\nrelaxed_mv = [100.0, 110.0, 120.0, 130.0, 140.0]\n", "c.toml").unwrap();
+        assert_eq!((ok.source.hold_s, ok.hal.flex.relaxed_mv[4]), ([1.0, 2.5], 140.0));
+    }
+
+    #[test]
+    fn non_finite_numbers_are_refused() {
+        assert_eq!(err("[safety]\nrail_mv = 1e39\n"), "c.toml: field `safety.rail_mv`: must be a finite number, found inf (single precision: |x| < 3.4e38)");
+        assert_eq!(err("[safety]\nrail_mv = -1e39\n"), "c.toml: field `safety.rail_mv`: must be a finite number, found -inf (single precision: |x| < 3.4e38)");
+        assert_eq!(err("[source]\nhold_s = [3.0, inf]\n"), "c.toml: field `source.hold_s`: value 1: must be a finite number, found inf");
+        assert_eq!(err("[hal.flex]\ncontracted_mv = [1800.0, 1800.0, nan, 1800.0, 1800.0]\n"), "c.toml: field `hal.flex.contracted_mv`: value 2: must be a finite number, found NaN");
+        // Every floating-point field, whether its board is in use or not.
+        // (table, key, single precision): 1e39 overflows an f32 (an f64 that overflows, 1e309,
+        // is a TOML syntax error already).
+        let fields = [
+            ("source", "rest_s", false),
+            ("source.i2c", "front_end_gain", true),
+            ("voter", "reject_below", true),
+            ("limiter", "max_rate", true),
+            ("limiter", "max_accel", true),
+            ("safety", "watchdog_ms", false),
+            ("safety", "flat_uv", true),
+            ("safety", "saturation_fraction", true),
+            ("safety", "rail_mv", true),
+            ("hal", "period_ms", false),
+            ("hal.dac", "vref_volts", true),
+            ("hal.dac", "full_scale_volts", true),
+            ("hal.flex", "tolerance", true),
+        ];
+        for (table, key, single) in fields {
+            if !single {
+                assert_eq!(err(&format!("[{table}]\n{key} = 1e309\n")), "c.toml:2: invalid floating-point number");
+            }
+            for v in ["inf", "-inf", "nan", "+nan", "-nan", if single { "1e39" } else { "-inf" }] {
+                let e = err(&format!("[{table}]\n{key} = {v}\n"));
+                assert!(e.starts_with(&format!("c.toml: field `{table}.{key}`: must be a finite number, found ")), "{table}.{key} = {v}: {e}");
+            }
+        }
+        for key in ["relaxed_mv", "contracted_mv"] {
+            let e = err(&format!("[hal.flex]\n{key} = [200.0, 200.0, 200.0, 200.0, 1e39]\n"));
+            assert!(e.starts_with(&format!("c.toml: field `hal.flex.{key}`: value 4: must be a finite number, found inf")), "{e}");
+        }
+        assert!(err("[source]\nhold_s = [nan, 6.0]\n").starts_with("c.toml: field `source.hold_s`: value 0: must be a finite"));
+        // The largest single-precision value is still a number.
+        assert!(Config::parse("[safety]\nrail_mv = 3.4e38\n", "c.toml").is_ok());
+    }
+
+    #[test]
+    fn duplicate_addresses_name_both_indices() {
+        for kind in ["sim", "i2c"] {
+            let e = err(&format!("[source]\nkind = \"{kind}\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x42, 0x46, 0x47]\n"));
+            assert_eq!(e, "c.toml: field `source.i2c.addresses`: values 2 and 5 are both address 0x42");
+            let e = err(&format!("[hal]\nkind = \"{kind}\"\n[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x49, 0x4C]\n"));
+            assert_eq!(e, "c.toml: field `hal.flex.addresses`: values 1 and 3 are both address 0x49");
+        }
+        assert_eq!(err("[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x78]\n"), "c.toml: field `source.i2c.addresses`: value 7: 0x78 is not a 7-bit device address (0x08..=0x77)");
+        // The EMG board and the hand on one bus.
+        let e = err("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x48, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47]\n[hal]\nkind = \"i2c\"\n");
+        assert_eq!(e, "c.toml: field `source.i2c.addresses`: value 0: address 0x48 is hal.flex.addresses value 0 too, on the same bus /dev/i2c-1");
+        // On separate buses the same addresses are fine.
+        let ok = "[source]\nkind = \"i2c\"\n[source.i2c]\nbus = \"/dev/i2c-2\"\naddresses = [0x48, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47]\n[hal]\nkind = \"i2c\"\n";
+        assert!(Config::parse(ok, "c.toml").is_ok());
+    }
+
+    #[test]
+    fn sizes_and_durations_are_bounded() {
+        // This one was accepted and made the decision stage panic ("capacity overflow").
+        assert_eq!(err("[voter]\nfifo = 9223372036854775807\n"), "c.toml: field `voter.fifo`: must be at most 1001, found 9223372036854775807");
+        assert_eq!(err("[voter]\nfifo = 1003\n"), "c.toml: field `voter.fifo`: must be at most 1001, found 1003");
+        assert_eq!(Config::parse("[voter]\nfifo = 1001\n", "c.toml").unwrap().voter.fifo, MAX_FIFO);
+        assert!(aggregator::Voter::new(aggregator::FifoSize::new(MAX_FIFO).unwrap(), 15).is_ok());
+        assert_eq!(err("[voter]\nfifo = -1\n"), "c.toml:2: field `voter.fifo`: invalid value: integer `-1`, expected usize");
+        assert_eq!(err("[window]\nhop = 2001\n"), "c.toml: field `window.hop`: must be in 1..=2000 samples, found 2001");
+        assert_eq!(err("[model]\nthreads = 65\n"), "c.toml: field `model.threads`: must be in 1..=64, found 65");
+        for p in ["0.5", "0", "-5.0", "100.5", "1e300"] {
+            assert!(err(&format!("[hal]\nperiod_ms = {p}\n")).starts_with("c.toml: field `hal.period_ms`: must be in [1, 100] ms"), "{p}");
+        }
+        for w in ["-1.0", "1000.5", "1e300"] {
+            assert!(err(&format!("[safety]\nwatchdog_ms = {w}\n")).starts_with("c.toml: field `safety.watchdog_ms`: must be in [0, 1000]"), "{w}");
+        }
+        assert_eq!(err("[source]\nhold_s = [1.0, 1e9]\n"), "c.toml: field `source.hold_s`: needs 0 < min <= max <= 3600 s, found [1, 1000000000]");
+        assert_eq!(err("[source]\nrest_s = 1e9\n"), "c.toml: field `source.rest_s`: must be in [0, 3600] s, found 1000000000");
+        assert_eq!(err("[realtime]\ncpus = [0, 1024]\n"), "c.toml: field `realtime.cpus`: value 1: CPU 1024 is out of range (0..1024)");
+        assert_eq!(err("[safety]\nflat_uv = -1.0\n"), "c.toml: field `safety.flat_uv`: must be >= 0, found -1");
+        assert_eq!(err("[safety]\nrail_mv = 0.0\n"), "c.toml: field `safety.rail_mv`: must be positive, found 0");
+        // Every accepted duration converts.
+        let c = Config::parse("[safety]\nwatchdog_ms = 1000.0\n[hal]\nperiod_ms = 100.0\n", "c.toml").unwrap();
+        assert_eq!((c.watchdog(), std::time::Duration::from_secs_f64(c.hal.period_ms / 1000.0)), (std::time::Duration::from_secs(1), std::time::Duration::from_millis(100)));
+        let c = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
+        assert_eq!(c.watchdog(), std::time::Duration::from_millis(2005));
+    }
+
+    #[test]
+    fn watchdog_of_an_unchecked_config_does_not_panic() {
+        for w in [f64::INFINITY, f64::NAN, -1.0, 1e300, f64::MAX] {
+            let mut c = Config::default();
+            c.safety.watchdog_ms = w;
+            assert!(c.validate("x").is_err(), "{w}");
+            assert!(c.watchdog() <= std::time::Duration::from_secs(1 << 62), "{w}");
+        }
+    }
+
+    #[test]
+    fn type_errors_name_the_field() {
+        assert_eq!(err("[model]\nthreads = 2.5\n"), "c.toml:2: field `model.threads`: invalid type: floating point `2.5`, expected usize");
+        assert_eq!(err("[hal]\ndac = { address = 300 }\n"), "c.toml:2: field `hal.dac.address`: invalid value: integer `300`, expected u8");
+        assert_eq!(err("hal.flex.tolerance = \"x\"\n"), "c.toml:1: field `hal.flex.tolerance`: invalid type: string \"x\", expected f32");
+        assert_eq!(err("window = 5\n"), "c.toml:1: field `window`: invalid type: integer `5`, expected struct WindowConfig");
+        assert_eq!(err("[realtime]\nsched_fifo = true\ncpus = [1, \"a\"]\n"), "c.toml:3: field `realtime.cpus`: invalid type: string \"a\", expected usize");
+        assert_eq!(err("[ipc]\ncontrol = \"yes\"\n"), "c.toml:2: field `ipc.control`: invalid type: string \"yes\", expected a boolean");
+        // Of two bad values, the first in the file, named right.
+        assert_eq!(err("[window]\nhop = \"a\"\n[model]\nthreads = \"b\"\n"), "c.toml:2: field `window.hop`: invalid type: string \"a\", expected usize");
+        // Syntax errors and unknown keys keep the parser's words.
+        assert!(err("[window\n").starts_with("c.toml:1: "), "{}", err("[window\n"));
+        assert!(err("[voter]\nsize = 5\n").starts_with("c.toml:2: unknown field `size`"), "{}", err("[voter]\nsize = 5\n"));
     }
 }

@@ -1,47 +1,22 @@
 //! "No heap allocation per call once a Session exists", proved with a counting global
 //! allocator. Its own test binary, so nothing else runs under the counter.
+//!
+//! The caller's part of a run is counted on the calling thread only, exactly (libtest's own
+//! threads allocate while a test starts and must not count). The worker threads' parts run on
+//! the session's threads, which the test cannot mark: with more than one thread the steady state
+//! is also counted on every thread, well after start-up, when the harness's main thread is
+//! parked waiting for the test's result.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::hint::black_box;
 use std::sync::Arc;
 
 use emg_cnn::{Model, ModelSpec, Session, SessionConfig};
-
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::SeqCst) {
-            ALLOCS.fetch_add(1, Ordering::SeqCst);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::SeqCst) {
-            ALLOCS.fetch_add(1, Ordering::SeqCst);
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use test_support::alloc::{count_allocations, count_allocations_on_threads, CountingAlloc};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc::new();
 
-fn allocations_during(f: impl FnOnce()) -> usize {
-    ALLOCS.store(0, Ordering::SeqCst);
-    COUNTING.store(true, Ordering::SeqCst);
-    f();
-    COUNTING.store(false, Ordering::SeqCst);
-    ALLOCS.load(Ordering::SeqCst)
-}
-
-// One test function: the counter is global, so the cases run one after another.
+// One test function: the all-threads count would see a second test's allocations.
 #[test]
 fn steady_state_runs_allocate_nothing() {
     let model = Arc::new(Model::random(ModelSpec::table1(), 5).unwrap());
@@ -52,14 +27,23 @@ fn steady_state_runs_allocate_nothing() {
         let mut out = vec![0.0f32; 15 * batch];
         // A smaller batch than max_batch, then the full one, warm every path once.
         session.run(&input, batch, &mut out).unwrap();
-        let count = allocations_during(|| {
+        let ((), here) = count_allocations(|| {
             for _ in 0..10 {
                 session.run(&input, batch, &mut out).unwrap();
             }
         });
-        assert_eq!(count, 0, "{threads} thread(s), batch {batch}: {count} allocations in 10 steady-state calls");
+        assert_eq!(here, 0, "{threads} thread(s), batch {batch}: {here} allocations on the calling thread in 10 steady-state calls");
+        if threads > 1 {
+            let ((), everywhere) = count_allocations_on_threads(|| {
+                for _ in 0..10 {
+                    session.run(&input, batch, &mut out).unwrap();
+                }
+            });
+            assert_eq!(everywhere, 0, "{threads} threads, batch {batch}: {everywhere} allocations on all threads in 10 steady-state calls");
+        }
         assert!((out[..15].iter().sum::<f32>() - 1.0).abs() < 1e-4);
     }
-    // The counter works: a Vec allocates.
-    assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 64]))) > 0);
+    // The counters work: a Vec allocates.
+    assert_eq!(count_allocations(|| drop(black_box(vec![1u8; 64]))).1, 1);
+    assert!(count_allocations_on_threads(|| drop(black_box(vec![1u8; 64]))).1 >= 1);
 }

@@ -1,27 +1,15 @@
 //! Per-sample and per-window paths allocate nothing after start-up: the simulator's `read`
-//! and the windower's `push`, under a counting global allocator.
+//! and the windower's `push`, under a counting global allocator that counts on this test's
+//! thread only (libtest's own threads allocate while a test starts).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::hint::black_box;
 
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Source, WindowConfig, Windower};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use test_support::alloc::{count_allocations, CountingAlloc};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc::new();
 
 #[test]
 fn simulator_and_windower_allocate_nothing_per_sample() {
@@ -34,18 +22,21 @@ fn simulator_and_windower_allocate_nothing_per_sample() {
         for _ in 0..20 {
             sim.read(&mut buf, &mut labels).unwrap();
         }
-        let before = ALLOCS.load(Ordering::SeqCst);
-        let mut windows = 0;
-        for _ in 0..300 {
-            let Some(c) = sim.read(&mut buf, &mut labels).unwrap() else { break };
-            for i in 0..c.frames {
-                if win.push(c.first_seq + i as u64, &buf[i * 8..(i + 1) * 8]).unwrap().is_some() {
-                    windows += 1;
+        let (windows, allocs) = count_allocations(|| {
+            let mut windows = 0;
+            for _ in 0..300 {
+                let Some(c) = sim.read(&mut buf, &mut labels).unwrap() else { break };
+                for i in 0..c.frames {
+                    if win.push(c.first_seq + i as u64, &buf[i * 8..(i + 1) * 8]).unwrap().is_some() {
+                        windows += 1;
+                    }
                 }
             }
-        }
-        let after = ALLOCS.load(Ordering::SeqCst);
+            windows
+        });
         assert!(windows > 50);
-        assert_eq!(after - before, 0, "allocations while simulating and windowing");
+        assert_eq!(allocs, 0, "allocations while simulating and windowing");
     }
+    // The counter works: a Vec allocates.
+    assert_eq!(count_allocations(|| drop(black_box(vec![1u8; 64]))).1, 1);
 }
