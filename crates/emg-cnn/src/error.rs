@@ -1,6 +1,7 @@
 //! Errors. Load-time errors name the file and the tensor or field; run-time errors are small
 //! `Copy` values that never allocate.
 
+use crate::limits::{human, total_text};
 use crate::spec::SpecError;
 
 /// A weights file (or an in-memory set of tensors) that cannot become a [`crate::Model`].
@@ -97,6 +98,106 @@ pub enum LoadError {
         index: usize,
         /// The value (NaN or +-inf).
         value: f32,
+    },
+    /// The file is larger than [`crate::LoadLimits::max_bytes`] (checked before reading it).
+    #[error("{file}: the file is {bytes} bytes ({}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)", human(*.bytes), human(*.limit))]
+    FileTooLarge {
+        /// Path.
+        file: String,
+        /// File size (or the bytes read before giving up).
+        bytes: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// The safetensors JSON header is larger than [`crate::LoadLimits::max_header_bytes`].
+    #[error("{file}: the safetensors header is {bytes} bytes, above the limit of {limit} bytes (LoadLimits::max_header_bytes)")]
+    HeaderTooLarge {
+        /// Path.
+        file: String,
+        /// Header length the file declares.
+        bytes: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// The architecture needs more memory than [`crate::LoadLimits::max_bytes`]: checked from
+    /// the metadata before any tensor is decoded or any buffer allocated.
+    #[error(
+        "{file}: the model needs {} (parameters {param_bytes} bytes + session scratch {scratch_bytes_per_window} bytes per window x {max_batch}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)",
+        total_text(*.param_bytes, *.scratch_bytes_per_window, *.max_batch), human(*.limit)
+    )]
+    TooLarge {
+        /// Path.
+        file: String,
+        /// Parameters as f32.
+        param_bytes: u64,
+        /// Scratch of a session per window.
+        scratch_bytes_per_window: u64,
+        /// Windows the check was made for (1 at load).
+        max_batch: usize,
+        /// The limit.
+        limit: u64,
+    },
+    /// One window needs more operations than [`crate::LoadLimits::max_flops`].
+    #[error("{file}: one window needs {flops} floating-point operations, above the limit of {limit} (LoadLimits::max_flops)")]
+    TooManyFlops {
+        /// Path.
+        file: String,
+        /// Operations per window.
+        flops: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// Every weight is finite, but the forward pass on a probe window at load is not (weights
+    /// so large that activations overflow f32, for instance).
+    #[error("{file}: outputs are not finite on a probe window ({probe}): output {index} is {value}")]
+    NonFiniteOutput {
+        /// Path.
+        file: String,
+        /// Which probe window: `zeros` or `pseudo-random`.
+        probe: &'static str,
+        /// First bad output.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
+}
+
+/// A [`crate::Session`] that cannot be built. Nothing was allocated when this is returned for a
+/// size reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SessionError {
+    /// Parameters plus scratch for `max_batch` windows exceed the model's
+    /// [`crate::LoadLimits::max_bytes`] (or overflow a `u64`).
+    #[error(
+        "session: max_batch {max_batch} needs {} (parameters {param_bytes} bytes + scratch {scratch_bytes_per_window} bytes per window x max_batch {max_batch}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes); the most that fits is max_batch {}",
+        total_text(*.param_bytes, *.scratch_bytes_per_window, *.max_batch), human(*.limit),
+        crate::Footprint { param_bytes: *.param_bytes, scratch_bytes_per_window: *.scratch_bytes_per_window, flops_per_window: 0 }.max_batch_within(*.limit)
+    )]
+    TooLarge {
+        /// Windows asked for.
+        max_batch: usize,
+        /// Parameters as f32.
+        param_bytes: u64,
+        /// Scratch per window.
+        scratch_bytes_per_window: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// More threads than [`crate::MAX_THREADS`].
+    #[error("session: threads {threads} is above the limit of {max}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// The system refused the scratch allocation (within the limits, but not available).
+    #[error("session: could not allocate {bytes} bytes ({}) of scratch for max_batch {max_batch}", human(*.bytes))]
+    Alloc {
+        /// Windows asked for.
+        max_batch: usize,
+        /// Bytes of the buffer that failed.
+        bytes: u64,
     },
 }
 

@@ -7,8 +7,18 @@
 //! - A [`ModelSpec`] describes the stack; [`ModelSpec::table1`] is the paper's network.
 //! - A [`Model`] is the checked spec plus its weights, immutable, shareable across threads.
 //!   [`Model::load`] reads a self-describing safetensors file.
-//! - A [`Session`] owns every scratch buffer: after [`Session::new`], [`Session::run`] performs
-//!   no heap allocation.
+//! - A [`Session`] owns every scratch buffer: after [`Session::try_new`] (or [`Session::new`]),
+//!   [`Session::run`] performs no heap allocation.
+//!
+//! ## Untrusted files
+//!
+//! A weights file decides, through its metadata, how much memory and compute a model needs.
+//! Loading checks it all before allocating: every dimension >= 1 and every product checked
+//! ([`ModelSpec::plan`]); parameters, session scratch ([`Footprint`]) and operations per window
+//! within [`LoadLimits`] (default 4 GiB and 32 GFLOP, [`Model::load_with_limits`] for others);
+//! every tensor's name, shape, dtype and values; and the forward pass on two probe windows must
+//! give finite outputs. [`Session::try_new`] refuses a `max_batch` whose scratch exceeds the
+//! model's limit instead of aborting on the allocation.
 //!
 //! ```
 //! use std::sync::Arc;
@@ -75,12 +85,14 @@
 #![warn(missing_docs)]
 
 mod error;
+mod limits;
 mod model;
 mod pool;
 mod session;
 pub mod spec;
 
-pub use error::{LoadError, RunError};
+pub use error::{LoadError, RunError, SessionError};
+pub use limits::{Footprint, LoadLimits, DEFAULT_MAX_BYTES, DEFAULT_MAX_FLOPS, DEFAULT_MAX_HEADER_BYTES, MAX_THREADS};
 pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC};
 pub use session::{Session, SessionConfig};
 pub use spec::{Activation, InputShape, Layer, LayerPlan, ModelSpec, Padding, SpecError, PAPER_CLASSES};

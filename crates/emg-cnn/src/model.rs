@@ -1,11 +1,16 @@
 //! The immutable [`Model`]: a checked [`ModelSpec`] and its parameters, laid out for the engine.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
+use std::io::Read;
 use std::path::Path;
+use std::sync::Arc;
 
 use safetensors::{Dtype, SafeTensors};
 
 use crate::error::LoadError;
+use crate::limits::{footprint_of, Footprint, LoadLimits};
+use crate::session::{Session, SessionConfig};
 use crate::spec::{LayerPlan, ModelSpec};
 
 /// Metadata key holding the format version (currently `"1"`).
@@ -39,6 +44,11 @@ pub(crate) struct Params {
 
 /// A checked, immutable model. Share it between threads (`Arc<Model>`); each thread runs it
 /// through its own [`crate::Session`].
+///
+/// Every constructor checks the model's [`Footprint`] against [`LoadLimits`] before it
+/// allocates, and the ones that take weights from outside ([`Model::load`],
+/// [`Model::from_safetensors_bytes`], [`Model::from_tensors`] and their `_with_limits` forms)
+/// also run the forward pass on two probe windows and refuse non-finite outputs.
 #[derive(Debug, Clone)]
 pub struct Model {
     spec: ModelSpec,
@@ -46,6 +56,8 @@ pub struct Model {
     /// One entry per layer of `spec.layers`; `Some` for conv and dense layers.
     params: Vec<Option<Params>>,
     metadata: BTreeMap<String, String>,
+    footprint: Footprint,
+    limits: LoadLimits,
 }
 
 /// Canonical tensor name of layer `i`'s weight.
@@ -88,22 +100,89 @@ pub struct TensorRef<'a> {
 
 const MEMORY: &str = "<memory>";
 
+/// A tensor as the builder gets it: shape, and data borrowed or already decoded.
+type Tensor<'a> = (Vec<usize>, Cow<'a, [f32]>);
+
+/// The probe windows of [`Model::load`]: all zeros, and a fixed pseudo-random one.
+const PROBE_SEED: u64 = 0x5EED_0FE3_C000_0001;
+
+/// Checks a footprint against limits; `file` names the model in the error.
+fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), LoadError> {
+    match fp.total_bytes(1) {
+        Some(total) if total <= limits.max_bytes => {}
+        _ => {
+            return Err(LoadError::TooLarge {
+                file: file.to_string(),
+                param_bytes: fp.param_bytes,
+                scratch_bytes_per_window: fp.scratch_bytes_per_window,
+                max_batch: 1,
+                limit: limits.max_bytes,
+            })
+        }
+    }
+    if fp.flops_per_window > limits.max_flops {
+        return Err(LoadError::TooManyFlops { file: file.to_string(), flops: fp.flops_per_window, limit: limits.max_flops });
+    }
+    Ok(())
+}
+
 impl Model {
-    /// Loads a self-describing safetensors file (see the crate docs for the format).
+    /// Loads a self-describing safetensors file (see the crate docs for the format) within
+    /// [`LoadLimits::DEFAULT`] (4 GiB, 32 GFLOP per window), and probes it (see
+    /// [`Model::load_with_limits`]).
     pub fn load(path: impl AsRef<Path>) -> Result<Model, LoadError> {
-        let path = path.as_ref();
-        let file = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| LoadError::Io { file: file.clone(), source })?;
-        Self::from_safetensors_bytes(&bytes, &file)
+        Self::load_with_limits(path, &LoadLimits::DEFAULT)
     }
 
-    /// Parses a safetensors file already in memory; `file` names it in errors.
+    /// Loads a weights file within `limits`: the file size is checked before reading, the
+    /// header size, the architecture's parameter memory, session scratch and operations per
+    /// window are checked (with checked arithmetic) before any tensor is decoded; then every
+    /// tensor is checked (name, shape, dtype, finite values), and the forward pass runs on two
+    /// probe windows (zeros, and a fixed pseudo-random window of values in [-1, 1)): a model
+    /// whose outputs are not finite there is refused. Errors name the file.
+    pub fn load_with_limits(path: impl AsRef<Path>, limits: &LoadLimits) -> Result<Model, LoadError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let io = |source| LoadError::Io { file: file.clone(), source };
+        let f = std::fs::File::open(path).map_err(io)?;
+        let too_large = |bytes| LoadError::FileTooLarge { file: file.clone(), bytes, limit: limits.max_bytes };
+        // The size the file system reports, if any (a pipe or device reports none, or 0).
+        let declared = f.metadata().map_err(io)?.len();
+        if declared > limits.max_bytes {
+            return Err(too_large(declared));
+        }
+        let mut bytes = Vec::new();
+        // Read at most one byte past the limit, whatever the file system said.
+        f.take(limits.max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+        if bytes.len() as u64 > limits.max_bytes {
+            return Err(too_large(bytes.len() as u64));
+        }
+        Self::from_safetensors_bytes_with_limits(&bytes, &file, limits)
+    }
+
+    /// Parses a safetensors file already in memory; `file` names it in errors. Within
+    /// [`LoadLimits::DEFAULT`], probed like [`Model::load`].
     pub fn from_safetensors_bytes(bytes: &[u8], file: &str) -> Result<Model, LoadError> {
+        Self::from_safetensors_bytes_with_limits(bytes, file, &LoadLimits::DEFAULT)
+    }
+
+    /// [`Model::from_safetensors_bytes`] within `limits` (see [`Model::load_with_limits`]).
+    pub fn from_safetensors_bytes_with_limits(bytes: &[u8], file: &str, limits: &LoadLimits) -> Result<Model, LoadError> {
         let file_s = || file.to_string();
-        let st = SafeTensors::deserialize(bytes)
+        if bytes.len() as u64 > limits.max_bytes {
+            return Err(LoadError::FileTooLarge { file: file_s(), bytes: bytes.len() as u64, limit: limits.max_bytes });
+        }
+        if let Some(head) = bytes.get(..8) {
+            let mut n = [0u8; 8];
+            n.copy_from_slice(head);
+            let n = u64::from_le_bytes(n);
+            if n > limits.max_header_bytes {
+                return Err(LoadError::HeaderTooLarge { file: file_s(), bytes: n, limit: limits.max_header_bytes });
+            }
+        }
+        let (header_len, header) = SafeTensors::read_metadata(bytes)
             .map_err(|e| LoadError::Format { file: file_s(), reason: e.to_string() })?;
-        let (_, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| LoadError::Format { file: file_s(), reason: e.to_string() })?;
+        let data = bytes.get(8 + header_len..).unwrap_or_default();
         let meta: BTreeMap<String, String> =
             header.metadata().clone().unwrap_or_default().into_iter().collect();
         let meta_err = |field: &str, reason: String| LoadError::Metadata { file: file_s(), field: field.to_string(), reason };
@@ -118,74 +197,97 @@ impl Model {
         let spec: ModelSpec =
             serde_json::from_str(spec_json).map_err(|e| meta_err(META_SPEC, format!("invalid JSON model description: {e}")))?;
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: file_s(), source })?;
-        let expected = expected_tensors(&plan);
+        let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: file_s(), source })?;
+        // Before a single tensor is decoded: does the architecture fit at all?
+        check_limits(&footprint, limits, file)?;
+        let expected: HashMap<String, Vec<usize>> = expected_tensors(&plan).into_iter().collect();
 
         // The file and its metadata must agree: no tensor may be left unused.
-        let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
+        let mut names: Vec<String> = header.offset_keys();
         names.sort();
         for name in &names {
-            if !expected.iter().any(|(n, _)| n == name) {
+            if !expected.contains_key(name) {
                 return Err(LoadError::UnexpectedTensor { file: file_s(), tensor: name.clone() });
             }
         }
-        let mut tensors: HashMap<String, (Vec<usize>, Vec<f32>)> = HashMap::new();
-        for (name, shape) in &expected {
-            let view = st.tensor(name).map_err(|_| LoadError::MissingTensor {
+        let tensor = |name: &str| -> Result<Option<Tensor<'static>>, LoadError> {
+            let Some(info) = header.info(name) else { return Ok(None) };
+            if Some(&info.shape) != expected.get(name) {
+                // Reported by the builder with the expected shape; nothing decoded.
+                return Ok(Some((info.shape.clone(), Cow::Owned(Vec::new()))));
+            }
+            let (start, end) = info.data_offsets;
+            let raw = data.get(start..end).ok_or_else(|| LoadError::Format {
                 file: file_s(),
-                tensor: name.clone(),
-                expected: shape.clone(),
+                reason: format!("tensor {name}: data offsets [{start}, {end}) outside the data"),
             })?;
-            let data = decode(view.dtype(), view.data()).ok_or_else(|| LoadError::Dtype {
+            let values = decode(info.dtype, raw).ok_or_else(|| LoadError::Dtype {
                 file: file_s(),
-                tensor: name.clone(),
-                found: format!("{:?}", view.dtype()),
+                tensor: name.to_string(),
+                found: format!("{:?}", info.dtype),
             })?;
-            tensors.insert(name.clone(), (view.shape().to_vec(), data));
-        }
-        let mut model = Self::build(spec, plan, |name| tensors.get(name).map(|(s, d)| TensorRef { shape: s, data: d }), file)?;
+            Ok(Some((info.shape.clone(), Cow::Owned(values))))
+        };
+        let mut model = Self::build(spec, plan, footprint, *limits, tensor, file)?;
         model.metadata = meta.into_iter().filter(|(k, _)| k != META_SPEC && k != META_FORMAT).collect();
-        Ok(model)
+        model.probe(file)
     }
 
     /// Builds a model from canonical tensors in memory (`layers.{i}.weight`, `layers.{i}.bias`),
-    /// with the same checks as [`Model::load`].
+    /// with the same checks as [`Model::load`] (limits [`LoadLimits::DEFAULT`], probe
+    /// included); errors name the file `<memory>`.
     pub fn from_tensors<'a>(
         spec: ModelSpec,
         tensors: impl Fn(&str) -> Option<TensorRef<'a>>,
     ) -> Result<Model, LoadError> {
+        Self::from_tensors_with_limits(spec, tensors, &LoadLimits::DEFAULT)
+    }
+
+    /// [`Model::from_tensors`] within `limits`.
+    pub fn from_tensors_with_limits<'a>(
+        spec: ModelSpec,
+        tensors: impl Fn(&str) -> Option<TensorRef<'a>>,
+        limits: &LoadLimits,
+    ) -> Result<Model, LoadError> {
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
-        Self::build(spec, plan, tensors, MEMORY)
+        let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
+        check_limits(&footprint, limits, MEMORY)?;
+        let get = |name: &str| Ok(tensors(name).map(|t| (t.shape.to_vec(), Cow::Borrowed(t.data))));
+        Self::build(spec, plan, footprint, *limits, get, MEMORY)?.probe(MEMORY)
     }
 
     fn build<'a>(
         spec: ModelSpec,
         plan: Vec<LayerPlan>,
-        tensors: impl Fn(&str) -> Option<TensorRef<'a>>,
+        footprint: Footprint,
+        limits: LoadLimits,
+        tensors: impl Fn(&str) -> Result<Option<Tensor<'a>>, LoadError>,
         file: &str,
     ) -> Result<Model, LoadError> {
         let mut params: Vec<Option<Params>> = vec![None; plan.len()];
         let take = |name: String, shape: Vec<usize>| -> Result<Vec<f32>, LoadError> {
-            let t = tensors(&name).ok_or_else(|| LoadError::MissingTensor {
+            let (found, data) = tensors(&name)?.ok_or_else(|| LoadError::MissingTensor {
                 file: file.to_string(),
                 tensor: name.clone(),
                 expected: shape.clone(),
             })?;
-            if t.shape != shape.as_slice() {
-                return Err(LoadError::Shape { file: file.to_string(), tensor: name, expected: shape, found: t.shape.to_vec() });
+            if found != shape {
+                return Err(LoadError::Shape { file: file.to_string(), tensor: name, expected: shape, found });
             }
+            // `plan` checked that this product fits.
             let n: usize = shape.iter().product();
-            if t.data.len() != n {
+            if data.len() != n {
                 return Err(LoadError::Shape {
                     file: file.to_string(),
                     tensor: name,
                     expected: shape,
-                    found: vec![t.data.len()],
+                    found: vec![data.len()],
                 });
             }
-            if let Some(index) = t.data.iter().position(|v| !v.is_finite()) {
-                return Err(LoadError::NonFinite { file: file.to_string(), tensor: name, index, value: t.data[index] });
+            if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+                return Err(LoadError::NonFinite { file: file.to_string(), tensor: name, index, value: data[index] });
             }
-            Ok(t.data.to_vec())
+            Ok(data.into_owned())
         };
         for (i, p) in plan.iter().enumerate() {
             let (wshape, n) = match p {
@@ -199,13 +301,49 @@ impl Model {
             let bias = take(bias_name(i), vec![n])?;
             params[i] = Some(Params { weight, bias });
         }
-        Ok(Model { spec, plan, params, metadata: BTreeMap::new() })
+        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits })
+    }
+
+    /// Runs the forward pass on the probe windows (zeros, then a fixed pseudo-random window in
+    /// [-1, 1)) on one thread and refuses non-finite outputs. Costs two windows' compute (Table
+    /// I: about 2.3 GFLOP) and one batch-1 session's scratch, both within the limits.
+    fn probe(self, file: &str) -> Result<Model, LoadError> {
+        let model = Arc::new(self);
+        let verdict = (|| {
+            let mut session = Session::build(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1 }, false)
+                .map_err(|e| LoadError::Io {
+                    file: file.to_string(),
+                    source: std::io::Error::new(std::io::ErrorKind::OutOfMemory, e.to_string()),
+                })?;
+            let mut window = vec![0.0f32; model.window_len()];
+            let mut out = vec![0.0f32; model.num_classes()];
+            let mut rng = SplitMix64(PROBE_SEED);
+            for probe in ["zeros", "pseudo-random"] {
+                if probe != "zeros" {
+                    window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32);
+                }
+                // Lengths match the model by construction; a mismatch would be a bug here.
+                if let Err(e) = session.run_one(&window, &mut out) {
+                    return Err(LoadError::Metadata { file: file.to_string(), field: META_SPEC.into(), reason: format!("probe window: {e}") });
+                }
+                if let Some(index) = out.iter().position(|v| !v.is_finite()) {
+                    return Err(LoadError::NonFiniteOutput { file: file.to_string(), probe, index, value: out[index] });
+                }
+            }
+            Ok(())
+        })();
+        verdict?;
+        Ok(Arc::unwrap_or_clone(model))
     }
 
     /// A model with deterministic pseudo-random weights (Glorot-uniform weights, small biases):
     /// for benchmarks and tests, not for use on a person.
+    /// Checked against [`LoadLimits::DEFAULT`] before allocating; not probed.
     pub fn random(spec: ModelSpec, seed: u64) -> Result<Model, LoadError> {
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
+        let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
+        let limits = LoadLimits::DEFAULT;
+        check_limits(&footprint, &limits, MEMORY)?;
         let mut rng = SplitMix64(seed);
         let mut params: Vec<Option<Params>> = vec![None; plan.len()];
         for (i, p) in plan.iter().enumerate() {
@@ -219,7 +357,7 @@ impl Model {
             let bias = (0..n).map(|_| ((rng.next_f64() * 2.0 - 1.0) * 0.05) as f32).collect();
             params[i] = Some(Params { weight, bias });
         }
-        Ok(Model { spec, plan, params, metadata: BTreeMap::new() })
+        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits })
     }
 
     /// Serialises to safetensors bytes: canonical tensors plus the spec in the metadata.
@@ -271,6 +409,18 @@ impl Model {
     /// Sets an extra metadata entry (e.g. training provenance), written on save.
     pub fn set_metadata(&mut self, key: impl Into<String>, value: impl Into<String>) {
         self.metadata.insert(key.into(), value.into());
+    }
+
+    /// Memory and compute this model needs (parameters, session scratch per window, operations
+    /// per window).
+    pub fn footprint(&self) -> &Footprint {
+        &self.footprint
+    }
+
+    /// The limits the model was built within; [`crate::Session::try_new`] sizes sessions
+    /// against its `max_bytes`.
+    pub fn limits(&self) -> &LoadLimits {
+        &self.limits
     }
 
     /// Number of output classes.

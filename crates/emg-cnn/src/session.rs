@@ -5,17 +5,19 @@ use std::sync::Arc;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
-use crate::error::RunError;
-use crate::pool::Pool;
+use crate::error::{RunError, SessionError};
+use crate::limits::MAX_THREADS;
 use crate::model::Model;
-use crate::spec::{Activation, ConvPlan, LayerPlan};
+use crate::pool::Pool;
+use crate::spec::{Activation, ConvPlan, LayerPlan, ModelSpec};
 
 /// How a session runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SessionConfig {
     /// Threads for the matrix products. 1 runs on the calling thread with no pool at all.
     pub threads: usize,
-    /// Largest batch (windows per call) the session allocates for.
+    /// Largest batch (windows per call) the session allocates for. Scratch grows linearly
+    /// with it (Table I: about 0.5 MiB per window); see [`crate::Footprint`].
     pub max_batch: usize,
 }
 
@@ -27,9 +29,9 @@ impl Default for SessionConfig {
 
 /// Layout of one activation tensor between compute layers, per window.
 #[derive(Debug, Clone, Copy)]
-struct Slot {
+pub(crate) struct Slot {
     /// Floats per window, padding included.
-    window_stride: usize,
+    pub(crate) window_stride: usize,
     /// Offset of the first real value in a window (left padding * channels).
     offset: usize,
     /// Real floats per window (time * channels, or the flat length).
@@ -37,9 +39,66 @@ struct Slot {
 }
 
 #[derive(Debug, Clone, Copy)]
-enum Step {
+pub(crate) enum Step {
     Conv { layer: usize },
     Dense { layer: usize },
+}
+
+impl Step {
+    pub(crate) fn layer(&self) -> usize {
+        match *self {
+            Step::Conv { layer } | Step::Dense { layer } => layer,
+        }
+    }
+}
+
+/// The compute steps of a checked plan, the per-window layout of every activation buffer
+/// (`slots[i]` is the input of `steps[i]`, the last one the output) and whether a softmax ends
+/// the stack. [`crate::Footprint`] sums the same slots, so the limits check exactly what a
+/// session allocates. Every product here was checked by [`ModelSpec::plan`].
+pub(crate) fn layout(spec: &ModelSpec, plan: &[LayerPlan]) -> (Vec<Step>, Vec<Slot>, bool) {
+    let mut steps = Vec::new();
+    let mut slots = Vec::new();
+    let mut cur_len = spec.input.time * spec.input.channels;
+    let mut softmax = false;
+    for (i, p) in plan.iter().enumerate() {
+        match p {
+            LayerPlan::Conv(c) => {
+                let window_stride = (c.pad_left + c.in_time + c.pad_right) * c.in_channels;
+                debug_assert!((c.out_time - 1) * c.stride + c.kernel <= c.pad_left + c.in_time + c.pad_right);
+                slots.push(Slot { window_stride, offset: c.pad_left * c.in_channels, len: c.in_time * c.in_channels });
+                steps.push(Step::Conv { layer: i });
+                cur_len = c.out_time * c.filters;
+            }
+            LayerPlan::Dense(d) => {
+                slots.push(Slot { window_stride: d.inputs, offset: 0, len: d.inputs });
+                steps.push(Step::Dense { layer: i });
+                cur_len = d.units;
+            }
+            LayerPlan::Softmax => softmax = true,
+            LayerPlan::Flatten { .. } | LayerPlan::Identity => {}
+        }
+    }
+    slots.push(Slot { window_stride: cur_len, offset: 0, len: cur_len });
+    (steps, slots, softmax)
+}
+
+/// `n` zeroed floats, or `None` if the allocator refuses (instead of aborting the process).
+fn try_zeroed(n: usize) -> Option<Vec<f32>> {
+    if n == 0 {
+        return Some(Vec::new());
+    }
+    let layout = std::alloc::Layout::array::<f32>(n).ok()?;
+    // SAFETY: the layout has a non-zero size. A non-null result is a zeroed allocation from the
+    // global allocator with exactly the layout `Vec<f32>` uses for capacity `n`, and all-zero
+    // bytes are `n` valid `0.0f32` values.
+    unsafe {
+        let p = std::alloc::alloc_zeroed(layout) as *mut f32;
+        if p.is_null() {
+            return None;
+        }
+        Some(Vec::from_raw_parts(p, n, n))
+    }
 }
 
 /// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
@@ -60,39 +119,83 @@ pub struct Session {
 }
 
 impl Session {
-    /// Allocates the buffers for `model` and runs one warm-up pass, so that the matrix kernels'
-    /// own per-thread buffers exist before the first real call.
-    pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
+    /// Checks the session's size against the model's [`crate::LoadLimits::max_bytes`]
+    /// (parameters plus scratch for `max_batch` windows, computed with checked arithmetic
+    /// before anything is allocated), allocates the buffers and runs one warm-up pass, so that
+    /// the matrix kernels' own per-thread buffers exist before the first real call.
+    ///
+    /// `max_batch` and `threads` of 0 mean 1. Errors: a `max_batch` above the limit (or one
+    /// whose size overflows), more than [`crate::MAX_THREADS`] threads, or an allocation the
+    /// system refuses; none of them aborts the process.
+    pub fn try_new(model: Arc<Model>, config: SessionConfig) -> Result<Session, SessionError> {
         let config = SessionConfig { threads: config.threads.max(1), max_batch: config.max_batch.max(1) };
-        let pool = (config.threads > 1).then(|| Pool::new(config.threads));
-        let mut steps = Vec::new();
-        let mut slots = Vec::new();
-        let spec = model.spec();
-        let mut cur_len = spec.input.time * spec.input.channels;
-        let mut softmax = false;
-        for (i, p) in model.plan().iter().enumerate() {
-            match p {
-                LayerPlan::Conv(c) => {
-                    let window_stride = (c.pad_left + c.in_time + c.pad_right) * c.in_channels;
-                    debug_assert!((c.out_time - 1) * c.stride + c.kernel <= c.pad_left + c.in_time + c.pad_right);
-                    slots.push(Slot { window_stride, offset: c.pad_left * c.in_channels, len: c.in_time * c.in_channels });
-                    steps.push(Step::Conv { layer: i });
-                    cur_len = c.out_time * c.filters;
-                }
-                LayerPlan::Dense(d) => {
-                    slots.push(Slot { window_stride: d.inputs, offset: 0, len: d.inputs });
-                    steps.push(Step::Dense { layer: i });
-                    cur_len = d.units;
-                }
-                LayerPlan::Softmax => softmax = true,
-                LayerPlan::Flatten { .. } | LayerPlan::Identity => {}
+        if config.threads > MAX_THREADS {
+            return Err(SessionError::Threads { threads: config.threads, max: MAX_THREADS });
+        }
+        let fp = *model.footprint();
+        let limit = model.limits().max_bytes;
+        let too_large = || SessionError::TooLarge {
+            max_batch: config.max_batch,
+            param_bytes: fp.param_bytes,
+            scratch_bytes_per_window: fp.scratch_bytes_per_window,
+            limit,
+        };
+        match fp.total_bytes(config.max_batch) {
+            Some(total) if total <= limit => {}
+            _ => return Err(too_large()),
+        }
+        Self::build(model, config, true)
+    }
+
+    /// Like [`Session::try_new`], but never fails and never aborts on a large `max_batch`: a
+    /// `max_batch` above the model's [`crate::LoadLimits::max_bytes`] is lowered to the largest
+    /// one that fits (at least 1: a model is only built if one window fits), and `threads` to
+    /// [`crate::MAX_THREADS`]. [`Session::config`] tells what is in force, and a batch above it
+    /// is a [`RunError::BatchTooLarge`]. Prefer [`Session::try_new`] for sizes from outside.
+    pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
+        let fits = model.footprint().max_batch_within(model.limits().max_bytes).max(1);
+        let config = SessionConfig {
+            threads: config.threads.clamp(1, MAX_THREADS),
+            max_batch: config.max_batch.clamp(1, fits),
+        };
+        match Self::build(Arc::clone(&model), config, true) {
+            Ok(s) => s,
+            // The system refused the scratch: fall back to one window, allocated the ordinary
+            // way (that fits the limits, and failing it is out-of-memory like any allocation).
+            Err(_) => {
+                let config = SessionConfig { threads: config.threads, max_batch: 1 };
+                let (steps, slots, softmax) = layout(model.spec(), model.plan());
+                let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride]).collect();
+                let pool = (config.threads > 1).then(|| Pool::new(config.threads));
+                let mut session = Session { model, config, pool, steps, slots, bufs, softmax };
+                session.forward(1, None);
+                session
             }
         }
-        slots.push(Slot { window_stride: cur_len, offset: 0, len: cur_len });
-        let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride * config.max_batch]).collect();
+    }
+
+    /// Allocates (fallibly) and optionally runs the warm-up pass (on zero windows).
+    pub(crate) fn build(model: Arc<Model>, config: SessionConfig, warm: bool) -> Result<Session, SessionError> {
+        let (steps, slots, softmax) = layout(model.spec(), model.plan());
+        let mut bufs = Vec::with_capacity(slots.len());
+        for s in &slots {
+            let n = s.window_stride.checked_mul(config.max_batch);
+            match n.and_then(try_zeroed) {
+                Some(b) => bufs.push(b),
+                None => {
+                    return Err(SessionError::Alloc {
+                        max_batch: config.max_batch,
+                        bytes: n.map_or(u64::MAX, |n| (n as u64).saturating_mul(4)),
+                    })
+                }
+            }
+        }
+        let pool = (config.threads > 1).then(|| Pool::new(config.threads));
         let mut session = Session { model, config, pool, steps, slots, bufs, softmax };
-        session.forward(1, None);
-        session
+        if warm {
+            session.forward(1, None);
+        }
+        Ok(session)
     }
 
     /// The model this session runs.

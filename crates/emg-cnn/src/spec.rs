@@ -141,6 +141,12 @@ impl ModelSpec {
     }
 
     /// Checks the stack and computes every layer's shapes.
+    ///
+    /// Every dimension must be >= 1 and every product the engine forms from them (tensor
+    /// element counts, activation lengths, padded buffers, operations per window) must fit in
+    /// a `usize` / `u64`: an overflow is an error naming the layer and the field, never a
+    /// wrapped-around value. Whether the result fits in memory is checked separately, against
+    /// [`crate::LoadLimits`].
     pub fn plan(&self) -> Result<Vec<LayerPlan>, SpecError> {
         let err = |layer: Option<usize>, field: &'static str, reason: String| SpecError { layer, field, reason };
         if self.input.time == 0 || self.input.channels == 0 {
@@ -148,6 +154,13 @@ impl ModelSpec {
                 None,
                 "input",
                 format!("time and channels must be >= 1, found {} x {}", self.input.time, self.input.channels),
+            ));
+        }
+        if self.input.time.checked_mul(self.input.channels).is_none() {
+            return Err(err(
+                None,
+                "input",
+                format!("time x channels overflows: {} x {}", self.input.time, self.input.channels),
             ));
         }
         if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
@@ -158,8 +171,10 @@ impl ModelSpec {
         }
         let mut shape = Shape::Seq { time: self.input.time, channels: self.input.channels };
         let mut plans = Vec::with_capacity(self.layers.len());
+        let (mut params, mut flops) = (0usize, 0u64);
         for (i, layer) in self.layers.iter().enumerate() {
             let at = Some(i);
+            let overflow = |field: &'static str, what: String| err(at, field, format!("{what} overflows"));
             let plan = match (*layer, shape) {
                 (Layer::Conv1d { filters, kernel, stride, padding, activation }, Shape::Seq { time, channels }) => {
                     for (field, v) in [("filters", filters), ("kernel", kernel), ("stride", stride)] {
@@ -170,7 +185,12 @@ impl ModelSpec {
                     let (out, pad_left, pad_right) = match padding {
                         Padding::Same => {
                             let out = time.div_ceil(stride);
-                            let total = ((out - 1) * stride + kernel).saturating_sub(time);
+                            // The last patch ends at (out - 1) * stride + kernel.
+                            let span = (out - 1)
+                                .checked_mul(stride)
+                                .and_then(|v| v.checked_add(kernel))
+                                .ok_or_else(|| overflow("kernel", format!("(output {out} - 1) x stride {stride} + kernel {kernel}")))?;
+                            let total = span.saturating_sub(time);
                             (out, total / 2, total - total / 2)
                         }
                         Padding::Valid => {
@@ -184,6 +204,28 @@ impl ModelSpec {
                             ((time - kernel) / stride + 1, 0, 0)
                         }
                     };
+                    if out == 0 {
+                        return Err(err(at, "stride", format!("the output has length 0 (input {time}, kernel {kernel}, stride {stride})")));
+                    }
+                    // Padded input buffer, patch matrix, weights, output, operations: all checked.
+                    (time + pad_left + pad_right)
+                        .checked_mul(channels)
+                        .ok_or_else(|| overflow("padding", format!("padded input ({pad_left} + {time} + {pad_right}) x {channels} channels")))?;
+                    let weights = kernel
+                        .checked_mul(channels)
+                        .and_then(|v| v.checked_mul(filters))
+                        .ok_or_else(|| overflow("filters", format!("weight [{kernel}, {channels}, {filters}] element count")))?;
+                    out.checked_mul(filters)
+                        .ok_or_else(|| overflow("filters", format!("output {out} x {filters} filters")))?;
+                    let layer_params = weights
+                        .checked_add(filters)
+                        .ok_or_else(|| overflow("filters", "parameter count".to_string()))?;
+                    let layer_flops = (out as u64)
+                        .checked_mul(weights as u64)
+                        .and_then(|v| v.checked_mul(2))
+                        .ok_or_else(|| overflow("filters", format!("operations per window (2 x {out} x {weights})")))?;
+                    params = params.checked_add(layer_params).ok_or_else(|| overflow("filters", "total parameter count".into()))?;
+                    flops = flops.checked_add(layer_flops).ok_or_else(|| overflow("filters", "total operations per window".into()))?;
                     LayerPlan::Conv(ConvPlan {
                         in_time: time,
                         in_channels: channels,
@@ -199,12 +241,23 @@ impl ModelSpec {
                 (Layer::Conv1d { .. }, Shape::Flat(_)) => {
                     return Err(err(at, "type", "conv1d needs a [time, channels] input, found a flat vector".into()))
                 }
-                (Layer::Flatten, Shape::Seq { time, channels }) => LayerPlan::Flatten { len: time * channels },
+                (Layer::Flatten, Shape::Seq { time, channels }) => LayerPlan::Flatten {
+                    len: time.checked_mul(channels).ok_or_else(|| overflow("type", format!("flatten of {time} x {channels}")))?,
+                },
                 (Layer::Flatten, Shape::Flat(len)) => LayerPlan::Flatten { len },
                 (Layer::Dense { units, activation }, Shape::Flat(inputs)) => {
                     if units == 0 {
                         return Err(err(at, "units", "must be >= 1, found 0".into()));
                     }
+                    let weights = inputs
+                        .checked_mul(units)
+                        .ok_or_else(|| overflow("units", format!("weight [{inputs}, {units}] element count")))?;
+                    let layer_params = weights.checked_add(units).ok_or_else(|| overflow("units", "parameter count".into()))?;
+                    let layer_flops = (weights as u64)
+                        .checked_mul(2)
+                        .ok_or_else(|| overflow("units", format!("operations per window (2 x {weights})")))?;
+                    params = params.checked_add(layer_params).ok_or_else(|| overflow("units", "total parameter count".into()))?;
+                    flops = flops.checked_add(layer_flops).ok_or_else(|| overflow("units", "total operations per window".into()))?;
                     LayerPlan::Dense(DensePlan { inputs, units, activation })
                 }
                 (Layer::Dense { .. }, Shape::Seq { .. }) => {
@@ -229,6 +282,10 @@ impl ModelSpec {
             };
             plans.push(plan);
         }
+        // Parameters as f32 bytes must fit too (the footprint is counted in bytes).
+        if params.checked_mul(4).is_none() {
+            return Err(err(None, "layers", format!("{params} parameters x 4 bytes overflows")));
+        }
         match shape {
             Shape::Flat(n) if n == self.class_names.len() => Ok(plans),
             Shape::Flat(n) => Err(err(
@@ -242,17 +299,19 @@ impl ModelSpec {
 
     /// Number of trainable parameters (weights and biases).
     pub fn param_count(&self) -> Result<usize, SpecError> {
+        // `plan` checked that every per-layer count and their sum fit.
         Ok(self.plan()?.iter().map(LayerPlan::param_count).sum())
     }
 
     /// Floating-point operations of one forward pass (2 per multiply-add, convolutions and dense
     /// layers only).
     pub fn flops(&self) -> Result<u64, SpecError> {
+        // `plan` checked that every per-layer figure and their sum fit.
         Ok(self
             .plan()?
             .iter()
             .map(|p| match p {
-                LayerPlan::Conv(c) => 2 * (c.out_time * c.kernel * c.in_channels * c.filters) as u64,
+                LayerPlan::Conv(c) => 2 * c.out_time as u64 * (c.kernel * c.in_channels * c.filters) as u64,
                 LayerPlan::Dense(d) => 2 * (d.inputs * d.units) as u64,
                 _ => 0,
             })

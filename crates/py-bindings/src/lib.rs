@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::PyException;
+use pyo3::exceptions::{PyException, PyMemoryError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -81,22 +81,30 @@ struct PyModel {
 }
 
 impl PyModel {
-    fn wrap(model: emg_cnn::Model, threads: usize, max_batch: usize) -> Self {
+    /// Builds the session with the fallible constructor: a `max_batch` (or `threads`) whose
+    /// scratch exceeds the model's limit is a `ValueError` naming it and the limit, not an
+    /// abort of the interpreter.
+    fn wrap(model: emg_cnn::Model, threads: usize, max_batch: usize) -> PyResult<Self> {
         let model = Arc::new(model);
-        let max_batch = max_batch.max(1);
-        let session = emg_cnn::Session::new(Arc::clone(&model), emg_cnn::SessionConfig { threads, max_batch });
-        PyModel { model, session: Mutex::new(session), max_batch }
+        let session = emg_cnn::Session::try_new(Arc::clone(&model), emg_cnn::SessionConfig { threads, max_batch })
+            .map_err(|e| match e {
+                emg_cnn::SessionError::TooLarge { .. } | emg_cnn::SessionError::Threads { .. } => PyValueError::new_err(e.to_string()),
+                emg_cnn::SessionError::Alloc { .. } => PyMemoryError::new_err(e.to_string()),
+            })?;
+        let max_batch = session.config().max_batch;
+        Ok(PyModel { model, session: Mutex::new(session), max_batch })
     }
 }
 
 #[pymethods]
 impl PyModel {
-    /// Loads a weights file.
+    /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
+    /// A `max_batch` whose session would exceed the memory limit raises `ValueError`.
     #[staticmethod]
     #[pyo3(signature = (path, threads = 1, max_batch = 64))]
     fn load(path: &str, threads: usize, max_batch: usize) -> PyResult<Self> {
         let m = emg_cnn::Model::load(path).map_err(model_err)?;
-        Ok(Self::wrap(m, threads, max_batch))
+        Self::wrap(m, threads, max_batch)
     }
 
     /// Builds a model from an architecture (JSON text) and named float32 arrays.
@@ -130,7 +138,7 @@ impl PyModel {
             tensors.get(name).map(|(s, d)| emg_cnn::TensorRef { shape: s, data: d })
         })
         .map_err(model_err)?;
-        Ok(Self::wrap(model, threads, max_batch))
+        Self::wrap(model, threads, max_batch)
     }
 
     /// Saves to a weights file; `dtype` is "f32", "f16" or "bf16".
