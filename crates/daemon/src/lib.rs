@@ -320,15 +320,15 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
         if !os::take_reload() {
             continue;
         }
+        // Loading checks the file's limits and probes its outputs (finite on a probe window).
         let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
             if (m.spec().input, m.num_classes()) != expected {
                 anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
             }
-            Ok(m)
+            Ok(emg_cnn::Session::try_new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 })?)
         });
         match loaded {
-            Ok(m) => {
-                let session = emg_cnn::Session::new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 });
+            Ok(session) => {
                 if reload_tx.send(session).is_ok() {
                     counters.reloads.fetch_add(1, Ordering::Relaxed);
                 }

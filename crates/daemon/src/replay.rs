@@ -26,12 +26,46 @@ pub struct ReplayReport {
 }
 
 /// Replays `path` with `cfg` (the model and voter settings must be those of the recording).
+///
+/// Refused with an error naming the file: a damaged file (a chunk or section that failed its
+/// CRC, a record length that does not fit, an invalid message: see
+/// [`emg_io::mcap_io::read_session`]), since decisions compared on what survived would say
+/// nothing about the recording; and raw EMG whose shape does not fit the model (channels,
+/// sample rate, or samples for the frames). A truncated file (a killed recorder) is replayed up
+/// to its last complete chunk, with `complete` false.
 pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let session = read_session(path)?;
+    let file = path.display();
+    let damaged = &session.recovery.damaged;
+    if !damaged.is_empty() {
+        const SHOWN: usize = 8;
+        let offsets: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.offset.to_string()).collect();
+        let details: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.to_string()).collect();
+        let more = if damaged.len() > SHOWN { format!(" and {} more", damaged.len() - SHOWN) } else { String::new() };
+        anyhow::bail!(
+            "{file}: damaged, not replayed: {} damaged part(s) skipped at offsets {}{more} ({}{more})",
+            damaged.len(),
+            offsets.join(", "),
+            details.join("; ")
+        );
+    }
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path)?);
     let classes = model.num_classes();
     let mut clf = Classifier::new(cfg, Arc::clone(&model))?;
     let mut dec = Decision::new(cfg, classes)?;
+    let (c, fs) = (clf.channels(), clf.sample_rate_hz());
+    for raw in session.raw() {
+        let at = format!("{file}: raw chunk at sample {}", raw.seq);
+        if raw.channels as usize != c {
+            anyhow::bail!("{at} has {} channels, the model {} takes {c}", raw.channels, cfg.model.path.display());
+        }
+        if raw.sample_rate_hz != fs {
+            anyhow::bail!("{at} was recorded at {} Hz, the model {} expects {fs} Hz", raw.sample_rate_hz, cfg.model.path.display());
+        }
+        if raw.data.len() as u64 != u64::from(raw.frames) * c as u64 {
+            anyhow::bail!("{at} has {} samples, {} frames x {c} channels need {}", raw.data.len(), raw.frames, u64::from(raw.frames) * c as u64);
+        }
+    }
     let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session
         .messages
         .iter()
@@ -49,7 +83,6 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
     let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete };
-    let c = clf.channels();
     'outer: for raw in session.raw() {
         for i in 0..raw.frames as usize {
             let Some(wseq) = clf.push(raw.seq + i as u64, &raw.data[i * c..(i + 1) * c])? else { continue };
@@ -71,6 +104,10 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
             match clf.classify() {
                 Classified::Ok { class: got } => {
                     rep.predictions += 1;
+                    if probs.len() != classes {
+                        rep.first_mismatch = Some(format!("window ending at sample {wseq}: {} recorded probabilities, the model has {classes} classes", probs.len()));
+                        break 'outer;
+                    }
                     let same = got as u32 == *class && clf.probabilities().iter().zip(probs).all(|(a, b)| a.to_bits() == b.to_bits());
                     if !same {
                         rep.first_mismatch = Some(format!(
@@ -99,4 +136,65 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
         }
     }
     Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use emg_io::mcap_io::{Compression, Recorder};
+    use emg_io::{Chunk, StreamInfo};
+
+    fn tmp(name: &str) -> std::path::PathBuf {
+        std::env::temp_dir().join(format!("emg-daemon-replay-{}-{name}", std::process::id()))
+    }
+
+    /// A session of raw chunks, one `(channels, rate)` per chunk of 40 frames, one chunk per MCAP chunk.
+    fn session(name: &str, shapes: &[(usize, f64)]) -> std::path::PathBuf {
+        let p = tmp(name);
+        let mut rec = Recorder::create(&p, Compression::Zstd).unwrap();
+        for (i, &(channels, rate)) in shapes.iter().enumerate() {
+            let info = StreamInfo { channels, sample_rate_hz: rate, units: "mV".into() };
+            let chunk = Chunk { frames: 40, first_seq: 40 * i as u64, timestamp_ns: 20_000_000 * i as u64 };
+            rec.raw(&info, &chunk, &vec![0.01; 40 * channels], &[None; 40]).unwrap();
+            rec.flush().unwrap();
+        }
+        rec.finish().unwrap();
+        p
+    }
+
+    fn refusal(p: &std::path::Path) -> String {
+        let e = replay(&Config::default(), p).unwrap_err().to_string();
+        assert!(e.starts_with(&p.display().to_string()), "{e}");
+        e
+    }
+
+    #[test]
+    fn sessions_that_do_not_fit_the_model_are_refused_naming_file_and_figures() {
+        let e = refusal(&session("four.mcap", &[(4, 2000.0)]));
+        assert!(e.contains("raw chunk at sample 0 has 4 channels") && e.contains("takes 8"), "{e}");
+        let e = refusal(&session("rate.mcap", &[(8, 1000.0)]));
+        assert!(e.contains("recorded at 1000 Hz") && e.contains("expects 2000 Hz"), "{e}");
+        let e = refusal(&session("change.mcap", &[(8, 2000.0), (8, 2000.0), (3, 2000.0)]));
+        assert!(e.contains("raw chunk at sample 80 has 3 channels"), "{e}");
+    }
+
+    #[test]
+    fn a_damaged_file_is_refused_naming_the_damaged_chunk() {
+        let p = session("damaged.mcap", &[(8, 2000.0); 4]);
+        let mut b = std::fs::read(&p).unwrap();
+        // The third chunk record's CRC field (header, schemas and channels come first).
+        let mut at = 8;
+        let mut chunks = Vec::new();
+        while at + 9 <= b.len() && b[at] != 0x02 {
+            if b[at] == 0x06 {
+                chunks.push(at);
+            }
+            at += 9 + u64::from_le_bytes(b[at + 1..at + 9].try_into().unwrap()) as usize;
+        }
+        let target = chunks[2];
+        b[target + 9 + 24] ^= 0x01;
+        std::fs::write(&p, &b).unwrap();
+        let e = refusal(&p);
+        assert!(e.contains("damaged, not replayed") && e.contains(&format!("offsets {target}")), "{e}");
+    }
 }
