@@ -59,7 +59,7 @@ impl Default for RealtimeConfig {
 pub struct SourceConfig {
     /// `sim` (the simulated subject) or `i2c` (the paper's EMG board, `[source.i2c]`). Recorded
     /// sessions go through `daemon replay`.
-    pub kind: String,
+    pub kind: SourceKind,
     /// Simulated subject.
     pub subject_seed: u64,
     /// Simulated session.
@@ -80,7 +80,7 @@ pub struct SourceConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct I2cSourceConfig {
     /// Linux bus device, or `sim` for converter models fed by the simulated subject.
-    pub bus: String,
+    pub bus: Bus,
     /// 7-bit address of each electrode's converter, in channel order.
     #[serde(deserialize_with = "exactly")]
     pub addresses: [u8; 8],
@@ -90,13 +90,13 @@ pub struct I2cSourceConfig {
 
 impl Default for I2cSourceConfig {
     fn default() -> Self {
-        I2cSourceConfig { bus: "/dev/i2c-1".into(), addresses: [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47], front_end_gain: 660.0 }
+        I2cSourceConfig { bus: Bus::Device("/dev/i2c-1".into()), addresses: [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47], front_end_gain: 660.0 }
     }
 }
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { kind: "sim".into(), subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, i2c: I2cSourceConfig::default() }
+        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, i2c: I2cSourceConfig::default() }
     }
 }
 
@@ -188,8 +188,8 @@ impl Default for LimiterConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
-    /// `relax` (all fingers to 0) or `hold`.
-    pub safe_state: String,
+    /// `relax` (all fingers to 0, through the limiter) or `hold`.
+    pub safe_state: SafeStateKind,
     /// Safe state when no command arrived for this long; 0 = two hops plus 5 ms.
     pub watchdog_ms: f64,
     /// A channel whose standard deviation over a window is below this (uV) is flat.
@@ -202,7 +202,7 @@ pub struct SafetyConfig {
 
 impl Default for SafetyConfig {
     fn default() -> Self {
-        SafetyConfig { safe_state: "relax".into(), watchdog_ms: 0.0, flat_uv: 1.0, saturation_fraction: 0.02, rail_mv: 5.0 }
+        SafetyConfig { safe_state: SafeStateKind::Relax, watchdog_ms: 0.0, flat_uv: 1.0, saturation_fraction: 0.02, rail_mv: 5.0 }
     }
 }
 
@@ -211,9 +211,9 @@ impl Default for SafetyConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct HalConfig {
     /// `sim` (the simulated hand) or `i2c` (the paper's boards, see `crate::hal`).
-    pub kind: String,
+    pub kind: HandKind,
     /// For `i2c`: the Linux bus device, e.g. `/dev/i2c-1`, or `sim` for the simulated bus.
-    pub bus: String,
+    pub bus: Bus,
     /// The actuator DAC (LTC2605).
     pub dac: DacConfig,
     /// The flex-sensor ADCs (ADS112C04, single-ended AIN0, gain 1).
@@ -226,7 +226,7 @@ pub struct HalConfig {
 
 impl Default for HalConfig {
     fn default() -> Self {
-        HalConfig { kind: "sim".into(), bus: "/dev/i2c-1".into(), dac: DacConfig::default(), flex: FlexConfig::default(), period_ms: 5.0 }
+        HalConfig { kind: HandKind::Sim, bus: Bus::Device("/dev/i2c-1".into()), dac: DacConfig::default(), flex: FlexConfig::default(), period_ms: 5.0 }
     }
 }
 
@@ -238,7 +238,7 @@ pub struct DacConfig {
     pub address: u8,
     /// DAC channel (A..H) of each finger: thumb, index, middle, ring, little.
     #[serde(deserialize_with = "exactly")]
-    pub channels: [String; 5],
+    pub channels: [DacChannel; 5],
     /// DAC reference, volts.
     pub vref_volts: f32,
     /// Actuator input for a full stroke, volts (<= the reference).
@@ -247,7 +247,7 @@ pub struct DacConfig {
 
 impl Default for DacConfig {
     fn default() -> Self {
-        DacConfig { address: 0x10, channels: ["A", "B", "C", "D", "E"].map(String::from), vref_volts: 4.0, full_scale_volts: 4.0 }
+        DacConfig { address: 0x10, channels: [DacChannel::A, DacChannel::B, DacChannel::C, DacChannel::D, DacChannel::E], vref_volts: 4.0, full_scale_volts: 4.0 }
     }
 }
 
@@ -291,6 +291,164 @@ pub struct IpcConfig {
 impl Default for IpcConfig {
     fn default() -> Self {
         IpcConfig { instance: "default".into(), control: false }
+    }
+}
+
+/// Where EMG comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// The simulated subject.
+    Sim,
+    /// The paper's EMG board over I2C (`[source.i2c]`).
+    I2c,
+}
+
+/// Which hand the daemon drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HandKind {
+    /// The simulated hand.
+    Sim,
+    /// The paper's boards over I2C (`[hal]`).
+    I2c,
+}
+
+/// An I2C bus: a Linux device, or `sim` for register models of the chips on a simulated bus.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum Bus {
+    /// The simulated bus (`"sim"`).
+    Sim,
+    /// A Linux I2C device, e.g. `/dev/i2c-1`.
+    Device(PathBuf),
+}
+
+impl TryFrom<String> for Bus {
+    type Error = String;
+    fn try_from(s: String) -> Result<Bus, String> {
+        match s.as_str() {
+            "" => Err("must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into()),
+            "sim" => Ok(Bus::Sim),
+            _ => Ok(Bus::Device(PathBuf::from(s))),
+        }
+    }
+}
+
+impl From<Bus> for String {
+    fn from(b: Bus) -> String {
+        b.to_string()
+    }
+}
+
+impl std::fmt::Display for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Bus::Sim => f.write_str("sim"),
+            Bus::Device(p) => write!(f, "{}", p.display()),
+        }
+    }
+}
+
+/// What the hand does in its safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SafeStateKind {
+    /// Every finger to 0 (fully relaxed), through the limiter.
+    Relax,
+    /// Keep the last output.
+    Hold,
+}
+
+impl SafeStateKind {
+    /// The supervisor's safe state.
+    pub fn hal(self) -> hand_hal::safety::SafeState {
+        match self {
+            SafeStateKind::Relax => hand_hal::safety::SafeState::Relax,
+            SafeStateKind::Hold => hand_hal::safety::SafeState::Hold,
+        }
+    }
+}
+
+impl std::fmt::Display for SafeStateKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            SafeStateKind::Relax => "relax",
+            SafeStateKind::Hold => "hold",
+        })
+    }
+}
+
+/// An LTC2605 output channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[allow(missing_docs)]
+pub enum DacChannel {
+    A,
+    B,
+    C,
+    D,
+    E,
+    F,
+    G,
+    H,
+}
+
+impl DacChannel {
+    /// The driver's channel.
+    pub fn hal(self) -> hand_hal::drivers::ltc2605::Channel {
+        use hand_hal::drivers::ltc2605::Channel;
+        [Channel::A, Channel::B, Channel::C, Channel::D, Channel::E, Channel::F, Channel::G, Channel::H][self.index()]
+    }
+    /// 0 for A .. 7 for H.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// A board setting that does not make a working board, with the field it is in.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BoardConfigError {
+    /// The configuration field, e.g. `hal.dac.channels`.
+    pub field: &'static str,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl std::fmt::Display for BoardConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "field `{}`: {}", self.field, self.reason)
+    }
+}
+
+impl std::error::Error for BoardConfigError {}
+
+impl HalConfig {
+    /// The actuator and position boards `[hal]` describes, checked.
+    pub fn boards(&self) -> Result<(hand_hal::boards::ActuatorBoard, hand_hal::boards::PositionBoard), BoardConfigError> {
+        use hand_hal::boards::{ActuatorBoard, AdcChannel, FlexCalibration, PositionBoard};
+        use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
+        use hand_hal::drivers::ltc2605::VoltageRange;
+        let bad = |field, e: &dyn std::fmt::Display| BoardConfigError { field, reason: e.to_string() };
+        let map = self.dac.channels.map(DacChannel::hal);
+        let range = VoltageRange::new(self.dac.vref_volts, self.dac.full_scale_volts).map_err(|e| bad("hal.dac", &e))?;
+        let actuators = ActuatorBoard::new(self.dac.address, map, range).map_err(|e| bad("hal.dac.channels", &e))?;
+        let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Avss, Gain::G1) };
+        let mut cal = [FlexCalibration { relaxed_mv: 0.0, contracted_mv: 0.0 }; 5];
+        for (i, c) in cal.iter_mut().enumerate() {
+            *c = FlexCalibration { relaxed_mv: self.flex.relaxed_mv[i], contracted_mv: self.flex.contracted_mv[i] };
+        }
+        let positions = PositionBoard::new(self.flex.addresses.map(ch), cal, self.flex.tolerance).map_err(|e| bad("hal.flex", &e))?;
+        Ok((actuators, positions))
+    }
+}
+
+impl I2cSourceConfig {
+    /// The paper's EMG board as `[source.i2c]` describes it, checked.
+    pub fn board(&self) -> Result<hand_hal::boards::EmgBoard<8>, BoardConfigError> {
+        use hand_hal::boards::{AdcChannel, EmgBoard};
+        use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
+        let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Ain1, Gain::G1) };
+        EmgBoard::new(self.addresses.map(ch), self.front_end_gain).map_err(|e| BoardConfigError { field: "source.i2c", reason: e.to_string() })
     }
 }
 
@@ -569,18 +727,15 @@ impl Config {
         if let Some(i) = self.hal.flex.addresses.iter().position(|a| *a == self.hal.dac.address) {
             return bad("hal.flex.addresses", format!("value {i}: address 0x{:02x} is hal.dac.address too", self.hal.dac.address));
         }
-        match self.source.kind.as_str() {
-            "sim" => {}
-            "i2c" => {
+        match self.source.kind {
+            SourceKind::Sim => {}
+            SourceKind::I2c => {
                 let s = &self.source.i2c;
-                if s.bus.is_empty() {
-                    return bad("source.i2c.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
-                }
                 if s.front_end_gain <= 0.0 {
                     return bad("source.i2c.front_end_gain", format!("must be positive, found {}", s.front_end_gain));
                 }
                 // On a shared bus the hand's chips count too.
-                if self.hal.kind == "i2c" && self.hal.bus == s.bus {
+                if self.hal.kind == HandKind::I2c && self.hal.bus == s.bus {
                     let hand = std::iter::once(("hal.dac.address".to_string(), self.hal.dac.address))
                         .chain(self.hal.flex.addresses.iter().enumerate().map(|(j, a)| (format!("hal.flex.addresses value {j}"), *a)));
                     for (name, b) in hand {
@@ -590,7 +745,6 @@ impl Config {
                     }
                 }
             }
-            other => return bad("source.kind", format!("must be \"sim\" or \"i2c\", found {other:?} (recorded sessions: `daemon replay FILE`)")),
         }
         let [lo, hi] = self.source.hold_s;
         if !(lo > 0.0 && hi >= lo && hi <= MAX_SIM_SECONDS) {
@@ -620,9 +774,6 @@ impl Config {
         if self.limiter.max_accel <= 0.0 {
             return bad("limiter.max_accel", format!("must be positive, found {}", self.limiter.max_accel));
         }
-        if self.safety.safe_state != "relax" && self.safety.safe_state != "hold" {
-            return bad("safety.safe_state", format!("must be \"relax\" or \"hold\", found {:?}", self.safety.safe_state));
-        }
         if !(self.safety.watchdog_ms >= 0.0 && self.safety.watchdog_ms <= 1000.0) {
             return bad("safety.watchdog_ms", format!("must be in [0, 1000] (0 = automatic), found {}", self.safety.watchdog_ms));
         }
@@ -638,24 +789,10 @@ impl Config {
         if !(self.hal.period_ms >= 1.0 && self.hal.period_ms <= 100.0) {
             return bad("hal.period_ms", format!("must be in [1, 100] ms, found {}", self.hal.period_ms));
         }
-        match self.hal.kind.as_str() {
-            "sim" => {}
-            "i2c" => {
-                if self.hal.bus.is_empty() {
-                    return bad("hal.bus", "must name the I2C device (e.g. \"/dev/i2c-1\") or \"sim\"".into());
-                }
-                if let Err(reason) = crate::hal::boards(&self.hal) {
-                    let field = if reason.starts_with("hal.dac.channels") {
-                        "hal.dac.channels"
-                    } else if reason.starts_with("hal.dac") {
-                        "hal.dac"
-                    } else {
-                        "hal.flex"
-                    };
-                    return bad(field, reason.split_once(": ").map_or(reason.clone(), |(_, r)| r.to_string()));
-                }
+        if self.hal.kind == HandKind::I2c {
+            if let Err(e) = self.hal.boards() {
+                return bad(e.field, e.reason);
             }
-            other => return bad("hal.kind", format!("must be \"sim\" or \"i2c\", found {other:?}")),
         }
         if self.ipc.instance.is_empty() || !self.ipc.instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
             return bad("ipc.instance", format!("must be non-empty letters, digits, '_' or '-', found {:?}", self.ipc.instance));
@@ -697,9 +834,9 @@ mod tests {
     #[test]
     fn i2c_hand_settings_are_checked() {
         let ok = Config::parse("[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-3\"\n[hal.dac]\naddress = 0x12\nchannels = [\"H\", \"G\", \"F\", \"E\", \"D\"]\n", "h.toml").unwrap();
-        assert_eq!((ok.hal.bus.as_str(), ok.hal.dac.address, ok.hal.dac.channels[0].as_str()), ("/dev/i2c-3", 0x12, "H"));
+        assert_eq!((ok.hal.bus.to_string(), ok.hal.dac.address, ok.hal.dac.channels[0]), ("/dev/i2c-3".to_string(), 0x12, DacChannel::H));
         let err = |t: &str| Config::parse(&format!("[hal]\nkind = \"i2c\"\n{t}"), "h.toml").unwrap_err().to_string();
-        assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"), "h.toml: field `hal.dac.channels`: finger 4: \"Q\" is not a DAC channel (A..H)");
+        assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"), "h.toml:4: field `hal.dac.channels`: value 4: unknown variant `Q`, expected one of `A`, `B`, `C`, `D`, `E`, `F`, `G`, `H`");
         assert!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"A\"]\n").contains("field `hal.dac.channels`"));
         assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 0x10]\n"), "h.toml: field `hal.flex.addresses`: value 4: address 0x10 is hal.dac.address too");
         assert_eq!(err("[hal.dac]\naddress = 0x7f\n"), "h.toml: field `hal.dac.address`: 0x7f is not a 7-bit device address (0x08..=0x77)");
@@ -711,7 +848,7 @@ mod tests {
         let e = Config::parse("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x10]\n[hal]\nkind = \"i2c\"\n", "s.toml").unwrap_err().to_string();
         assert_eq!(e, "s.toml: field `source.i2c.addresses`: value 7: address 0x10 is hal.dac.address too, on the same bus /dev/i2c-1", "the DAC on the same bus");
         let e = Config::parse("[hal]\nkind = \"can\"\n", "h.toml").unwrap_err().to_string();
-        assert_eq!(e, "h.toml: field `hal.kind`: must be \"sim\" or \"i2c\", found \"can\"");
+        assert_eq!(e, "h.toml:2: field `hal.kind`: unknown variant `can`, expected `sim` or `i2c`");
     }
 
     fn err(text: &str) -> String {

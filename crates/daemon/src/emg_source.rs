@@ -12,22 +12,15 @@ use std::convert::Infallible;
 use emg_io::pacing::Paced;
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Chunk, Label, Source, StreamInfo};
-use hand_hal::boards::{AdcChannel, EmgBoard};
-use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
+use hand_hal::boards::EmgBoard;
 use hand_hal::linux::{open_bus, I2cdev};
 use hand_hal::sim::{SimAdc, SimBus};
 
-use crate::config::Config;
+use crate::config::{Bus, Config, SourceKind};
 use crate::hal::HalError;
 
 /// Electrodes on the paper's EMG board.
 pub const BOARD_CHANNELS: usize = 8;
-
-/// The paper's board as configured in `[source.i2c]`, checked.
-pub fn board(cfg: &Config) -> Result<EmgBoard<BOARD_CHANNELS>, String> {
-    let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Ain1, Gain::G1) };
-    EmgBoard::new(cfg.source.i2c.addresses.map(ch), cfg.source.i2c.front_end_gain).map_err(|e| e.to_string())
-}
 
 /// The eight converters on one bus, read frame by frame.
 #[allow(missing_debug_implementations)] // I2cdev is not Debug; LiveSource's Debug names it
@@ -93,15 +86,18 @@ impl LiveSource {
     /// Opens the configured source; for I2C, opens the bus and resets, configures (with
     /// read-back) and starts every converter. Errors name the bus and the device.
     pub fn open(cfg: &Config) -> Result<LiveSource, HalError> {
-        match cfg.source.kind.as_str() {
-            "sim" => {
+        match cfg.source.kind {
+            SourceKind::Sim => {
                 let sim = simulator(cfg)?;
                 Ok(LiveSource::Sim(if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) }))
             }
-            "i2c" => {
-                let board = board(cfg).map_err(|e| HalError(format!("source.i2c: {e}")))?;
-                let bus = &cfg.source.i2c.bus;
-                if bus == "sim" {
+            SourceKind::I2c => {
+                let board = cfg.source.i2c.board().map_err(|e| HalError(e.to_string()))?;
+                if let Bus::Device(path) = &cfg.source.i2c.bus {
+                    let bus = path.display().to_string();
+                    let i2c = open_bus(&bus).map_err(|e| HalError(e.to_string()))?;
+                    Ok(LiveSource::I2c(I2cEmg::start(i2c, bus, board)?))
+                } else {
                     let mut model = SimBus::default();
                     for a in cfg.source.i2c.addresses {
                         model.adcs.insert(a, SimAdc::default());
@@ -110,12 +106,8 @@ impl LiveSource {
                     let sim = simulator(cfg)?;
                     let m = BusModel { sim, gain: cfg.source.i2c.front_end_gain, addresses: cfg.source.i2c.addresses, buf: vec![0.0; BOARD_CHANNELS], labels: vec![None] };
                     Ok(LiveSource::I2cSim(Box::new((emg, m, std::time::Instant::now()))))
-                } else {
-                    let i2c = open_bus(bus).map_err(|e| HalError(e.to_string()))?;
-                    Ok(LiveSource::I2c(I2cEmg::start(i2c, bus.clone(), board)?))
                 }
             }
-            other => Err(HalError(format!("source.kind: unknown source {other:?}"))),
         }
     }
 

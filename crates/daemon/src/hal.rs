@@ -9,46 +9,17 @@
 
 use std::time::Duration;
 
-use hand_hal::boards::{ActuatorBoard, AdcChannel, BoardError, FlexCalibration, I2cHand, PositionBoard};
-use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
-use hand_hal::drivers::ltc2605::{Channel, VoltageRange};
+use hand_hal::boards::{BoardError, I2cHand};
 use hand_hal::linux::{open_bus, I2cdev};
 use hand_hal::sim::{SimAdc, SimBus, SimDac, SimHand, SimHandConfig};
 use hand_hal::{Fingers, Hand};
 
-use crate::config::HalConfig;
+use crate::config::{Bus, HalConfig, HandKind};
 
 /// A hand error, as text (it names the bus, the device address and the register or command).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]
 pub struct HalError(pub String);
-
-/// The boards a `[hal]` section describes, checked.
-pub fn boards(cfg: &HalConfig) -> Result<(ActuatorBoard, PositionBoard), String> {
-    let mut map = [Channel::A; 5];
-    for (i, name) in cfg.dac.channels.iter().enumerate() {
-        map[i] = match name.as_str() {
-            "A" => Channel::A,
-            "B" => Channel::B,
-            "C" => Channel::C,
-            "D" => Channel::D,
-            "E" => Channel::E,
-            "F" => Channel::F,
-            "G" => Channel::G,
-            "H" => Channel::H,
-            other => return Err(format!("hal.dac.channels: finger {i}: {other:?} is not a DAC channel (A..H)")),
-        };
-    }
-    let range = VoltageRange::new(cfg.dac.vref_volts, cfg.dac.full_scale_volts).map_err(|e| format!("hal.dac: {e}"))?;
-    let actuators = ActuatorBoard::new(cfg.dac.address, map, range).map_err(|e| format!("hal.dac.channels: {e}"))?;
-    let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Avss, Gain::G1) };
-    let mut cal = [FlexCalibration { relaxed_mv: 0.0, contracted_mv: 0.0 }; 5];
-    for (i, c) in cal.iter_mut().enumerate() {
-        *c = FlexCalibration { relaxed_mv: cfg.flex.relaxed_mv[i], contracted_mv: cfg.flex.contracted_mv[i] };
-    }
-    let positions = PositionBoard::new(cfg.flex.addresses.map(ch), cal, cfg.flex.tolerance).map_err(|e| format!("hal.flex: {e}"))?;
-    Ok((actuators, positions))
-}
 
 /// The simulated bus with the configured chips and a simulated hand behind them.
 #[derive(Debug)]
@@ -109,23 +80,25 @@ impl DaemonHand {
     /// Opens the configured hand: for I2C, opens the bus, starts the flex ADCs (reset, configure
     /// with read-back, start) and relaxes the fingers. Errors name the bus and the device.
     pub fn open(cfg: &HalConfig) -> Result<DaemonHand, HalError> {
-        match cfg.kind.as_str() {
-            "sim" => Ok(DaemonHand::Sim(SimHand::new(SimHandConfig::default()))),
-            "i2c" => {
-                let (actuators, positions) = boards(cfg).map_err(HalError)?;
+        match cfg.kind {
+            HandKind::Sim => Ok(DaemonHand::Sim(SimHand::new(SimHandConfig::default()))),
+            HandKind::I2c => {
+                let (actuators, positions) = cfg.boards().map_err(|e| HalError(e.to_string()))?;
                 let err = |e: BoardError| HalError(e.to_string());
-                if cfg.bus == "sim" {
-                    let hand = I2cHand::new(BusModel::bus(cfg), "sim", actuators, positions).map_err(err)?;
-                    // `boards` checked every name is one of A..H.
-                    let dac_index = cfg.dac.channels.clone().map(|n| usize::from(n.as_bytes()[0] - b'A'));
-                    let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone(), dac_index };
-                    Ok(DaemonHand::I2cSim(Box::new((hand, model))))
-                } else {
-                    let bus = open_bus(&cfg.bus).map_err(err)?;
-                    Ok(DaemonHand::I2c(I2cHand::new(bus, cfg.bus.clone(), actuators, positions).map_err(err)?))
+                match &cfg.bus {
+                    Bus::Sim => {
+                        let hand = I2cHand::new(BusModel::bus(cfg), "sim", actuators, positions).map_err(err)?;
+                        let dac_index = cfg.dac.channels.map(|c| c.index());
+                        let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone(), dac_index };
+                        Ok(DaemonHand::I2cSim(Box::new((hand, model))))
+                    }
+                    Bus::Device(path) => {
+                        let name = path.display().to_string();
+                        let bus = open_bus(&name).map_err(err)?;
+                        Ok(DaemonHand::I2c(I2cHand::new(bus, name, actuators, positions).map_err(err)?))
+                    }
                 }
             }
-            other => Err(HalError(format!("hal.kind: unknown hand {other:?}"))),
         }
     }
 
@@ -176,8 +149,8 @@ mod tests {
 
     fn i2c_sim() -> HalConfig {
         let mut c = Config::default().hal;
-        c.kind = "i2c".into();
-        c.bus = "sim".into();
+        c.kind = HandKind::I2c;
+        c.bus = Bus::Sim;
         c
     }
 
@@ -199,7 +172,7 @@ mod tests {
     #[test]
     fn a_missing_bus_is_named() {
         let mut c = i2c_sim();
-        c.bus = "/dev/i2c-does-not-exist".into();
+        c.bus = Bus::Device("/dev/i2c-does-not-exist".into());
         let e = DaemonHand::open(&c).unwrap_err().to_string();
         assert!(e.contains("/dev/i2c-does-not-exist"), "{e}");
     }
@@ -209,7 +182,7 @@ mod tests {
         let mut c = i2c_sim();
         let cfg = c.clone();
         c.flex.addresses[2] = 0x4E; // not on the simulated bus: the model only has cfg's chips
-        let (a, p) = boards(&c).unwrap();
+        let (a, p) = c.boards().unwrap();
         let e = I2cHand::new(BusModel::bus(&cfg), "sim", a, p).unwrap_err().to_string();
         assert!(e.contains("sim") && e.contains("0x4e"), "{e}");
     }

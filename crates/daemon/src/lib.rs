@@ -23,7 +23,7 @@
 //!     "[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-1\"\n[hal.dac]\nchannels = [\"E\", \"D\", \"C\", \"B\", \"A\"]\n",
 //!     "hand.toml",
 //! )?;
-//! assert_eq!(cfg.hal.dac.channels[0], "E");
+//! assert_eq!(cfg.hal.dac.channels[0], emg_daemon::config::DacChannel::E);
 //! let err = Config::parse("[voter]\nfifo = 4\n", "hand.toml").unwrap_err();
 //! assert_eq!(err.to_string(), "hand.toml: field `voter.fifo`: must be an odd number >= 1, found 4");
 //! # Ok::<(), Box<dyn std::error::Error>>(())

@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use emg_daemon::config::Config;
+use emg_daemon::config::{Config, HandKind, SourceKind};
 use emg_daemon::monitor::{observe, View};
 use emg_daemon::{replay, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
@@ -29,8 +29,8 @@ struct Cli {
     #[arg(long)]
     sim: bool,
     /// The hand: `sim`, or `i2c` (bus, addresses and channel map from [hal] of the config).
-    #[arg(long, value_parser = ["sim", "i2c"])]
-    hal: Option<String>,
+    #[arg(long, value_enum)]
+    hal: Option<HalArg>,
     /// Configuration file (TOML); flags override it.
     #[arg(long, global = true)]
     config: Option<PathBuf>,
@@ -55,6 +55,15 @@ struct Cli {
     /// Service instance name (emg_hand/<instance>/...).
     #[arg(long, global = true)]
     instance: Option<String>,
+}
+
+/// The hand, on the command line.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum HalArg {
+    /// The simulated hand.
+    Sim,
+    /// The paper's boards over I2C ([hal] of the config).
+    I2c,
 }
 
 #[derive(Debug, Subcommand)]
@@ -115,11 +124,14 @@ fn config(cli: &Cli) -> anyhow::Result<Config> {
         cfg.ipc.instance = i.clone();
     }
     if cli.sim {
-        cfg.source.kind = "sim".into();
-        cfg.hal.kind = "sim".into();
+        cfg.source.kind = SourceKind::Sim;
+        cfg.hal.kind = HandKind::Sim;
     }
-    if let Some(h) = &cli.hal {
-        cfg.hal.kind = h.clone();
+    if let Some(h) = cli.hal {
+        cfg.hal.kind = match h {
+            HalArg::Sim => HandKind::Sim,
+            HalArg::I2c => HandKind::I2c,
+        };
     }
     cfg.validate("<command line>")?;
     Ok(cfg)
@@ -224,7 +236,7 @@ mod tests {
         let c = Cli::try_parse_from(["daemon", "--hop", "0"]).unwrap();
         assert!(config(&c).unwrap_err().to_string().contains("window.hop"));
         let c = Cli::try_parse_from(["daemon", "--sim", "--hal", "i2c"]).unwrap();
-        assert_eq!(config(&c).unwrap().hal.kind, "i2c", "--hal overrides what --sim implies");
+        assert_eq!(config(&c).unwrap().hal.kind, HandKind::I2c, "--hal overrides what --sim implies");
         assert!(Cli::try_parse_from(["daemon", "--hal", "can"]).is_err());
     }
 }

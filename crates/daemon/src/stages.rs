@@ -324,11 +324,7 @@ pub const SHUTDOWN_RAMP: Duration = Duration::from_secs(2);
 
 /// The configured safe state.
 pub fn safe_state(cfg: &Config) -> SafeState {
-    if cfg.safety.safe_state == "hold" {
-        SafeState::Hold
-    } else {
-        SafeState::Relax
-    }
+    cfg.safety.safe_state.hal()
 }
 
 /// The hand's safe state written directly, without the limiter: what is left to do when the

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use emg_daemon::config::Config;
+use emg_daemon::config::{Bus, Config, DacChannel, HandKind, SourceKind};
 use emg_daemon::monitor::View;
 use emg_daemon::payload::FaultKind;
 use emg_daemon::stages::InjectedFault;
@@ -114,10 +114,10 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     // EMG board (8 x ADS112C04) and hand (LTC2605 + 5 x ADS112C04), real drivers, chip models.
     let _g = serial();
     let mut c = cfg("i2cboth");
-    c.source.kind = "i2c".into();
-    c.source.i2c.bus = "sim".into();
-    c.hal.kind = "i2c".into();
-    c.hal.bus = "sim".into();
+    c.source.kind = SourceKind::I2c;
+    c.source.i2c.bus = Bus::Sim;
+    c.hal.kind = HandKind::I2c;
+    c.hal.bus = Bus::Sim;
     let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: None, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 80, "{} windows", r.predictions);
@@ -126,7 +126,7 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     assert!(r.faults.is_empty(), "{:?}", r.faults);
     assert!(r.peak_position > 0.5 && r.hand_errors == 0);
     // A converter address that is not on the bus stops the start, named.
-    c.source.i2c.bus = "/dev/i2c-emg-board-missing".into();
+    c.source.i2c.bus = Bus::Device("/dev/i2c-emg-board-missing".into());
     let e = run_pipeline::<local::Service>(&c, &opts).unwrap_err();
     assert!(format!("{e:#}").contains("/dev/i2c-emg-board-missing"), "{e:#}");
 }
@@ -135,8 +135,8 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
 fn an_emg_bus_error_is_reported_puts_the_hand_safe_and_control_resumes() {
     let _g = serial();
     let mut c = cfg("i2cerr");
-    c.source.kind = "i2c".into();
-    c.source.i2c.bus = "sim".into();
+    c.source.kind = SourceKind::I2c;
+    c.source.i2c.bus = Bus::Sim;
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
     let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, view: View::Silent, fault: Some(fault) };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
@@ -150,16 +150,16 @@ fn an_emg_bus_error_is_reported_puts_the_hand_safe_and_control_resumes() {
 fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
     let _g = serial();
     let mut c = cfg("i2c");
-    c.hal.kind = "i2c".into();
-    c.hal.bus = "sim".into();
-    c.hal.dac.channels = ["E", "D", "C", "B", "A"].map(String::from); // a rewired board
+    c.hal.kind = HandKind::I2c;
+    c.hal.bus = Bus::Sim;
+    c.hal.dac.channels = [DacChannel::E, DacChannel::D, DacChannel::C, DacChannel::B, DacChannel::A]; // a rewired board
     let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert_eq!(r.hand_errors, 0);
     assert!(r.peak_position > 0.5, "the flex sensors read the fingers moving: peak {}", r.peak_position);
     assert!(r.safe_samples < r.hand_samples / 4, "{} of {} safe", r.safe_samples, r.hand_samples);
     // A bus that does not exist stops the start and is named.
-    c.hal.bus = "/dev/i2c-emg-hand-missing".into();
+    c.hal.bus = Bus::Device("/dev/i2c-emg-hand-missing".into());
     let e = run_pipeline::<local::Service>(&c, &opts).unwrap_err();
     assert!(format!("{e:#}").contains("/dev/i2c-emg-hand-missing"), "{e:#}");
 }
