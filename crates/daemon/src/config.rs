@@ -637,9 +637,10 @@ pub enum ConfigError {
 impl Config {
     /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
     /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
-    pub fn watchdog(&self) -> std::time::Duration {
-        // The simulator and the shipped model run at 2 kHz: a hop of h samples is h / 2 ms.
-        let hop_ms = self.window.hop as f64 / 2.0;
+    /// `sample_rate_hz` is the stream's (and the model's): the automatic timeout is two hops
+    /// plus 5 ms.
+    pub fn watchdog(&self, sample_rate_hz: f64) -> std::time::Duration {
+        let hop_ms = self.window.hop as f64 * 1000.0 / sample_rate_hz;
         let auto = 2.0 * hop_ms + 5.0;
         let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
         std::time::Duration::try_from_secs_f64(ms / 1000.0)
@@ -961,9 +962,10 @@ mod tests {
         assert_eq!(err("[safety]\nrail_mv = 0.0\n"), "c.toml: field `safety.rail_mv`: must be positive, found 0");
         // Every accepted duration converts.
         let c = Config::parse("[safety]\nwatchdog_ms = 1000.0\n[hal]\nperiod_ms = 100.0\n", "c.toml").unwrap();
-        assert_eq!((c.watchdog(), std::time::Duration::from_secs_f64(c.hal.period_ms / 1000.0)), (std::time::Duration::from_secs(1), std::time::Duration::from_millis(100)));
+        assert_eq!((c.watchdog(2000.0), std::time::Duration::from_secs_f64(c.hal.period_ms / 1000.0)), (std::time::Duration::from_secs(1), std::time::Duration::from_millis(100)));
         let c = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
-        assert_eq!(c.watchdog(), std::time::Duration::from_millis(2005));
+        assert_eq!(c.watchdog(2000.0), std::time::Duration::from_millis(2005));
+        assert_eq!(c.watchdog(200.0), std::time::Duration::from_millis(20_005), "an armband at 200 Hz: a hop of 2000 samples is 10 s");
     }
 
     #[test]
@@ -972,7 +974,7 @@ mod tests {
             let mut c = Config::default();
             c.safety.watchdog_ms = w;
             assert!(c.validate("x").is_err(), "{w}");
-            assert!(c.watchdog() <= std::time::Duration::from_secs(1 << 62), "{w}");
+            assert!(c.watchdog(2000.0) <= std::time::Duration::from_secs(1 << 62), "{w}");
         }
     }
 

@@ -21,6 +21,9 @@ use crate::hal::HalError;
 
 /// Electrodes on the paper's EMG board.
 pub const BOARD_CHANNELS: usize = 8;
+/// The board's frame rate: every converter runs at 2000 samples/s (turbo mode,
+/// `Config::emg_2000sps`).
+pub const BOARD_SAMPLE_RATE_HZ: f64 = 2000.0;
 
 /// The eight converters on one bus, read frame by frame.
 #[allow(missing_debug_implementations)] // I2cdev is not Debug; LiveSource's Debug names it
@@ -35,7 +38,7 @@ pub struct I2cEmg<I2C> {
 impl<I2C: embedded_hal::i2c::I2c> I2cEmg<I2C> {
     fn start(mut i2c: I2C, bus: String, board: EmgBoard<BOARD_CHANNELS>) -> Result<Self, HalError> {
         board.start(&mut i2c, &bus).map_err(|e| HalError(e.to_string()))?;
-        let info = StreamInfo { channels: BOARD_CHANNELS, sample_rate_hz: 2000.0, units: "mV".into() };
+        let info = StreamInfo { channels: BOARD_CHANNELS, sample_rate_hz: BOARD_SAMPLE_RATE_HZ, units: "mV".into() };
         Ok(I2cEmg { i2c, bus, board, info, seq: 0 })
     }
 
@@ -153,7 +156,7 @@ impl LiveSource {
                 let chunk = read_board(emg, frames, labels, |bus, l| model.feed(bus, l))?;
                 if let Some(c) = &chunk {
                     // The converter models are always ready: pace like the real ones.
-                    let due = std::time::Duration::from_nanos(c.timestamp_ns) + std::time::Duration::from_secs_f64(c.frames as f64 / 2000.0);
+                    let due = std::time::Duration::from_nanos(c.timestamp_ns) + std::time::Duration::from_secs_f64(c.frames as f64 / emg.info.sample_rate_hz);
                     if let Some(wait) = due.checked_sub(start.elapsed()) {
                         std::thread::sleep(wait);
                     }

@@ -252,7 +252,7 @@ mod tests {
     use crate::payload::Command;
 
     fn command(fingers: [f32; 5]) -> Command {
-        Command { window_seq: 1, ingest_ns: 0, published_ns: 0, fingers, fault: 0 }
+        Command { window_seq: 1, ingest_ns: 0, published_ns: 0, stream_ns: 0, fingers, fault: 0 }
     }
 
     #[test]

@@ -212,7 +212,11 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     if source.info().channels != model.spec().input.channels {
         anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, model.spec().input.channels);
     }
+    if source.info().sample_rate_hz != model.spec().sample_rate_hz {
+        anyhow::bail!("the source delivers {} samples/s, the model {} expects {}", source.info().sample_rate_hz, cfg.model.path.display(), model.spec().sample_rate_hz);
+    }
     let source_name = source.describe();
+    let watchdog = cfg.watchdog(model.spec().sample_rate_hz);
     let mut handles = Vec::new();
     {
         let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
@@ -220,7 +224,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: hand stage: {w}");
             }
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stages::hand_stage::<S>(&cfg, stop, &counters, &trust, &mut hand)));
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stages::hand_stage::<S>(&cfg, watchdog, stop, &counters, &trust, &mut hand)));
             if !matches!(r, Ok(Ok(()))) {
                 // The supervisor is gone with the failed stage: the safe output, directly.
                 stages::force_safe(&cfg, &mut hand);
@@ -273,7 +277,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     sd_notify("READY=1");
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
     // then the stages stop (the hand stage last brings the hand to its safe state).
-    let report = monitor::observe::<S>(cfg, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)));
+    let report = monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)));
     if let Err(e) = &report {
         sup.fail(format!("observer (monitor and recorder) failed: {e:#}"));
     }

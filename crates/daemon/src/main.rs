@@ -154,7 +154,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let node = emg_daemon::ipc::node::<ipc::Service>()?;
             let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
             let stop = AtomicBool::new(false);
-            let rep = observe::<ipc::Service>(&cfg, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
+            // Gesture names for the recording's label events: the configured model's.
+            let names = emg_cnn::Model::load(&cfg.model.path).map(|m| m.spec().class_names.clone()).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
+            let rep = observe::<ipc::Service>(&cfg, &names, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
             eprintln!("recorded {} predictions to {}", rep.predictions, out.display());
             Ok(())
         }

@@ -165,19 +165,17 @@ fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, 
     open::<S, T>(node, inst, leaf, n, Open::Existing)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
 }
 
-const NAMES: [&str; 15] = [
-    "Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
-    "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Mid-Ring", "Mid-Ring-Little",
-];
-
-fn name(c: i64) -> &'static str {
-    usize::try_from(c).ok().and_then(|c| NAMES.get(c)).copied().unwrap_or("-")
+/// The gesture name of class `c` from the model's `class_names`, `-` for none.
+fn name(names: &[String], c: i64) -> &str {
+    usize::try_from(c).ok().and_then(|c| names.get(c)).map_or("-", |s| s.as_str())
 }
 
-/// Observes the instance until `stop` is set or `duration` passes (or the node is told to
-/// terminate, e.g. Ctrl-C), recording to `record` if given.
+/// Observes the instance until `stop` is set or `duration` passes (or SIGINT / SIGTERM),
+/// recording to `record` if given. `class_names` are the model's (`ModelSpec::class_names`).
+#[allow(clippy::too_many_arguments)]
 pub fn observe<S: Service>(
     cfg: &Config,
+    class_names: &[String],
     node: &Node<S>,
     view: View,
     record: Option<&Path>,
@@ -206,7 +204,10 @@ pub fn observe<S: Service>(
         }
         None => None,
     };
-    let hop_ns = cfg.window.hop as u64 * 500_000;
+    // The stream's frame period, from the rate every raw chunk carries (until the first one:
+    // the shipped model's 2 kHz, used for nothing but the deadline of commands before it).
+    let mut frame_ns = 1e9 / emg_cnn::ModelSpec::table1().sample_rate_hz;
+    let mut rate_hz = 0.0f64;
     let mut rep = Report::default();
     let start = now_ns();
     let mut last_draw = start;
@@ -241,25 +242,27 @@ pub fn observe<S: Service>(
         };
         while let Some(s) = subs.raw.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let r = *s;
-            if foreign(s.header().publisher_id(), |t| &t.raw) || r.frames as usize > CHUNK_FRAMES || r.channels == 0 || r.channels as usize > MAX_CHANNELS {
+            let rate_ok = r.sample_rate_hz.is_finite() && r.sample_rate_hz > 0.0 && (rate_hz == 0.0 || r.sample_rate_hz == rate_hz);
+            if foreign(s.header().publisher_id(), |t| &t.raw) || r.frames as usize > CHUNK_FRAMES || r.channels == 0 || r.channels as usize > MAX_CHANNELS || !rate_ok {
                 rep.rejected += 1;
                 continue;
             }
+            (rate_hz, frame_ns) = (r.sample_rate_hz, 1e9 / r.sample_rate_hz);
             rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
-            wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + (r.frames.max(1) as u64 - 1) * 500_000));
+            wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + ((r.frames.max(1) - 1) as f64 * frame_ns) as u64));
             let c = r.channels as usize;
             for ch in 0..c {
                 let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
                 activity[ch] = 0.9 * activity[ch] + 0.1 * ms.sqrt();
             }
             if let Some(rec) = rec.as_mut() {
-                let info = StreamInfo { channels: c, sample_rate_hz: 2000.0, units: "mV".into() };
+                let info = StreamInfo { channels: c, sample_rate_hz: r.sample_rate_hz, units: "mV".into() };
                 let labels: Vec<Option<u8>> = r.labels[..r.frames as usize].iter().map(|&l| u8::try_from(l).ok()).collect();
                 let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
                 rec.raw(&info, &chunk, &r.data[..r.frames as usize * c], &labels)?;
                 if r.labels[0] != last_label {
                     last_label = r.labels[0];
-                    rec.event(&EventMsg { timestamp_ns: r.stream_ns, kind: "label".into(), detail: name(last_label as i64).into(), label: Some(last_label as i32) })?;
+                    rec.event(&EventMsg { timestamp_ns: r.stream_ns, kind: "label".into(), detail: name(class_names, last_label as i64).into(), label: Some(last_label as i32) })?;
                 }
             }
         }
@@ -282,8 +285,7 @@ pub fn observe<S: Service>(
                 rep.predictions_correct += u64::from(p.class as i32 == p.truth);
             }
             if let Some(rec) = rec.as_mut() {
-                let ts = p.window_seq * 500_000;
-                rec.prediction(&PredictionMsg { timestamp_ns: ts, window_seq: p.window_seq, class: p.class, probabilities: p.probabilities[..p.classes as usize].to_vec() })?;
+                rec.prediction(&PredictionMsg { timestamp_ns: p.stream_ns, window_seq: p.window_seq, class: p.class, probabilities: p.probabilities[..p.classes as usize].to_vec() })?;
             }
         }
         while let Some(s) = subs.vote.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -294,7 +296,7 @@ pub fn observe<S: Service>(
                 rep.votes_correct += u64::from(v.class as i32 == v.truth);
             }
             if let Some(rec) = rec.as_mut() {
-                rec.vote(&VoteMsg { timestamp_ns: v.window_seq * 500_000, class: v.class, majority: v.majority != 0 })?;
+                rec.vote(&VoteMsg { timestamp_ns: v.stream_ns, class: v.class, majority: v.majority != 0 })?;
             }
         }
         while let Some(s) = subs.cmd.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -310,11 +312,11 @@ pub fn observe<S: Service>(
                 if seq == c.window_seq {
                     rep.decision_stage.add(c.published_ns.saturating_sub(published));
                 }
-                if lat > hop_ns {
+                if lat as f64 > cfg.window.hop as f64 * frame_ns {
                     rep.deadline_misses += 1;
                 }
                 if let Some(rec) = rec.as_mut() {
-                    rec.command(&FingersMsg::new(c.window_seq * 500_000, c.fingers))?;
+                    rec.command(&FingersMsg::new(c.stream_ns, c.fingers))?;
                 }
             }
         }
@@ -384,13 +386,13 @@ pub fn observe<S: Service>(
             if view == View::Live {
                 let mut o = String::new();
                 o.push_str("\x1b[H\x1b[2J");
-                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {} ms\n{source} -> {hand}\n\n", cfg.ipc.instance, cfg.window.hop / 2));
+                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {:.1} ms\n{source} -> {hand}\n\n", cfg.ipc.instance, cfg.window.hop as f64 * frame_ns / 1e6));
                 o.push_str("channel activity (RMS, mV)\n");
                 for (i, a) in activity.iter().enumerate() {
                     let bar = "#".repeat(((a * 40.0).min(40.0)) as usize);
                     o.push_str(&format!("  e{i} {a:6.3} {bar}\n"));
                 }
-                o.push_str(&format!("\ntrue gesture   {:<18}\npredicted      {:<18}\nvoted          {:<18}\n", name(last_truth), name(last_pred), name(last_vote)));
+                o.push_str(&format!("\ntrue gesture   {:<18}\npredicted      {:<18}\nvoted          {:<18}\n", name(class_names, last_truth), name(class_names, last_pred), name(class_names, last_vote)));
                 o.push_str("\nfinger   command  position\n");
                 for (i, f) in ["thumb", "index", "middle", "ring", "little"].iter().enumerate() {
                     o.push_str(&format!("  {f:<7} {:6.2}   {:6.2}\n", hand_state.output[i], hand_state.positions[i]));
@@ -409,7 +411,7 @@ pub fn observe<S: Service>(
                     "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms misses={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
                     rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(),
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(last_truth), name(last_vote)
+                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(class_names, last_truth), name(class_names, last_vote)
                 );
             }
         }

@@ -32,6 +32,8 @@ pub struct RawFrames {
     pub stream_ns: u64,
     /// Monotonic time the chunk was published.
     pub published_ns: u64,
+    /// Frames per second of the stream (the source's `StreamInfo`).
+    pub sample_rate_hz: f64,
     /// Frames used (<= CHUNK_FRAMES).
     pub frames: u32,
     /// Channels used (<= MAX_CHANNELS).
@@ -72,7 +74,10 @@ pub struct Prediction {
 
 impl RawFrames {
     /// Why this chunk cannot be used by a stream of `channels` channels, if it cannot.
-    pub fn check(&self, channels: usize) -> Result<(), &'static str> {
+    pub fn check(&self, channels: usize, sample_rate_hz: f64) -> Result<(), &'static str> {
+        if self.sample_rate_hz.to_bits() != sample_rate_hz.to_bits() {
+            return Err("raw chunk: sample rate differs from the stream's");
+        }
         if self.frames == 0 || self.frames as usize > CHUNK_FRAMES {
             return Err("raw chunk: frames outside 1..=CHUNK_FRAMES");
         }
@@ -148,6 +153,8 @@ pub struct Command {
     pub ingest_ns: u64,
     /// When the command was published.
     pub published_ns: u64,
+    /// Stream time of the window's last frame, ns.
+    pub stream_ns: u64,
     /// Finger commands in [0, 1].
     pub fingers: [f32; 5],
     /// 0 = normal command; otherwise a [`FaultKind`] code: the hand must enter its safe state.

@@ -104,6 +104,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Coun
             seq: chunk.first_seq,
             stream_ns: chunk.timestamp_ns,
             published_ns: 0,
+            sample_rate_hz: rate,
             frames: chunk.frames as u32,
             channels: channels as u32,
             data: [0.0; CHUNK_FRAMES * MAX_CHANNELS],
@@ -158,6 +159,7 @@ pub fn inference_stage<S: Service>(
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
     let classes = clf.classes();
     let rate = clf.sample_rate_hz();
+    let frame_ns = 1e9 / rate;
     let c = clf.channels();
     let mut next_seq: Option<u64> = None;
     let mut fault_active: Option<(FaultKind, usize)> = None;
@@ -182,9 +184,9 @@ pub fn inference_stage<S: Service>(
             last_metrics = now_ns();
             send(&health, metrics(fault_active))?;
         }
-        let mut due: Option<(u64, u64, i32)> = None; // (window seq, ingest ns, truth)
+        let mut due: Option<(u64, u64, u64, i32)> = None; // (window seq, stream ns, ingest ns, truth)
         let mut got = false;
-        while let Some(received) = raw.receive(|r| r.check(c))? {
+        while let Some(received) = raw.receive(|r| r.check(c, rate))? {
             got = true;
             let r = match received {
                 Received::Valid(r) => r,
@@ -214,18 +216,19 @@ pub fn inference_stage<S: Service>(
                     if due.is_some() {
                         counters.dropped_windows.fetch_add(1, Ordering::Relaxed);
                     }
-                    due = Some((wseq, r.published_ns, r.labels[i] as i32));
+                    let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
+                    due = Some((wseq, stream_ns, r.published_ns, r.labels[i] as i32));
                 }
             }
         }
-        let Some((wseq, ingest_ns, truth)) = due else {
+        let Some((wseq, stream_ns, ingest_ns, truth)) = due else {
             if !got {
                 wait(&raw_ready, IDLE_WAIT)?;
             }
             continue;
         };
         let t0 = now_ns();
-        let mut p = Prediction { window_seq: wseq, stream_ns: 0, ingest_ns, published_ns: 0, class: 0, classes: classes as u32, truth, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
+        let mut p = Prediction { window_seq: wseq, stream_ns, ingest_ns, published_ns: 0, class: 0, classes: classes as u32, truth, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
         match clf.classify() {
             Classified::Ok { class } => {
                 let t1 = now_ns();
@@ -281,7 +284,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
             // Malformed, or a window from the past: not a decision anyone can trust.
             _ => {
                 d.reset();
-                send(&cmd, Command { window_seq: last_window.unwrap_or(0), ingest_ns: t, published_ns: t, fingers: [0.0; 5], fault: FaultKind::StageStall as u32 })?;
+                send(&cmd, Command { window_seq: last_window.unwrap_or(0), ingest_ns: t, published_ns: t, stream_ns: 0, fingers: [0.0; 5], fault: FaultKind::StageStall as u32 })?;
                 notify(&cmd_ready)?;
                 continue;
             }
@@ -290,7 +293,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
         if p.fault != 0 {
             // The FIFO must not carry windows from before the fault.
             d.reset();
-            send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers: [0.0; 5], fault: p.fault })?;
+            send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, stream_ns: p.stream_ns, fingers: [0.0; 5], fault: p.fault })?;
             notify(&cmd_ready)?;
             counters.decision_ns.store(t, Ordering::Relaxed);
             continue;
@@ -298,7 +301,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
         let (v, fingers) = d.decide(&p.probabilities[..classes])?;
         send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, _pad: 0 })?;
         let t = now_ns();
-        send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, fingers, fault: 0 })?;
+        send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, stream_ns: p.stream_ns, fingers, fault: 0 })?;
         notify(&cmd_ready)?;
         counters.decision_ns.store(t, Ordering::Relaxed);
     }
@@ -340,7 +343,7 @@ pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
 /// decision stage's commands are heeded ([`Trust`]); a malformed one from it is a fault. When
 /// `stop` is set the hand is brought to its safe state through the limiter (at most
 /// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published.
-pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
+pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
@@ -350,8 +353,8 @@ pub fn hand_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counte
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
     let safe_state = safe_state(cfg);
     let start = now_ns();
-    let watchdog_ns = cfg.watchdog().as_nanos() as u64;
-    let mut sup = Supervisor::new(limiter, safe_state, cfg.watchdog());
+    let watchdog_ns = watchdog.as_nanos() as u64;
+    let mut sup = Supervisor::new(limiter, safe_state, watchdog);
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
     let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);

@@ -54,11 +54,11 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
     let mut clf = Classifier::new(&cfg, Arc::clone(&model)).unwrap();
     let mut dec = Decision::new(&cfg, classes).unwrap();
     let mut sup = Supervisor::new(Limiter::new(LimiterConfig::default(), [0.0; 5]).unwrap(), SafeState::Relax, Duration::from_millis(25));
-    let raw0 = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, frames: CHUNK_FRAMES as u32, channels: channels as u32, data: [0.01; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };
+    let raw0 = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, sample_rate_hz: model.spec().sample_rate_hz, frames: CHUNK_FRAMES as u32, channels: channels as u32, data: [0.01; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };
     let mut probs = [0.0f32; MAX_CLASSES];
     probs[..classes].fill(1.0 / classes as f32);
     let pred0 = Prediction { window_seq: 0, stream_ns: 0, ingest_ns: 0, published_ns: 0, class: 0, classes: classes as u32, truth: -1, fault: 0, fault_channel: -1, probabilities: probs };
-    let cmd0 = Command { window_seq: 0, ingest_ns: 0, published_ns: 0, fingers: [0.5; 5], fault: 0 };
+    let cmd0 = Command { window_seq: 0, ingest_ns: 0, published_ns: 0, stream_ns: 0, fingers: [0.5; 5], fault: 0 };
     let (mut raw_ok, mut pred_ok, mut cmd_ok) = (0usize, 0usize, 0usize);
     let mut seq = 0u64;
     for i in 0..n {
@@ -66,7 +66,7 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
         if rng.gen_bool(0.5) {
             r.seq = seq; // in sequence, so that windows form
         }
-        if r.check(channels).is_ok() {
+        if r.check(channels, model.spec().sample_rate_hz).is_ok() {
             raw_ok += 1;
             seq = r.seq.saturating_add(u64::from(r.frames));
             for f in 0..r.frames as usize {
@@ -106,11 +106,11 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
 
 #[test]
 fn the_payloads_of_the_hostile_probe_are_refused() {
-    let r = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, frames: 1000, channels: 8, data: [0.0; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };
-    assert!(r.check(8).is_err());
-    assert!(RawFrames { frames: 20, channels: 200, ..r }.check(8).is_err());
-    assert!(RawFrames { frames: 20, channels: 4, ..r }.check(8).is_err());
-    assert!(RawFrames { frames: 20, channels: 8, ..r }.check(8).is_ok());
+    let r = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, sample_rate_hz: 2000.0, frames: 1000, channels: 8, data: [0.0; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };
+    assert!(r.check(8, 2000.0).is_err());
+    assert!(RawFrames { frames: 20, channels: 200, ..r }.check(8, 2000.0).is_err());
+    assert!(RawFrames { frames: 20, channels: 4, ..r }.check(8, 2000.0).is_err());
+    assert!(RawFrames { frames: 20, channels: 8, ..r }.check(8, 2000.0).is_ok());
     let p = Prediction { window_seq: 0, stream_ns: 0, ingest_ns: 0, published_ns: 0, class: 0, classes: 1000, truth: -1, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
     assert!(p.check(15).is_err());
     assert!(Prediction { classes: 15, class: 15, ..p }.check(15).is_err());
@@ -119,7 +119,7 @@ fn the_payloads_of_the_hostile_probe_are_refused() {
     assert!(Prediction { classes: 15, probabilities: nan, ..p }.check(15).is_err());
     assert!(Prediction { classes: 15, fault: 99, ..p }.check(15).is_err());
     assert!(Prediction { classes: 15, ..p }.check(15).is_ok());
-    let c = Command { window_seq: 0, ingest_ns: 0, published_ns: 0, fingers: [0.5; 5], fault: 0 };
+    let c = Command { window_seq: 0, ingest_ns: 0, published_ns: 0, stream_ns: 0, fingers: [0.5; 5], fault: 0 };
     assert!(c.check().is_ok());
     assert!(Command { fingers: [2.0; 5], ..c }.check().is_err());
     assert!(Command { fingers: [f32::INFINITY; 5], ..c }.check().is_err());
