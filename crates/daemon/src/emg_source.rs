@@ -19,6 +19,27 @@ use hand_hal::sim::{SimAdc, SimBus};
 use crate::config::{Bus, Config, SourceKind};
 use crate::hal::HalError;
 
+/// Why a live source gave no samples.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// This read failed (a bus error); the next may succeed. The frames it cost are a gap.
+    #[error("{0}")]
+    Transient(HalError),
+    /// The source cannot go on.
+    #[error("{0}")]
+    Fatal(String),
+}
+
+impl Source for LiveSource {
+    type Error = ReadError;
+    fn info(&self) -> &StreamInfo {
+        LiveSource::info(self)
+    }
+    fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
+        LiveSource::read(self, frames, labels).map_err(ReadError::Transient)
+    }
+}
+
 /// Electrodes on the paper's EMG board.
 pub const BOARD_CHANNELS: usize = 8;
 /// The board's frame rate: every converter runs at 2000 samples/s (turbo mode,

@@ -43,7 +43,7 @@ pub mod monitor;
 pub mod os;
 pub mod payload;
 pub mod replay;
-pub mod stages;
+pub mod stage;
 
 pub use os::{apply_realtime, now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
 
@@ -83,7 +83,7 @@ pub struct RunOptions {
     /// Terminal view.
     pub view: monitor::View,
     /// Inject a source fault.
-    pub fault: Option<stages::InjectedFault>,
+    pub fault: Option<stage::InjectedFault>,
 }
 
 /// A short, stable fingerprint of a file (FNV-1a, 64 bit), for session metadata.
@@ -192,7 +192,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let _claim = claim::<S>(&node, &cfg.ipc.instance)?;
     os::check_shared_memory()?;
     let sup = Arc::new(Supervision::default());
-    let counters = Arc::new(stages::Counters::default());
+    let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());
     os::clear_reload();
     if cfg.realtime.mlockall {
@@ -224,10 +224,10 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: hand stage: {w}");
             }
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stages::hand_stage::<S>(&cfg, watchdog, stop, &counters, &trust, &mut hand)));
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, stop, &counters, &trust, &mut hand)));
             if !matches!(r, Ok(Ok(()))) {
                 // The supervisor is gone with the failed stage: the safe output, directly.
-                stages::force_safe(&cfg, &mut hand);
+                stage::force_safe(&cfg, &mut hand);
             }
             match r {
                 Ok(r) => r,
@@ -243,7 +243,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             for w in apply_realtime(&cfg.realtime, false) {
                 eprintln!("warning: decision stage: {w}");
             }
-            stages::decision_stage::<S>(&cfg, decision, stop, &counters, &trust)
+            stage::decision_stage::<S>(&cfg, decision, stop, &counters, &trust)
         })?);
     }
     {
@@ -252,7 +252,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             for w in apply_realtime(&cfg.realtime, true) {
                 eprintln!("warning: inference stage: {w}");
             }
-            stages::inference_stage::<S>(&cfg, classifier, stop, &counters, &trust, &reload_rx, fault)
+            stage::inference_stage::<S>(&cfg, classifier, stop, &counters, &trust, &reload_rx, fault)
         })?);
     }
     {
@@ -271,8 +271,13 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("source".to_string(), source_name.to_string()),
     ]);
     {
-        let (cfg, counters, trust, fault) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault);
-        handles.push(spawn_stage("source", &sup, move |stop| stages::source_stage::<S>(&cfg, stop, &counters, &trust, fault, source))?);
+        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        // An injected source fault wraps the real source; the source loop itself has no test code.
+        let mut source: Box<dyn emg_io::Source<Error = emg_source::ReadError> + Send> = match opts.fault {
+            Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
+            _ => Box::new(source),
+        };
+        handles.push(spawn_stage("source", &sup, move |stop| stage::source_stage::<S>(&cfg, stop, &counters, &trust, &mut *source))?);
     }
     sd_notify("READY=1");
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
@@ -300,7 +305,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
 
 /// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
 /// checked against the running model's shapes and turned into a session here.
-fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stages::Counters, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
+fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
     // Control commands, when enabled, arrive here.
     let control = if cfg.ipc.control {
         let node = ipc::node::<S>()?;
@@ -329,7 +334,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             if (m.spec().input, m.num_classes()) != expected {
                 anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
             }
-            Ok(emg_cnn::Session::try_new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1 })?)
+            Ok(emg_cnn::Session::try_new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1, ..Default::default() })?)
         });
         match loaded {
             Ok(session) => {

@@ -17,7 +17,7 @@ use crate::config::Config;
 use crate::now_ns;
 use crate::payload::*;
 use crate::ipc::{open, Open, Trust};
-use crate::stages::Counters;
+use crate::stage::Counters;
 
 /// A fixed-bin latency histogram (10 us bins up to 200 ms), allocation-free after creation.
 #[derive(Debug, Clone)]

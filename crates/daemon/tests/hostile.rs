@@ -11,7 +11,7 @@ use emg_daemon::config::Config;
 use emg_daemon::ipc::{self, Open};
 use emg_daemon::monitor::View;
 use emg_daemon::payload::*;
-use emg_daemon::stages::InjectedFault;
+use emg_daemon::stage::InjectedFault;
 use emg_daemon::{run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
 

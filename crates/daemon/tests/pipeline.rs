@@ -7,7 +7,7 @@ use std::time::Duration;
 use emg_daemon::config::{Bus, Config, DacChannel, HandKind, SourceKind};
 use emg_daemon::monitor::View;
 use emg_daemon::payload::FaultKind;
-use emg_daemon::stages::InjectedFault;
+use emg_daemon::stage::InjectedFault;
 use emg_daemon::{replay, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
 

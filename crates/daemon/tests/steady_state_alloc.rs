@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use emg_daemon::config::Config;
 use emg_daemon::monitor::View;
-use emg_daemon::stages::LOANS;
+use emg_daemon::stage::LOANS;
 use emg_daemon::{on_stage_thread, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
 use test_support::alloc::{count_allocations_on_threads, CountingAlloc};

@@ -1,0 +1,89 @@
+//! Fault injection, for tests and demonstrations: a [`Source`] wrapper that damages what the
+//! real source delivers, so the real-time source loop holds no test code.
+
+use emg_io::{Chunk, Label, Source, StreamInfo};
+
+use crate::emg_source::{LiveSource, ReadError};
+use crate::payload::FaultKind;
+
+/// A fault injected into the source over a span of stream time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InjectedFault {
+    /// What: a signal fault (flat line, saturation, NaN) on `channel`, a source stall (chunks
+    /// read and thrown away), a source error (bus errors; needs the simulated EMG bus), or a
+    /// stage stall (the inference stage freezes once for the span).
+    pub kind: FaultKind,
+    /// Channel.
+    pub channel: usize,
+    /// From, seconds of stream time.
+    pub from_s: f64,
+    /// To.
+    pub to_s: f64,
+}
+
+/// A source whose next bus transaction can be made to fail.
+pub trait BusFaults {
+    /// Makes the next bus transaction fail; false when the source has no bus to fail.
+    fn fail_next_transaction(&mut self) -> bool;
+}
+
+impl BusFaults for LiveSource {
+    fn fail_next_transaction(&mut self) -> bool {
+        self.inject_bus_error()
+    }
+}
+
+/// `inner` with `fault` applied while the stream time is inside its span.
+#[derive(Debug)]
+pub struct Faulty<S> {
+    inner: S,
+    fault: InjectedFault,
+    /// Stream time reached, s (it runs on through a bus outage, as a real converter's does).
+    stream_s: f64,
+}
+
+impl<S> Faulty<S> {
+    /// Wraps `inner`.
+    pub fn new(inner: S, fault: InjectedFault) -> Self {
+        Faulty { inner, fault, stream_s: 0.0 }
+    }
+
+    fn active(&self, t: f64) -> bool {
+        t >= self.fault.from_s && t < self.fault.to_s
+    }
+}
+
+impl<S: Source<Error = ReadError> + BusFaults> Source for Faulty<S> {
+    type Error = ReadError;
+
+    fn info(&self) -> &StreamInfo {
+        self.inner.info()
+    }
+
+    fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
+        let rate = self.inner.info().sample_rate_hz;
+        let channels = self.inner.info().channels;
+        if self.fault.kind == FaultKind::SourceError && self.active(self.stream_s) {
+            if !self.inner.fail_next_transaction() {
+                return Err(ReadError::Fatal(format!("fault injection: {:?} needs the simulated EMG bus (source.i2c.bus = \"sim\")", self.fault.kind)));
+            }
+            self.stream_s += (frames.len() / channels.max(1)) as f64 / rate;
+        }
+        let Some(c) = self.inner.read(frames, labels)? else { return Ok(None) };
+        self.stream_s = (c.first_seq + c.frames as u64) as f64 / rate;
+        if !self.active(c.first_seq as f64 / rate) {
+            return Ok(Some(c));
+        }
+        let ch = self.fault.channel.min(channels.saturating_sub(1));
+        let samples = &mut frames[..c.frames * channels];
+        match self.fault.kind {
+            // Read and thrown away: the stream's sequence runs on, so the gap is seen.
+            FaultKind::SourceStall => return Ok(Some(Chunk { frames: 0, ..c })),
+            FaultKind::FlatLine => samples.iter_mut().skip(ch).step_by(channels).for_each(|v| *v = 0.0),
+            FaultKind::Saturation => samples.iter_mut().skip(ch).step_by(channels).for_each(|v| *v = 5.0),
+            FaultKind::NotANumber => samples[ch] = f32::NAN,
+            _ => {}
+        }
+        Ok(Some(c))
+    }
+}

@@ -1,0 +1,138 @@
+//! The hand stage: `command` -> limiter, safe state, watchdog -> the hand -> `hand`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+
+use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
+
+use super::{stalled_stage, Counters};
+use crate::config::Config;
+use crate::hal::DaemonHand;
+use crate::ipc::{listener, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::now_ns;
+use crate::payload::*;
+
+/// The longest the hand stage spends bringing the hand to its safe state when the daemon stops
+/// (the limiter's rate; at the default 4 per second a fully closed finger relaxes in 0.25 s).
+pub const SHUTDOWN_RAMP: Duration = Duration::from_secs(2);
+
+/// The configured safe state.
+pub fn safe_state(cfg: &Config) -> SafeState {
+    cfg.safety.safe_state.hal()
+}
+
+/// The hand's safe state written directly, without the limiter: what is left to do when the
+/// hand stage itself failed (a panic or an error) and its supervisor is gone.
+pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
+    if safe_state(cfg) == SafeState::Relax {
+        let _ = hand.set_command(&[0.0; 5]);
+    }
+}
+
+/// `command` -> limiter, safe state, watchdog -> the hand -> `hand`. A watchdog trip (no command
+/// in time) or a hand error is published on `health`, naming the stalled stage. Only the
+/// decision stage's commands are heeded ([`Trust`]); a malformed one from it is a fault. When
+/// `stop` is set the hand is brought to its safe state through the limiter (at most
+/// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published.
+pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
+    let node = crate::ipc::node::<S>()?;
+    let inst = &cfg.ipc.instance;
+    let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
+    let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
+    let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16, Open::Existing)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
+    let safe_state = safe_state(cfg);
+    let start = now_ns();
+    let watchdog_ns = watchdog.as_nanos() as u64;
+    let mut sup = Supervisor::new(limiter, safe_state, watchdog);
+    let mut positions = [0.0f32; 5];
+    let mut last_ingest = 0u64;
+    let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);
+    let mut errors = 0u32;
+    let mut hand_fault = false;
+    let mut stall_reported = false;
+    let period = Duration::from_secs_f64(cfg.hal.period_ms / 1000.0);
+    let mut next_tick = now_ns();
+    let mut last_advance = now_ns();
+    let mut out;
+    let mut stop_at: Option<u64> = None;
+    crate::mark_stage_thread();
+    loop {
+        let stopping = stop.load(Ordering::Relaxed);
+        if stopping && stop_at.is_none() {
+            stop_at = Some(now_ns());
+        }
+        // Sleep until the next control period, or until a command arrives.
+        let t = now_ns();
+        if t < next_tick {
+            wait(&cmd_ready, Duration::from_nanos(next_tick - t))?;
+        }
+        let t = now_ns();
+        let on_tick = t >= next_tick;
+        if on_tick {
+            next_tick = (next_tick + period.as_nanos() as u64).max(t);
+        }
+        let now = Duration::from_nanos(t - start);
+        while let Some(received) = cmd.receive(Command::check)? {
+            match received {
+                Received::Valid(c) if c.fault == 0 && !stopping => {
+                    if sup.command(c.fingers, now).is_ok() {
+                        pending = Some((c.ingest_ns, c.published_ns));
+                    }
+                }
+                _ => sup.fault(now),
+            }
+        }
+        if stopping {
+            sup.fault(now);
+        }
+        out = sup.tick(now);
+        let watchdog = sup.safe() == Some(SafeReason::Watchdog);
+        if watchdog && !stall_reported {
+            stall_reported = true;
+            let (kind, stage) = stalled_stage(counters, now_ns(), watchdog_ns);
+            send(&health, Health::event(Stage::Hand, kind, -1, Some(stage)))?;
+        } else if !watchdog && stall_reported {
+            stall_reported = false;
+            send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
+        }
+        if hand.set_command(&out).is_ok() && hand.read_positions(&mut positions).is_ok() {
+            if let Some((ingest, published)) = pending.take() {
+                (last_ingest, command_ns, applied_ns) = (ingest, published, now_ns());
+            }
+            if hand_fault {
+                hand_fault = false;
+                send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
+            }
+        } else {
+            errors = errors.saturating_add(1);
+            sup.fault(now);
+            if !hand_fault {
+                hand_fault = true;
+                send(&health, Health::event(Stage::Hand, FaultKind::Hand, -1, None))?;
+            }
+        }
+        hand.advance(Duration::from_nanos(t - last_advance));
+        last_advance = t;
+        let code = |sup: &Supervisor| match sup.safe() {
+            None => 0,
+            Some(SafeReason::Watchdog) => 1,
+            Some(SafeReason::Fault) => 2,
+            Some(SafeReason::Startup) => 3,
+        };
+        if stopping {
+            let settled = safe_state == SafeState::Hold || out.iter().all(|v| *v <= 1e-4);
+            if settled || Duration::from_nanos(t.saturating_sub(stop_at.unwrap_or(t))) > SHUTDOWN_RAMP {
+                counters.stopped_safe.store(!hand_fault, Ordering::SeqCst);
+                send(&state, HandState { time_ns: now_ns(), ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: 4, hand_errors: errors })?;
+                return Ok(());
+            }
+        }
+        if on_tick {
+            send(&state, HandState { time_ns: t, ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: code(&sup), hand_errors: errors })?;
+        }
+    }
+}

@@ -1,0 +1,137 @@
+//! The inference stage: `raw` -> windowing, signal checks, CNN -> `prediction`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+
+use super::{Counters, InjectedFault, IDLE_WAIT};
+use crate::config::Config;
+use crate::decide::{Classified, Classifier};
+use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::now_ns;
+use crate::payload::*;
+
+/// `raw` -> windowing, signal checks, CNN -> `prediction` (a classified window, or the signal
+/// fault that kept it from being classified); metrics on `health` once a second. Only chunks of
+/// this daemon's source stage are read ([`Trust`]); a malformed one is counted and handled as a
+/// gap. An injected [`FaultKind::StageStall`] freezes this stage once.
+#[allow(clippy::too_many_arguments)]
+pub fn inference_stage<S: Service>(
+    cfg: &Config,
+    mut clf: Classifier,
+    stop: &AtomicBool,
+    counters: &Counters,
+    trust: &Trust,
+    reload: &std::sync::mpsc::Receiver<emg_cnn::Session>,
+    fault: Option<InjectedFault>,
+) -> anyhow::Result<()> {
+    let node = crate::ipc::node::<S>()?;
+    let inst = &cfg.ipc.instance;
+    let raw = Inbox::new(subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64, Open::Existing)?, 64)?, &trust.raw, trust);
+    let raw_ready = listener(&open_event(&node, inst, "raw", Open::Existing)?)?;
+    let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?)?;
+    let _ = trust.prediction.set(pred.id());
+    let pred_ready = notifier(&open_event(&node, inst, "prediction", Open::Existing)?)?;
+    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    let classes = clf.classes();
+    let rate = clf.sample_rate_hz();
+    let frame_ns = 1e9 / rate;
+    let c = clf.channels();
+    let mut next_seq: Option<u64> = None;
+    let mut fault_active: Option<(FaultKind, usize)> = None;
+    let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);
+    let mut last_metrics = now_ns();
+    let metrics = |fault_active: Option<(FaultKind, usize)>| {
+        let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
+        h.windows = counters.windows.load(Ordering::Relaxed);
+        h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
+        h.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
+        h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
+        h.rejected = trust.rejected();
+        h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);
+        h
+    };
+    crate::mark_stage_thread();
+    while !stop.load(Ordering::Relaxed) {
+        if let Ok(session) = reload.try_recv() {
+            clf.set_session(session); // between two windows: none is dropped
+        }
+        if now_ns() - last_metrics >= 1_000_000_000 {
+            last_metrics = now_ns();
+            send(&health, metrics(fault_active))?;
+        }
+        let mut due: Option<(u64, u64, u64, i32)> = None; // (window seq, stream ns, ingest ns, truth)
+        let mut got = false;
+        while let Some(received) = raw.receive(|r| r.check(c, rate))? {
+            got = true;
+            let r = match received {
+                Received::Valid(r) => r,
+                Received::Invalid(_) => {
+                    // Never bridged: what follows is treated as after a gap.
+                    clf.reset();
+                    next_seq = None;
+                    due = None;
+                    continue;
+                }
+            };
+            if next_seq.is_some_and(|n| r.seq < n) {
+                trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
+                continue;
+            }
+            if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
+                stall = None;
+                std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
+            }
+            if next_seq.is_some_and(|n| r.seq != n) {
+                counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
+                clf.reset();
+            }
+            next_seq = Some(r.seq + r.frames as u64);
+            for i in 0..r.frames as usize {
+                if let Some(wseq) = clf.push(r.seq + i as u64, &r.data[i * c..(i + 1) * c])? {
+                    if due.is_some() {
+                        counters.dropped_windows.fetch_add(1, Ordering::Relaxed);
+                    }
+                    let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
+                    due = Some((wseq, stream_ns, r.published_ns, r.labels[i] as i32));
+                }
+            }
+        }
+        let Some((wseq, stream_ns, ingest_ns, truth)) = due else {
+            if !got {
+                wait(&raw_ready, IDLE_WAIT)?;
+            }
+            continue;
+        };
+        let t0 = now_ns();
+        let mut p = Prediction { window_seq: wseq, stream_ns, ingest_ns, published_ns: 0, class: 0, classes: classes as u32, truth, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
+        match clf.classify() {
+            Classified::Ok { class } => {
+                let t1 = now_ns();
+                counters.infer_ns.store(t1 - t0, Ordering::Relaxed);
+                counters.windows.fetch_add(1, Ordering::Relaxed);
+                counters.inference_ns.store(t1, Ordering::Relaxed);
+                if fault_active.is_some() {
+                    fault_active = None;
+                    send(&health, metrics(None))?;
+                }
+                p.class = class as u32;
+                p.probabilities[..classes].copy_from_slice(clf.probabilities());
+            }
+            Classified::Fault { kind, channel } => {
+                counters.inference_ns.store(now_ns(), Ordering::Relaxed);
+                (p.fault, p.fault_channel) = (kind as u32, channel as i32);
+                if fault_active != Some((kind, channel)) {
+                    fault_active = Some((kind, channel));
+                    send(&health, metrics(fault_active))?;
+                }
+            }
+        }
+        p.published_ns = now_ns();
+        send(&pred, p)?;
+        notify(&pred_ready)?;
+    }
+    Ok(())
+}
+

@@ -1,0 +1,63 @@
+//! The pipeline's stages, one per file, each a thread generic over the iceoryx2 service type
+//! `S`: [`source`] -> `raw` -> [`inference`] -> `prediction` -> [`decision`] -> `command` ->
+//! [`hand`]. `crate::run_pipeline` builds what they need, spawns and supervises them.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use crate::payload::{FaultKind, Stage};
+
+pub mod decision;
+pub mod fault;
+pub mod hand;
+pub mod inference;
+pub mod source;
+
+pub use crate::ipc::LOANS;
+pub use decision::decision_stage;
+pub use fault::InjectedFault;
+pub use hand::{force_safe, hand_stage, safe_state, SHUTDOWN_RAMP};
+pub use inference::inference_stage;
+pub use source::source_stage;
+
+/// How long a stage waiting for input blocks before it looks at its stop flag again.
+pub(crate) const IDLE_WAIT: Duration = Duration::from_millis(20);
+
+/// Counters shared with the monitor (read off the hot path).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Windows classified.
+    pub windows: AtomicU64,
+    /// Windows skipped because a newer one was already due (inference fell behind).
+    pub dropped_windows: AtomicU64,
+    /// Raw chunks missing (sequence gaps).
+    pub dropped_chunks: AtomicU64,
+    /// Last inference time, ns.
+    pub infer_ns: AtomicU64,
+    /// Model reloads swapped in.
+    pub reloads: AtomicU64,
+    /// Model reloads refused (bad file).
+    pub reload_failures: AtomicU64,
+    /// When the source stage last published samples (monotonic ns), for stall detection.
+    pub source_ns: AtomicU64,
+    /// When the inference stage last finished a window.
+    pub inference_ns: AtomicU64,
+    /// When the decision stage last published a command.
+    pub decision_ns: AtomicU64,
+    /// Set by the hand stage once the hand is in its safe state after `stop`.
+    pub stopped_safe: AtomicBool,
+}
+
+/// Which stage stopped producing, judged from the progress stamps: the first one (upstream
+/// first) whose last output is older than `watchdog_ns`.
+pub fn stalled_stage(counters: &Counters, now: u64, watchdog_ns: u64) -> (FaultKind, Stage) {
+    let stale = |a: &AtomicU64| now.saturating_sub(a.load(Ordering::Relaxed)) > watchdog_ns;
+    if stale(&counters.source_ns) {
+        (FaultKind::SourceStall, Stage::Source)
+    } else if stale(&counters.inference_ns) {
+        (FaultKind::StageStall, Stage::Inference)
+    } else {
+        (FaultKind::StageStall, Stage::Decision)
+    }
+}
+
