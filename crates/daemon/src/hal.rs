@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use hand_hal::boards::{BoardError, I2cHand};
 use hand_hal::linux::{open_bus, I2cdev};
-use hand_hal::sim::{SimAdc, SimBus, SimDac, SimHand, SimHandConfig};
+use hand_hal::sim::{SimBus, SimHand, SimHandConfig, SimWiring, WiredHand};
 use hand_hal::{Fingers, Hand};
 
 use crate::config::{Bus, HalConfig, HandKind};
@@ -21,42 +21,16 @@ use crate::config::{Bus, HalConfig, HandKind};
 #[error("{0}")]
 pub struct HalError(pub String);
 
-/// The simulated bus with the configured chips and a simulated hand behind them.
-#[derive(Debug)]
-pub struct BusModel {
-    physics: SimHand,
-    cfg: HalConfig,
-    /// DAC channel index (A = 0) of each finger, parsed once from `cfg.dac.channels`.
-    dac_index: [usize; 5],
-}
-
-impl BusModel {
-    fn bus(cfg: &HalConfig) -> SimBus {
-        let mut bus = SimBus::default();
-        bus.dacs.insert(cfg.dac.address, SimDac::default());
-        for (i, a) in cfg.flex.addresses.iter().enumerate() {
-            bus.adcs.insert(*a, SimAdc { input_mv: cfg.flex.relaxed_mv[i], ..SimAdc::default() });
-        }
-        bus
-    }
-
-    /// The actuators follow the DAC outputs; the flex sensors report where the fingers are.
-    fn step(&mut self, bus: &mut SimBus, dt: Duration) {
-        let out = bus.dacs.get(&self.cfg.dac.address).map(|d| d.output).unwrap_or_default();
-        let mut target = [0.0f32; 5];
-        for (i, &idx) in self.dac_index.iter().enumerate() {
-            let volts = f32::from(out[idx]) / 65535.0 * self.cfg.dac.vref_volts;
-            // The physical stroke saturates at the actuator's full-scale voltage.
-            target[i] = (volts / self.cfg.dac.full_scale_volts).clamp(0.0, 1.0);
-        }
-        let _ = self.physics.set_command(&target);
-        self.physics.advance(dt);
-        let pos = self.physics.true_positions();
-        for (i, a) in self.cfg.flex.addresses.iter().enumerate() {
-            if let Some(adc) = bus.adcs.get_mut(a) {
-                adc.input_mv = self.cfg.flex.relaxed_mv[i] + pos[i] * (self.cfg.flex.contracted_mv[i] - self.cfg.flex.relaxed_mv[i]);
-            }
-        }
+/// How `[hal]` wires the simulated hand to the chip models of the simulated bus.
+fn wiring(cfg: &HalConfig) -> SimWiring {
+    SimWiring {
+        dac_address: cfg.dac.address,
+        dac_channels: cfg.dac.channels.map(|c| c.index()),
+        vref_volts: cfg.dac.vref_volts,
+        full_scale_volts: cfg.dac.full_scale_volts,
+        flex_addresses: cfg.flex.addresses,
+        relaxed_mv: cfg.flex.relaxed_mv,
+        contracted_mv: cfg.flex.contracted_mv,
     }
 }
 
@@ -67,7 +41,7 @@ pub enum DaemonHand {
     /// `hal.kind = "i2c"` on a Linux bus.
     I2c(I2cHand<I2cdev>),
     /// `hal.kind = "i2c"`, `hal.bus = "sim"`.
-    I2cSim(Box<(I2cHand<SimBus>, BusModel)>),
+    I2cSim(Box<(I2cHand<SimBus>, WiredHand)>),
 }
 
 impl std::fmt::Debug for DaemonHand {
@@ -87,9 +61,8 @@ impl DaemonHand {
                 let err = |e: BoardError| HalError(e.to_string());
                 match &cfg.bus {
                     Bus::Sim => {
-                        let hand = I2cHand::new(BusModel::bus(cfg), "sim", actuators, positions).map_err(err)?;
-                        let dac_index = cfg.dac.channels.map(|c| c.index());
-                        let model = BusModel { physics: SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }), cfg: cfg.clone(), dac_index };
+                        let model = WiredHand::new(wiring(cfg), SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }));
+                        let hand = I2cHand::new(model.bus(), "sim", actuators, positions).map_err(err)?;
                         Ok(DaemonHand::I2cSim(Box::new((hand, model))))
                     }
                     Bus::Device(path) => {
@@ -183,7 +156,7 @@ mod tests {
         let cfg = c.clone();
         c.flex.addresses[2] = 0x4E; // not on the simulated bus: the model only has cfg's chips
         let (a, p) = c.boards().unwrap();
-        let e = I2cHand::new(BusModel::bus(&cfg), "sim", a, p).unwrap_err().to_string();
+        let e = I2cHand::new(WiredHand::new(wiring(&cfg), SimHand::new(SimHandConfig::default())).bus(), "sim", a, p).unwrap_err().to_string();
         assert!(e.contains("sim") && e.contains("0x4e"), "{e}");
     }
 }

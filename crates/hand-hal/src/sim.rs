@@ -341,3 +341,70 @@ impl I2c for SimBus {
         self.handle(address, operations)
     }
 }
+
+/// How a simulated hand is wired to the chip models of a [`SimBus`]: which DAC output drives
+/// each finger's actuator and which ADC reads its flex sensor, with the voltages in between.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimWiring {
+    /// The LTC2605's address.
+    pub dac_address: u8,
+    /// The DAC channel (0 = A .. 7 = H) of each finger, thumb..little.
+    pub dac_channels: [usize; 5],
+    /// The DAC's reference, volts (code 65535 = this).
+    pub vref_volts: f32,
+    /// Actuator input for a full stroke, volts: the stroke saturates there.
+    pub full_scale_volts: f32,
+    /// Each finger's flex-sensor ADC address.
+    pub flex_addresses: [u8; 5],
+    /// Flex-sensor voltage with the finger relaxed, mV.
+    pub relaxed_mv: [f32; 5],
+    /// Flex-sensor voltage with the finger fully flexed, mV.
+    pub contracted_mv: [f32; 5],
+}
+
+/// A [`SimHand`]'s physics between the DAC outputs and the flex-sensor inputs of a simulated
+/// bus: the actuators follow the DAC, the ADC inputs report where the fingers are. With
+/// [`I2cHand`](crate::boards::I2cHand) on the same bus this is the whole I2C hand without
+/// hardware (the daemon's `hal.bus = "sim"` and the `Hand` conformance suite both use it).
+#[derive(Debug, Clone)]
+pub struct WiredHand {
+    physics: SimHand,
+    wiring: SimWiring,
+}
+
+impl WiredHand {
+    /// `physics` moved by the wiring's DAC outputs.
+    pub fn new(wiring: SimWiring, physics: SimHand) -> Self {
+        WiredHand { physics, wiring }
+    }
+
+    /// A bus with the wiring's chips (an LTC2605, five ADS112C04s reading relaxed fingers).
+    pub fn bus(&self) -> SimBus {
+        let mut bus = SimBus::default();
+        bus.dacs.insert(self.wiring.dac_address, SimDac::default());
+        for (a, mv) in self.wiring.flex_addresses.iter().zip(self.wiring.relaxed_mv) {
+            bus.adcs.insert(*a, SimAdc { input_mv: mv, ..SimAdc::default() });
+        }
+        bus
+    }
+
+    /// Lets `dt` pass: the actuators follow the DAC outputs now on `bus`, and the flex-sensor
+    /// inputs on `bus` report the positions reached.
+    pub fn step(&mut self, bus: &mut SimBus, dt: Duration) {
+        let w = &self.wiring;
+        let out = bus.dacs.get(&w.dac_address).map(|d| d.output).unwrap_or_default();
+        let mut target = [0.0f32; 5];
+        for (t, &ch) in target.iter_mut().zip(&w.dac_channels) {
+            let volts = f32::from(out[ch.min(7)]) / 65535.0 * w.vref_volts;
+            *t = (volts / w.full_scale_volts).clamp(0.0, 1.0);
+        }
+        let _ = self.physics.set_command(&target);
+        self.physics.advance(dt);
+        let pos = self.physics.true_positions();
+        for (i, a) in w.flex_addresses.iter().enumerate() {
+            if let Some(adc) = bus.adcs.get_mut(a) {
+                adc.input_mv = w.relaxed_mv[i] + pos[i] * (w.contracted_mv[i] - w.relaxed_mv[i]);
+            }
+        }
+    }
+}

@@ -5,11 +5,11 @@ use std::time::Duration;
 
 use hand_hal::boards::{ActuatorBoard, AdcChannel, FlexCalibration, I2cHand, PositionBoard};
 use hand_hal::drivers::ads112c04::{Config, Gain, Mux};
-use hand_hal::sim::{Faults, SimAdc, SimBus, SimDac, SimHand, SimHandConfig};
+use hand_hal::sim::{Faults, SimBus, SimHand, SimHandConfig, SimWiring, WiredHand};
 use hand_hal::Hand;
 
 /// What every hand must do. `settle` lets the hand's physics catch up with a command (time for
-/// the simulated actuators; copying DAC outputs onto the flex sensors for the bus model).
+/// the simulated actuators, directly or through the chip models of the bus).
 fn conformance<H: Hand>(hand: &mut H, settle: &mut dyn FnMut(&mut H)) {
     let mut pos = [0.0f32; 5];
     // Positions are always in [0, 1].
@@ -46,12 +46,22 @@ const FLEX: [u8; 5] = [0x48, 0x49, 0x4A, 0x4B, 0x4C];
 const RELAXED_MV: f32 = 200.0;
 const CONTRACTED_MV: f32 = 1800.0;
 
-fn i2c_hand() -> I2cHand<SimBus> {
-    let mut bus = SimBus::default();
-    bus.dacs.insert(0x10, SimDac::default());
-    for a in FLEX {
-        bus.adcs.insert(a, SimAdc { input_mv: RELAXED_MV, ..SimAdc::default() });
+fn wiring() -> SimWiring {
+    SimWiring {
+        dac_address: 0x10,
+        dac_channels: [0, 1, 2, 3, 4],
+        vref_volts: 4.0,
+        full_scale_volts: 4.0,
+        flex_addresses: FLEX,
+        relaxed_mv: [RELAXED_MV; 5],
+        contracted_mv: [CONTRACTED_MV; 5],
     }
+}
+
+/// The paper's boards on a simulated bus, with the simulated hand wired between the DAC
+/// outputs and the flex-sensor inputs (the same model the daemon's `hal.bus = "sim"` runs).
+fn i2c_hand() -> (I2cHand<SimBus>, WiredHand) {
+    let wired = WiredHand::new(wiring(), SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }));
     let ch = |address| AdcChannel { address, config: Config::emg_2000sps(Mux::Ain0Avss, Gain::G1) };
     let positions = PositionBoard::new(
         FLEX.map(ch),
@@ -59,28 +69,25 @@ fn i2c_hand() -> I2cHand<SimBus> {
         0.05,
     )
     .unwrap();
-    I2cHand::new(bus, "sim-i2c", ActuatorBoard::paper(), positions).unwrap()
+    (I2cHand::new(wired.bus(), "sim-i2c", ActuatorBoard::paper(), positions).unwrap(), wired)
 }
 
-/// The "physics" of the bus model: each finger ends where its DAC output says.
-fn settle_bus(h: &mut I2cHand<SimBus>) {
-    let bus = h.bus_mut();
-    let out = bus.dacs[&0x10].output;
-    for (i, a) in FLEX.iter().enumerate() {
-        let frac = out[i] as f32 / 65535.0;
-        bus.adcs.get_mut(a).unwrap().input_mv = RELAXED_MV + frac * (CONTRACTED_MV - RELAXED_MV);
+/// The physics catch up with the command: a simulated second of actuator motion.
+fn settle_bus(h: &mut I2cHand<SimBus>, wired: &mut WiredHand) {
+    for _ in 0..1000 {
+        wired.step(h.bus_mut(), Duration::from_millis(1));
     }
 }
 
 #[test]
 fn i2c_hand_conforms() {
-    let mut hand = i2c_hand();
-    conformance(&mut hand, &mut settle_bus);
+    let (mut hand, mut wired) = i2c_hand();
+    conformance(&mut hand, &mut |h: &mut I2cHand<SimBus>| settle_bus(h, &mut wired));
 }
 
 #[test]
 fn i2c_hand_moves_all_fingers_in_one_update_and_reports_bus_errors() {
-    let mut hand = i2c_hand();
+    let (mut hand, _) = i2c_hand();
     let before = hand.bus_mut().transactions;
     hand.set_command(&[0.25; 5]).unwrap();
     // Five input-register writes and one update-all.
@@ -97,7 +104,7 @@ fn i2c_hand_moves_all_fingers_in_one_update_and_reports_bus_errors() {
 
 #[test]
 fn flex_sensor_far_outside_calibration_is_a_fault() {
-    let mut hand = i2c_hand();
+    let (mut hand, _) = i2c_hand();
     hand.bus_mut().adcs.get_mut(&0x49).unwrap().input_mv = 2047.0; // shorted high
     let e = hand.read_positions(&mut [0.0; 5]).unwrap_err().to_string();
     assert!(e.contains("finger 1 flex sensor reads"), "{e}");
