@@ -98,7 +98,7 @@ impl Classifier {
         // recorder that joined late, and in replay.
         let windower = Windower::new(WindowConfig { window: w, hop: 1, decimate: 1 }, channels)?;
         let classes = model.num_classes();
-        let session = Session::try_new(model, SessionConfig { threads: cfg.model.threads, max_batch: 1 })?;
+        let session = Session::try_new(model, SessionConfig { threads: cfg.model.threads, max_batch: 1, ..Default::default() })?;
         Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes] })
     }
 

@@ -22,7 +22,7 @@ fn main() {
     println!("{:>7} {:>5} {:>16} {:>16} {:>9}", "threads", "batch", "median ms/call", "median ms/window", "GFLOP/s");
     for threads in [1usize, 2] {
         for batch in [1usize, 16] {
-            let mut s = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: batch });
+            let mut s = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: batch, ..Default::default() });
             let input: Vec<f32> = (0..n * batch).map(|i| ((i * 7919) % 2003) as f32 / 2003.0 - 0.5).collect();
             let mut out = vec![0.0f32; 15 * batch];
             let iters = if batch == 1 { 200 } else { 20 };
@@ -42,7 +42,7 @@ fn main() {
         }
     }
     for threads in [1usize, 2] {
-        let mut s = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: 1 });
+        let mut s = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: 1, ..Default::default() });
         let input = vec![0.1f32; n];
         let mut out = vec![0.0f32; 15];
         let steps = s.num_steps();

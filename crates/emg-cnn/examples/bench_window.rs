@@ -44,7 +44,7 @@ fn run() -> Result<(), String> {
     let model = Arc::new(model);
     let n = model.window_len();
     let classes = model.num_classes();
-    let mut session = Session::new(model, SessionConfig { threads, max_batch: batch });
+    let mut session = Session::new(model, SessionConfig { threads, max_batch: batch, ..Default::default() });
     let input: Vec<f32> = (0..n * batch).map(|i| ((i * 7919) % 2003) as f32 / 2003.0 - 0.5).collect();
     let mut out = vec![0.0f32; classes * batch];
     for _ in 0..warmup {

@@ -31,7 +31,7 @@ fn main() -> Result<(), String> {
     for _ in 0..reps {
         let t = Instant::now();
         // Session::new runs one warm-up window (zeros); one more window: the probe's work.
-        let mut s = Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1 });
+        let mut s = Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1, ..Default::default() });
         let window: Vec<f32> = (0..n).map(|i| ((i * 7919) % 2003) as f32 / 1001.5 - 1.0).collect();
         let mut out = vec![0.0f32; k];
         s.run_one(&window, &mut out).map_err(|e| e.to_string())?;

@@ -191,6 +191,17 @@ pub enum SessionError {
         /// The limit.
         max: usize,
     },
+    /// The configuration asks for a kernel this CPU cannot run, or for a kernel and a
+    /// precision that do not go together (AMX computes bf16 only).
+    #[error("session: kernel {kernel:?} at precision {precision:?}: {reason}")]
+    Kernel {
+        /// Kernel asked for.
+        kernel: crate::Kernel,
+        /// Precision asked for.
+        precision: crate::Precision,
+        /// Why it cannot run.
+        reason: &'static str,
+    },
     /// The system refused the scratch allocation (within the limits, but not available).
     #[error("session: could not allocate {bytes} bytes ({}) of scratch for max_batch {max_batch}", human(*.bytes))]
     Alloc {

@@ -41,7 +41,7 @@
 //! model.save(&path, emg_cnn::StorageDtype::F32).unwrap();
 //! let model = Arc::new(Model::load(&path).unwrap());
 //!
-//! let mut session = Session::new(model, SessionConfig { threads: 1, max_batch: 1 });
+//! let mut session = Session::new(model, SessionConfig { threads: 1, max_batch: 1, ..SessionConfig::default() });
 //! let window = vec![0.01f32; 40 * 8]; // [time, channels], channels-last
 //! let mut probs = [0.0f32; 3];
 //! session.run_one(&window, &mut probs).unwrap();
@@ -81,9 +81,57 @@
 //! `k * C` contiguous floats, so each convolution is one matrix product against the
 //! `[k * C, filters]` weight matrix with no im2col copy, followed by a fused bias + ReLU pass.
 //! Each layer writes straight into the interior of the next layer's zero-padded buffer.
+//!
+//! ## Kernels and precision
+//!
+//! [`SessionConfig::precision`] picks the numerics, [`SessionConfig::kernel`] the
+//! implementation; [`Session::config`] tells what was resolved.
+//!
+//! | kernel | precision | needs | what |
+//! |---|---|---|---|
+//! | [`Kernel::Faer`] | f32, bf16 (emulated) | nothing | faer products on the canonical weights (the portable reference) |
+//! | [`Kernel::Avx512F32`] | f32, bf16 (emulated) | AVX-512F | packed 32-filter weight panels, 14 x 32 register-tiled micro-kernel |
+//! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
+//!
+//! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 where present, else faer;
+//! `EMG_CNN_KERNEL=faer|avx512|amx|auto` ([`KERNEL_ENV`]) steers `Auto` to another kernel that
+//! runs here at the session's precision. [`Precision::Auto`] is bf16 where AMX runs, f32
+//! otherwise. Packed weights are made once per layout, by the first session that needs it
+//! (the load-time probe makes the default one), and shared by every session of the model;
+//! [`Model::packed_bytes`] tells how much memory they take beside the canonical weights. Every
+//! kernel splits filters across threads without changing any sum: 1 and 2 threads give the
+//! same bits.
+//!
+//! At [`Precision::Bf16`] the conv weights and every activation entering a convolution (the
+//! input window included) are rounded to bfloat16 (nearest, ties to even), products are exact
+//! in f32, sums are f32, bias and activation are applied to the f32 sums; dense layers stay
+//! f32. AMX flushes bf16 subnormals (below 1.2e-38) to zero.
+//!
+//! ### bf16 error bound
+//!
+//! With u = 2^-8 (bf16 unit roundoff) and gamma_n = n 2^-24 / (1 - n 2^-24), for exact
+//! activations `x` and a bound `e` on the computed ones' error:
+//!
+//! - rounding into a convolution: e' = e + u (|x| + e);
+//! - convolution over K = kernel * in_channels products:
+//!   e_z <= sum_k |w_k| ((1 + u) e'_k + u |x_k| + gamma_{K+2} (1 + u) (|x_k| + e'_k)) + gamma_{K+2} |b|;
+//! - dense: e_z <= sum_j |w_j| (e_j + gamma_{n+2} (|x_j| + e_j)) + gamma_{n+2} |b|;
+//! - ReLU is 1-Lipschitz; softmax: |p' - p| <= p (exp(2 L) - 1), L the largest logit bound.
+//!
+//! This worst case holds whatever the summation order, and `tests/numerics.rs` checks it, but
+//! it is loose for long sums. Taking every rounding error as an independent zero-mean variable
+//! of variance (u |x|)^2 / 3 instead, variances add through the layers (var_z = sum w^2 var'
+//! + (K + 1) (2^-24)^2 / 3 (sum |w x|)^2); the tests also hold logit differences within 6 such
+//! standard deviations (measured on He- and Glorot-initialised Table I: errors below 0.06 of
+//! that, on every bf16 kernel).
 
 #![warn(missing_docs)]
 
+#[cfg(target_arch = "x86_64")]
+mod amx;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+mod cpu;
 mod error;
 mod limits;
 mod model;
@@ -94,5 +142,5 @@ pub mod spec;
 pub use error::{LoadError, RunError, SessionError};
 pub use limits::{Footprint, LoadLimits, DEFAULT_MAX_BYTES, DEFAULT_MAX_FLOPS, DEFAULT_MAX_HEADER_BYTES, MAX_THREADS};
 pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC};
-pub use session::{Session, SessionConfig};
+pub use session::{Kernel, Precision, Session, SessionConfig, KERNEL_ENV};
 pub use spec::{Activation, InputShape, Layer, LayerPlan, ModelSpec, Padding, SpecError, PAPER_CLASSES};

@@ -4,7 +4,7 @@ use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use safetensors::{Dtype, SafeTensors};
 
@@ -58,6 +58,36 @@ pub struct Model {
     metadata: BTreeMap<String, String>,
     footprint: Footprint,
     limits: LoadLimits,
+    /// Weights laid out for the fast kernels, built once per layout by the first session that
+    /// needs it and shared by every later one.
+    packed: PackCache,
+}
+
+/// The packed weight layouts of a model, one slot per layout, each filled at most once.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PackCache {
+    /// AVX-512 f32 panels, exact weights.
+    #[cfg(target_arch = "x86_64")]
+    f32: OnceLock<Vec<Option<crate::avx512::PackedF32>>>,
+    /// AVX-512 f32 panels of the bf16-rounded weights (emulated bf16).
+    #[cfg(target_arch = "x86_64")]
+    f32_bf16: OnceLock<Vec<Option<crate::avx512::PackedF32>>>,
+    /// AMX bf16 B tiles.
+    #[cfg(target_arch = "x86_64")]
+    amx: OnceLock<Vec<Option<crate::amx::PackedAmx>>>,
+    /// Canonical conv weights rounded to bf16 (the faer kernel at bf16 precision).
+    rounded: OnceLock<Vec<Option<Vec<f32>>>>,
+}
+
+/// Fills `cell` with `make()` unless it is full; `None` if `make` fails (a refused allocation).
+fn fill<T>(cell: &OnceLock<T>, make: impl FnOnce() -> Option<T>) -> Option<&T> {
+    if let Some(v) = cell.get() {
+        return Some(v);
+    }
+    let v = make()?;
+    // Another thread may have won the race: either value is the same.
+    let _ = cell.set(v);
+    cell.get()
 }
 
 /// Canonical tensor name of layer `i`'s weight.
@@ -301,7 +331,7 @@ impl Model {
             let bias = take(bias_name(i), vec![n])?;
             params[i] = Some(Params { weight, bias });
         }
-        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits })
+        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits, packed: PackCache::default() })
     }
 
     /// Runs the forward pass on the probe windows (zeros, then a fixed pseudo-random window in
@@ -310,7 +340,7 @@ impl Model {
     fn probe(self, file: &str) -> Result<Model, LoadError> {
         let model = Arc::new(self);
         let verdict = (|| {
-            let mut session = Session::build(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1 }, false)
+            let mut session = Session::build(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1, ..SessionConfig::default() }, false)
                 .map_err(|e| LoadError::Io {
                     file: file.to_string(),
                     source: std::io::Error::new(std::io::ErrorKind::OutOfMemory, e.to_string()),
@@ -357,7 +387,7 @@ impl Model {
             let bias = (0..n).map(|_| ((rng.next_f64() * 2.0 - 1.0) * 0.05) as f32).collect();
             params[i] = Some(Params { weight, bias });
         }
-        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits })
+        Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits, packed: PackCache::default() })
     }
 
     /// Serialises to safetensors bytes: canonical tensors plus the spec in the metadata.
@@ -446,6 +476,81 @@ impl Model {
 
     pub(crate) fn params(&self, layer: usize) -> Option<&Params> {
         self.params.get(layer).and_then(Option::as_ref)
+    }
+
+    /// One entry per layer, `Some(make(k, n, weight))` for convolutions.
+    fn per_conv<T>(
+        &self,
+        make: impl Fn(usize, usize, &[f32]) -> Option<T>,
+    ) -> Option<Vec<Option<T>>> {
+        let mut out = Vec::new();
+        out.try_reserve_exact(self.plan.len()).ok()?;
+        for (i, p) in self.plan.iter().enumerate() {
+            match (p, self.params(i)) {
+                (LayerPlan::Conv(c), Some(w)) => {
+                    out.push(Some(make(c.kernel * c.in_channels, c.filters, &w.weight)?))
+                }
+                _ => out.push(None),
+            }
+        }
+        Some(out)
+    }
+
+    /// The conv weights as AVX-512 panels (`round`: rounded to bf16 first), packed on first use.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn packed_f32(&self, round: bool) -> Option<&[Option<crate::avx512::PackedF32>]> {
+        let cell = if round {
+            &self.packed.f32_bf16
+        } else {
+            &self.packed.f32
+        };
+        fill(cell, || {
+            self.per_conv(|k, n, w| crate::avx512::PackedF32::pack(w, k, n, round))
+        })
+        .map(Vec::as_slice)
+    }
+
+    /// The conv weights as AMX bf16 B tiles, packed on first use.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn packed_amx(&self) -> Option<&[Option<crate::amx::PackedAmx>]> {
+        fill(&self.packed.amx, || {
+            self.per_conv(crate::amx::PackedAmx::pack_kn)
+        })
+        .map(Vec::as_slice)
+    }
+
+    /// The canonical conv weights rounded to bf16, made on first use.
+    pub(crate) fn rounded_weights(&self) -> Option<&[Option<Vec<f32>>]> {
+        fill(&self.packed.rounded, || {
+            self.per_conv(|_, _, w| {
+                let mut v = Vec::new();
+                v.try_reserve_exact(w.len()).ok()?;
+                v.extend(w.iter().map(|&x| crate::cpu::round_bf16(x)));
+                Some(v)
+            })
+        })
+        .map(Vec::as_slice)
+    }
+
+    /// Bytes of packed weight layouts this model holds now (built by the sessions so far), on
+    /// top of [`Footprint::param_bytes`].
+    pub fn packed_bytes(&self) -> u64 {
+        let mut total = 0u64;
+        #[cfg(target_arch = "x86_64")]
+        {
+            for cell in [&self.packed.f32, &self.packed.f32_bf16] {
+                if let Some(v) = cell.get() {
+                    total += v.iter().flatten().map(|p| p.bytes() as u64).sum::<u64>();
+                }
+            }
+            if let Some(v) = self.packed.amx.get() {
+                total += v.iter().flatten().map(|p| p.bytes() as u64).sum::<u64>();
+            }
+        }
+        if let Some(v) = self.packed.rounded.get() {
+            total += v.iter().flatten().map(|p| p.len() as u64 * 4).sum::<u64>();
+        }
+        total
     }
 }
 

@@ -11,6 +11,121 @@ use crate::model::Model;
 use crate::pool::Pool;
 use crate::spec::{Activation, ConvPlan, LayerPlan, ModelSpec};
 
+/// Numeric precision of the convolutions (dense layers always compute in f32).
+///
+/// `Bf16` rounds the conv weights and every activation that enters a convolution (the input
+/// window included) to bfloat16, multiplies them exactly and accumulates in f32; bias and
+/// activation are applied to the f32 accumulators. See the crate docs for its error bound.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Precision {
+    /// f32 everywhere (the default).
+    #[default]
+    F32,
+    /// bf16 weights and conv inputs, f32 accumulation.
+    Bf16,
+    /// `Bf16` when this CPU has a bf16 kernel (AMX), `F32` otherwise.
+    Auto,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            "auto" => Ok(Precision::Auto),
+            _ => Err(format!(
+                "unknown precision {s:?}: expected f32, bf16 or auto"
+            )),
+        }
+    }
+}
+
+/// Which implementation computes the convolutions.
+///
+/// `Auto` picks the fastest one this CPU runs for the precision, unless the environment
+/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|amx|auto`) names another one that runs
+/// here at that precision. An explicit kernel is used as is ([`Session::try_new`] refuses one
+/// the CPU cannot run; [`Session::new`] falls back to `Auto`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Kernel {
+    /// Pick at run time (see above).
+    #[default]
+    Auto,
+    /// Portable: faer matrix products on the canonical weights. At `Bf16` precision the
+    /// weights and conv inputs are rounded to bf16 and computed in f32 (emulated bf16).
+    Faer,
+    /// AVX-512F micro-kernel on packed f32 weights (x86_64 with AVX-512F). At `Bf16` precision,
+    /// emulated bf16 like `Faer`.
+    Avx512F32,
+    /// AMX tiles, bf16 only (x86_64 with AMX-BF16 and the OS's permission).
+    AmxBf16,
+}
+
+/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `amx` or `auto`.
+pub const KERNEL_ENV: &str = "EMG_CNN_KERNEL";
+
+impl std::str::FromStr for Kernel {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" | "" => Ok(Kernel::Auto),
+            "faer" => Ok(Kernel::Faer),
+            "avx512" | "avx512f32" | "avx512-f32" => Ok(Kernel::Avx512F32),
+            "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
+            _ => Err(format!(
+                "unknown kernel {s:?}: expected faer, avx512, amx or auto"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Kernel::Auto => "auto",
+            Kernel::Faer => "faer",
+            Kernel::Avx512F32 => "avx512",
+            Kernel::AmxBf16 => "amx",
+        })
+    }
+}
+
+impl Kernel {
+    /// Whether this CPU (and OS) runs the kernel. `Auto` and `Faer` always do.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Kernel::Auto | Kernel::Faer => true,
+            Kernel::Avx512F32 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512f(),
+            Kernel::AmxBf16 => cfg!(target_arch = "x86_64") && crate::cpu::amx_usable(),
+        }
+    }
+
+    /// The kernels this machine runs (not `Auto`), portable first.
+    pub fn available() -> Vec<Kernel> {
+        [Kernel::Faer, Kernel::Avx512F32, Kernel::AmxBf16]
+            .into_iter()
+            .filter(|k| k.is_supported())
+            .collect()
+    }
+
+    /// Whether the kernel computes at `precision` (`Auto` resolved).
+    fn computes(self, precision: Precision) -> bool {
+        !(self == Kernel::AmxBf16 && precision == Precision::F32)
+    }
+
+    /// The fastest kernel here for a resolved precision.
+    fn fastest(precision: Precision) -> Kernel {
+        if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
+            Kernel::AmxBf16
+        } else if Kernel::Avx512F32.is_supported() {
+            Kernel::Avx512F32
+        } else {
+            Kernel::Faer
+        }
+    }
+}
+
 /// How a session runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SessionConfig {
@@ -19,11 +134,72 @@ pub struct SessionConfig {
     /// Largest batch (windows per call) the session allocates for. Scratch grows linearly
     /// with it (Table I: about 0.5 MiB per window); see [`crate::Footprint`].
     pub max_batch: usize,
+    /// Numeric precision of the convolutions (default [`Precision::F32`]).
+    pub precision: Precision,
+    /// Which implementation runs them (default [`Kernel::Auto`]).
+    pub kernel: Kernel,
 }
 
 impl Default for SessionConfig {
     fn default() -> Self {
-        SessionConfig { threads: 1, max_batch: 1 }
+        SessionConfig {
+            threads: 1,
+            max_batch: 1,
+            precision: Precision::F32,
+            kernel: Kernel::Auto,
+        }
+    }
+}
+
+impl SessionConfig {
+    /// The kernel and precision this configuration runs with here (neither `Auto`), or why it
+    /// cannot run.
+    pub fn resolve(&self) -> Result<(Kernel, Precision), SessionError> {
+        let err = |reason| SessionError::Kernel {
+            kernel: self.kernel,
+            precision: self.precision,
+            reason,
+        };
+        match self.kernel {
+            Kernel::Auto => {
+                let precision = match self.precision {
+                    Precision::Auto if Kernel::AmxBf16.is_supported() => Precision::Bf16,
+                    Precision::Auto => Precision::F32,
+                    p => p,
+                };
+                let wanted = match std::env::var(KERNEL_ENV) {
+                    Ok(v) => v.parse::<Kernel>().map_err(|_| SessionError::Kernel {
+                        kernel: self.kernel,
+                        precision: self.precision,
+                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, amx, auto",
+                    })?,
+                    Err(_) => Kernel::Auto,
+                };
+                let kernel = if wanted != Kernel::Auto
+                    && wanted.is_supported()
+                    && wanted.computes(precision)
+                {
+                    wanted
+                } else {
+                    Kernel::fastest(precision)
+                };
+                Ok((kernel, precision))
+            }
+            k => {
+                if !k.is_supported() {
+                    return Err(err("this CPU (or OS) does not run it"));
+                }
+                let precision = match self.precision {
+                    Precision::Auto if k == Kernel::AmxBf16 => Precision::Bf16,
+                    Precision::Auto => Precision::F32,
+                    p => p,
+                };
+                if !k.computes(precision) {
+                    return Err(err("the AMX kernel computes bf16 only"));
+                }
+                Ok((k, precision))
+            }
+        }
     }
 }
 
@@ -101,6 +277,24 @@ fn try_zeroed(n: usize) -> Option<Vec<f32>> {
     }
 }
 
+/// `n` zeroed bf16 slots, or `None` if the allocator refuses.
+fn try_zeroed16(n: usize) -> Option<Vec<u16>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n).ok()?;
+    v.resize(n, 0);
+    Some(v)
+}
+
+/// The resolved implementation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Exec {
+    Faer,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    #[cfg(target_arch = "x86_64")]
+    Amx,
+}
+
 /// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
 ///
 /// The padding regions of the convolution input buffers are zeroed once here and never written
@@ -108,29 +302,52 @@ fn try_zeroed(n: usize) -> Option<Vec<f32>> {
 #[derive(Debug)]
 pub struct Session {
     model: Arc<Model>,
+    /// In force: `kernel` and `precision` resolved (neither is `Auto`).
     config: SessionConfig,
+    exec: Exec,
+    /// bf16 precision (AMX, or emulated on the f32 kernels).
+    bf16: bool,
     /// `None` for one thread: everything runs on the caller, no pool exists.
     pool: Option<Pool>,
     steps: Vec<Step>,
     /// `slots[i]` is the input of `steps[i]`; the last one is the output.
     slots: Vec<Slot>,
+    /// f32 activations; empty for the slots the AMX kernel keeps in bf16.
     bufs: Vec<Vec<f32>>,
+    /// AMX: the bf16 inputs of every convolution (window stride `window_stride + SLACK`);
+    /// empty otherwise.
+    bufs16: Vec<Vec<u16>>,
     softmax: bool,
+}
+
+/// bf16 values between windows of a bf16 buffer of `slot`.
+#[cfg(target_arch = "x86_64")]
+fn stride16(slot: &Slot) -> usize {
+    slot.window_stride + crate::amx::SLACK
 }
 
 impl Session {
     /// Checks the session's size against the model's [`crate::LoadLimits::max_bytes`]
     /// (parameters plus scratch for `max_batch` windows, computed with checked arithmetic
-    /// before anything is allocated), allocates the buffers and runs one warm-up pass, so that
-    /// the matrix kernels' own per-thread buffers exist before the first real call.
+    /// before anything is allocated), resolves the kernel and precision
+    /// ([`SessionConfig::resolve`]), packs the model's weights for the kernel if no session did
+    /// before (shared through the model), allocates the buffers and runs one warm-up pass, so
+    /// that the matrix kernels' own per-thread buffers exist before the first real call.
     ///
     /// `max_batch` and `threads` of 0 mean 1. Errors: a `max_batch` above the limit (or one
-    /// whose size overflows), more than [`crate::MAX_THREADS`] threads, or an allocation the
-    /// system refuses; none of them aborts the process.
+    /// whose size overflows), more than [`crate::MAX_THREADS`] threads, a kernel this CPU
+    /// cannot run, or an allocation the system refuses; none of them aborts the process.
     pub fn try_new(model: Arc<Model>, config: SessionConfig) -> Result<Session, SessionError> {
-        let config = SessionConfig { threads: config.threads.max(1), max_batch: config.max_batch.max(1) };
+        let config = SessionConfig {
+            threads: config.threads.max(1),
+            max_batch: config.max_batch.max(1),
+            ..config
+        };
         if config.threads > MAX_THREADS {
-            return Err(SessionError::Threads { threads: config.threads, max: MAX_THREADS });
+            return Err(SessionError::Threads {
+                threads: config.threads,
+                max: MAX_THREADS,
+            });
         }
         let fp = *model.footprint();
         let limit = model.limits().max_bytes;
@@ -144,54 +361,177 @@ impl Session {
             Some(total) if total <= limit => {}
             _ => return Err(too_large()),
         }
-        Self::build(model, config, true)
+        let (kernel, precision) = config.resolve()?;
+        Self::build(
+            model,
+            SessionConfig {
+                kernel,
+                precision,
+                ..config
+            },
+            true,
+        )
     }
 
     /// Like [`Session::try_new`], but never fails and never aborts on a large `max_batch`: a
     /// `max_batch` above the model's [`crate::LoadLimits::max_bytes`] is lowered to the largest
-    /// one that fits (at least 1: a model is only built if one window fits), and `threads` to
-    /// [`crate::MAX_THREADS`]. [`Session::config`] tells what is in force, and a batch above it
-    /// is a [`RunError::BatchTooLarge`]. Prefer [`Session::try_new`] for sizes from outside.
+    /// one that fits (at least 1: a model is only built if one window fits), `threads` to
+    /// [`crate::MAX_THREADS`], and a kernel this CPU cannot run (or a refused weight packing)
+    /// falls back to [`Kernel::Auto`], then to [`Kernel::Faer`]. [`Session::config`] tells
+    /// what is in force, and a batch above it is a [`RunError::BatchTooLarge`]. Prefer
+    /// [`Session::try_new`] for sizes from outside.
     pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
-        let fits = model.footprint().max_batch_within(model.limits().max_bytes).max(1);
+        let fits = model
+            .footprint()
+            .max_batch_within(model.limits().max_bytes)
+            .max(1);
         let config = SessionConfig {
             threads: config.threads.clamp(1, MAX_THREADS),
             max_batch: config.max_batch.clamp(1, fits),
+            ..config
         };
-        match Self::build(Arc::clone(&model), config, true) {
-            Ok(s) => s,
-            // The system refused the scratch: fall back to one window, allocated the ordinary
-            // way (that fits the limits, and failing it is out-of-memory like any allocation).
-            Err(_) => {
-                let config = SessionConfig { threads: config.threads, max_batch: 1 };
-                let (steps, slots, softmax) = layout(model.spec(), model.plan());
-                let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride]).collect();
-                let pool = (config.threads > 1).then(|| Pool::new(config.threads));
-                let mut session = Session { model, config, pool, steps, slots, bufs, softmax };
-                session.forward(1, None);
-                session
-            }
+        let (kernel, precision) = config
+            .resolve()
+            .or_else(|_| {
+                let p = if config.precision == Precision::Bf16 {
+                    Precision::Bf16
+                } else {
+                    Precision::F32
+                };
+                SessionConfig {
+                    kernel: Kernel::Auto,
+                    precision: p,
+                    ..config
+                }
+                .resolve()
+            })
+            .unwrap_or((Kernel::Faer, Precision::F32));
+        let config = SessionConfig {
+            kernel,
+            precision,
+            ..config
+        };
+        if let Ok(s) = Self::build(Arc::clone(&model), config, true) {
+            return s;
         }
+        // The system refused the scratch or the packing: fall back to one window on faer in
+        // f32, allocated the ordinary way (that fits the limits, and failing it is
+        // out-of-memory like any allocation).
+        let config = SessionConfig {
+            max_batch: 1,
+            kernel: Kernel::Faer,
+            precision: Precision::F32,
+            ..config
+        };
+        let (steps, slots, softmax) = layout(model.spec(), model.plan());
+        let bufs = slots
+            .iter()
+            .map(|s| vec![0.0f32; s.window_stride])
+            .collect();
+        let pool = (config.threads > 1).then(|| Pool::new(config.threads));
+        let mut session = Session {
+            model,
+            config,
+            exec: Exec::Faer,
+            bf16: false,
+            pool,
+            steps,
+            slots,
+            bufs,
+            bufs16: Vec::new(),
+            softmax,
+        };
+        session.forward(1, None);
+        session
     }
 
-    /// Allocates (fallibly) and optionally runs the warm-up pass (on zero windows).
-    pub(crate) fn build(model: Arc<Model>, config: SessionConfig, warm: bool) -> Result<Session, SessionError> {
+    /// Allocates (fallibly), packs the weights the kernel needs, and optionally runs the
+    /// warm-up pass (on zero windows). `config.kernel` and `config.precision` are resolved.
+    pub(crate) fn build(
+        model: Arc<Model>,
+        config: SessionConfig,
+        warm: bool,
+    ) -> Result<Session, SessionError> {
+        let (kernel, precision) = match (config.kernel, config.precision) {
+            (Kernel::Auto, _) | (_, Precision::Auto) => SessionConfig { ..config }.resolve()?,
+            kp => kp,
+        };
+        let config = SessionConfig {
+            kernel,
+            precision,
+            ..config
+        };
+        let bf16 = precision == Precision::Bf16;
+        let packing = || SessionError::Alloc {
+            max_batch: config.max_batch,
+            bytes: model.footprint().param_bytes,
+        };
+        let exec = match kernel {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512F32 => {
+                model.packed_f32(bf16).ok_or_else(packing)?;
+                Exec::Avx512
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::AmxBf16 => {
+                model.packed_amx().ok_or_else(packing)?;
+                Exec::Amx
+            }
+            _ => {
+                if bf16 {
+                    model.rounded_weights().ok_or_else(packing)?;
+                }
+                Exec::Faer
+            }
+        };
         let (steps, slots, softmax) = layout(model.spec(), model.plan());
+        // Under AMX the inputs of convolutions are bf16 only.
+        let in_bf16 = |i: usize| {
+            #[cfg(target_arch = "x86_64")]
+            {
+                exec == Exec::Amx && matches!(steps.get(i), Some(Step::Conv { .. }))
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            {
+                let _ = i;
+                false
+            }
+        };
+        let alloc_err = |n: Option<usize>, size: u64| SessionError::Alloc {
+            max_batch: config.max_batch,
+            bytes: n.map_or(u64::MAX, |n| (n as u64).saturating_mul(size)),
+        };
         let mut bufs = Vec::with_capacity(slots.len());
-        for s in &slots {
-            let n = s.window_stride.checked_mul(config.max_batch);
-            match n.and_then(try_zeroed) {
-                Some(b) => bufs.push(b),
-                None => {
-                    return Err(SessionError::Alloc {
-                        max_batch: config.max_batch,
-                        bytes: n.map_or(u64::MAX, |n| (n as u64).saturating_mul(4)),
-                    })
+        let mut bufs16 = Vec::new();
+        for (i, s) in slots.iter().enumerate() {
+            if in_bf16(i) {
+                bufs.push(Vec::new());
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let n = stride16(s).checked_mul(config.max_batch);
+                    bufs16.push(n.and_then(try_zeroed16).ok_or_else(|| alloc_err(n, 2))?);
+                }
+            } else {
+                let n = s.window_stride.checked_mul(config.max_batch);
+                bufs.push(n.and_then(try_zeroed).ok_or_else(|| alloc_err(n, 4))?);
+                if exec != Exec::Faer {
+                    bufs16.push(Vec::new());
                 }
             }
         }
         let pool = (config.threads > 1).then(|| Pool::new(config.threads));
-        let mut session = Session { model, config, pool, steps, slots, bufs, softmax };
+        let mut session = Session {
+            model,
+            config,
+            exec,
+            bf16,
+            pool,
+            steps,
+            slots,
+            bufs,
+            bufs16,
+            softmax,
+        };
         if warm {
             session.forward(1, None);
         }
@@ -239,9 +579,25 @@ impl Session {
             return Err(RunError::OutputLength { found: output.len(), expected: batch * classes, batch, classes });
         }
         let s0 = self.slots[0];
+        let first_conv = matches!(self.steps.first(), Some(Step::Conv { .. }));
         for (b, window) in input.chunks_exact(s0.len).enumerate() {
+            #[cfg(target_arch = "x86_64")]
+            if self.exec == Exec::Amx && first_conv {
+                let at = b * stride16(&s0) + s0.offset;
+                for (d, &v) in self.bufs16[0][at..at + s0.len].iter_mut().zip(window) {
+                    *d = crate::cpu::bf16_bits(v);
+                }
+                continue;
+            }
             let at = b * s0.window_stride + s0.offset;
-            self.bufs[0][at..at + s0.len].copy_from_slice(window);
+            let dst = &mut self.bufs[0][at..at + s0.len];
+            if self.bf16 && first_conv {
+                for (d, &v) in dst.iter_mut().zip(window) {
+                    *d = crate::cpu::round_bf16(v);
+                }
+            } else {
+                dst.copy_from_slice(window);
+            }
         }
         self.forward(batch, times);
         let last = self.slots.len() - 1;
@@ -288,28 +644,103 @@ impl Session {
             let dst = &mut tail[0];
             match *step {
                 Step::Conv { layer } => {
-                    let LayerPlan::Conv(c) = model.plan()[layer] else { unreachable!() };
-                    let Some(p) = model.params(layer) else { unreachable!() };
-                    let job = ConvJob {
-                        conv: c,
-                        weight: &p.weight,
-                        bias: &p.bias,
-                        src,
-                        src_stride: src_slot.window_stride,
-                        dst: dst.as_mut_ptr(),
-                        dst_len: dst.len(),
-                        dst_stride: dst_slot.window_stride,
-                        dst_offset: dst_slot.offset,
-                        batch,
+                    let LayerPlan::Conv(c) = model.plan()[layer] else {
+                        unreachable!()
                     };
-                    match &self.pool {
-                        None => job.run(0, c.filters),
-                        Some(pool) => {
-                            let parts = pool.threads();
-                            pool.run(&|i| {
-                                let (n0, n1) = split(c.filters, parts, i);
-                                job.run(n0, n1);
-                            });
+                    let Some(p) = model.params(layer) else {
+                        unreachable!()
+                    };
+                    let next_conv = matches!(self.steps.get(si + 1), Some(Step::Conv { .. }));
+                    match self.exec {
+                        Exec::Faer => {
+                            let weight = if self.bf16 {
+                                let Some(Some(w)) = model.rounded_weights().map(|r| &r[layer])
+                                else {
+                                    unreachable!()
+                                };
+                                w.as_slice()
+                            } else {
+                                &p.weight
+                            };
+                            let job = ConvJob {
+                                conv: c,
+                                weight,
+                                bias: &p.bias,
+                                src,
+                                src_stride: src_slot.window_stride,
+                                dst: dst.as_mut_ptr(),
+                                dst_len: dst.len(),
+                                dst_stride: dst_slot.window_stride,
+                                dst_offset: dst_slot.offset,
+                                batch,
+                                round: self.bf16 && next_conv,
+                            };
+                            match &self.pool {
+                                None => job.run(0, c.filters),
+                                Some(pool) => {
+                                    let parts = pool.threads();
+                                    pool.run(&|i| {
+                                        let (n0, n1) = split(c.filters, parts, i);
+                                        job.run(n0, n1);
+                                    });
+                                }
+                            }
+                        }
+                        #[cfg(target_arch = "x86_64")]
+                        Exec::Avx512 => {
+                            let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer])
+                            else {
+                                unreachable!()
+                            };
+                            let job = AvxJob {
+                                conv: c,
+                                weight: w,
+                                bias: &p.bias,
+                                src,
+                                src_stride: src_slot.window_stride,
+                                dst: dst.as_mut_ptr(),
+                                dst_len: dst.len(),
+                                dst_stride: dst_slot.window_stride,
+                                dst_offset: dst_slot.offset,
+                                batch,
+                                round: self.bf16 && next_conv,
+                            };
+                            run_parts(&self.pool, w.panels(), &|u0, u1| job.run(u0, u1));
+                        }
+                        #[cfg(target_arch = "x86_64")]
+                        Exec::Amx => {
+                            let Some(Some(w)) = model.packed_amx().map(|v| &v[layer]) else {
+                                unreachable!()
+                            };
+                            let (h16, t16) = self.bufs16.split_at_mut(si + 1);
+                            let src16 = &h16[si];
+                            let (dst, dst_len, dst_stride) = if next_conv {
+                                let d = &mut t16[0];
+                                (
+                                    crate::amx::Dst::Bf16(d.as_mut_ptr()),
+                                    d.len(),
+                                    stride16(&dst_slot),
+                                )
+                            } else {
+                                (
+                                    crate::amx::Dst::F32(dst.as_mut_ptr()),
+                                    dst.len(),
+                                    dst_slot.window_stride,
+                                )
+                            };
+                            let job = AmxJob {
+                                conv: c,
+                                weight: w,
+                                bias: &p.bias,
+                                src: src16,
+                                src_stride: stride16(&src_slot),
+                                dst,
+                                dst_len,
+                                dst_stride,
+                                dst_offset: dst_slot.offset,
+                                batch,
+                            };
+                            run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
                         }
                     }
                 }
@@ -351,6 +782,146 @@ fn split(n: usize, parts: usize, i: usize) -> (usize, usize) {
     (edge(i), edge(i + 1))
 }
 
+/// Runs `f(u0, u1)` over `units` work units, split evenly across the pool's threads (or all
+/// of them on the caller).
+fn run_parts(pool: &Option<Pool>, units: usize, f: &(dyn Fn(usize, usize) + Sync)) {
+    match pool {
+        None => f(0, units),
+        Some(pool) => {
+            let parts = pool.threads();
+            pool.run(&|i| f(units * i / parts, units * (i + 1) / parts));
+        }
+    }
+}
+
+/// One convolution over a batch on the AVX-512 kernel, splittable by 32-filter panel.
+#[cfg(target_arch = "x86_64")]
+struct AvxJob<'a> {
+    conv: ConvPlan,
+    weight: &'a crate::avx512::PackedF32,
+    bias: &'a [f32],
+    src: &'a [f32],
+    src_stride: usize,
+    /// Parts write disjoint column ranges: shared as a raw pointer.
+    dst: *mut f32,
+    dst_len: usize,
+    dst_stride: usize,
+    dst_offset: usize,
+    batch: usize,
+    round: bool,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for AvxJob<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl AvxJob<'_> {
+    /// Computes panels `[p0, p1)` of every window.
+    fn run(&self, p0: usize, p1: usize) {
+        let c = &self.conv;
+        if p0 >= p1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        assert!((c.out_time - 1) * src_row + k <= self.src_stride && self.bias.len() == c.filters);
+        for b in 0..self.batch {
+            let out_at = b * self.dst_stride + self.dst_offset;
+            assert!(
+                out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len,
+                "conv output out of bounds"
+            );
+            assert!(
+                (b + 1) * self.src_stride <= self.src.len(),
+                "conv input out of bounds"
+            );
+            let args = crate::avx512::ConvArgs {
+                // SAFETY: in bounds (checked above).
+                src: unsafe { self.src.as_ptr().add(b * self.src_stride) },
+                src_row,
+                m: c.out_time,
+                dst: unsafe { self.dst.add(out_at) },
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+                round: self.round,
+            };
+            // SAFETY: the session picks this kernel only when AVX-512F is present; the buffers
+            // were checked above; parts write disjoint panels, and the caller waits for all.
+            unsafe { crate::avx512::conv(&args, self.weight, p0, p1) };
+        }
+    }
+}
+
+/// One convolution over a batch on AMX, splittable by 16-filter block.
+#[cfg(target_arch = "x86_64")]
+struct AmxJob<'a> {
+    conv: ConvPlan,
+    weight: &'a crate::amx::PackedAmx,
+    bias: &'a [f32],
+    src: &'a [u16],
+    src_stride: usize,
+    dst: crate::amx::Dst,
+    dst_len: usize,
+    dst_stride: usize,
+    dst_offset: usize,
+    batch: usize,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for AmxJob<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl AmxJob<'_> {
+    /// Computes blocks `[b0, b1)` of every window.
+    fn run(&self, b0: usize, b1: usize) {
+        use crate::amx::{Dst, KT};
+        let c = &self.conv;
+        if b0 >= b1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        assert!(
+            (c.out_time - 1) * src_row + k.div_ceil(KT) * KT <= self.src_stride
+                && self.bias.len() == c.filters
+        );
+        for b in 0..self.batch {
+            let out_at = b * self.dst_stride + self.dst_offset;
+            assert!(
+                out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len,
+                "conv output out of bounds"
+            );
+            assert!(
+                (b + 1) * self.src_stride <= self.src.len(),
+                "conv input out of bounds"
+            );
+            // SAFETY: in bounds (checked above).
+            let dst = unsafe {
+                match self.dst {
+                    Dst::F32(p) => Dst::F32(p.add(out_at)),
+                    Dst::Bf16(p) => Dst::Bf16(p.add(out_at)),
+                }
+            };
+            let args = crate::amx::ConvArgs {
+                src: unsafe { self.src.as_ptr().add(b * self.src_stride) },
+                src_row,
+                m: c.out_time,
+                dst,
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+            };
+            // SAFETY: the session picks this kernel only when AMX is usable (AVX-512F
+            // included); the buffers were checked above (the bf16 buffers carry the K-padding
+            // slack); parts write disjoint blocks, and the caller waits for all.
+            unsafe { crate::amx::conv(&args, self.weight, b0, b1) };
+        }
+    }
+}
+
 /// One convolution over a batch, splittable by output channel across threads.
 struct ConvJob<'a> {
     conv: ConvPlan,
@@ -365,6 +936,8 @@ struct ConvJob<'a> {
     dst_stride: usize,
     dst_offset: usize,
     batch: usize,
+    /// Round the outputs to bf16 (emulated bf16 precision, next layer a convolution).
+    round: bool,
 }
 
 // SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
@@ -380,7 +953,9 @@ impl ConvJob<'_> {
         let k = c.kernel * c.in_channels;
         let nf = n1 - n0;
         // Weights as the N x K matrix W^T over [K, N] row-major memory; this part's rows.
-        let w = MatRef::from_row_major_slice(self.weight, k, c.filters).transpose().subrows(n0, nf);
+        let w = MatRef::from_row_major_slice(self.weight, k, c.filters)
+            .transpose()
+            .subrows(n0, nf);
         for b in 0..self.batch {
             // The patch matrix is a strided view of the padded input: row i starts at
             // i * stride * C and spans kernel * C contiguous floats. No im2col copy.
@@ -397,15 +972,33 @@ impl ConvJob<'_> {
             // SAFETY: in bounds (checked above); parts write disjoint channel ranges, and the
             // caller waits for all of them before touching the buffer again.
             let out_t = unsafe {
-                MatMut::from_raw_parts_mut(self.dst.add(out_at), nf, c.out_time, 1, c.filters as isize)
+                MatMut::from_raw_parts_mut(
+                    self.dst.add(out_at),
+                    nf,
+                    c.out_time,
+                    1,
+                    c.filters as isize,
+                )
             };
             // out^T [N, M] = W^T [N, K] * patches^T [K, M]; out^T is column-major, which is
             // the channels-last [M, N] output the next layer reads.
-            matmul(out_t, Accum::Replace, w, patches.transpose(), 1.0f32, Par::Seq);
+            matmul(
+                out_t,
+                Accum::Replace,
+                w,
+                patches.transpose(),
+                1.0f32,
+                Par::Seq,
+            );
             for t in 0..c.out_time {
                 // SAFETY: the same in-bounds, disjoint range, one output time step at a time.
-                let row = unsafe { std::slice::from_raw_parts_mut(self.dst.add(out_at + t * c.filters), nf) };
+                let row = unsafe {
+                    std::slice::from_raw_parts_mut(self.dst.add(out_at + t * c.filters), nf)
+                };
                 bias_activation(row, &self.bias[n0..n1], c.activation);
+                if self.round {
+                    row.iter_mut().for_each(|v| *v = crate::cpu::round_bf16(*v));
+                }
             }
         }
     }

@@ -10,7 +10,7 @@
 use std::hint::black_box;
 use std::sync::Arc;
 
-use emg_cnn::{Model, ModelSpec, Session, SessionConfig};
+use emg_cnn::{Kernel, Model, ModelSpec, Precision, Session, SessionConfig};
 use test_support::alloc::{count_allocations, count_allocations_on_threads, CountingAlloc};
 
 #[global_allocator]
@@ -21,27 +21,46 @@ static GLOBAL: CountingAlloc = CountingAlloc::new();
 fn steady_state_runs_allocate_nothing() {
     let model = Arc::new(Model::random(ModelSpec::table1(), 5).unwrap());
     let n = model.window_len();
-    for (threads, batch) in [(1usize, 1usize), (1, 4), (2, 1), (2, 4)] {
-        let mut session = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: 4 });
-        let input = vec![0.25f32; n * batch];
-        let mut out = vec![0.0f32; 15 * batch];
-        // A smaller batch than max_batch, then the full one, warm every path once.
-        session.run(&input, batch, &mut out).unwrap();
-        let ((), here) = count_allocations(|| {
-            for _ in 0..10 {
-                session.run(&input, batch, &mut out).unwrap();
-            }
-        });
-        assert_eq!(here, 0, "{threads} thread(s), batch {batch}: {here} allocations on the calling thread in 10 steady-state calls");
-        if threads > 1 {
-            let ((), everywhere) = count_allocations_on_threads(|| {
+    // Every path this machine runs: each f32 kernel, and each kernel at bf16 (AMX, or
+    // emulated on faer / AVX-512).
+    let mut paths = Vec::new();
+    for kernel in Kernel::available() {
+        if kernel != Kernel::AmxBf16 {
+            paths.push((kernel, Precision::F32));
+        }
+        paths.push((kernel, Precision::Bf16));
+    }
+    for (kernel, precision) in paths {
+        for (threads, batch) in [(1usize, 1usize), (1, 4), (2, 1), (2, 4)] {
+            let cfg = SessionConfig {
+                threads,
+                max_batch: 4,
+                kernel,
+                precision,
+            };
+            let mut session = Session::try_new(Arc::clone(&model), cfg).unwrap();
+            let threads_txt = format!("{kernel} {precision:?} {threads}");
+            let threads_label = &threads_txt;
+            let input = vec![0.25f32; n * batch];
+            let mut out = vec![0.0f32; 15 * batch];
+            // A smaller batch than max_batch, then the full one, warm every path once.
+            session.run(&input, batch, &mut out).unwrap();
+            let ((), here) = count_allocations(|| {
                 for _ in 0..10 {
                     session.run(&input, batch, &mut out).unwrap();
                 }
             });
-            assert_eq!(everywhere, 0, "{threads} threads, batch {batch}: {everywhere} allocations on all threads in 10 steady-state calls");
+            assert_eq!(here, 0, "{threads_label} thread(s), batch {batch}: {here} allocations on the calling thread in 10 steady-state calls");
+            if threads > 1 {
+                let ((), everywhere) = count_allocations_on_threads(|| {
+                    for _ in 0..10 {
+                        session.run(&input, batch, &mut out).unwrap();
+                    }
+                });
+                assert_eq!(everywhere, 0, "{threads_label} threads, batch {batch}: {everywhere} allocations on all threads in 10 steady-state calls");
+            }
+            assert!((out[..15].iter().sum::<f32>() - 1.0).abs() < 1e-4);
         }
-        assert!((out[..15].iter().sum::<f32>() - 1.0).abs() < 1e-4);
     }
     // The counters work: a Vec allocates.
     assert_eq!(count_allocations(|| drop(black_box(vec![1u8; 64]))).1, 1);

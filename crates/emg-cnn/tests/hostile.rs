@@ -215,7 +215,7 @@ fn huge_max_batch_is_an_error_not_an_abort() {
     let model = Arc::new(Model::load(TINY).unwrap());
     let fp = *model.footprint();
     for max_batch in [1usize << 40, usize::MAX, (DEFAULT_MAX_BYTES / fp.scratch_bytes_per_window) as usize + 1] {
-        let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch }).unwrap_err();
+        let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch, ..Default::default() }).unwrap_err();
         let msg = e.to_string();
         assert!(matches!(e, SessionError::TooLarge { .. }), "{msg}");
         assert!(msg.starts_with(&format!("session: max_batch {max_batch} needs ")), "{msg}");
@@ -223,13 +223,13 @@ fn huge_max_batch_is_an_error_not_an_abort() {
     }
     // The largest that fits is named, and works.
     let fits = fp.max_batch_within(DEFAULT_MAX_BYTES);
-    let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: usize::MAX }).unwrap_err();
+    let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: usize::MAX, ..Default::default() }).unwrap_err();
     assert!(e.to_string().ends_with(&format!("the most that fits is max_batch {fits}")), "{e}");
     assert!(e.to_string().contains(&format!("needs more than {} bytes", u64::MAX)), "{e}");
 
     // `new` never aborts: it caps max_batch at what the limit allows (or, if the system
     // refuses that much, falls back to 1).
-    let mut s = Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1 << 40 });
+    let mut s = Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1 << 40, ..Default::default() });
     assert!(s.config().max_batch == fits || s.config().max_batch == 1, "{:?}", s.config());
     let mut out = [0.0f32; 4];
     s.run_one(&[0.1f32; 27], &mut out).unwrap();
@@ -238,13 +238,13 @@ fn huge_max_batch_is_an_error_not_an_abort() {
     // A model loaded within a smaller limit sizes sessions within it.
     let limits = LoadLimits { max_bytes: 64 << 10, ..LoadLimits::DEFAULT };
     let small = Arc::new(Model::load_with_limits(TINY, &limits).unwrap());
-    let e = Session::try_new(Arc::clone(&small), SessionConfig { threads: 1, max_batch: 1 << 20 }).unwrap_err();
+    let e = Session::try_new(Arc::clone(&small), SessionConfig { threads: 1, max_batch: 1 << 20, ..Default::default() }).unwrap_err();
     assert!(e.to_string().contains("above the limit of 65536 bytes (64.0 KiB"), "{e}");
-    let s = Session::new(small, SessionConfig { threads: 1, max_batch: 1 << 20 });
+    let s = Session::new(small, SessionConfig { threads: 1, max_batch: 1 << 20, ..Default::default() });
     assert_eq!(s.config().max_batch, fp.max_batch_within(64 << 10));
 
     // Threads are bounded too.
-    let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1 << 40, max_batch: 1 }).unwrap_err();
+    let e = Session::try_new(Arc::clone(&model), SessionConfig { threads: 1 << 40, max_batch: 1, ..Default::default() }).unwrap_err();
     assert_eq!(e, SessionError::Threads { threads: 1 << 40, max: MAX_THREADS });
     assert!(e.to_string().contains("threads 1099511627776 is above the limit of 1024"), "{e}");
 }
@@ -525,7 +525,7 @@ fn one_case(bytes: &[u8], rng_batch: usize, tally: &mut Tally) {
             tally.ok += 1;
             let model = Arc::new(model);
             let max_batch = [1usize, 2, 3, 64, 1 << 40, usize::MAX][rng_batch % 6];
-            match Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch }) {
+            match Session::try_new(Arc::clone(&model), SessionConfig { threads: 1, max_batch, ..Default::default() }) {
                 Ok(mut s) => {
                     tally.sessions += 1;
                     let window = vec![0.25f32; model.window_len()];

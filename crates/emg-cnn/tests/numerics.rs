@@ -4,24 +4,75 @@ mod reference;
 
 use std::sync::Arc;
 
-use emg_cnn::{Activation, InputShape, Layer, Model, ModelSpec, Padding, Session, SessionConfig};
+use emg_cnn::{
+    bias_name, weight_name, Activation, InputShape, Kernel, Layer, LayerPlan, Model, ModelSpec,
+    Padding, Precision, Session, SessionConfig, TensorRef,
+};
 use proptest::prelude::*;
 
-/// Compares the engine's probabilities and the logits implied by them with the reference.
+/// The f32 kernels this machine runs (faer always; AVX-512 where present).
+fn f32_kernels() -> Vec<Kernel> {
+    Kernel::available()
+        .into_iter()
+        .filter(|k| *k != Kernel::AmxBf16)
+        .collect()
+}
+
+/// Every kernel this machine runs at bf16 precision (faer and AVX-512 emulate it).
+fn bf16_kernels() -> Vec<Kernel> {
+    Kernel::available()
+}
+
+fn config(threads: usize, max_batch: usize, kernel: Kernel, precision: Precision) -> SessionConfig {
+    SessionConfig {
+        threads,
+        max_batch,
+        kernel,
+        precision,
+    }
+}
+
+/// Compares the engine's probabilities and the logits implied by them with the reference, on
+/// every f32 kernel this machine runs.
 fn check(model: Model, batch: usize, threads: usize, seed: u64) -> Result<(), TestCaseError> {
     let model = Arc::new(model);
+    for kernel in f32_kernels() {
+        check_kernel(
+            &model,
+            batch,
+            config(threads, batch, kernel, Precision::F32),
+            seed,
+        )?;
+    }
+    Ok(())
+}
+
+fn check_kernel(
+    model: &Arc<Model>,
+    batch: usize,
+    cfg: SessionConfig,
+    seed: u64,
+) -> Result<(), TestCaseError> {
+    let model = Arc::clone(model);
     let n = model.window_len();
     let k = model.num_classes();
     let has_softmax = matches!(model.spec().layers.last(), Some(Layer::Softmax));
     let input = reference::input(n * batch, seed);
     let mut out = vec![0.0f32; k * batch];
-    let mut session = Session::new(Arc::clone(&model), SessionConfig { threads, max_batch: batch });
+    let mut session = Session::try_new(Arc::clone(&model), cfg).unwrap();
+    assert_eq!(
+        (session.config().kernel, session.config().precision),
+        (cfg.kernel, cfg.precision)
+    );
     session.run(&input, batch, &mut out).unwrap();
     for b in 0..batch {
         let (logits, probs) = reference::forward(&model, &input[b * n..(b + 1) * n]);
         let got = &out[b * k..(b + 1) * k];
         for (g, p) in got.iter().zip(&probs) {
-            prop_assert!((*g as f64 - p).abs() <= 1e-5, "window {b}: prob {g} vs reference {p}");
+            prop_assert!(
+                (*g as f64 - p).abs() <= 1e-5,
+                "{cfg:?} window {b}: prob {g} vs reference {p}"
+            );
         }
         if has_softmax {
             // Logits are recovered up to a constant: compare log-prob differences to class 0.
@@ -30,13 +81,19 @@ fn check(model: Model, batch: usize, threads: usize, seed: u64) -> Result<(), Te
                 let g = (got[j] as f64).ln() - (got[0] as f64).ln();
                 let r = logits[j] - logits[0];
                 if got[j] > 1e-30 && got[0] > 1e-30 {
-                    prop_assert!((g - r).abs() <= 1e-4 * scale, "window {b} class {j}: logit diff {g} vs {r} (scale {scale})");
+                    prop_assert!(
+                        (g - r).abs() <= 1e-4 * scale,
+                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r} (scale {scale})"
+                    );
                 }
             }
         } else {
             let scale = logits.iter().map(|v| v.abs()).fold(1e-3, f64::max);
             for (g, r) in got.iter().zip(&logits) {
-                prop_assert!((*g as f64 - r).abs() <= 1e-4 * scale, "window {b}: output {g} vs {r}");
+                prop_assert!(
+                    (*g as f64 - r).abs() <= 1e-4 * scale,
+                    "{cfg:?} window {b}: output {g} vs {r}"
+                );
             }
         }
     }
@@ -50,33 +107,271 @@ fn table1_matches_reference_batch1_and_batch2_two_threads() {
     check(model, 2, 2, 2).unwrap();
 }
 
+/// The bf16 precision against the float64 reference of the exact model, within the derived
+/// bounds of `reference::forward_bf16_bound`: the rigorous worst case (probabilities and logit
+/// differences), and logit differences within 6 of the propagated standard deviations. Returns
+/// the largest error / (6 sigma) ratio seen.
+fn check_bf16(
+    model: &Arc<Model>,
+    batch: usize,
+    cfg: SessionConfig,
+    seed: u64,
+) -> Result<f64, TestCaseError> {
+    let n = model.window_len();
+    let k = model.num_classes();
+    let has_softmax = matches!(model.spec().layers.last(), Some(Layer::Softmax));
+    let input = reference::input(n * batch, seed);
+    let mut out = vec![0.0f32; k * batch];
+    let mut session = Session::try_new(Arc::clone(model), cfg).unwrap();
+    assert_eq!(
+        (session.config().kernel, session.config().precision),
+        (cfg.kernel, Precision::Bf16)
+    );
+    session.run(&input, batch, &mut out).unwrap();
+    let mut worst = 0.0f64;
+    for b in 0..batch {
+        let (logits, probs, logit_err, prob_err, sigma) =
+            reference::forward_bf16_bound(model, &input[b * n..(b + 1) * n]);
+        let got = &out[b * k..(b + 1) * k];
+        for ((g, p), e) in got.iter().zip(&probs).zip(&prob_err) {
+            // f32 output rounding and softmax arithmetic on top of the bound.
+            let bound = e + 2e-6 * p.abs().max(1e-3) + 1e-30;
+            let d = (*g as f64 - p).abs();
+            prop_assert!(
+                d <= bound,
+                "{cfg:?} window {b}: output {g} vs reference {p}, bound {bound}"
+            );
+        }
+        if has_softmax {
+            let l = logit_err.iter().cloned().fold(0.0, f64::max);
+            for j in 1..k {
+                if got[j] > 1e-30 && got[0] > 1e-30 {
+                    let g = (got[j] as f64).ln() - (got[0] as f64).ln();
+                    let r = logits[j] - logits[0];
+                    let bound = 2.0 * l + 1e-5 * (1.0 + r.abs());
+                    prop_assert!(
+                        (g - r).abs() <= bound,
+                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, bound {bound}"
+                    );
+                    // f32 softmax / log round trip: a few ulps of the logit scale.
+                    let six = 6.0 * (sigma[j] * sigma[j] + sigma[0] * sigma[0]).sqrt()
+                        + 1e-5 * (1.0 + r.abs());
+                    worst = worst.max((g - r).abs() / six);
+                    prop_assert!(
+                        (g - r).abs() <= six,
+                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, 6 sigma {six}"
+                    );
+                }
+            }
+        }
+    }
+    Ok(worst)
+}
+
+/// Table I with He-uniform weights (limit sqrt(6 / fan_in)) and small biases: activations keep
+/// their scale through the six ReLU convolutions, as in a trained model.
+fn he_table1(seed: u64) -> Model {
+    let spec = ModelSpec::table1();
+    let plan = spec.plan().unwrap();
+    let mut tensors = std::collections::HashMap::new();
+    for (i, p) in plan.iter().enumerate() {
+        let (shape, fan_in, n) = match p {
+            LayerPlan::Conv(c) => (
+                c.weight_shape().to_vec(),
+                c.kernel * c.in_channels,
+                c.filters,
+            ),
+            LayerPlan::Dense(d) => (vec![d.inputs, d.units], d.inputs, d.units),
+            _ => continue,
+        };
+        let len: usize = shape.iter().product();
+        let limit = (6.0 / fan_in as f64).sqrt() as f32;
+        let w: Vec<f32> = reference::input(len, seed ^ (i as u64 * 7919))
+            .iter()
+            .map(|v| v * limit)
+            .collect();
+        let b: Vec<f32> = reference::input(n, seed ^ (i as u64 * 104729))
+            .iter()
+            .map(|v| v * 0.01)
+            .collect();
+        tensors.insert(weight_name(i), (shape, w));
+        tensors.insert(bias_name(i), (vec![n], b));
+    }
+    Model::from_tensors(spec, |name| {
+        tensors
+            .get(name)
+            .map(|(s, d)| TensorRef { shape: s, data: d })
+    })
+    .unwrap()
+}
+
+#[test]
+fn table1_every_f32_kernel_within_reference_bounds_1_and_2_threads() {
+    let model = Arc::new(Model::random(ModelSpec::table1(), 42).unwrap());
+    let he = Arc::new(he_table1(11));
+    for kernel in f32_kernels() {
+        for threads in [1, 2] {
+            for m in [&model, &he] {
+                check_kernel(m, 2, config(threads, 2, kernel, Precision::F32), 5).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn table1_f32_kernels_give_the_same_bits_on_1_and_2_threads() {
+    let model = Arc::new(he_table1(3));
+    let input = reference::input(model.window_len(), 21);
+    for kernel in f32_kernels()
+        .into_iter()
+        .chain([Kernel::AmxBf16].into_iter().filter(|k| k.is_supported()))
+    {
+        let precision = if kernel == Kernel::AmxBf16 {
+            Precision::Bf16
+        } else {
+            Precision::F32
+        };
+        let mut outs = Vec::new();
+        for threads in [1, 2] {
+            let mut out = [0.0f32; 15];
+            Session::try_new(Arc::clone(&model), config(threads, 1, kernel, precision))
+                .unwrap()
+                .run_one(&input, &mut out)
+                .unwrap();
+            outs.push(out);
+        }
+        assert_eq!(outs[0], outs[1], "{kernel}: 1 vs 2 threads");
+    }
+}
+
+#[test]
+fn table1_bf16_within_derived_bound_every_kernel() {
+    let he = Arc::new(he_table1(7));
+    let glorot = Arc::new(Model::random(ModelSpec::table1(), 42).unwrap());
+    for kernel in bf16_kernels() {
+        for threads in [1, 2] {
+            for (name, m) in [("he", &he), ("glorot", &glorot)] {
+                let worst =
+                    check_bf16(m, 2, config(threads, 2, kernel, Precision::Bf16), 13).unwrap();
+                println!("bf16 {kernel} {threads} thread(s) {name}: largest logit error / (6 sigma) {worst:.3}");
+            }
+        }
+    }
+}
+
+#[test]
+fn amx_matches_emulated_bf16_closely() {
+    if !Kernel::AmxBf16.is_supported() {
+        return;
+    }
+    // Same rounded operands, only the f32 summation order differs; a sum on either side of a
+    // bf16 rounding boundary then differs by one bf16 ulp (2^-8 relative) in the next layer's
+    // input, so the outputs agree to about a percent, far inside the derived bound.
+    let model = Arc::new(he_table1(5));
+    let input = reference::input(model.window_len(), 3);
+    let mut outs = Vec::new();
+    for kernel in [Kernel::AmxBf16, Kernel::Faer] {
+        let mut out = [0.0f32; 15];
+        Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::Bf16))
+            .unwrap()
+            .run_one(&input, &mut out)
+            .unwrap();
+        outs.push(out);
+    }
+    for (a, b) in outs[0].iter().zip(&outs[1]) {
+        assert!(
+            (a - b).abs() <= 1e-2 * a.abs().max(b.abs()).max(1e-3),
+            "amx {a} vs emulated {b}"
+        );
+    }
+}
+
+#[test]
+fn kernels_resolve_and_refuse() {
+    let model = Arc::new(Model::random(ModelSpec::table1(), 1).unwrap());
+    // AMX computes bf16 only.
+    let e = Session::try_new(
+        Arc::clone(&model),
+        config(1, 1, Kernel::AmxBf16, Precision::F32),
+    )
+    .unwrap_err();
+    assert!(matches!(e, emg_cnn::SessionError::Kernel { .. }), "{e}");
+    // Session::new falls back to a kernel that runs.
+    let s = Session::new(
+        Arc::clone(&model),
+        config(1, 1, Kernel::AmxBf16, Precision::F32),
+    );
+    assert_eq!(s.config().precision, Precision::F32);
+    assert_ne!(s.config().kernel, Kernel::AmxBf16);
+    // Defaults: f32, a resolved kernel.
+    let s = Session::new(Arc::clone(&model), SessionConfig::default());
+    assert_eq!(s.config().precision, Precision::F32);
+    assert_ne!(s.config().kernel, Kernel::Auto);
+    // Precision::Auto is bf16 exactly where AMX runs.
+    let s = Session::new(
+        Arc::clone(&model),
+        config(1, 1, Kernel::Auto, Precision::Auto),
+    );
+    let amx = Kernel::AmxBf16.is_supported();
+    assert_eq!(
+        s.config().precision,
+        if amx { Precision::Bf16 } else { Precision::F32 }
+    );
+    if !amx {
+        assert!(Session::try_new(model, config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
+    }
+    assert_eq!("avx512".parse::<Kernel>(), Ok(Kernel::Avx512F32));
+    assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+}
+
 #[test]
 fn table1_batch_equals_single_windows() {
     let model = Arc::new(Model::random(ModelSpec::table1(), 3).unwrap());
     let n = model.window_len();
     let input = reference::input(n * 4, 9);
     let mut batched = vec![0.0f32; 15 * 4];
-    Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 4 }).run(&input, 4, &mut batched).unwrap();
+    Session::new(
+        Arc::clone(&model),
+        SessionConfig {
+            threads: 1,
+            max_batch: 4,
+            ..Default::default()
+        },
+    )
+    .run(&input, 4, &mut batched)
+    .unwrap();
     let mut one = Session::new(model, SessionConfig::default());
     for b in 0..4 {
         let mut out = [0.0f32; 15];
         one.run_one(&input[b * n..(b + 1) * n], &mut out).unwrap();
         for (a, c) in out.iter().zip(&batched[b * 15..(b + 1) * 15]) {
-            assert!((a - c).abs() <= 1e-6, "window {b}: single {a} vs batched {c}");
+            assert!(
+                (a - c).abs() <= 1e-6,
+                "window {b}: single {a} vs batched {c}"
+            );
         }
     }
 }
 
 fn arb_conv() -> impl Strategy<Value = Layer> {
-    (1usize..12, 1usize..9, 1usize..4, prop::bool::ANY, prop::bool::ANY).prop_map(|(filters, kernel, stride, same, relu)| {
-        Layer::Conv1d {
+    (
+        1usize..12,
+        1usize..9,
+        1usize..4,
+        prop::bool::ANY,
+        prop::bool::ANY,
+    )
+        .prop_map(|(filters, kernel, stride, same, relu)| Layer::Conv1d {
             filters,
             kernel,
             stride,
             padding: if same { Padding::Same } else { Padding::Valid },
-            activation: if relu { Activation::Relu } else { Activation::None },
-        }
-    })
+            activation: if relu {
+                Activation::Relu
+            } else {
+                Activation::None
+            },
+        })
 }
 
 prop_compose! {
@@ -114,5 +409,15 @@ proptest! {
         prop_assume!(spec.plan().is_ok());
         let model = Model::random(spec, seed).unwrap();
         check(model, batch, threads, seed ^ 0xabc)?;
+    }
+
+    /// The same random stacks at bf16 precision on every kernel, within the derived bound.
+    #[test]
+    fn random_architectures_bf16_within_derived_bound(spec in arb_spec(), seed in 0u64..1000, batch in 1usize..4, threads in 1usize..3) {
+        prop_assume!(spec.plan().is_ok());
+        let model = Arc::new(Model::random(spec, seed).unwrap());
+        for kernel in bf16_kernels() {
+            check_bf16(&model, batch, config(threads, batch, kernel, Precision::Bf16), seed ^ 0x5eed)?;
+        }
     }
 }

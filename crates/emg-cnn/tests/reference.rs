@@ -98,3 +98,171 @@ pub fn input(n: usize, seed: u64) -> Vec<f32> {
         })
         .collect()
 }
+
+/// bf16 unit roundoff: 8 significant bits, round to nearest.
+pub const U_BF16: f64 = 1.0 / 256.0;
+
+/// f32 accumulation of `n` terms: gamma_n = n u / (1 - n u), u = 2^-24.
+fn gamma(n: usize) -> f64 {
+    let nu = n as f64 * (1.0f64 / 16_777_216.0);
+    nu / (1.0 - nu)
+}
+
+/// The float64 forward pass of the exact model, together with a rigorous bound on how far the
+/// engine's bf16 precision can be from it (see the crate docs, "bf16 error bound"): every conv
+/// input rounded to bf16 (relative error <= u = 2^-8), every conv weight rounded to bf16,
+/// products exact in f32, f32 accumulation of K + 1 terms in any order (gamma_{K+2}), dense
+/// layers in f32. Per activation `e` bounds |computed - exact|:
+///
+/// - into a conv: e' = e + u (|x| + e)
+/// - conv: e_z = sum_k |w_k| ((1 + u) e'_k + u |x_k| + gamma (1 + u) (|x_k| + e'_k))
+/// - dense: e_z = sum_j |w_j| (e_j + gamma (|x_j| + e_j))
+/// - ReLU is 1-Lipschitz; softmax: |p' - p| <= p (exp(2 L) - 1), L the largest logit bound.
+///
+/// This worst case is rigorous but, over Table I's K = 16384 products, far above what
+/// rounding errors do. Alongside it the same pass propagates a statistical bound: every
+/// rounding error an independent zero-mean variable of variance (u |x|)^2 / 3, so variances add
+/// through the linear layers (var_z = sum w^2 var_in + the f32 accumulation's
+/// K (2^-24)^2 / 3 (sum |w x|)^2) and ReLU does not increase them; the tests hold logit
+/// differences to 6 standard deviations.
+///
+/// Returns (logits, output, logit error bound, output error bound, logit standard deviation),
+/// each per class.
+pub fn forward_bf16_bound(
+    model: &Model,
+    window: &[f32],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let u3 = U_BF16 * U_BF16 / 3.0;
+    let f3 = (1.0f64 / 16_777_216.0).powi(2) / 3.0;
+    let u = U_BF16;
+    let spec = model.spec();
+    let (mut t, mut c) = (spec.input.time, spec.input.channels);
+    let mut x: Vec<f64> = window.iter().map(|&v| v as f64).collect();
+    let mut e: Vec<f64> = vec![0.0; x.len()];
+    let mut var: Vec<f64> = vec![0.0; x.len()];
+    let mut logits = Vec::new();
+    let mut logit_err = Vec::new();
+    let mut logit_var = Vec::new();
+    for (i, p) in model.plan().iter().enumerate() {
+        match p {
+            LayerPlan::Conv(cv) => {
+                let w = model.tensor(&weight_name(i)).unwrap();
+                let b = model.tensor(&bias_name(i)).unwrap();
+                let er: Vec<f64> = x
+                    .iter()
+                    .zip(&e)
+                    .map(|(xv, ev)| ev + u * (xv.abs() + ev))
+                    .collect();
+                let vr: Vec<f64> = x
+                    .iter()
+                    .zip(&var)
+                    .map(|(xv, vv)| vv + u3 * (xv * xv + vv))
+                    .collect();
+                let mut vy = vec![0.0f64; cv.out_time * cv.filters];
+                let mut mag = vec![0.0f64; cv.filters];
+                let g = gamma(cv.kernel * cv.in_channels + 2);
+                let mut y = vec![0.0f64; cv.out_time * cv.filters];
+                let mut ey = vec![0.0f64; cv.out_time * cv.filters];
+                for o in 0..cv.out_time {
+                    let yo = &mut y[o * cv.filters..(o + 1) * cv.filters];
+                    let eo = &mut ey[o * cv.filters..(o + 1) * cv.filters];
+                    let vo = &mut vy[o * cv.filters..(o + 1) * cv.filters];
+                    for (f, v) in yo.iter_mut().enumerate() {
+                        *v = b[f] as f64;
+                        eo[f] = g * (b[f] as f64).abs();
+                        mag[f] = (b[f] as f64).abs();
+                    }
+                    for k in 0..cv.kernel {
+                        let pos = (o * cv.stride + k) as isize - cv.pad_left as isize;
+                        if pos < 0 || pos >= t as isize {
+                            continue;
+                        }
+                        for ci in 0..c {
+                            let at = pos as usize * c + ci;
+                            let (xv, ev) = (x[at], er[at]);
+                            let coef =
+                                (1.0 + u) * ev + u * xv.abs() + g * (1.0 + u) * (xv.abs() + ev);
+                            let vcoef = vr[at] * (1.0 + u) * (1.0 + u) + u3 * xv * xv;
+                            let row = &w[(k * cv.in_channels + ci) * cv.filters..][..cv.filters];
+                            for (f, wv) in row.iter().enumerate() {
+                                let wv = *wv as f64;
+                                yo[f] += xv * wv;
+                                eo[f] += wv.abs() * coef;
+                                vo[f] += wv * wv * vcoef;
+                                mag[f] += (wv * xv).abs();
+                            }
+                        }
+                    }
+                    let kk = (cv.kernel * cv.in_channels + 1) as f64;
+                    for (vv, m) in vo.iter_mut().zip(&mag) {
+                        *vv += kk * f3 * m * m;
+                    }
+                    for v in yo.iter_mut() {
+                        *v = act(*v, cv.activation);
+                    }
+                }
+                x = y;
+                e = ey;
+                var = vy;
+                t = cv.out_time;
+                c = cv.filters;
+            }
+            LayerPlan::Flatten { len } => {
+                c = *len;
+                t = 1;
+            }
+            LayerPlan::Dense(d) => {
+                let w = model.tensor(&weight_name(i)).unwrap();
+                let b = model.tensor(&bias_name(i)).unwrap();
+                let g = gamma(d.inputs + 2);
+                let mut y = vec![0.0f64; d.units];
+                let mut ey = vec![0.0f64; d.units];
+                let mut vy = vec![0.0f64; d.units];
+                for u_ in 0..d.units {
+                    let mut acc = b[u_] as f64;
+                    let mut err = g * (b[u_] as f64).abs();
+                    let (mut vv, mut m) = (0.0f64, (b[u_] as f64).abs());
+                    for j in 0..d.inputs {
+                        let wv = w[j * d.units + u_] as f64;
+                        acc += x[j] * wv;
+                        err += wv.abs() * (e[j] + g * (x[j].abs() + e[j]));
+                        vv += wv * wv * var[j];
+                        m += (wv * x[j]).abs();
+                    }
+                    y[u_] = act(acc, d.activation);
+                    ey[u_] = err;
+                    vy[u_] = vv + (d.inputs + 1) as f64 * f3 * m * m;
+                }
+                x = y;
+                e = ey;
+                var = vy;
+                t = 1;
+                c = d.units;
+            }
+            LayerPlan::Identity => {}
+            LayerPlan::Softmax => {
+                logits = x.clone();
+                logit_err = e.clone();
+                logit_var = var.clone();
+                let l = e.iter().cloned().fold(0.0, f64::max);
+                let m = x.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+                let ex: Vec<f64> = x.iter().map(|v| (v - m).exp()).collect();
+                let s: f64 = ex.iter().sum();
+                x = ex.into_iter().map(|v| v / s).collect();
+                e = x.iter().map(|p| p * ((2.0 * l).exp() - 1.0)).collect();
+            }
+        }
+    }
+    if logits.is_empty() {
+        logits = x.clone();
+        logit_err = e.clone();
+        logit_var = var.clone();
+    }
+    (
+        logits,
+        x,
+        logit_err,
+        e,
+        logit_var.iter().map(|v| v.sqrt()).collect(),
+    )
+}

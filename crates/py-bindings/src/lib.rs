@@ -85,10 +85,17 @@ impl PyModel {
     /// scratch exceeds the model's limit is a `ValueError` naming it and the limit, not an
     /// abort of the interpreter.
     fn wrap(model: emg_cnn::Model, threads: usize, max_batch: usize) -> PyResult<Self> {
+        Self::wrap_with(model, emg_cnn::SessionConfig { threads, max_batch, ..Default::default() })
+    }
+
+    /// [`PyModel::wrap`] with a full session configuration (precision, kernel).
+    fn wrap_with(model: emg_cnn::Model, config: emg_cnn::SessionConfig) -> PyResult<Self> {
         let model = Arc::new(model);
-        let session = emg_cnn::Session::try_new(Arc::clone(&model), emg_cnn::SessionConfig { threads, max_batch })
+        let session = emg_cnn::Session::try_new(Arc::clone(&model), config)
             .map_err(|e| match e {
-                emg_cnn::SessionError::TooLarge { .. } | emg_cnn::SessionError::Threads { .. } => PyValueError::new_err(e.to_string()),
+                emg_cnn::SessionError::TooLarge { .. }
+                | emg_cnn::SessionError::Threads { .. }
+                | emg_cnn::SessionError::Kernel { .. } => PyValueError::new_err(e.to_string()),
                 emg_cnn::SessionError::Alloc { .. } => PyMemoryError::new_err(e.to_string()),
             })?;
         let max_batch = session.config().max_batch;
@@ -100,11 +107,16 @@ impl PyModel {
 impl PyModel {
     /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
     /// A `max_batch` whose session would exceed the memory limit raises `ValueError`.
+    /// `precision` is `"f32"` (default), `"bf16"` or `"auto"` (bf16 where the CPU has AMX);
+    /// `kernel` is `"auto"` (default), `"faer"`, `"avx512"` or `"amx"`; a kernel this CPU
+    /// cannot run (or AMX at f32) raises `ValueError`.
     #[staticmethod]
-    #[pyo3(signature = (path, threads = 1, max_batch = 64))]
-    fn load(path: &str, threads: usize, max_batch: usize) -> PyResult<Self> {
+    #[pyo3(signature = (path, threads = 1, max_batch = 64, precision = "f32", kernel = "auto"))]
+    fn load(path: &str, threads: usize, max_batch: usize, precision: &str, kernel: &str) -> PyResult<Self> {
+        let precision: emg_cnn::Precision = precision.parse().map_err(PyValueError::new_err)?;
+        let kernel: emg_cnn::Kernel = kernel.parse().map_err(PyValueError::new_err)?;
         let m = emg_cnn::Model::load(path).map_err(model_err)?;
-        Self::wrap(m, threads, max_batch)
+        Self::wrap_with(m, emg_cnn::SessionConfig { threads, max_batch, precision, kernel })
     }
 
     /// Builds a model from an architecture (JSON text) and named float32 arrays.

@@ -1,0 +1,265 @@
+//! The f32 convolution on AVX-512F: weights packed once into 32-column panels, a register-tiled
+//! micro-kernel of up to 14 output time steps x 32 filters, bias + activation (and, for the
+//! emulated bf16 precision, rounding to bf16) fused into the last K block.
+//!
+//! The product is `out [M, N] = patches [M, K] * W [K, N]`, with `M` the output time steps,
+//! `K = kernel * in_channels` and `N` the filters. Patch row `m` is the strided view of the
+//! padded channels-last input starting at `m * stride * C` (no im2col copy); it is read by
+//! broadcasts. `W` is packed per 32-filter panel as `[K, 32]` contiguous floats, so the
+//! kernel streams the weights linearly. Each output element is one f32 FMA chain over `k`
+//! in order, whatever the thread split: 1 and 2 threads give bit-identical results.
+
+#![cfg(target_arch = "x86_64")]
+
+use core::arch::x86_64::*;
+
+/// Filters per packed panel: two AVX-512 registers.
+pub(crate) const NR: usize = 32;
+/// Most output rows per micro-tile: 2 x 14 accumulators + 2 weight registers + 1 broadcast.
+pub(crate) const MR_MAX: usize = 14;
+/// K block: a 32 KiB slice of one panel, reused from L1 by every micro-tile of the block.
+pub(crate) const KC: usize = 256;
+
+/// One cache line of floats.
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+pub(crate) struct Line(pub(crate) [f32; 16]);
+
+/// A conv layer's weights as `ceil(N / 32)` panels of `[K, 32]` floats (columns past `N` zero).
+#[derive(Clone)]
+pub(crate) struct PackedF32 {
+    pub(crate) k: usize,
+    pub(crate) n: usize,
+    data: Vec<Line>,
+}
+
+impl std::fmt::Debug for PackedF32 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PackedF32")
+            .field("k", &self.k)
+            .field("n", &self.n)
+            .finish()
+    }
+}
+
+impl PackedF32 {
+    /// Packs `[k, n]` row-major weights; `round` rounds every weight to bf16 first (the emulated
+    /// bf16 precision). `None` if the allocation is refused.
+    pub(crate) fn pack(weight: &[f32], k: usize, n: usize, round: bool) -> Option<PackedF32> {
+        debug_assert_eq!(weight.len(), k * n);
+        let panels = n.div_ceil(NR);
+        let lines = panels.checked_mul(k)?.checked_mul(NR / 16)?;
+        let mut data = Vec::new();
+        data.try_reserve_exact(lines).ok()?;
+        data.resize(lines, Line([0.0; 16]));
+        for p in 0..panels {
+            for kk in 0..k {
+                let row = &weight[kk * n..(kk + 1) * n];
+                for j in 0..NR.min(n - p * NR) {
+                    let v = row[p * NR + j];
+                    data[(p * k + kk) * 2 + j / 16].0[j % 16] =
+                        if round { crate::cpu::round_bf16(v) } else { v };
+                }
+            }
+        }
+        Some(PackedF32 { k, n, data })
+    }
+
+    pub(crate) fn panels(&self) -> usize {
+        self.n.div_ceil(NR)
+    }
+
+    pub(crate) fn bytes(&self) -> usize {
+        self.data.len() * 64
+    }
+}
+
+/// One window of one convolution.
+pub(crate) struct ConvArgs {
+    /// First patch row (the padded input of this window).
+    pub(crate) src: *const f32,
+    /// Floats between patch rows (`stride * in_channels`).
+    pub(crate) src_row: usize,
+    /// Output time steps.
+    pub(crate) m: usize,
+    /// Output row 0, channel 0.
+    pub(crate) dst: *mut f32,
+    /// Floats between output rows (`filters`).
+    pub(crate) dst_row: usize,
+    pub(crate) bias: *const f32,
+    pub(crate) relu: bool,
+    /// Round the outputs to bf16 (emulated bf16 precision, next layer a convolution).
+    pub(crate) round: bool,
+}
+
+/// Computes panels `[p0, p1)` of one window.
+///
+/// # Safety
+/// AVX-512F must be present. `src` must be readable for `(m - 1) * src_row + k` floats, `dst`
+/// writable for `(m - 1) * dst_row + n` floats (only columns of panels `[p0, p1)` below `n` are
+/// written), `bias` readable for `n` floats.
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
+    let (k, n, m) = (w.k, w.n, a.m);
+    let tiles = m.div_ceil(MR_MAX);
+    let base = w.data.as_ptr() as *const f32;
+    for p in p0..p1 {
+        let col0 = p * NR;
+        let valid = (n - col0).min(NR);
+        let mask0: u16 = if valid >= 16 {
+            0xFFFF
+        } else {
+            ((1u32 << valid) - 1) as u16
+        };
+        let mask1: u16 = if valid >= 32 {
+            0xFFFF
+        } else if valid > 16 {
+            ((1u32 << (valid - 16)) - 1) as u16
+        } else {
+            0
+        };
+        // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for.
+        let panel = unsafe { base.add(p * k * NR) };
+        let mut kc0 = 0;
+        while kc0 < k {
+            let kc = KC.min(k - kc0);
+            let first = kc0 == 0;
+            let last = kc0 + kc == k;
+            let mut row = 0;
+            for t in 0..tiles {
+                let mr = m / tiles + usize::from(t < m % tiles);
+                let tile = Tile {
+                    a: unsafe { a.src.add(row * a.src_row + kc0) },
+                    lda: a.src_row,
+                    b: unsafe { panel.add(kc0 * NR) },
+                    kc,
+                    c: unsafe { a.dst.add(row * a.dst_row + col0) },
+                    ldc: a.dst_row,
+                    mask0,
+                    mask1,
+                    load_c: !first,
+                    epilogue: last.then(|| unsafe { a.bias.add(col0) }),
+                    relu: a.relu,
+                    round: a.round,
+                };
+                unsafe { dispatch(mr, &tile) };
+                row += mr;
+            }
+            kc0 += kc;
+        }
+    }
+}
+
+struct Tile {
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    kc: usize,
+    c: *mut f32,
+    ldc: usize,
+    mask0: u16,
+    mask1: u16,
+    load_c: bool,
+    /// `Some(bias of this panel)` on the last K block: add it, activate, store final values.
+    epilogue: Option<*const f32>,
+    relu: bool,
+    round: bool,
+}
+
+#[target_feature(enable = "avx512f")]
+unsafe fn dispatch(mr: usize, t: &Tile) {
+    // SAFETY: forwarded from `conv`.
+    unsafe {
+        match mr {
+            1 => micro::<1>(t),
+            2 => micro::<2>(t),
+            3 => micro::<3>(t),
+            4 => micro::<4>(t),
+            5 => micro::<5>(t),
+            6 => micro::<6>(t),
+            7 => micro::<7>(t),
+            8 => micro::<8>(t),
+            9 => micro::<9>(t),
+            10 => micro::<10>(t),
+            11 => micro::<11>(t),
+            12 => micro::<12>(t),
+            13 => micro::<13>(t),
+            14 => micro::<14>(t),
+            _ => unreachable!("micro-tile of {mr} rows"),
+        }
+    }
+}
+
+/// `MR` rows x 32 columns, `kc` deep.
+#[target_feature(enable = "avx512f")]
+unsafe fn micro<const MR: usize>(t: &Tile) {
+    let mut c0 = [_mm512_setzero_ps(); MR];
+    let mut c1 = [_mm512_setzero_ps(); MR];
+    // SAFETY: every address is inside the buffers `conv` was given (masked at the N edge).
+    unsafe {
+        if t.load_c {
+            for i in 0..MR {
+                c0[i] = _mm512_maskz_loadu_ps(t.mask0, t.c.add(i * t.ldc));
+                c1[i] = _mm512_maskz_loadu_ps(t.mask1, t.c.add(i * t.ldc + 16));
+            }
+        }
+        let mut a = t.a;
+        let mut b = t.b;
+        for _ in 0..t.kc {
+            let b0 = _mm512_load_ps(b);
+            let b1 = _mm512_load_ps(b.add(16));
+            for i in 0..MR {
+                let x = _mm512_set1_ps(*a.add(i * t.lda));
+                c0[i] = _mm512_fmadd_ps(x, b0, c0[i]);
+                c1[i] = _mm512_fmadd_ps(x, b1, c1[i]);
+            }
+            a = a.add(1);
+            b = b.add(NR);
+        }
+        if let Some(bias) = t.epilogue {
+            let bias0 = _mm512_maskz_loadu_ps(t.mask0, bias);
+            let bias1 = _mm512_maskz_loadu_ps(t.mask1, bias.add(16));
+            for i in 0..MR {
+                c0[i] = finish(_mm512_add_ps(c0[i], bias0), t.relu, t.round);
+                c1[i] = finish(_mm512_add_ps(c1[i], bias1), t.relu, t.round);
+            }
+        }
+        for i in 0..MR {
+            _mm512_mask_storeu_ps(t.c.add(i * t.ldc), t.mask0, c0[i]);
+            _mm512_mask_storeu_ps(t.c.add(i * t.ldc + 16), t.mask1, c1[i]);
+        }
+    }
+}
+
+/// Activation, then optional rounding to bf16 (kept as f32).
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn finish(v: __m512, relu: bool, round: bool) -> __m512 {
+    let v = if relu {
+        _mm512_max_ps(v, _mm512_setzero_ps())
+    } else {
+        v
+    };
+    if round {
+        _mm512_castsi512_ps(_mm512_slli_epi32::<16>(bf16_bits16(v)))
+    } else {
+        v
+    }
+}
+
+/// Each lane rounded to bf16 (nearest, ties to even), the 16 bf16 bits in the low half of the
+/// lane. NaN stays a (quiet) NaN.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn bf16_bits16(v: __m512) -> __m512i {
+    let bits = _mm512_castps_si512(v);
+    let lsb = _mm512_and_si512(_mm512_srli_epi32::<16>(bits), _mm512_set1_epi32(1));
+    let rounded = _mm512_add_epi32(bits, _mm512_add_epi32(lsb, _mm512_set1_epi32(0x7FFF)));
+    let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+    let rounded = _mm512_mask_mov_epi32(
+        rounded,
+        nan,
+        _mm512_or_si512(bits, _mm512_set1_epi32(0x0040_0000)),
+    );
+    _mm512_srli_epi32::<16>(rounded)
+}
