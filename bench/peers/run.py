@@ -192,19 +192,30 @@ def main():
     rows = []
     for th in args.threads:
         ort_row = run_json(pinned(th) + [sys.executable, __file__, "--worker", "ort", "--model", str(onnx_path), "--batch", str(args.batch)] + common + [str(th)])
-        ours_row = run_json(pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch)] + common + [str(th)])
-        ours_row["engine"] = "emg-cnn"
-        group = [ours_row, ort_row]
+        # Every emg-cnn path this machine runs: f32 on faer and AVX-512, bf16 on AMX (and
+        # emulated on faer / AVX-512). A path the CPU lacks is refused by the example: skipped.
+        group = []
+        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16")]:
+            cmd = pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch), "--kernel", kernel, "--precision", precision]
+            try:
+                row = run_json(cmd + common + [str(th)])
+            except subprocess.CalledProcessError:
+                continue
+            row["engine"] = f"emg-cnn {kernel} {precision}"
+            group.append(row)
+        group.append(ort_row)
         if have_torch:
             group.append(run_json(pinned(th) + [sys.executable, __file__, "--worker", "torch", "--model", str(ours), "--batch", str(args.batch)] + common + [str(th)]))
         for r in group:
             r["threads"] = th
             r["ratio"] = ort_row["median_ms_per_window"] / r["median_ms_per_window"]
-            if abs(r["out0"] - ort_row["out0"]) > 1e-5:
+            # bf16 rounds weights and activations: its outputs differ at the percent level.
+            tol = 5e-2 if r.get("precision") == "bf16" else 1e-5
+            if abs(r["out0"] - ort_row["out0"]) > tol * max(1.0, abs(ort_row["out0"])):
                 raise SystemExit(f"{r['engine']} gives p[0] = {r['out0']}, ONNX Runtime {ort_row['out0']}: models differ")
         rows += group
 
-    print(f"Table I, f32, batch {args.batch}, {args.iters} timed runs each, pinned with taskset; "
+    print(f"Table I, f32 (emg-cnn also bf16), batch {args.batch}, {args.iters} timed runs each, pinned with taskset; "
           f"ratio = ONNX Runtime median / engine median (higher is faster)")
     print(f"{'engine':<28} {'threads':>7} {'median ms':>10} {'p99 ms':>8} {'ratio':>6}")
     for r in rows:

@@ -1,15 +1,15 @@
 //! Times Table I (or a given model file) per window, for `bench/peers`.
 //!
 //! `cargo run --release -p emg-cnn --example bench_window -- [--model FILE] [--threads N]
-//!  [--batch N] [--iters N] [--warmup N]`
+//!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx512|amx] [--precision f32|bf16|auto]`
 //!
 //! Prints one line of JSON: per-window latency samples summarised as median and p99 (ms), the
-//! batch, the thread count and the model's FLOP count.
+//! batch, the thread count, the kernel and precision in force and the model's FLOP count.
 
 use std::sync::Arc;
 use std::time::Instant;
 
-use emg_cnn::{Model, ModelSpec, Session, SessionConfig};
+use emg_cnn::{Kernel, Model, ModelSpec, Precision, Session, SessionConfig};
 
 fn main() -> std::process::ExitCode {
     match run() {
@@ -24,6 +24,7 @@ fn main() -> std::process::ExitCode {
 fn run() -> Result<(), String> {
     let mut model_path = None;
     let (mut threads, mut batch, mut iters, mut warmup) = (1usize, 1usize, 200usize, 20usize);
+    let (mut kernel, mut precision) = (Kernel::Auto, Precision::F32);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().ok_or_else(|| format!("{a} needs a value"));
@@ -33,6 +34,8 @@ fn run() -> Result<(), String> {
             "--batch" => batch = val()?.parse().map_err(|e| format!("--batch: {e}"))?,
             "--iters" => iters = val()?.parse().map_err(|e| format!("--iters: {e}"))?,
             "--warmup" => warmup = val()?.parse().map_err(|e| format!("--warmup: {e}"))?,
+            "--kernel" => kernel = val()?.parse().map_err(|e| format!("--kernel: {e}"))?,
+            "--precision" => precision = val()?.parse().map_err(|e| format!("--precision: {e}"))?,
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -44,7 +47,8 @@ fn run() -> Result<(), String> {
     let model = Arc::new(model);
     let n = model.window_len();
     let classes = model.num_classes();
-    let mut session = Session::new(model, SessionConfig { threads, max_batch: batch, ..Default::default() });
+    let mut session = Session::try_new(model, SessionConfig { threads, max_batch: batch, kernel, precision }).map_err(|e| e.to_string())?;
+    let (kernel, precision) = (session.config().kernel, session.config().precision);
     let input: Vec<f32> = (0..n * batch).map(|i| ((i * 7919) % 2003) as f32 / 2003.0 - 0.5).collect();
     let mut out = vec![0.0f32; classes * batch];
     for _ in 0..warmup {
@@ -60,8 +64,9 @@ fn run() -> Result<(), String> {
     let median = ms[ms.len() / 2];
     let p99 = ms[((ms.len() as f64 * 0.99).ceil() as usize).min(ms.len()) - 1];
     println!(
-        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"iters\": {iters}, \
+        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"kernel\": \"{kernel}\", \"precision\": \"{}\", \"iters\": {iters}, \
          \"median_ms_per_window\": {median:.4}, \"p99_ms_per_window\": {p99:.4}, \"gflops\": {:.1}, \"out0\": {:.6}}}",
+        format!("{precision:?}").to_lowercase(),
         flops as f64 / (median * 1e-3) / 1e9,
         out[0]
     );
