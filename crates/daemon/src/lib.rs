@@ -56,6 +56,7 @@ use std::time::Duration;
 use anyhow::Context;
 use iceoryx2::prelude::*;
 
+use emg_io::Source as _;
 use ipc::Open;
 
 thread_local! {

@@ -56,6 +56,8 @@
 #![warn(missing_docs)]
 
 pub mod csv;
+#[cfg(feature = "i2c")]
+pub mod i2c;
 pub mod mcap_io;
 pub mod pacing;
 pub mod sim;

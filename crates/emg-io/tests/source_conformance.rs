@@ -86,3 +86,23 @@ fn paced_simulator() {
     assert!(n >= 400);
     assert!(t.elapsed() >= std::time::Duration::from_millis(190));
 }
+
+/// The paper's EMG board: real drivers on converter models a simulated subject drives (built
+/// with the `i2c` feature, which the workspace's test run enables through the daemon).
+#[cfg(feature = "i2c")]
+#[test]
+fn i2c_board_on_a_simulated_bus() {
+    use emg_io::i2c::SimulatedBoard;
+    let board = hand_hal::boards::EmgBoard::<8>::paper();
+    let src = SimulatedBoard::new(board, Simulator::new(SimConfig { schedule: Schedule::Random { hold_s: (0.1, 0.2), rest_s: 0.0, count: None }, ..SimConfig::default() }).unwrap(), false).unwrap();
+    assert!(conformance(src, false, 2000) >= 2000);
+    // Through 16-bit converters at the front-end gain, the subject's signal survives.
+    let mut direct = Simulator::new(sim_cfg()).unwrap();
+    let mut via_board = SimulatedBoard::new(hand_hal::boards::EmgBoard::<8>::paper(), Simulator::new(sim_cfg()).unwrap(), false).unwrap();
+    let (mut a, mut b, mut la, mut lb) = (vec![0.0f32; 8 * 64], vec![0.0f32; 8 * 64], vec![None; 64], vec![None; 64]);
+    direct.read(&mut a, &mut la).unwrap();
+    via_board.read(&mut b, &mut lb).unwrap();
+    assert_eq!(la, lb, "the board's labels are the subject's");
+    let err = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(err < 0.01, "converter error {err} mV");
+}

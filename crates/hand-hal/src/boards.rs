@@ -130,6 +130,16 @@ impl<const N: usize> EmgBoard<N> {
         EmgBoard { channels: [ch(0), ch(1), ch(2), ch(3), ch(4), ch(5), ch(6), ch(7)], front_end_gain: 660.0 }
     }
 
+    /// The converters' addresses, in channel order.
+    pub fn addresses(&self) -> [u8; N] {
+        self.channels.map(|c| c.address)
+    }
+
+    /// The instrumentation amplifier's gain in front of the converters.
+    pub fn front_end_gain(&self) -> f32 {
+        self.front_end_gain
+    }
+
     /// Resets, configures (with read-back) and starts every ADC.
     pub fn start<I2C: I2c>(&self, i2c: &mut I2C, bus: &str) -> Result<(), BoardError> {
         start_adcs(i2c, bus, &self.channels)
