@@ -122,11 +122,64 @@ pub struct ModelConfig {
     pub path: PathBuf,
     /// Engine threads (1 = no pool).
     pub threads: usize,
+    /// `auto` (bf16 where the CPU has AMX, else f32), `f32` or `bf16` (see DESIGN.md).
+    pub precision: Precision,
+    /// `auto`, `faer`, `avx512` or `amx`; the environment variable `EMG_CNN_KERNEL` steers
+    /// `auto` (to compare paths without editing the configuration).
+    pub kernel: Kernel,
 }
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        ModelConfig { path: default_model_path(), threads: 2 }
+        ModelConfig { path: default_model_path(), threads: 2, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
+    }
+}
+
+impl ModelConfig {
+    /// The engine session the daemon runs: one window at a time.
+    pub fn session_config(&self) -> emg_cnn::SessionConfig {
+        emg_cnn::SessionConfig { threads: self.threads, max_batch: 1, precision: self.precision.0, kernel: self.kernel.0 }
+    }
+}
+
+/// The engine's precision, as written in the configuration (`auto`, `f32`, `bf16`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Precision(pub emg_cnn::Precision);
+
+impl TryFrom<String> for Precision {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse().map(Precision)
+    }
+}
+
+impl From<Precision> for String {
+    fn from(p: Precision) -> String {
+        match p.0 {
+            emg_cnn::Precision::F32 => "f32",
+            emg_cnn::Precision::Bf16 => "bf16",
+            emg_cnn::Precision::Auto => "auto",
+        }
+        .into()
+    }
+}
+
+/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx512`, `amx`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Kernel(pub emg_cnn::Kernel);
+
+impl TryFrom<String> for Kernel {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse().map(Kernel)
+    }
+}
+
+impl From<Kernel> for String {
+    fn from(k: Kernel) -> String {
+        k.0.to_string()
     }
 }
 

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use aggregator::{FifoSize, FingerTable, Rejection, Vote, Voter};
-use emg_cnn::{Model, Session, SessionConfig};
+use emg_cnn::{Model, Session};
 use emg_io::{WindowConfig, Windower};
 
 use crate::config::Config;
@@ -98,7 +98,7 @@ impl Classifier {
         // recorder that joined late, and in replay.
         let windower = Windower::new(WindowConfig { window: w, hop: 1, decimate: 1 }, channels)?;
         let classes = model.num_classes();
-        let session = Session::try_new(model, SessionConfig { threads: cfg.model.threads, max_batch: 1, ..Default::default() })?;
+        let session = Session::try_new(model, cfg.model.session_config())?;
         Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes] })
     }
 
@@ -110,6 +110,12 @@ impl Classifier {
     /// Classes the model tells apart.
     pub fn classes(&self) -> usize {
         self.probs.len()
+    }
+
+    /// What runs the engine: the resolved kernel and precision, and the threads.
+    pub fn engine(&self) -> String {
+        let c = self.session.config();
+        format!("{} {:?}, {} thread{}", c.kernel, c.precision, c.threads, if c.threads == 1 { "" } else { "s" }).to_lowercase()
     }
 
     /// The model's sample rate.

@@ -187,6 +187,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let classes = model.num_classes();
     let classifier = decide::Classifier::new(cfg, Arc::clone(&model)).context("the classifier (model and [window])")?;
     let decision = decide::Decision::new(cfg, classes).context("the decision stage ([voter] and [table])")?;
+    let engine = classifier.engine();
     let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.
     let _ = node.try_cleanup_dead_nodes();
@@ -269,6 +270,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("model_path".to_string(), cfg.model.path.display().to_string()),
         ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
         ("hand".to_string(), hand_name.to_string()),
+        ("engine".to_string(), engine.clone()),
         ("source".to_string(), source_name.to_string()),
     ]);
     {
@@ -335,7 +337,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             if (m.spec().input, m.num_classes()) != expected {
                 anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
             }
-            Ok(emg_cnn::Session::try_new(Arc::new(m), emg_cnn::SessionConfig { threads: cfg.model.threads, max_batch: 1, ..Default::default() })?)
+            Ok(emg_cnn::Session::try_new(Arc::new(m), cfg.model.session_config())?)
         });
         match loaded {
             Ok(session) => {

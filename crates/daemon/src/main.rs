@@ -43,6 +43,9 @@ struct Cli {
     /// Engine threads.
     #[arg(long)]
     threads: Option<usize>,
+    /// Engine precision: auto (bf16 where the CPU has AMX), f32 or bf16.
+    #[arg(long)]
+    precision: Option<String>,
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
@@ -120,6 +123,9 @@ fn config(cli: &Cli) -> anyhow::Result<Config> {
     if let Some(t) = cli.threads {
         cfg.model.threads = t;
     }
+    if let Some(p) = &cli.precision {
+        cfg.model.precision = emg_daemon::config::Precision(p.parse().map_err(|e: String| anyhow::anyhow!("--precision: {e}"))?);
+    }
     if let Some(i) = &cli.instance {
         cfg.ipc.instance = i.clone();
     }
@@ -192,6 +198,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
             );
             let q = |h: &emg_daemon::monitor::Histogram| format!("p50 {:.2} p99 {:.2} max {:.2} ms", h.quantile_ms(0.5), h.quantile_ms(0.99), h.max_ms());
+            println!("engine: {}", rep.engine);
             println!(
                 "per stage: inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
                 q(&rep.inference_stage), q(&rep.decision_stage), q(&rep.hand_stage), q(&rep.to_hand)

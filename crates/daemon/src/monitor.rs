@@ -121,6 +121,8 @@ pub struct Report {
     pub rejected: u64,
     /// Whether the hand stage brought the hand to its safe state as the daemon stopped.
     pub stopped_safe: bool,
+    /// What ran the CNN (kernel, precision, threads).
+    pub engine: String,
 }
 
 impl Report {
@@ -196,6 +198,7 @@ pub fn observe<S: Service>(
     let raw_ready = crate::ipc::open_event(node, inst, "raw", Open::Existing)?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
     let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
+    let engine = session_meta.get("engine").cloned().unwrap_or_else(|| "the running daemon's engine".into());
     let mut rec = match record {
         Some(p) => {
             let mut r = Recorder::create(p, Compression::Zstd)?;
@@ -208,7 +211,7 @@ pub fn observe<S: Service>(
     // the shipped model's 2 kHz, used for nothing but the deadline of commands before it).
     let mut frame_ns = 1e9 / emg_cnn::ModelSpec::table1().sample_rate_hz;
     let mut rate_hz = 0.0f64;
-    let mut rep = Report::default();
+    let mut rep = Report { engine: engine.clone(), ..Report::default() };
     let start = now_ns();
     let mut last_draw = start;
     let mut last_ping = start;
@@ -386,7 +389,7 @@ pub fn observe<S: Service>(
             if view == View::Live {
                 let mut o = String::new();
                 o.push_str("\x1b[H\x1b[2J");
-                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {:.1} ms\n{source} -> {hand}\n\n", cfg.ipc.instance, cfg.window.hop as f64 * frame_ns / 1e6));
+                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {:.1} ms\n{source} -> {hand}\nengine: {engine}\n\n", cfg.ipc.instance, cfg.window.hop as f64 * frame_ns / 1e6));
                 o.push_str("channel activity (RMS, mV)\n");
                 for (i, a) in activity.iter().enumerate() {
                     let bar = "#".repeat(((a * 40.0).min(40.0)) as usize);
