@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use aggregator::{FifoSize, FingerTable, Rejection, Vote, Voter};
 use emg_cnn::{Model, Session};
-use emg_io::{WindowConfig, Windower};
+use emg_io::{Chunk, Continuity, SequenceCheck, StreamInfo, WindowConfig, Windower};
 
 use crate::config::Config;
 use crate::payload::FaultKind;
@@ -58,6 +58,18 @@ impl SignalCheck {
     }
 }
 
+/// What feeding one chunk to a [`Classifier`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Fed {
+    /// The chunk did not continue the previous one: the window history was reset before it.
+    pub discontinuity: bool,
+    /// The last window the chunk made due: its sequence number and the index of the chunk's
+    /// frame it ends on. Its data is set aside for [`Classifier::classify`].
+    pub due: Option<(u64, usize)>,
+    /// Earlier windows of the chunk that `due` superseded.
+    pub superseded: u64,
+}
+
 /// What the classifier made of one window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Classified {
@@ -86,6 +98,7 @@ pub struct Classifier {
     window_seq: u64,
     hop: u64,
     probs: Vec<f32>,
+    sequence: SequenceCheck,
 }
 
 impl Classifier {
@@ -98,8 +111,10 @@ impl Classifier {
         // recorder that joined late, and in replay.
         let windower = Windower::new(WindowConfig { window: w, hop: 1, decimate: 1 }, channels)?;
         let classes = model.num_classes();
+        let model_rate = model.spec().sample_rate_hz;
         let session = Session::try_new(model, cfg.model.session_config())?;
-        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes] })
+        let info = StreamInfo { channels, sample_rate_hz: model_rate, units: "mV".into() };
+        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes], sequence: SequenceCheck::new(&info) })
     }
 
     /// Channels per frame.
@@ -141,6 +156,31 @@ impl Classifier {
     /// Forgets the window history (after a gap).
     pub fn reset(&mut self) {
         self.windower.reset();
+    }
+
+    /// Feeds one chunk of `chunk.frames` frames (`data`, channels-last): the step that the live
+    /// inference stage and `daemon replay` both take, so that they decide alike. A chunk that
+    /// does not continue the last one (a sequence gap, a reversal, a clock jump) resets the
+    /// window history first, so no window spans missing samples. Of the windows the chunk makes
+    /// due, the last is set aside for [`Classifier::classify`]; earlier ones are superseded (a
+    /// window classified late is worth nothing to the hand).
+    pub fn feed(&mut self, chunk: &Chunk, data: &[f32]) -> anyhow::Result<Fed> {
+        let c = self.channels;
+        if data.len() != chunk.frames * c {
+            anyhow::bail!("chunk at sample {}: {} samples for {} frames of {c} channels", chunk.first_seq, data.len(), chunk.frames);
+        }
+        let mut fed = Fed::default();
+        if self.sequence.check(chunk) != Continuity::Contiguous {
+            fed.discontinuity = true;
+            self.windower.reset();
+        }
+        for (i, frame) in data.chunks_exact(c).enumerate() {
+            if let Some(wseq) = self.push(chunk.first_seq + i as u64, frame)? {
+                fed.superseded += u64::from(fed.due.is_some());
+                fed.due = Some((wseq, i));
+            }
+        }
+        Ok(fed)
     }
 
     /// Only the signal checks of the last due window.

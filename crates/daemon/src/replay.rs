@@ -71,11 +71,12 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
         .iter()
         .filter_map(|(_, m)| if let SessionMessage::Prediction(p) = m { Some((p.window_seq, (p.class, p.probabilities.clone()))) } else { None })
         .collect();
-    // Votes are stamped with their window's stream time (window_seq x 0.5 ms).
+    // Votes are stamped with their window's stream time; the raw chunks give the time base.
+    let frame_ns = 1e9 / fs;
     let votes: BTreeMap<u64, (u32, bool)> = session
         .messages
         .iter()
-        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some((v.timestamp_ns / 500_000, (v.class, v.majority))) } else { None })
+        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some(((v.timestamp_ns as f64 / frame_ns).round() as u64, (v.class, v.majority))) } else { None })
         .collect();
     let (first, last) = (recorded.keys().next().copied(), recorded.keys().next_back().copied());
     // A recorder that joined a running daemon saw the voter with a FIFO already full: votes are
@@ -83,9 +84,13 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
     let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete };
+    // Chunk by chunk, through the same step as the live inference stage (gaps reset the window
+    // history, a chunk's last due window supersedes its earlier ones).
     'outer: for raw in session.raw() {
-        for i in 0..raw.frames as usize {
-            let Some(wseq) = clf.push(raw.seq + i as u64, &raw.data[i * c..(i + 1) * c])? else { continue };
+        let chunk = emg_io::Chunk { frames: raw.frames as usize, first_seq: raw.seq, timestamp_ns: raw.timestamp_ns };
+        let fed = clf.feed(&chunk, &raw.data)?;
+        {
+            let Some((wseq, _)) = fed.due else { continue };
             if first.is_none_or(|f| wseq < f) || last.is_some_and(|l| wseq > l) {
                 continue; // before the recorder joined, or after it left
             }

@@ -291,3 +291,20 @@ fn a_killed_daemon_leaves_nothing_that_blocks_the_next_start() {
     let windows: u64 = text.split("stopped: ").nth(1).and_then(|t| t.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or(0);
     assert!(windows > 15, "the fifth daemon classified {windows} windows:\n{text}");
 }
+
+#[test]
+fn a_session_with_a_gap_replays_as_it_ran_live() {
+    // A source stall loses about a second of raw EMG: live, the gap resets the window history,
+    // and so must replay, window for window (no window "skipped live" around the gap).
+    let _g = serial();
+    let c = cfg("gapreplay");
+    let rec = tmp("gap.mcap");
+    let fault = InjectedFault { kind: FaultKind::SourceStall, channel: 0, from_s: 2.0, to_s: 3.0 };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: Some(rec.clone()), view: View::Silent, fault: Some(fault) };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert!(r.dropped_chunks > 0, "the stall is a gap");
+    let rep = replay::replay(&c, &rec).unwrap();
+    assert_eq!(rep.first_mismatch, None, "{rep:?}");
+    assert!(rep.predictions > 20, "{rep:?}");
+    assert_eq!(rep.skipped_live, r.dropped_windows as usize, "replay sees exactly the windows live skipped: {rep:?}");
+}

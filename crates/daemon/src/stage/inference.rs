@@ -6,6 +6,8 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 
 use super::{Counters, InjectedFault, IDLE_WAIT};
+use emg_io::Chunk;
+
 use crate::config::Config;
 use crate::decide::{Classified, Classifier};
 use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
@@ -83,19 +85,19 @@ pub fn inference_stage<S: Service>(
                 stall = None;
                 std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
             }
-            if next_seq.is_some_and(|n| r.seq != n) {
-                counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
-                clf.reset();
-            }
             next_seq = Some(r.seq + r.frames as u64);
-            for i in 0..r.frames as usize {
-                if let Some(wseq) = clf.push(r.seq + i as u64, &r.data[i * c..(i + 1) * c])? {
-                    if due.is_some() {
-                        counters.dropped_windows.fetch_add(1, Ordering::Relaxed);
-                    }
-                    let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
-                    due = Some((wseq, stream_ns, r.published_ns, r.labels[i] as i32));
+            let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
+            let fed = clf.feed(&chunk, &r.data[..r.frames as usize * c])?;
+            if fed.discontinuity {
+                counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
+            }
+            counters.dropped_windows.fetch_add(fed.superseded, Ordering::Relaxed);
+            if let Some((wseq, i)) = fed.due {
+                if due.is_some() {
+                    counters.dropped_windows.fetch_add(1, Ordering::Relaxed); // an older chunk's window
                 }
+                let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
+                due = Some((wseq, stream_ns, r.published_ns, r.labels[i] as i32));
             }
         }
         let Some((wseq, stream_ns, ingest_ns, truth)) = due else {
