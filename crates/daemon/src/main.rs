@@ -38,13 +38,13 @@ struct Cli {
     #[arg(long, global = true)]
     model: Option<PathBuf>,
     /// Window hop in samples (20 = 10 ms, 200 = 100 ms).
-    #[arg(long)]
+    #[arg(long, global = true)]
     hop: Option<usize>,
     /// Engine threads.
     #[arg(long)]
     threads: Option<usize>,
     /// Engine precision: auto (bf16 where the CPU has AMX), f32 or bf16.
-    #[arg(long)]
+    #[arg(long, global = true)]
     precision: Option<String>,
     /// Stop after this many seconds.
     #[arg(long)]

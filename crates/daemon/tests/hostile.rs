@@ -225,3 +225,28 @@ fn shared_memory_belongs_to_the_daemons_user_only() {
     let (status, out, err) = finish(d);
     assert!(status.success(), "{out}\n{err}");
 }
+
+#[test]
+fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
+    let _g = serial();
+    let mut c = Config::default();
+    c.window.hop = 200;
+    c.model.threads = 1;
+    c.ipc.instance = instance("damaged");
+    let rec = std::env::temp_dir().join(format!("emg-hostile-damaged-{}.mcap", std::process::id()));
+    run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), view: View::Silent, fault: None }).unwrap();
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let ok = Command::new(exe).args(["replay", rec.to_str().unwrap(), "--hop", "200"]).output().unwrap();
+    let out = String::from_utf8_lossy(&ok.stdout);
+    assert!(ok.status.success() && out.contains("every decision matches"), "the intact file replays: {out}{}", String::from_utf8_lossy(&ok.stderr));
+    // One byte in the middle of the file (inside a compressed chunk) flipped.
+    let mut bytes = std::fs::read(&rec).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x40;
+    std::fs::write(&rec, &bytes).unwrap();
+    let bad = Command::new(exe).args(["replay", rec.to_str().unwrap(), "--hop", "200"]).output().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&bad.stdout), String::from_utf8_lossy(&bad.stderr));
+    assert!(!bad.status.success(), "a damaged file must fail: {out}{err}");
+    assert!(!out.contains("matches"), "{out}");
+    assert!(err.contains("damaged"), "{err}");
+}
