@@ -29,8 +29,9 @@ pub enum LiveSource {
     Sim(Box<dyn Source<Error = std::convert::Infallible> + Send>),
     /// The EMG board on a Linux bus.
     I2c(I2cEmg<I2cdev>),
-    /// The EMG board's drivers on a simulated bus, fed by the simulated subject.
-    I2cSim(Box<SimulatedBoard>),
+    /// The EMG board's drivers on a simulated bus, fed by the simulated subject, paced like
+    /// the real converters.
+    I2cSim(Box<Paced<SimulatedBoard>>),
 }
 
 impl std::fmt::Debug for LiveSource {
@@ -66,7 +67,7 @@ impl LiveSource {
                         let i2c = open_bus(&bus)?;
                         LiveSource::I2c(I2cEmg::start(i2c, bus, board)?)
                     }
-                    Bus::Sim => LiveSource::I2cSim(Box::new(SimulatedBoard::new(board, simulator(cfg)?, cfg.source.realtime)?)),
+                    Bus::Sim => LiveSource::I2cSim(Box::new(Paced::new(SimulatedBoard::new(board, simulator(cfg)?)?))),
                 }
             }
         })
@@ -77,7 +78,7 @@ impl LiveSource {
     pub fn inject_bus_error(&mut self) -> bool {
         match self {
             LiveSource::I2cSim(b) => {
-                b.fail_next_transaction();
+                b.inner_mut().fail_next_transaction();
                 true
             }
             _ => false,

@@ -1,13 +1,11 @@
 //! The paper's EMG board as a [`Source`] (feature `i2c`): one ADS112C04 per electrode on one
 //! I2C bus, read in channel order each frame, paced by the converters themselves (2000 SPS,
 //! DRDY polled). [`SimulatedBoard`] is the same drivers on register models of the converters
-//! whose inputs a simulated subject drives, paced in real time: the acquisition path without
-//! hardware.
+//! whose inputs a simulated subject drives (wrap it in [`crate::pacing::Paced`] for real time):
+//! the acquisition path without hardware.
 //!
 //! This module is why emg-io may depend on hand-hal (behind the feature): the drivers and
 //! boards stay in the bottom crate, which knows nothing of streams.
-
-use std::time::{Duration, Instant};
 
 use embedded_hal::i2c::I2c;
 use hand_hal::boards::{BoardError, EmgBoard};
@@ -93,7 +91,8 @@ impl<I2C: I2c> Source for I2cEmg<I2C> {
 }
 
 /// The board's drivers on converter models whose inputs a simulated subject drives (its
-/// electrode voltages times the front-end gain), paced in real time unless told otherwise.
+/// electrode voltages times the front-end gain). The models are always ready: it delivers as
+/// fast as it is read.
 #[derive(Debug)]
 pub struct SimulatedBoard {
     emg: I2cEmg<SimBus>,
@@ -102,14 +101,12 @@ pub struct SimulatedBoard {
     addresses: [u8; BOARD_CHANNELS],
     frame: Vec<f32>,
     label: Vec<Label>,
-    start: Option<Instant>,
-    realtime: bool,
 }
 
 impl SimulatedBoard {
     /// `board` on a simulated bus with a converter at each of its addresses, driven by
     /// `subject` (which must have 8 channels).
-    pub fn new(board: EmgBoard<BOARD_CHANNELS>, subject: Simulator, realtime: bool) -> Result<Self, BoardError> {
+    pub fn new(board: EmgBoard<BOARD_CHANNELS>, subject: Simulator) -> Result<Self, BoardError> {
         let (addresses, gain) = (board.addresses(), board.front_end_gain());
         let mut bus = SimBus::default();
         for a in addresses {
@@ -117,7 +114,7 @@ impl SimulatedBoard {
         }
         let emg = I2cEmg::start(bus, "sim", board)?;
         let c = subject.info().channels;
-        Ok(SimulatedBoard { emg, subject, gain, addresses, frame: vec![0.0; c], label: vec![None], start: None, realtime })
+        Ok(SimulatedBoard { emg, subject, gain, addresses, frame: vec![0.0; c], label: vec![None] })
     }
 
     /// Makes the next bus transaction fail (for fault-injection tests).
@@ -134,7 +131,6 @@ impl Source for SimulatedBoard {
     }
 
     fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, BoardReadError> {
-        let start = *self.start.get_or_insert_with(Instant::now);
         let (subject, frame, label, gain, addresses) = (&mut self.subject, &mut self.frame, &mut self.label, self.gain, self.addresses);
         let chunk = self.emg.read_with(frames, labels, |bus, l| {
             let _ = subject.read(frame, label).unwrap_or_else(|e| match e {});
@@ -145,13 +141,6 @@ impl Source for SimulatedBoard {
                 }
             }
         })?;
-        if self.realtime {
-            // The converter models are always ready: pace like the real ones.
-            let due = Duration::from_nanos(chunk.timestamp_ns) + Duration::from_secs_f64(chunk.frames as f64 / self.emg.info.sample_rate_hz);
-            if let Some(wait) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
-            }
-        }
         Ok(Some(chunk))
     }
 }

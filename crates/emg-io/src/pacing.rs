@@ -22,6 +22,11 @@ impl<S: Source> Paced<S> {
     pub fn into_inner(self) -> S {
         self.inner
     }
+
+    /// The wrapped source, in place (e.g. to inject a bus error into a simulated board).
+    pub fn inner_mut(&mut self) -> &mut S {
+        &mut self.inner
+    }
 }
 
 impl<S: Source> Source for Paced<S> {

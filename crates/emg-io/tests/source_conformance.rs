@@ -94,11 +94,11 @@ fn paced_simulator() {
 fn i2c_board_on_a_simulated_bus() {
     use emg_io::i2c::SimulatedBoard;
     let board = hand_hal::boards::EmgBoard::<8>::paper();
-    let src = SimulatedBoard::new(board, Simulator::new(SimConfig { schedule: Schedule::Random { hold_s: (0.1, 0.2), rest_s: 0.0, count: None }, ..SimConfig::default() }).unwrap(), false).unwrap();
+    let src = SimulatedBoard::new(board, Simulator::new(SimConfig { schedule: Schedule::Random { hold_s: (0.1, 0.2), rest_s: 0.0, count: None }, ..SimConfig::default() }).unwrap()).unwrap();
     assert!(conformance(src, false, 2000) >= 2000);
     // Through 16-bit converters at the front-end gain, the subject's signal survives.
     let mut direct = Simulator::new(sim_cfg()).unwrap();
-    let mut via_board = SimulatedBoard::new(hand_hal::boards::EmgBoard::<8>::paper(), Simulator::new(sim_cfg()).unwrap(), false).unwrap();
+    let mut via_board = SimulatedBoard::new(hand_hal::boards::EmgBoard::<8>::paper(), Simulator::new(sim_cfg()).unwrap()).unwrap();
     let (mut a, mut b, mut la, mut lb) = (vec![0.0f32; 8 * 64], vec![0.0f32; 8 * 64], vec![None; 64], vec![None; 64]);
     direct.read(&mut a, &mut la).unwrap();
     via_board.read(&mut b, &mut lb).unwrap();
