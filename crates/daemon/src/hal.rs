@@ -16,10 +16,20 @@ use hand_hal::{Fingers, Hand};
 
 use crate::config::{Bus, HalConfig, HandKind};
 
-/// A hand error, as text (it names the bus, the device address and the register or command).
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct HalError(pub String);
+/// What went wrong with the hand; each names the bus, the device and the register or
+/// command (the drivers' errors), or the configuration field.
+#[derive(Debug, thiserror::Error)]
+pub enum HandError {
+    /// `[hal]` does not describe working boards.
+    #[error(transparent)]
+    Config(#[from] crate::config::BoardConfigError),
+    /// The I2C boards (or opening the bus).
+    #[error(transparent)]
+    Board(#[from] BoardError),
+    /// The simulated hand.
+    #[error(transparent)]
+    Sim(#[from] hand_hal::sim::SimHandError),
+}
 
 /// How `[hal]` wires the simulated hand to the chip models of the simulated bus.
 fn wiring(cfg: &HalConfig) -> SimWiring {
@@ -53,22 +63,21 @@ impl std::fmt::Debug for DaemonHand {
 impl DaemonHand {
     /// Opens the configured hand: for I2C, opens the bus, starts the flex ADCs (reset, configure
     /// with read-back, start) and relaxes the fingers. Errors name the bus and the device.
-    pub fn open(cfg: &HalConfig) -> Result<DaemonHand, HalError> {
+    pub fn open(cfg: &HalConfig) -> Result<DaemonHand, HandError> {
         match cfg.kind {
             HandKind::Sim => Ok(DaemonHand::Sim(SimHand::new(SimHandConfig::default()))),
             HandKind::I2c => {
-                let (actuators, positions) = cfg.boards().map_err(|e| HalError(e.to_string()))?;
-                let err = |e: BoardError| HalError(e.to_string());
+                let (actuators, positions) = cfg.boards()?;
                 match &cfg.bus {
                     Bus::Sim => {
                         let model = WiredHand::new(wiring(cfg), SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }));
-                        let hand = I2cHand::new(model.bus(), "sim", actuators, positions).map_err(err)?;
+                        let hand = I2cHand::new(model.bus(), "sim", actuators, positions)?;
                         Ok(DaemonHand::I2cSim(Box::new((hand, model))))
                     }
                     Bus::Device(path) => {
                         let name = path.display().to_string();
-                        let bus = open_bus(&name).map_err(err)?;
-                        Ok(DaemonHand::I2c(I2cHand::new(bus, name, actuators, positions).map_err(err)?))
+                        let bus = open_bus(&name)?;
+                        Ok(DaemonHand::I2c(I2cHand::new(bus, name, actuators, positions)?))
                     }
                 }
             }
@@ -76,20 +85,20 @@ impl DaemonHand {
     }
 
     /// Sends a command (each value in [0, 1]).
-    pub fn set_command(&mut self, c: &Fingers) -> Result<(), HalError> {
+    pub fn set_command(&mut self, c: &Fingers) -> Result<(), HandError> {
         match self {
-            DaemonHand::Sim(h) => h.set_command(c).map_err(|e| HalError(e.to_string())),
-            DaemonHand::I2c(h) => h.set_command(c).map_err(|e| HalError(e.to_string())),
-            DaemonHand::I2cSim(b) => b.0.set_command(c).map_err(|e| HalError(e.to_string())),
+            DaemonHand::Sim(h) => h.set_command(c).map_err(HandError::from),
+            DaemonHand::I2c(h) => h.set_command(c).map_err(HandError::from),
+            DaemonHand::I2cSim(b) => b.0.set_command(c).map_err(HandError::from),
         }
     }
 
     /// Reads the five positions.
-    pub fn read_positions(&mut self, out: &mut Fingers) -> Result<(), HalError> {
+    pub fn read_positions(&mut self, out: &mut Fingers) -> Result<(), HandError> {
         match self {
-            DaemonHand::Sim(h) => h.read_positions(out).map_err(|e| HalError(e.to_string())),
-            DaemonHand::I2c(h) => h.read_positions(out).map_err(|e| HalError(e.to_string())),
-            DaemonHand::I2cSim(b) => b.0.read_positions(out).map_err(|e| HalError(e.to_string())),
+            DaemonHand::Sim(h) => h.read_positions(out).map_err(HandError::from),
+            DaemonHand::I2c(h) => h.read_positions(out).map_err(HandError::from),
+            DaemonHand::I2cSim(b) => b.0.read_positions(out).map_err(HandError::from),
         }
     }
 
