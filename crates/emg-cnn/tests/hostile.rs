@@ -337,21 +337,7 @@ fn nan_weights_are_still_named_by_tensor() {
 // ---------------------------------------------------------------------------------------------
 // Fuzz
 
-/// SplitMix64: a small seeded generator, so every failing case can be replayed.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
+use test_support::rng::Rng;
 
 /// Numbers an attacker (or a corrupted file) would put in a header.
 fn nasty_number(rng: &mut Rng) -> String {

@@ -399,21 +399,7 @@ fn every_single_byte_change_of_a_finished_file_is_detected() {
     println!("{} single-byte changes, every one reported", base.len());
 }
 
-/// SplitMix64: small, seeded, and enough to pick mutations.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
+use test_support::rng::Rng;
 
 fn mutate(rng: &mut Rng, base: &[u8]) -> (Vec<u8>, &'static str) {
     let mut b = base.to_vec();
