@@ -1,6 +1,7 @@
 //! The f32 convolution on AVX-512F: weights packed once into 32-column panels, a register-tiled
 //! micro-kernel of up to 14 output time steps x 32 filters, bias + activation (and, for the
-//! emulated bf16 precision, rounding to bf16) fused into the last K block.
+//! emulated bf16 precision, rounding to bf16) fused into the last K block; K blocks outermost,
+//! each micro-tile's A rows copied into an L1 block, the next K block prefetched into L2.
 //!
 //! The product is `out [M, N] = patches [M, K] * W [K, N]`, with `M` the output time steps,
 //! `K = kernel * in_channels` and `N` the filters. Patch row `m` is the strided view of the
@@ -17,8 +18,12 @@ use core::arch::x86_64::*;
 pub(crate) const NR: usize = 32;
 /// Most output rows per micro-tile: 2 x 14 accumulators + 2 weight registers + 1 broadcast.
 pub(crate) const MR_MAX: usize = 14;
-/// K block: a 32 KiB slice of one panel, reused from L1 by every micro-tile of the block.
-pub(crate) const KC: usize = 256;
+/// K block: a 16 KiB slice of one panel (with the packed A block and the prefetched lines, it
+/// stays in the 48 KiB L1).
+pub(crate) const KC: usize = 128;
+
+/// K steps ahead at which the micro-kernel prefetches its weights into L1.
+const PF_AHEAD: usize = 16;
 
 /// One cache line of floats.
 #[repr(C, align(64))]
@@ -92,7 +97,17 @@ pub(crate) struct ConvArgs {
     pub(crate) round: bool,
 }
 
+/// Floats between the rows of a packed A block: one K block plus a cache line, so that the
+/// rows of a micro-tile fall in different L1 sets (patch rows of a 512-channel, stride-2 layer
+/// are exactly 4 KiB apart and would all share one set).
+const LDA: usize = KC + 16;
+
 /// Computes panels `[p0, p1)` of one window.
+///
+/// Loop order: K block, then micro-tile (its A rows copied into an L1-resident block), then
+/// panel. The K block of every panel of this call (`(p1 - p0) * 16 KiB`) is reused from L2 by
+/// every micro-tile, and while one K block is computed the next one is prefetched into L2,
+/// spread over its micro-kernel calls, so the weight stream overlaps the arithmetic.
 ///
 /// # Safety
 /// AVX-512F must be present. `src` must be readable for `(m - 1) * src_row + k` floats, `dst`
@@ -103,14 +118,11 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
     let (k, n, m) = (w.k, w.n, a.m);
     let tiles = m.div_ceil(MR_MAX);
     let base = w.data.as_ptr() as *const f32;
-    for p in p0..p1 {
-        let col0 = p * NR;
-        let valid = (n - col0).min(NR);
-        let mask0: u16 = if valid >= 16 {
-            0xFFFF
-        } else {
-            ((1u32 << valid) - 1) as u16
-        };
+    let mut apack = [Line([0.0; 16]); MR_MAX * LDA / 16];
+    let ap = apack.as_mut_ptr() as *mut f32;
+    let masks = |p: usize| {
+        let valid = (n - p * NR).min(NR);
+        let mask0: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
         let mask1: u16 = if valid >= 32 {
             0xFFFF
         } else if valid > 16 {
@@ -118,19 +130,34 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
         } else {
             0
         };
-        // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for.
-        let panel = unsafe { base.add(p * k * NR) };
-        let mut kc0 = 0;
-        while kc0 < k {
-            let kc = KC.min(k - kc0);
-            let first = kc0 == 0;
-            let last = kc0 + kc == k;
-            let mut row = 0;
-            for t in 0..tiles {
-                let mr = m / tiles + usize::from(t < m % tiles);
+        (mask0, mask1)
+    };
+    let mut kc0 = 0;
+    while kc0 < k {
+        let kc = KC.min(k - kc0);
+        let first = kc0 == 0;
+        let last = kc0 + kc == k;
+        // Lines of the next K block of one panel, shared out among the micro-tiles.
+        let next_lines = if last { 0 } else { KC.min(k - kc0 - kc) * NR / 16 };
+        let mut row = 0;
+        for t in 0..tiles {
+            let mr = m / tiles + usize::from(t < m % tiles);
+            // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for;
+            // `apack` holds MR_MAX rows of LDA >= kc floats.
+            unsafe {
+                for i in 0..mr {
+                    core::ptr::copy_nonoverlapping(a.src.add((row + i) * a.src_row + kc0), ap.add(i * LDA), kc);
+                }
+            }
+            let pf0 = next_lines * t / tiles;
+            let pf1 = next_lines * (t + 1) / tiles;
+            for p in p0..p1 {
+                let (mask0, mask1) = masks(p);
+                let col0 = p * NR;
+                let panel = unsafe { base.add(p * k * NR) };
                 let tile = Tile {
-                    a: unsafe { a.src.add(row * a.src_row + kc0) },
-                    lda: a.src_row,
+                    a: ap,
+                    lda: LDA,
                     b: unsafe { panel.add(kc0 * NR) },
                     kc,
                     c: unsafe { a.dst.add(row * a.dst_row + col0) },
@@ -141,12 +168,14 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
                     epilogue: last.then(|| unsafe { a.bias.add(col0) }),
                     relu: a.relu,
                     round: a.round,
+                    pf: panel.wrapping_add((kc0 + kc) * NR + pf0 * 16),
+                    pf_lines: pf1 - pf0,
                 };
                 unsafe { dispatch(mr, &tile) };
-                row += mr;
             }
-            kc0 += kc;
+            row += mr;
         }
+        kc0 += kc;
     }
 }
 
@@ -164,6 +193,10 @@ struct Tile {
     epilogue: Option<*const f32>,
     relu: bool,
     round: bool,
+    /// First cache line to prefetch into L2 (part of this panel's next K block).
+    pf: *const f32,
+    /// Lines to prefetch, spread over the `kc` steps.
+    pf_lines: usize,
 }
 
 #[target_feature(enable = "avx512f")]
@@ -195,7 +228,8 @@ unsafe fn dispatch(mr: usize, t: &Tile) {
 unsafe fn micro<const MR: usize>(t: &Tile) {
     let mut c0 = [_mm512_setzero_ps(); MR];
     let mut c1 = [_mm512_setzero_ps(); MR];
-    // SAFETY: every address is inside the buffers `conv` was given (masked at the N edge).
+    // SAFETY: every address is inside the buffers `conv` was given (masked at the N edge);
+    // prefetches do not fault.
     unsafe {
         if t.load_c {
             for i in 0..MR {
@@ -205,7 +239,20 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
         }
         let mut a = t.a;
         let mut b = t.b;
+        let mut pf = t.pf as *const i8;
+        // Bresenham: `pf_lines` prefetches evenly over `kc` steps.
+        let mut acc = 0usize;
         for _ in 0..t.kc {
+            acc += t.pf_lines;
+            while acc >= t.kc {
+                _mm_prefetch::<_MM_HINT_T1>(pf);
+                pf = pf.wrapping_add(64);
+                acc -= t.kc;
+            }
+            // The weights a few steps ahead, from L2 into L1 (prefetches never fault, so running
+            // past the block's end is harmless; the address is only computed, never read).
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD * NR) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD * NR + 16) as *const i8);
             let b0 = _mm512_load_ps(b);
             let b1 = _mm512_load_ps(b.add(16));
             for i in 0..MR {
