@@ -10,9 +10,9 @@
 //! than the 99.9 %: over 600 windows 99.9 % would allow no disagreement at all, and
 //! the disagreements are near-ties (f32 top-2 margin below 0.01 where measured) whose count in
 //! a few hundred windows is a small-number draw; a kernel change that only reorders sums may
-//! move one or two of them. 99.5 % allows 3. A broken bf16 path agrees at about chance or
-//! worse, which the negative control below checks that the measure detects (a bf16 session fed
-//! zeroed windows).
+//! move one or two of them. 99.5 % allows 3 (measured: 1). A broken bf16 path agrees at about
+//! chance or worse, which the negative control below checks that the measure detects (a bf16
+//! session fed zeroed windows: 0 % agreement).
 
 #[path = "support/agreement.rs"]
 mod agreement;
@@ -32,7 +32,10 @@ fn bf16_agrees_with_f32_on_simulated_subjects() {
     println!("took {:.1} s", t0.elapsed().as_secs_f64());
     assert_eq!(report.windows, 600);
     assert!(report.argmax_pct() >= 99.5, "arg-max agreement {:.2} % < 99.5 %", report.argmax_pct());
-    assert!(report.voted_pct() >= 99.5, "voted agreement {:.2} % < 99.5 %", report.voted_pct());
+    // One flipped window can change several voted decisions (a majority that forms or breaks a
+    // window earlier or later, and with no majority the latest window passes through), so the
+    // voted floor allows 6 of 600 (measured: 2).
+    assert!(report.voted_pct() >= 99.0, "voted agreement {:.2} % < 99 %", report.voted_pct());
     // Both precisions classify: well above chance (1/15) on these subjects.
     let (a32, a16) = report.accuracy_pct();
     assert!(a32 > 30.0 && a16 > 30.0, "window accuracy f32 {a32:.1} %, bf16 {a16:.1} %");
