@@ -126,7 +126,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBoo
         if stopping {
             let settled = safe_state == SafeState::Hold || out.iter().all(|v| *v <= 1e-4);
             if settled || Duration::from_nanos(t.saturating_sub(stop_at.unwrap_or(t))) > SHUTDOWN_RAMP {
-                counters.stopped_safe.store(!hand_fault, Ordering::SeqCst);
+                counters.stopped_safe.store(settled && !hand_fault, Ordering::SeqCst);
                 send(&state, HandState { time_ns: now_ns(), ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: 4, hand_errors: errors })?;
                 return Ok(());
             }
