@@ -57,9 +57,12 @@ class Model:
         self._m = native
 
     @classmethod
-    def load(cls, path: str, threads: int = 1, max_batch: int = 64) -> "Model":
-        """Loads a weights file written by ``save`` (or by the Rust side)."""
-        return cls(_emg_hand.Model.load(str(path), threads, max_batch))
+    def load(cls, path: str, threads: int = 1, max_batch: int = 64, precision: str = "f32", kernel: str = "auto") -> "Model":
+        """Loads a weights file written by ``save`` (or by the Rust side). ``precision`` is
+        ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
+        it, emulated otherwise) or ``"auto"`` (bf16 where AMX runs); ``kernel`` is ``"auto"``,
+        ``"faer"``, ``"avx512"`` or ``"amx"`` (a kernel this CPU cannot run raises ValueError)."""
+        return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
 
     @classmethod
     def from_arrays(
