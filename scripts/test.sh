@@ -14,6 +14,8 @@ fi
 
 echo "== cargo test (workspace; the Python bindings are tested through pytest below)"
 cargo test --workspace --locked --exclude py-bindings
+echo "== the bindings' own Rust unit tests (layout mapping)"
+cargo test --locked -p py-bindings --lib
 
 echo "== hand-hal builds without std (drivers only) and with the Linux backend"
 cargo build --locked -p hand-hal --no-default-features

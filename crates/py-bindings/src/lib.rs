@@ -15,6 +15,8 @@ use pyo3::exceptions::{PyException, PyMemoryError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+mod layout;
+
 create_exception!(_emg_hand, EmgHandError, PyException, "Base class of every emg_hand error.");
 create_exception!(_emg_hand, ModelError, EmgHandError, "A weights file or architecture that cannot be used.");
 create_exception!(_emg_hand, RunError, EmgHandError, "A call with inputs of the wrong shape or type.");
@@ -29,47 +31,36 @@ fn run_err(e: impl std::fmt::Display) -> PyErr {
     RunError::new_err(e.to_string())
 }
 
-/// Maps PyTorch / Keras weight layouts onto the engine's canonical one.
+/// Maps PyTorch / Keras weight layouts onto the engine's canonical one (PyTorch through
+/// [`layout::convert`], the one place that knows its order; Keras's is canonical already).
 fn to_canonical(spec: &emg_cnn::ModelSpec, name: &str, shape: &[usize], data: &[f32], layout: &str) -> Result<(Vec<usize>, Vec<f32>), PyErr> {
-    let plan = spec.plan().map_err(model_err)?;
-    let layer: Option<usize> = name.strip_prefix("layers.").and_then(|r| r.split('.').next()).and_then(|i| i.parse().ok());
-    let is_weight = name.ends_with(".weight");
-    let p = layer.and_then(|i| plan.get(i)).copied();
-    match (layout, p, is_weight) {
-        ("canonical" | "keras", _, _) | (_, _, false) => Ok((shape.to_vec(), data.to_vec())),
-        ("torch", Some(emg_cnn::LayerPlan::Conv(_)), true) => {
-            // [out, in, k] -> [k, in, out]
-            let [o, i, k] = shape else {
-                return Err(model_err(format!("tensor {name}: PyTorch Conv1d weight must be 3-D [out, in, k], found {shape:?}")));
-            };
-            let (o, i, k) = (*o, *i, *k);
-            let mut out = vec![0.0f32; data.len()];
-            for a in 0..o {
-                for b in 0..i {
-                    for c in 0..k {
-                        out[(c * i + b) * o + a] = data[(a * i + b) * k + c];
-                    }
-                }
-            }
-            Ok((vec![k, i, o], out))
-        }
-        ("torch", Some(emg_cnn::LayerPlan::Dense(_)), true) => {
-            // [out, in] -> [in, out]
-            let [o, i] = shape else {
-                return Err(model_err(format!("tensor {name}: PyTorch Linear weight must be 2-D [out, in], found {shape:?}")));
-            };
-            let (o, i) = (*o, *i);
-            let mut out = vec![0.0f32; data.len()];
-            for a in 0..o {
-                for b in 0..i {
-                    out[b * o + a] = data[a * i + b];
-                }
-            }
-            Ok((vec![i, o], out))
-        }
-        ("torch", _, true) => Err(model_err(format!("tensor {name} does not belong to a conv1d or dense layer"))),
-        (other, _, _) => Err(model_err(format!("layout must be \"canonical\", \"torch\" or \"keras\", found {other:?}"))),
+    match layout {
+        "canonical" | "keras" => Ok((shape.to_vec(), data.to_vec())),
+        "torch" => layout::convert(spec, name, shape, data, layout::Direction::FromTorch).map_err(model_err),
+        other => Err(model_err(format!("layout must be \"canonical\", \"torch\" or \"keras\", found {other:?}"))),
     }
+}
+
+/// One tensor between PyTorch's layout and the canonical one, for `export` and `train`.
+fn convert_array<'py>(py: Python<'py>, spec_json: &str, name: &str, array: PyReadonlyArrayDyn<'py, f32>, dir: layout::Direction) -> PyResult<Bound<'py, PyAny>> {
+    let spec: emg_cnn::ModelSpec = serde_json::from_str(spec_json).map_err(|e| model_err(format!("architecture: invalid JSON model description: {e}")))?;
+    let shape = array.shape().to_vec();
+    let data: Vec<f32> = array.as_array().iter().copied().collect();
+    let (shape, data) = layout::convert(&spec, name, &shape, &data, dir).map_err(model_err)?;
+    Ok(PyArray1::from_vec(py, data).reshape(shape)?.into_any())
+}
+
+/// A PyTorch weight (`layers.{i}.weight`: Conv1d `[out, in, k]`, Linear `[out, in]`, the first
+/// Linear after a flatten in PyTorch's channel-major order) in the engine's canonical layout.
+#[pyfunction]
+fn torch_to_canonical<'py>(py: Python<'py>, spec_json: &str, name: &str, array: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyAny>> {
+    convert_array(py, spec_json, name, array, layout::Direction::FromTorch)
+}
+
+/// The inverse of `torch_to_canonical`: an engine weight in PyTorch's layout.
+#[pyfunction]
+fn canonical_to_torch<'py>(py: Python<'py>, spec_json: &str, name: &str, array: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyAny>> {
+    convert_array(py, spec_json, name, array, layout::Direction::ToTorch)
 }
 
 /// A loaded model and its session. `predict` releases the interpreter while it runs.
@@ -452,6 +443,8 @@ fn _emg_hand(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_session, m)?)?;
     m.add_function(wrap_pyfunction!(table1_spec_json, m)?)?;
+    m.add_function(wrap_pyfunction!(torch_to_canonical, m)?)?;
+    m.add_function(wrap_pyfunction!(canonical_to_torch, m)?)?;
     m.add("EmgHandError", py.get_type::<EmgHandError>())?;
     m.add("ModelError", py.get_type::<ModelError>())?;
     m.add("RunError", py.get_type::<RunError>())?;

@@ -51,3 +51,24 @@ def test_engine_weights_load_back_into_pytorch():
         a = net(torch.from_numpy(x))
         b = other(torch.from_numpy(x))
     torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_from_arrays_torch_layout_is_the_export_mapping():
+    # One mapping behind both doors: raw PyTorch tensors named layers.{i}.weight with
+    # layout="torch" give the same model as export.from_torch_state_dict (the first Linear after
+    # the flatten included: PyTorch's channel-major order, reordered by the engine).
+    _, net, engine, x = parity(SMALL, 4, 3)
+    names = [f"layers.{i}" for i, l in enumerate(SMALL["layers"]) if l["type"] in ("conv1d", "dense")]
+    sd = net.state_dict()
+    raw = {}
+    for (wk, bk), name in zip(net.weight_keys(), names):
+        raw[name + ".weight"] = sd[wk].numpy()
+        raw[name + ".bias"] = sd[bk].numpy()
+    arrays = export.from_torch_state_dict(SMALL, sd)
+    np.testing.assert_array_equal(Model.from_arrays(SMALL, raw, layout="torch").predict(x), Model.from_arrays(SMALL, arrays).predict(x))
+    # And the two directions are inverses, tensor by tensor.
+    import json
+    for name in names:
+        w = raw[name + ".weight"]
+        back = export.canonical_to_torch(json.dumps(SMALL), name + ".weight", export.torch_to_canonical(json.dumps(SMALL), name + ".weight", w))
+        np.testing.assert_array_equal(back, w)

@@ -75,8 +75,8 @@ class Model:
     ) -> "Model":
         """Builds a model from an architecture and ``layers.{i}.weight`` / ``layers.{i}.bias``
         arrays. ``layout`` is ``"canonical"`` (= ``"keras"``: conv [k, in, out], dense
-        [in, out]) or ``"torch"`` (conv [out, in, k], dense [out, in]). The first dense layer
-        after a flatten must already be in channels-last flatten order (see ``export``)."""
+        [in, out]) or ``"torch"`` (conv [out, in, k], dense [out, in], and the first dense layer
+        after a flatten in PyTorch's channel-major flatten order; see ``export``)."""
         spec_json = spec if isinstance(spec, str) else json.dumps(spec)
         arrs = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in arrays.items()}
         return cls(_emg_hand.Model.from_arrays(spec_json, arrs, layout, threads, max_batch))

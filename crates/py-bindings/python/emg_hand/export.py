@@ -6,37 +6,16 @@ architecture's ``layers`` list. Flatten is channels-last (index ``t * C + c``).
 """
 from __future__ import annotations
 
+import json
 from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 
+from ._emg_hand import canonical_to_torch, torch_to_canonical  # noqa: F401  (re-exported)
+
 
 def _conv_and_dense(spec: Mapping[str, Any]) -> List[Tuple[int, str]]:
     return [(i, l["type"]) for i, l in enumerate(spec["layers"]) if l["type"] in ("conv1d", "dense")]
-
-
-def _flatten_shapes(spec: Mapping[str, Any]) -> Dict[int, Tuple[int, int]]:
-    """For each dense layer right after a flatten of a [T, C] activation: (T, C)."""
-    import math
-
-    t, c = spec["input"]["time"], spec["input"]["channels"]
-    seq = True
-    out: Dict[int, Tuple[int, int]] = {}
-    pending = None
-    for i, l in enumerate(spec["layers"]):
-        kind = l["type"]
-        if kind == "conv1d":
-            k, s = l["kernel"], l["stride"]
-            t = math.ceil(t / s) if l["padding"] == "same" else (t - k) // s + 1
-            c = l["filters"]
-        elif kind == "flatten" and seq:
-            pending = (t, c)
-            seq = False
-        elif kind == "dense":
-            if pending is not None:
-                out[i] = pending
-                pending = None
-    return out
 
 
 def from_torch_state_dict(spec: Mapping[str, Any], state_dict: Mapping[str, Any], keys: Sequence[Tuple[str, str]] | None = None) -> Dict[str, np.ndarray]:
@@ -59,24 +38,20 @@ def from_torch_state_dict(spec: Mapping[str, Any], state_dict: Mapping[str, Any]
         keys = [(w, w[: -len("weight")] + "bias") for w in names]
     if len(keys) != len(layers):
         raise ValueError(f"state_dict has {len(keys)} weight tensors, the architecture has {len(layers)} conv1d/dense layers")
-    flat = _flatten_shapes(spec)
+    spec_json = json.dumps(spec)
     out: Dict[str, np.ndarray] = {}
     for (i, kind), (wk, bk) in zip(layers, keys):
         w, b = arr(state_dict[wk]), arr(state_dict[bk])
-        if kind == "conv1d":
-            if w.ndim != 3:
-                raise ValueError(f"{wk}: Conv1d weight must be [out, in, k], found shape {list(w.shape)}")
-            w = w.transpose(2, 1, 0)
-        else:
-            if w.ndim != 2:
-                raise ValueError(f"{wk}: Linear weight must be [out, in], found shape {list(w.shape)}")
-            if i in flat:
-                t, c = flat[i]
-                if w.shape[1] != t * c:
-                    raise ValueError(f"{wk}: Linear after flatten has {w.shape[1]} inputs, expected {t} x {c}")
-                # torch column c*T + t -> ours t*C + c
-                w = w.reshape(w.shape[0], c, t).transpose(0, 2, 1).reshape(w.shape[0], t * c)
-            w = w.T
+        want = 3 if kind == "conv1d" else 2
+        if w.ndim != want:
+            what = "Conv1d weight must be [out, in, k]" if kind == "conv1d" else "Linear weight must be [out, in]"
+            raise ValueError(f"{wk}: {what}, found shape {list(w.shape)}")
+        # The layout mapping itself is the engine's (one implementation, also behind
+        # Model.from_arrays(layout="torch") and SpecNet.load_engine).
+        try:
+            w = torch_to_canonical(spec_json, f"layers.{i}.weight", np.ascontiguousarray(w))
+        except Exception as e:
+            raise ValueError(f"{wk}: {e}") from e
         out[f"layers.{i}.weight"] = np.ascontiguousarray(w)
         out[f"layers.{i}.bias"] = np.ascontiguousarray(b)
     return out

@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from . import Model, Voter, read_session, simulate, table1_spec
-from .export import from_torch_state_dict
+from .export import canonical_to_torch, from_torch_state_dict
 
 
 def same_pads(n: int, k: int, s: int) -> Tuple[int, int, int]:
@@ -113,27 +113,12 @@ class SpecNet(nn.Module):
     def load_engine(self, model: Model) -> None:
         """Copies an engine model's weights in (the inverse of ``to_engine``)."""
         names = [f"layers.{i}" for i, l in enumerate(self.spec["layers"]) if l["type"] in ("conv1d", "dense")]
-        t, c = self.spec["input"]["time"], self.spec["input"]["channels"]
-        flat_tc = None
-        for layer in self.spec["layers"]:
-            if layer["type"] == "conv1d":
-                t = math.ceil(t / layer["stride"]) if layer["padding"] == "same" else (t - layer["kernel"]) // layer["stride"] + 1
-                c = layer["filters"]
-            elif layer["type"] == "flatten" and flat_tc is None:
-                flat_tc = (t, c)
-        first_dense = True
+        spec_json = json.dumps(self.spec)
         first_layer = True
         with torch.no_grad():
             for block, name in zip(self.blocks, names):
-                w = model.tensor(name + ".weight")
-                if isinstance(block, nn.Conv1d):
-                    w = w.transpose(2, 1, 0)
-                else:
-                    w = w.T
-                    if first_dense and flat_tc is not None and w.shape[1] == flat_tc[0] * flat_tc[1]:
-                        tt, cc = flat_tc
-                        w = w.reshape(w.shape[0], tt, cc).transpose(0, 2, 1).reshape(w.shape[0], tt * cc)
-                    first_dense = False
+                # The engine's own mapping back to PyTorch's layout (export.canonical_to_torch).
+                w = canonical_to_torch(spec_json, name + ".weight", model.tensor(name + ".weight"))
                 if first_layer:
                     w = w / self.input_scale
                     first_layer = False
