@@ -61,6 +61,9 @@ impl SignalCheck {
 /// What feeding one chunk to a [`Classifier`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Fed {
+    /// The chunk starts before the end of the previous one (replayed or reordered): it was
+    /// refused, nothing else changed.
+    pub backwards: bool,
     /// The chunk did not continue the previous one: the window history was reset before it.
     pub discontinuity: bool,
     /// The last window the chunk made due: its sequence number and the index of the chunk's
@@ -160,8 +163,8 @@ impl Classifier {
 
     /// Feeds one chunk of `chunk.frames` frames (`data`, channels-last): the step that the live
     /// inference stage and `daemon replay` both take, so that they decide alike. A chunk that
-    /// does not continue the last one (a sequence gap, a reversal, a clock jump) resets the
-    /// window history first, so no window spans missing samples. Of the windows the chunk makes
+    /// does not continue the last one (a sequence gap, a clock jump) resets the window history
+    /// first, so no window spans missing samples; one from the past is refused. Of the windows the chunk makes
     /// due, the last is set aside for [`Classifier::classify`]; earlier ones are superseded (a
     /// window classified late is worth nothing to the hand).
     pub fn feed(&mut self, chunk: &Chunk, data: &[f32]) -> anyhow::Result<Fed> {
@@ -170,6 +173,10 @@ impl Classifier {
             anyhow::bail!("chunk at sample {}: {} samples for {} frames of {c} channels", chunk.first_seq, data.len(), chunk.frames);
         }
         let mut fed = Fed::default();
+        if self.sequence.expected_seq().is_some_and(|n| chunk.first_seq < n) {
+            fed.backwards = true; // a chunk from the past: not fed, the stream goes on after it
+            return Ok(fed);
+        }
         if self.sequence.check(chunk) != Continuity::Contiguous {
             fed.discontinuity = true;
             self.windower.reset();
@@ -259,5 +266,28 @@ impl Decision {
     /// After a fault: the FIFO must not carry windows from before it.
     pub fn reset(&mut self) {
         self.voter.reset();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feed_refuses_a_chunk_from_the_past_and_resets_on_a_gap() {
+        let mut cfg = Config::default();
+        cfg.model.threads = 1;
+        let model = Arc::new(Model::load(&cfg.model.path).unwrap());
+        let mut clf = Classifier::new(&cfg, model).unwrap();
+        let c = clf.channels();
+        let data = vec![0.1f32; 20 * c];
+        let chunk = |first_seq: u64| Chunk { frames: 20, first_seq, timestamp_ns: first_seq * 500_000 };
+        assert_eq!(clf.feed(&chunk(0), &data).unwrap(), Fed::default());
+        assert!(!clf.feed(&chunk(20), &data).unwrap().discontinuity);
+        let past = clf.feed(&chunk(10), &data).unwrap();
+        assert!(past.backwards && !past.discontinuity && past.due.is_none(), "{past:?}");
+        // Refused without moving the expected position: the next chunk continues the stream.
+        assert_eq!(clf.feed(&chunk(40), &data).unwrap(), Fed::default());
+        assert!(clf.feed(&chunk(100), &data).unwrap().discontinuity, "a gap resets");
     }
 }

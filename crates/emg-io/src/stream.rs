@@ -93,6 +93,11 @@ impl SequenceCheck {
         SequenceCheck { period_ns: info.frame_period_ns(), next: None, gaps: 0, missing_frames: 0 }
     }
 
+    /// Where the next chunk should start, once a chunk was seen.
+    pub fn expected_seq(&self) -> Option<u64> {
+        self.next.map(|(seq, _)| seq)
+    }
+
     /// Checks `chunk` and remembers where the next should start.
     pub fn check(&mut self, chunk: &Chunk) -> Continuity {
         let result = match self.next {

@@ -40,7 +40,6 @@ pub fn inference_stage<S: Service>(
     let rate = clf.sample_rate_hz();
     let frame_ns = 1e9 / rate;
     let c = clf.channels();
-    let mut next_seq: Option<u64> = None;
     let mut fault_active: Option<(FaultKind, usize)> = None;
     let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);
     let mut last_metrics = now_ns();
@@ -72,22 +71,20 @@ pub fn inference_stage<S: Service>(
                 Received::Invalid(_) => {
                     // Never bridged: what follows is treated as after a gap.
                     clf.reset();
-                    next_seq = None;
                     due = None;
                     continue;
                 }
             };
-            if next_seq.is_some_and(|n| r.seq < n) {
-                trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
-                continue;
-            }
             if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
                 stall = None;
                 std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
             }
-            next_seq = Some(r.seq + r.frames as u64);
             let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
             let fed = clf.feed(&chunk, &r.data[..r.frames as usize * c])?;
+            if fed.backwards {
+                trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
+                continue;
+            }
             if fed.discontinuity {
                 counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
             }
