@@ -116,6 +116,9 @@ impl CsvSource {
         if !(opts.scale_to_mv.is_finite() && opts.scale_to_mv != 0.0) {
             return Err(CsvError::Options(format!("scale must be a non-zero number, found {}", opts.scale_to_mv)));
         }
+        if opts.columns.as_ref().is_some_and(Vec::is_empty) {
+            return Err(CsvError::Options("columns: an empty list selects no channel".into()));
+        }
         let delim = opts.delimiter as char;
         let mut width: Option<usize> = None;
         let mut data = Vec::new();
@@ -202,8 +205,11 @@ impl Source for CsvSource {
     }
 }
 
-/// A file-name pattern with `{class}` (a number), `{gesture}` (a name from a list) and `{rep}`
-/// (a number) placeholders, e.g. `R_{rep}_C_{class}_EMG.csv`.
+/// A file-name pattern with placeholders: `{class}` (a class number), `{gesture}` (a name from a
+/// list, resolved to its index), `{rep}` (a repetition number), `{subject}` (a subject number)
+/// and `{*}` (any text, ignored), e.g. `R_{rep}_C_{class}_EMG.csv` or
+/// `S{subject}_G{class}_R{rep}.csv`. A placeholder's value runs up to the next literal character
+/// of the pattern (or the end of the name), so two placeholders need a literal between them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrialPattern {
     pattern: String,
@@ -221,47 +227,137 @@ pub struct Trial {
     pub rep: u32,
 }
 
+/// What a trial's file name says ([`TrialPattern::fields`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrialName {
+    /// Gesture class (`{class}`, or `{gesture}` resolved through the names).
+    pub class: u8,
+    /// Repetition (`{rep}`; 0 when the pattern has none).
+    pub rep: u32,
+    /// Subject (`{subject}`; `None` when the pattern has none).
+    pub subject: Option<u32>,
+}
+
+/// A file name with the pattern's shape whose placeholder value does not parse.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FieldError {
+    /// The placeholder, e.g. `class`.
+    pub field: String,
+    /// The text found in its place.
+    pub value: String,
+    /// What is wrong with it.
+    pub reason: String,
+}
+
+impl std::fmt::Display for FieldError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "field {{{}}}: {:?} {}", self.field, self.value, self.reason)
+    }
+}
+
+const PLACEHOLDERS: [&str; 5] = ["class", "gesture", "rep", "subject", "*"];
+
 impl TrialPattern {
-    /// A pattern; `gesture_names` resolves `{gesture}` to a class index.
+    /// A pattern; `gesture_names` resolves `{gesture}` to a class index. Refused: no `{class}` or
+    /// `{gesture}`, an unknown or unclosed placeholder, two placeholders with no literal between
+    /// them (their values could not be told apart), a placeholder used twice.
     pub fn new(pattern: &str, gesture_names: &[&str]) -> Result<Self, CsvError> {
+        let bad = |why: String| Err(CsvError::Options(format!("pattern {pattern:?}: {why}")));
         let has_class = pattern.contains("{class}") || pattern.contains("{gesture}");
         if !has_class {
             return Err(CsvError::Options(format!("pattern {pattern:?} needs a {{class}} or {{gesture}} placeholder")));
         }
+        if pattern.contains("{class}") && pattern.contains("{gesture}") {
+            return bad("use {class} or {gesture}, not both".into());
+        }
+        let mut rest = pattern;
+        let mut seen: Vec<&str> = Vec::new();
+        let mut after_placeholder = false;
+        while let Some(open) = rest.find('{') {
+            let Some(close) = rest[open..].find('}') else { return bad("a '{' without its '}'".into()) };
+            if after_placeholder && open == 0 {
+                return bad("two placeholders need a literal character between them".into());
+            }
+            let key = &rest[open + 1..open + close];
+            if !PLACEHOLDERS.contains(&key) {
+                return bad(format!("unknown placeholder {{{key}}} (known: {{class}}, {{gesture}}, {{rep}}, {{subject}}, {{*}})"));
+            }
+            if key != "*" && seen.contains(&key) {
+                return bad(format!("{{{key}}} appears twice"));
+            }
+            seen.push(key);
+            rest = &rest[open + close + 1..];
+            after_placeholder = true;
+        }
+        if rest.contains('}') {
+            return bad("a '}' without its '{'".into());
+        }
         Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect() })
     }
 
-    /// (class, rep) of a file name, if it matches.
-    pub fn parse(&self, name: &str) -> Option<(u8, u32)> {
+    /// The pattern text.
+    pub fn as_str(&self) -> &str {
+        &self.pattern
+    }
+
+    /// The placeholder values of a file name, by the pattern's literal characters alone (`None`
+    /// if the name does not have the pattern's shape).
+    fn split<'n>(&self, name: &'n str) -> Option<Vec<(&str, &'n str)>> {
         let mut rest = name;
         let mut pat = self.pattern.as_str();
-        let (mut class, mut rep) = (None, 0u32);
+        let mut values = Vec::new();
         while !pat.is_empty() {
             if let Some(p) = pat.strip_prefix('{') {
                 let end = p.find('}')?;
                 let key = &p[..end];
                 pat = &p[end + 1..];
                 // The placeholder runs up to the next literal character of the pattern.
-                let stop = pat.chars().next();
-                let len = match stop {
+                let len = match pat.chars().next() {
                     Some(ch) => rest.find(ch)?,
                     None => rest.len(),
                 };
-                let value = &rest[..len];
+                values.push((key, &rest[..len]));
                 rest = &rest[len..];
-                match key {
-                    "class" => class = Some(value.parse::<u8>().ok()?),
-                    "rep" => rep = value.parse().ok()?,
-                    "gesture" => class = Some(self.names.iter().position(|n| n == value)? as u8),
-                    _ => return None,
-                }
             } else {
                 let ch = pat.chars().next()?;
                 rest = rest.strip_prefix(ch)?;
                 pat = &pat[ch.len_utf8()..];
             }
         }
-        if rest.is_empty() { class.map(|c| (c, rep)) } else { None }
+        rest.is_empty().then_some(values)
+    }
+
+    /// What a file name says: `Ok(None)` if it does not have the pattern's shape (another
+    /// file), an error naming the placeholder if it has the shape but a value does not parse
+    /// (`S1_Gx_R2.csv` for `S{subject}_G{class}_R{rep}.csv`).
+    pub fn fields(&self, name: &str) -> Result<Option<TrialName>, FieldError> {
+        let Some(values) = self.split(name) else { return Ok(None) };
+        let mut t = TrialName { class: 0, rep: 0, subject: None };
+        for (key, value) in values {
+            let err = |reason: String| FieldError { field: key.to_string(), value: value.to_string(), reason };
+            let number = |max: u64| -> Result<u64, FieldError> {
+                if value.is_empty() || !value.bytes().all(|b| b.is_ascii_digit()) {
+                    return Err(err("is not a number".into()));
+                }
+                value.parse::<u64>().ok().filter(|v| *v <= max).ok_or_else(|| err(format!("is out of range (at most {max})")))
+            };
+            match key {
+                "class" => t.class = number(u64::from(u8::MAX))? as u8,
+                "rep" => t.rep = number(u64::from(u32::MAX))? as u32,
+                "subject" => t.subject = Some(number(u64::from(u32::MAX))? as u32),
+                "gesture" => {
+                    let i = self.names.iter().position(|n| n == value).ok_or_else(|| err(format!("is not one of the gesture names {:?}", self.names)))?;
+                    t.class = u8::try_from(i).map_err(|_| err("has an index above 255".into()))?;
+                }
+                _ => {} // {*}
+            }
+        }
+        Ok(Some(t))
+    }
+
+    /// (class, rep) of a file name, if it matches and its values parse.
+    pub fn parse(&self, name: &str) -> Option<(u8, u32)> {
+        self.fields(name).ok().flatten().map(|t| (t.class, t.rep))
     }
 
     /// Matching files in `dir`, sorted by (class, rep).
@@ -324,5 +420,24 @@ mod tests {
         assert_eq!(p.parse("Index-3.csv"), Some((1, 3)));
         assert_eq!(p.parse("Ring-3.csv"), None);
         assert!(TrialPattern::new("trial_{rep}.csv", &[]).is_err());
+    }
+
+    #[test]
+    fn subject_wildcard_and_field_errors() {
+        let p = TrialPattern::new("S{subject}_G{class}_R{rep}{*}.csv", &[]).unwrap_err();
+        assert!(p.to_string().contains("literal character between"), "{p}");
+        let p = TrialPattern::new("S{subject}_G{class}_R{rep}_{*}.csv", &[]).unwrap();
+        assert_eq!(p.fields("S3_G11_R2_take1.csv").unwrap(), Some(TrialName { class: 11, rep: 2, subject: Some(3) }));
+        assert_eq!(p.fields("notes.txt").unwrap(), None, "another file");
+        let e = p.fields("S3_Gx_R2_a.csv").unwrap_err();
+        assert_eq!(e.to_string(), "field {class}: \"x\" is not a number");
+        let e = p.fields("S3_G300_R2_a.csv").unwrap_err();
+        assert_eq!(e.to_string(), "field {class}: \"300\" is out of range (at most 255)");
+        assert_eq!(p.parse("S3_Gx_R2_a.csv"), None);
+        for bad in ["G{class}_{take}.csv", "G{class}_{rep.csv", "G{class}_{rep}_{rep}.csv", "{class}{gesture}"] {
+            assert!(TrialPattern::new(bad, &["a"]).is_err(), "{bad}");
+        }
+        let p = TrialPattern::new("{gesture}_{rep}.csv", &["Thumb", "Index"]).unwrap();
+        assert!(p.fields("Ring_1.csv").unwrap_err().to_string().starts_with("field {gesture}: \"Ring\" is not one of"));
     }
 }

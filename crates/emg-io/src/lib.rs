@@ -56,10 +56,12 @@
 #![warn(missing_docs)]
 
 pub mod csv;
+pub mod csv_import;
 #[cfg(feature = "i2c")]
 pub mod i2c;
 pub mod mcap_io;
 pub mod pacing;
+pub mod session_write;
 pub mod sim;
 mod stream;
 mod window;

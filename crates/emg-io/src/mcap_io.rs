@@ -8,7 +8,7 @@
 //! | `/vote` | `emg_hand.Vote` | window: voted class, majority or fallback |
 //! | `/fingers/command` | `emg_hand.Fingers` | command sent to the hand |
 //! | `/fingers/position` | `emg_hand.Fingers` | positions read from the hand |
-//! | `/events` | `emg_hand.Event` | label change, fault, config change, gap |
+//! | `/events` | `emg_hand.Event` | label change, fault, config change, gap, trial start |
 //!
 //! From Python, read a finished file with `mcap.reader.make_reader`; a file from a killed
 //! recorder with `NonSeekingReader(f).iter_messages(log_time_order=False)` (measured with
@@ -120,11 +120,12 @@ impl FingersMsg {
 pub struct EventMsg {
     /// Time, ns.
     pub timestamp_ns: u64,
-    /// `label`, `fault`, `recovered`, `config` or `gap`.
+    /// `label`, `fault`, `recovered`, `config`, `gap`, or `trial` (the start of a trial in a
+    /// session written by [`crate::session_write`]).
     pub kind: String,
     /// Free text.
     pub detail: String,
-    /// For `label`: the gesture now performed (-1 for rest).
+    /// For `label`: the gesture now performed (-1 for rest); for `trial`: its repetition.
     pub label: Option<i32>,
 }
 
