@@ -210,7 +210,8 @@ fn check_frames(c: usize, data: &[f32], labels: &[Label], classes: usize) -> Res
 
 /// Writes one continuous recording: `data` channels-last (`info.channels` per frame), one label
 /// per frame; `reps` (one per frame, `None` for frames outside a repetition) adds a `trial` event
-/// wherever the repetition changes to a new one. Checked whole before the file is created.
+/// wherever the repetition changes (its `label` the new repetition, none for frames outside
+/// one). One recording: no sequence gaps. Checked whole before the file is created.
 pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], labels: &[Label], reps: Option<&[Option<u32>]>, opts: &WriteOptions) -> Result<Written, WriteError> {
     if let Some(r) = reps {
         if r.len() != labels.len() {
@@ -236,10 +237,12 @@ pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], la
             Some(r) => start + r[start..].iter().position(|x| *x != r[start]).unwrap_or(n - start),
             None => n,
         };
-        if let Some(r) = rep {
+        // A run outside any repetition after one inside: a `trial` event without a label.
+        if rep.is_some() || start > 0 {
             let ts = w.timestamp(w.next_seq);
-            w.rec.event(&EventMsg { timestamp_ns: ts, kind: "trial".into(), detail: format!("rep {r}"), label: Some(i32::try_from(r).unwrap_or(i32::MAX)) })?;
-            w.written.trials += 1;
+            let detail = rep.map_or_else(|| "no repetition".to_string(), |r| format!("rep {r}"));
+            w.rec.event(&EventMsg { timestamp_ns: ts, kind: "trial".into(), detail, label: rep.map(|r| i32::try_from(r).unwrap_or(i32::MAX)) })?;
+            w.written.trials += u64::from(rep.is_some());
         }
         w.append(&data[start * c..end * c], &labels[start..end])?;
         start = end;
@@ -298,6 +301,8 @@ mod tests {
         assert_eq!((w.frames, w.trials), (60, 2));
         let s = read_session(&p).unwrap();
         assert_eq!(s.raw().map(|r| r.seq).collect::<Vec<_>>(), [0, 20, 40], "one continuous recording: no gap");
+        let trials: Vec<Option<i32>> = s.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { (e.kind == "trial").then_some(e.label) } else { None }).collect();
+        assert_eq!(trials, [Some(0), Some(1)]);
     }
 
     #[test]

@@ -16,6 +16,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 mod layout;
+mod session_write;
 
 create_exception!(_emg_hand, EmgHandError, PyException, "Base class of every emg_hand error.");
 create_exception!(_emg_hand, ModelError, EmgHandError, "A weights file or architecture that cannot be used.");
@@ -362,7 +363,8 @@ fn simulate<'py>(
 }
 
 /// Reads an MCAP session: a dict with `data` [N, channels] float32, `labels` [N] int16,
-/// `seq` [N] uint64, `sample_rate_hz`, `metadata`, `complete`, `lost_bytes`, and the decoded
+/// `seq` [N] uint64, `reps` [N] int32 (the repetition from the session's `trial` events, -1 for
+/// none), `sample_rate_hz`, `metadata`, `complete`, `lost_bytes`, and the decoded
 /// `predictions`, `votes`, `commands`, `positions` and `events` as lists of dicts.
 #[pyfunction]
 fn read_session<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>> {
@@ -370,20 +372,32 @@ fn read_session<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>
     let s = py.detach(|| emg_io::mcap_io::read_session(path)).map_err(|e| SessionError::new_err(e.to_string()))?;
     let channels = s.raw().next().map_or(0, |r| r.channels as usize);
     let fs = s.raw().next().map_or(0.0, |r| r.sample_rate_hz);
-    let (mut data, mut labels, mut seq) = (Vec::new(), Vec::new(), Vec::new());
-    for r in s.raw() {
+    let (mut data, mut labels, mut seq, mut reps) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    // The repetition of each frame: from the latest `trial` event before it in the file.
+    let mut rep: i32 = -1;
+    for (_, m) in &s.messages {
+        let r = match m {
+            M::Event(e) if e.kind == "trial" => {
+                rep = e.label.unwrap_or(-1);
+                continue;
+            }
+            M::Raw(r) => r,
+            _ => continue,
+        };
         if r.channels as usize != channels {
             return Err(SessionError::new_err(format!("{path}: raw chunk {} has {} channels, the first has {channels}", r.seq, r.channels)));
         }
         data.extend_from_slice(&r.data);
         labels.extend_from_slice(&r.labels);
         seq.extend((0..r.frames as u64).map(|i| r.seq + i));
+        reps.extend(std::iter::repeat_n(rep, r.frames as usize));
     }
     let d = PyDict::new(py);
     let n = labels.len();
     d.set_item("data", PyArray1::from_vec(py, data).reshape([n, channels])?)?;
     d.set_item("labels", PyArray1::from_vec(py, labels))?;
     d.set_item("seq", PyArray1::from_vec(py, seq))?;
+    d.set_item("reps", PyArray1::from_vec(py, reps))?;
     d.set_item("sample_rate_hz", fs)?;
     d.set_item("metadata", s.metadata.clone())?;
     d.set_item("complete", s.recovery.complete)?;
@@ -442,6 +456,7 @@ fn _emg_hand(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(finger_table, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_session, m)?)?;
+    m.add_function(wrap_pyfunction!(session_write::write_session, m)?)?;
     m.add_function(wrap_pyfunction!(table1_spec_json, m)?)?;
     m.add_function(wrap_pyfunction!(torch_to_canonical, m)?)?;
     m.add_function(wrap_pyfunction!(canonical_to_torch, m)?)?;

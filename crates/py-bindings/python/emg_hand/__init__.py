@@ -5,13 +5,17 @@
 - ``Voter`` and ``finger_table``: the paper's FIFO voter and Table VI look-up table.
 - ``simulate``: labelled EMG from the built-in simulator, for training.
 - ``read_session``: an MCAP session as NumPy arrays with labels.
+- ``write_session``: NumPy arrays (any dataset) -> an MCAP session in the daemon's layout, written
+  by the Rust recorder, which training, ``daemon calibrate``, ``daemon replay`` and the daemon's
+  file source read.
 - ``export``: weights from a PyTorch ``state_dict`` or Keras layer weights (NumPy only).
 - ``train`` (needs the ``train`` extra, i.e. PyTorch): the Table I network and its training.
 """
 from __future__ import annotations
 
 import json
-from typing import Any, Dict, Mapping, Optional
+import os
+from typing import Any, Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -35,6 +39,7 @@ __all__ = [
     "finger_table",
     "simulate",
     "read_session",
+    "write_session",
     "table1_spec",
     "EmgHandError",
     "ModelError",
@@ -43,6 +48,78 @@ __all__ = [
     "SimError",
     "VoterError",
 ]
+
+
+def _per_frame(name: str, a: Any, frames: int) -> np.ndarray:
+    """An integer array of one value per frame (-1 for none), or RunError naming ``name``."""
+    arr = np.asarray(a)
+    if arr.dtype == np.bool_ or arr.dtype.kind not in "iu":
+        raise RunError(f"{name}: dtype {arr.dtype} is not an integer type (one integer per frame, -1 for none)")
+    if arr.shape != (frames,):
+        raise RunError(f"{name}: expected shape ({frames},), one value per frame of data, found {arr.shape}")
+    if arr.dtype.kind == "u" and arr.size and int(arr.max()) > np.iinfo(np.int64).max:
+        raise RunError(f"{name}: value {int(arr.max())} is out of range")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def write_session(
+    path: "str | os.PathLike[str]",
+    data: np.ndarray,
+    labels: Optional[np.ndarray],
+    sample_rate_hz: float,
+    *,
+    reps: Optional[np.ndarray] = None,
+    class_names: Optional[Sequence[str]] = None,
+    metadata: Optional[Mapping[str, str]] = None,
+    chunk_frames: int = 20,
+    compression: str = "zstd",
+    source: Optional[str] = None,
+) -> Dict[str, int]:
+    """Writes EMG from any source as an MCAP session in the layout the daemon records.
+
+    ``data`` is [frames, channels] floating point in mV (float32 is written as is, float64 and
+    float16 are converted; integer ADC counts are refused: scale them to mV first); ``labels`` is
+    [frames] integers, the gesture class of each frame, -1 for none (``None``: all unlabelled);
+    ``sample_rate_hz`` the rate; ``reps`` optionally [frames] repetition numbers (-1 for none),
+    written as ``trial`` events that ``read_session`` returns as ``reps``; ``class_names``
+    checks the labels against them and names the label events; ``metadata`` adds entries to the
+    ``session`` metadata record. The file is written by the Rust recorder, in raw chunks of
+    ``chunk_frames`` frames, so ``read_session``, ``daemon replay``, ``daemon calibrate``, the
+    daemon's file source (``source.kind = "file"``) and the ``mcap`` package read it.
+
+    Every argument is checked before the file is created; a bad one raises ``RunError`` naming
+    it (shape, dtype, the first NaN / infinite sample by frame and channel, a label out of
+    range). Returns the counts written: ``frames``, ``labelled``, ``trials``, ``chunks``.
+    """
+    arr = np.asarray(data)
+    if arr.dtype.kind != "f":
+        raise RunError(f"data: dtype {arr.dtype} is not a floating-point type (samples are float mV; scale integer ADC counts first)")
+    if arr.ndim != 2:
+        raise RunError(f"data: expected a 2-D array [frames, channels], found shape {arr.shape}")
+    if arr.dtype != np.float32 and arr.size:
+        big = np.isfinite(arr) & (np.abs(arr) > np.finfo(np.float32).max)
+        if big.any():
+            f, c = (int(i) for i in np.argwhere(big)[0])
+            raise RunError(f"data: frame {f}, channel {c}: {float(arr[f, c])!r} does not fit float32")
+    if isinstance(sample_rate_hz, bool) or not isinstance(sample_rate_hz, (int, float, np.integer, np.floating)):
+        raise RunError(f"sample_rate_hz: expected a number of samples per second, found {sample_rate_hz!r}")
+    frames = arr.shape[0]
+    lab = None if labels is None else _per_frame("labels", labels, frames)
+    rep = None if reps is None else _per_frame("reps", reps, frames)
+    if class_names is not None and (isinstance(class_names, str) or not all(isinstance(n, str) for n in class_names)):
+        raise RunError("class_names: expected a list of strings")
+    return _emg_hand.write_session(
+        os.fspath(path),
+        np.ascontiguousarray(arr, dtype=np.float32),
+        lab,
+        float(sample_rate_hz),
+        rep,
+        None if class_names is None else list(class_names),
+        None if metadata is None else {str(k): str(v) for k, v in metadata.items()},
+        int(chunk_frames),
+        compression,
+        source,
+    )
 
 
 def table1_spec() -> Dict[str, Any]:
