@@ -34,10 +34,12 @@
 
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod config;
 pub mod decide;
 pub mod emg_source;
 pub mod hal;
+pub mod import_csv;
 pub mod ipc;
 pub mod monitor;
 pub mod os;

@@ -6,6 +6,8 @@
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
 //! daemon control reload [--instance NAME]
+//! daemon calibrate FILE.mcap [--config FILE] [--model FILE] [--hop N] [--max-n N] [--write-config FILE]
+//! daemon import-csv DIR --pattern "S{subject}_G{class}_R{rep}.csv" --rate HZ --out FILE.mcap
 //! ```
 
 use std::path::PathBuf;
@@ -109,6 +111,20 @@ enum ConfigCmd {
     Generate,
 }
 
+    /// Calibrate the voter's FIFO size on a labelled session: the per-n table and the odd n to use.
+    Calibrate {
+        /// The session (recorded, written by emg_hand.write_session, or imported).
+        file: PathBuf,
+        /// Largest odd n to evaluate.
+        #[arg(long, default_value_t = 15)]
+        max_n: usize,
+        /// Write the recommended n as voter.fifo into this TOML file (the rest of it is kept;
+        /// created if missing; a file that does not parse is not touched).
+        #[arg(long)]
+        write_config: Option<PathBuf>,
+    },
+    /// Turn a directory of CSV trials into a session (class and repetition from file names).
+    ImportCsv(emg_daemon::import_csv::ImportArgs),
 fn config(cli: &Cli) -> anyhow::Result<Config> {
     let mut cfg = match &cli.config {
         Some(p) => Config::load(p)?,
@@ -192,6 +208,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
+        Some(Cmd::Calibrate { file, max_n, write_config }) => {
+            let cfg = config(&cli)?;
+            let r = emg_daemon::calibrate::calibrate(&cfg, file, *max_n)?;
+            println!("{}: model {}", file.display(), cfg.model.path.display());
+            print!("{}", r.table());
+            if let Some(p) = write_config {
+                emg_daemon::calibrate::write_fifo(p, r.recommended)?;
+                println!("wrote voter.fifo = {} to {}", r.recommended, p.display());
+            }
+            Ok(())
+        }
+        Some(Cmd::ImportCsv(a)) => {
+            print!("{}", a.run()?);
+            Ok(())
+        }
                 "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use emg_io::mcap_io::{read_session, SessionMessage};
+use emg_io::mcap_io::{read_session, Session, SessionMessage};
 
 use crate::config::Config;
 use crate::decide::{Classified, Classifier, Decision};
@@ -25,6 +25,47 @@ pub struct ReplayReport {
     pub complete: bool,
 }
 
+/// A damaged session (a chunk or section that failed its CRC, a record length that does not fit,
+/// an invalid message) is refused naming the file and the damaged offsets: decisions made on
+/// what survived would say nothing about the recording. `not` says what was not done
+/// (`replayed`).
+pub fn refuse_damaged(session: &Session, path: &Path, not: &str) -> anyhow::Result<()> {
+    let file = path.display();
+    let damaged = &session.recovery.damaged;
+    if !damaged.is_empty() {
+        const SHOWN: usize = 8;
+        let offsets: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.offset.to_string()).collect();
+        let details: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.to_string()).collect();
+        let more = if damaged.len() > SHOWN { format!(" and {} more", damaged.len() - SHOWN) } else { String::new() };
+        anyhow::bail!(
+            "{file}: damaged, not {not}: {} damaged part(s) skipped at offsets {}{more} ({}{more})",
+            damaged.len(),
+            offsets.join(", "),
+            details.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// Every raw chunk of `session` has `c` channels at `fs` Hz (the model's, named by `model_path`
+/// in the refusal) and as many samples as its frames need.
+pub fn check_fits(session: &Session, path: &Path, c: usize, fs: f64, model_path: &Path) -> anyhow::Result<()> {
+    let file = path.display();
+    for raw in session.raw() {
+        let at = format!("{file}: raw chunk at sample {}", raw.seq);
+        if raw.channels as usize != c {
+            anyhow::bail!("{at} has {} channels, the model {} takes {c}", raw.channels, model_path.display());
+        }
+        if raw.sample_rate_hz != fs {
+            anyhow::bail!("{at} was recorded at {} Hz, the model {} expects {fs} Hz", raw.sample_rate_hz, model_path.display());
+        }
+        if raw.data.len() as u64 != u64::from(raw.frames) * c as u64 {
+            anyhow::bail!("{at} has {} samples, {} frames x {c} channels need {}", raw.data.len(), raw.frames, u64::from(raw.frames) * c as u64);
+        }
+    }
+    Ok(())
+}
+
 /// Replays `path` with `cfg` (the model and voter settings must be those of the recording).
 ///
 /// Refused with an error naming the file: a damaged file (a chunk or section that failed its
@@ -35,37 +76,13 @@ pub struct ReplayReport {
 /// to its last complete chunk, with `complete` false.
 pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let session = read_session(path)?;
-    let file = path.display();
-    let damaged = &session.recovery.damaged;
-    if !damaged.is_empty() {
-        const SHOWN: usize = 8;
-        let offsets: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.offset.to_string()).collect();
-        let details: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.to_string()).collect();
-        let more = if damaged.len() > SHOWN { format!(" and {} more", damaged.len() - SHOWN) } else { String::new() };
-        anyhow::bail!(
-            "{file}: damaged, not replayed: {} damaged part(s) skipped at offsets {}{more} ({}{more})",
-            damaged.len(),
-            offsets.join(", "),
-            details.join("; ")
-        );
-    }
+    refuse_damaged(&session, path, "replayed")?;
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path)?);
     let classes = model.num_classes();
     let mut clf = Classifier::new(cfg, Arc::clone(&model))?;
     let mut dec = Decision::new(cfg, classes)?;
     let (c, fs) = (clf.channels(), clf.sample_rate_hz());
-    for raw in session.raw() {
-        let at = format!("{file}: raw chunk at sample {}", raw.seq);
-        if raw.channels as usize != c {
-            anyhow::bail!("{at} has {} channels, the model {} takes {c}", raw.channels, cfg.model.path.display());
-        }
-        if raw.sample_rate_hz != fs {
-            anyhow::bail!("{at} was recorded at {} Hz, the model {} expects {fs} Hz", raw.sample_rate_hz, cfg.model.path.display());
-        }
-        if raw.data.len() as u64 != u64::from(raw.frames) * c as u64 {
-            anyhow::bail!("{at} has {} samples, {} frames x {c} channels need {}", raw.data.len(), raw.frames, u64::from(raw.frames) * c as u64);
-        }
-    }
+    check_fits(&session, path, c, fs, &cfg.model.path)?;
     let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session
         .messages
         .iter()
