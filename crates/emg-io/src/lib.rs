@@ -59,6 +59,8 @@ pub mod csv;
 pub mod csv_import;
 #[cfg(feature = "i2c")]
 pub mod i2c;
+#[cfg(feature = "lsl")]
+pub mod lsl;
 pub mod mcap_io;
 pub mod pacing;
 pub mod session_write;
