@@ -71,6 +71,8 @@ pub struct SourceConfig {
     pub rest_s: f64,
     /// Pace the source in real time (false: as fast as the pipeline goes).
     pub realtime: bool,
+    /// A recorded session, for `kind = "file"`.
+    pub file: FileSourceConfig,
     /// The EMG board, for `kind = "i2c"`.
     pub i2c: I2cSourceConfig,
 }
@@ -96,8 +98,23 @@ impl Default for I2cSourceConfig {
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, i2c: I2cSourceConfig::default() }
+        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, file: FileSourceConfig::default(), i2c: I2cSourceConfig::default() }
     }
+}
+
+/// A recorded session played as the live source (`source.kind = "file"`, see
+/// [`crate::file_source`]): an MCAP session recorded by the daemon, written by
+/// `emg_hand.write_session` or made by `daemon import-csv`, paced in real time unless
+/// `source.realtime = false`; its labels give the accuracy.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FileSourceConfig {
+    /// The session file.
+    pub path: PathBuf,
+    /// At the end of the file, start again after a one-frame sequence gap (false: the end of
+    /// the file ends the run, the hand in its safe state).
+    #[serde(rename = "loop")]
+    pub repeat: bool,
 }
 
 /// Windowing.
@@ -353,6 +370,8 @@ impl Default for IpcConfig {
 pub enum SourceKind {
     /// The simulated subject.
     Sim,
+    /// A recorded session played in real time (`[source.file]`).
+    File,
     /// The paper's EMG board over I2C (`[source.i2c]`).
     I2c,
 }
@@ -782,6 +801,11 @@ impl Config {
             return bad("hal.flex.addresses", format!("value {i}: address 0x{:02x} is hal.dac.address too", self.hal.dac.address));
         }
         match self.source.kind {
+            SourceKind::File => {
+                if self.source.file.path.as_os_str().is_empty() {
+                    return bad("source.file.path", "must name the session to play (an MCAP file)".into());
+                }
+            }
             SourceKind::Sim => {}
             SourceKind::I2c => {
                 let s = &self.source.i2c;

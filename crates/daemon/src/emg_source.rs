@@ -27,6 +27,8 @@ pub enum ReadError {
 pub enum LiveSource {
     /// The simulated subject (paced, or as fast as read).
     Sim(Box<dyn Source<Error = std::convert::Infallible> + Send>),
+    /// A recorded session (`[source.file]`, [`crate::file_source`]), paced like the simulator.
+    File(Box<dyn Source<Error = std::convert::Infallible> + Send>),
     /// The EMG board on a Linux bus.
     I2c(I2cEmg<I2cdev>),
     /// The EMG board's drivers on a simulated bus, fed by the simulated subject, paced like
@@ -70,6 +72,10 @@ impl LiveSource {
                     Bus::Sim => LiveSource::I2cSim(Box::new(Paced::new(SimulatedBoard::new(board, simulator(cfg)?)?))),
                 }
             }
+            SourceKind::File => {
+                let f = crate::file_source::FileSource::open(&cfg.source.file.path, cfg.source.file.repeat)?;
+                LiveSource::File(if cfg.source.realtime { Box::new(Paced::new(f)) } else { Box::new(f) })
+            }
         })
     }
 
@@ -89,6 +95,7 @@ impl LiveSource {
     pub fn describe(&self) -> &'static str {
         match self {
             LiveSource::Sim(_) => "simulated subject",
+            LiveSource::File(_) => "recorded session (source.file.path)",
             LiveSource::I2c(_) => "EMG board over I2C (8 x ADS112C04)",
             LiveSource::I2cSim(_) => "EMG board drivers on a simulated bus, fed by the simulated subject",
         }
@@ -101,6 +108,7 @@ impl Source for LiveSource {
     fn info(&self) -> &StreamInfo {
         match self {
             LiveSource::Sim(s) => s.info(),
+            LiveSource::File(s) => s.info(),
             LiveSource::I2c(e) => e.info(),
             LiveSource::I2cSim(b) => b.info(),
         }
@@ -109,6 +117,7 @@ impl Source for LiveSource {
     fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
         match self {
             LiveSource::Sim(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
+            LiveSource::File(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
             LiveSource::I2c(e) => e.read(frames, labels).map_err(ReadError::Transient),
             LiveSource::I2cSim(b) => b.read(frames, labels).map_err(ReadError::Transient),
         }

@@ -38,6 +38,7 @@ pub mod calibrate;
 pub mod config;
 pub mod decide;
 pub mod emg_source;
+pub mod file_source;
 pub mod hal;
 pub mod import_csv;
 pub mod ipc;
@@ -282,7 +283,13 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
             _ => Box::new(source),
         };
-        handles.push(spawn_stage("source", &sup, move |stop| stage::source_stage::<S>(&cfg, stop, &counters, &trust, &mut *source))?);
+        handles.push(spawn_stage("source", &sup, move |stop| {
+            stage::source_stage::<S>(&cfg, stop, &counters, &trust, &mut *source)?;
+            // The stream ended (a session file played to its end): the run ends, the hand goes
+            // to its safe state and the summary is printed, as on SIGTERM.
+            stop.store(true, Ordering::SeqCst);
+            Ok(())
+        })?);
     }
     sd_notify("READY=1");
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
