@@ -5,9 +5,9 @@
 //! daemon config generate
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
-//! daemon control reload [--instance NAME]
 //! daemon calibrate FILE.mcap [--config FILE] [--model FILE] [--hop N] [--max-n N] [--write-config FILE]
 //! daemon import-csv DIR --pattern "S{subject}_G{class}_R{rep}.csv" --rate HZ --out FILE.mcap
+//! daemon control reload [--instance NAME]
 //! ```
 
 use std::path::PathBuf;
@@ -97,20 +97,6 @@ enum Cmd {
         /// The session.
         file: PathBuf,
     },
-}
-
-#[derive(Debug, Subcommand)]
-enum ControlCmd {
-    /// Reload the model file (what SIGHUP does).
-    Reload,
-}
-
-#[derive(Debug, Subcommand)]
-enum ConfigCmd {
-    /// Print the default configuration.
-    Generate,
-}
-
     /// Calibrate the voter's FIFO size on a labelled session: the per-n table and the odd n to use.
     Calibrate {
         /// The session (recorded, written by emg_hand.write_session, or imported).
@@ -125,6 +111,20 @@ enum ConfigCmd {
     },
     /// Turn a directory of CSV trials into a session (class and repetition from file names).
     ImportCsv(emg_daemon::import_csv::ImportArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum ControlCmd {
+    /// Reload the model file (what SIGHUP does).
+    Reload,
+}
+
+#[derive(Debug, Subcommand)]
+enum ConfigCmd {
+    /// Print the default configuration.
+    Generate,
+}
+
 fn config(cli: &Cli) -> anyhow::Result<Config> {
     let mut cfg = match &cli.config {
         Some(p) => Config::load(p)?,
@@ -188,6 +188,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("reload requested on instance {}", cfg.ipc.instance);
             Ok(())
         }
+        Some(Cmd::Calibrate { file, max_n, write_config }) => {
+            let cfg = config(&cli)?;
+            let r = emg_daemon::calibrate::calibrate(&cfg, file, *max_n)?;
+            println!("{}: model {}", file.display(), cfg.model.path.display());
+            print!("{}", r.table());
+            if let Some(p) = write_config {
+                emg_daemon::calibrate::write_fifo(p, r.recommended)?;
+                println!("wrote voter.fifo = {} to {}", r.recommended, p.display());
+            }
+            Ok(())
+        }
+        Some(Cmd::ImportCsv(a)) => {
+            print!("{}", a.run()?);
+            Ok(())
+        }
         Some(Cmd::Replay { file }) => {
             let cfg = config(&cli)?;
             let r = replay::replay(&cfg, file)?;
@@ -208,21 +223,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
-        Some(Cmd::Calibrate { file, max_n, write_config }) => {
-            let cfg = config(&cli)?;
-            let r = emg_daemon::calibrate::calibrate(&cfg, file, *max_n)?;
-            println!("{}: model {}", file.display(), cfg.model.path.display());
-            print!("{}", r.table());
-            if let Some(p) = write_config {
-                emg_daemon::calibrate::write_fifo(p, r.recommended)?;
-                println!("wrote voter.fifo = {} to {}", r.recommended, p.display());
-            }
-            Ok(())
-        }
-        Some(Cmd::ImportCsv(a)) => {
-            print!("{}", a.run()?);
-            Ok(())
-        }
                 "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
                 rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
