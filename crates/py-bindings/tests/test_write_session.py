@@ -175,3 +175,22 @@ def test_the_daemon_calibrates_and_replays_a_python_session(tmp_path):
     daemon("calibrate", str(p), "--config", str(cfg), "--max-n", "9", "--precision", "f32", "--write-config", str(cfg))
     text = cfg.read_text()
     assert text.startswith("# mine\n[window]\nhop = 200\n") and "[voter]" in text and "fifo = " in text, text
+
+
+def test_a_python_session_plays_through_the_daemon_as_its_source(tmp_path):
+    # A training subject's new session, four holds of about 2 s: paced in real time, then the
+    # end of the file ends the daemon (rc 0, hand safe). No timing is asserted.
+    data, labels, reps = emg_hand.simulate(subject_seed=1, session_seed=11, reps=1, hold_s=2.0, rest_s=0.0)
+    keep = np.isin(labels, [0, 3, 7, 12])  # four gestures, about 8 s
+    p = tmp_path / "play.mcap"
+    emg_hand.write_session(p, data[keep], labels[keep], 2000.0, class_names=NAMES)
+    cfg = tmp_path / "play.toml"
+    cfg.write_text(f'[source]\nkind = "file"\n[source.file]\npath = "{p}"\n[window]\nhop = 200\n[model]\nthreads = 1\n')
+    r = daemon("--config", str(cfg), "--quiet", "--instance", f"pyfile_{os.getpid()}")
+    m = re.search(r"stopped: (\d+) windows, accuracy ([\d.]+) % \(voted ([\d.]+) %\)", r.stdout)
+    assert m, r.stdout + r.stderr
+    windows, acc, voted = int(m.group(1)), float(m.group(2)), float(m.group(3))
+    print(f"daemon played {keep.sum() / 2000:.1f} s: {windows} windows, accuracy {acc} % (voted {voted} %)")
+    assert windows >= 20, r.stdout  # 80 windows in the file; a loaded machine may drop some
+    assert voted >= 50.0, r.stdout  # chance is 6.7 %; measured about 80 %
+    assert "hand left in its safe state" in r.stdout, r.stdout
