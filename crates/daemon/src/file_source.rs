@@ -5,8 +5,10 @@
 //! so the live view and the closing line show the accuracy when it has them.
 //!
 //! Recorded chunks keep their sequence numbers, so the windows are those of the recording and
-//! recorded gaps stay gaps; timestamps start at 0 at the first chunk, so a recording that began
-//! late in a daemon's run plays from its first sample without waiting. The end of the file
+//! recorded gaps stay gaps. Timestamps are playback time: the frames played so far, plus one
+//! frame per gap, so a recording that began late in a daemon's run plays from its first sample,
+//! and a recorded gap (or a crafted jump of years in a file's timestamps or sequence numbers)
+//! costs one frame period instead of a wait that would also hold up Ctrl-C. The end of the file
 //! ends the stream, and with it the run (the hand goes to its safe state, the summary is
 //! printed); with `source.file.loop = true` the session starts again after a one-frame sequence
 //! gap (the windower resets, no window spans the seam), forever.
@@ -33,11 +35,10 @@ pub struct FileSource {
     looping: bool,
     /// Added to the recorded sequence numbers in this pass.
     seq_offset: u64,
-    /// Subtracted from the recorded timestamps (the first chunk's), then `ts_offset` added.
-    ts_base: u64,
-    ts_offset: u64,
-    /// Where the last chunk delivered ended (sequence, timestamp).
-    end: Option<(u64, u64)>,
+    /// Where the last chunk delivered ended (sequence number).
+    end: Option<u64>,
+    /// Playback time in frames: frames delivered, plus one per gap.
+    play_frames: u64,
     first_seq: u64,
     passes: u64,
     frames: u64,
@@ -49,11 +50,11 @@ impl FileSource {
         let file = path.display();
         let session = read_session(path)?;
         refuse_damaged(&session, path, "played")?;
-        let first = session.raw().find(|r| r.frames > 0).map(|r| (r.seq, r.timestamp_ns));
-        let Some((first_seq, ts_base)) = first else { anyhow::bail!("{file}: the session has no raw EMG (/emg/raw) to play") };
+        let first = session.raw().find(|r| r.frames > 0).map(|r| r.seq);
+        let Some(first_seq) = first else { anyhow::bail!("{file}: the session has no raw EMG (/emg/raw) to play") };
         let original = ReplaySource::new(&session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         let info = original.info().clone();
-        Ok(FileSource { pass: original.clone(), original, info, looping, seq_offset: 0, ts_base, ts_offset: 0, end: None, first_seq, passes: 1, frames: 0 })
+        Ok(FileSource { pass: original.clone(), original, info, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
     }
 
     /// Passes begun (1 on the first).
@@ -77,17 +78,20 @@ impl Source for FileSource {
     fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, Infallible> {
         loop {
             let Some(c) = self.pass.read(frames, labels)? else {
-                let Some((end_seq, end_ts)) = self.end.filter(|_| self.looping) else { return Ok(None) };
+                let Some(end_seq) = self.end.filter(|_| self.looping) else { return Ok(None) };
                 // Again from the start, one frame after the end: a gap, so nothing is bridged.
                 self.pass = self.original.clone();
-                self.seq_offset = end_seq + 1 - self.first_seq;
-                self.ts_offset = end_ts + self.info.frame_period_ns().round() as u64;
+                self.seq_offset = (end_seq + 1).saturating_sub(self.first_seq);
                 self.passes += 1;
                 continue;
             };
-            let first_seq = c.first_seq + self.seq_offset;
-            let timestamp_ns = c.timestamp_ns.saturating_sub(self.ts_base) + self.ts_offset;
-            self.end = Some((first_seq + c.frames as u64, timestamp_ns + (c.frames as f64 * self.info.frame_period_ns()).round() as u64));
+            let first_seq = c.first_seq.saturating_add(self.seq_offset);
+            if self.end.is_some_and(|e| e != first_seq) {
+                self.play_frames += 1; // a gap costs one frame of playback time
+            }
+            let timestamp_ns = (self.play_frames as f64 * self.info.frame_period_ns()).round() as u64;
+            self.play_frames += c.frames as u64;
+            self.end = Some(first_seq.saturating_add(c.frames as u64));
             self.frames += c.frames as u64;
             return Ok(Some(Chunk { frames: c.frames, first_seq, timestamp_ns }));
         }
@@ -149,6 +153,26 @@ mod tests {
         assert!(seqs.iter().all(|(_, c)| !matches!(c, Continuity::Backwards { .. } | Continuity::ClockJump { .. })), "{seqs:?}");
         assert_eq!(got[3].0.timestamp_ns, 51 * 500_000);
         assert_eq!(got[3].1, got[0].1, "the same samples again");
+    }
+
+    #[test]
+    fn a_recorded_gap_stays_a_gap_but_costs_one_frame_of_playback() {
+        let p = tmp("gap.mcap");
+        let info = StreamInfo { channels: 2, sample_rate_hz: 2000.0, units: "mV".into() };
+        let mut rec = emg_io::mcap_io::Recorder::create(&p, emg_io::mcap_io::Compression::Zstd).unwrap();
+        let hour = 3600 * 2000;
+        for (seq, ts) in [(100u64, 50_000_000u64), (120, 60_000_000), (120 + hour, 3_600_060_000_000)] {
+            rec.raw(&info, &Chunk { frames: 20, first_seq: seq, timestamp_ns: ts }, &[0.5; 40], &[Some(2); 20]).unwrap();
+        }
+        rec.finish().unwrap();
+        let mut s = FileSource::open(&p, false).unwrap();
+        let got = drain(&mut s, 10);
+        let at: Vec<(u64, u64)> = got.iter().map(|(c, ..)| (c.first_seq, c.timestamp_ns)).collect();
+        assert_eq!(at, [(100, 0), (120, 10_000_000), (120 + hour, 20_500_000)], "from 0, and the hour is one frame");
+        let t = std::time::Instant::now();
+        let mut paced = emg_io::pacing::Paced::new(FileSource::open(&p, false).unwrap());
+        while paced.read(&mut [0.0; 40], &mut [None; 20]).unwrap().is_some() {}
+        assert!(t.elapsed() < std::time::Duration::from_secs(60), "not an hour: {:?}", t.elapsed());
     }
 
     #[test]

@@ -156,7 +156,7 @@ pub fn import_csv(dir: impl AsRef<Path>, out: impl AsRef<Path>, opts: &ImportOpt
     }
     trials.sort_by_key(|t| (t.subject, t.rep, t.class));
     let part = PathBuf::from(format!("{}.part", out.display()));
-    let result = write_trials(&part, &mut trials, opts);
+    let result = write_trials(&part, out, &mut trials, opts);
     match result {
         Ok((written, channels, sample_rate_hz)) => {
             std::fs::rename(&part, out).map_err(|e| ImportError::File { file: out.display().to_string(), reason: e.to_string() })?;
@@ -169,8 +169,9 @@ pub fn import_csv(dir: impl AsRef<Path>, out: impl AsRef<Path>, opts: &ImportOpt
     }
 }
 
-fn write_trials(part: &Path, trials: &mut [ImportedTrial], opts: &ImportOptions) -> Result<(Written, usize, f64), ImportError> {
-    let werr = |error| ImportError::Write { out: part.display().to_string(), error };
+/// Writes to `part`; errors name `out`, the session asked for.
+fn write_trials(part: &Path, out: &Path, trials: &mut [ImportedTrial], opts: &ImportOptions) -> Result<(Written, usize, f64), ImportError> {
+    let werr = |error| ImportError::Write { out: out.display().to_string(), error };
     let mut writer: Option<SessionWriter> = None;
     let mut first = String::new();
     let mut frames = Vec::new();
@@ -283,5 +284,8 @@ mod tests {
         assert!(e.contains("S1_G1_R1.csv: the same class 1 and repetition 1 as "), "{e}");
         let e = run("empty", &[("S1_G1_R1.csv", String::new())], &o);
         assert!(e.ends_with("S1_G1_R1.csv: no data rows"), "{e}");
+        let fast = ImportOptions { csv: CsvOptions { sample_rate_hz: 1e9, ..CsvOptions::default() }, ..o.clone() };
+        let e = run("rate", &[("S1_G1_R1.csv", trial(5, 2, 0.1))], &fast);
+        assert!(e.ends_with("s.mcap: sample_rate_hz: must be a positive number of samples per second up to 1e6, found 1000000000"), "{e}");
     }
 }
