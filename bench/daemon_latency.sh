@@ -1,15 +1,77 @@
 #!/usr/bin/env bash
-# End-to-end latency of the running daemon (last sample of a window in -> command out) at the
-# 10 ms and 100 ms hops, over N seconds each, with the simulated subject and hand.
-#   bench/daemon_latency.sh [SECONDS]      (default 60; the issue's soak is 600)
-# Prints the daemon's closing line for each hop: p50, p99, p99.9, max, deadline misses, dropped
-# windows, lost chunks, and the iceoryx2 delivery latency.
+# The daemon's real-time figures at the 10 ms hop: release build, default configuration (the
+# layout of DESIGN.md "Real time on two cores"), simulated subject and hand.
+#
+#   bench/daemon_latency.sh [SECONDS]        (default 60; the issue's soak is 600)
+#   CONDITIONS="quiet load" bench/daemon_latency.sh 600
+#
+# Conditions, one after the other (CONDITIONS picks some; default all):
+#   quiet     the daemon alone, SECONDS
+#   recorder  a separate `daemon record` process attached for the whole run, SECONDS
+#   load      one busy process per core at normal priority (a pure-Python spin loop), SECONDS
+#   i2c       EMG board and hand through their I2C drivers on simulated buses, SECONDS / 5 (>= 30 s)
+#   hop100    the paper's 100 ms hop, SECONDS / 5 (>= 30 s)
+# For each it prints the daemon's closing lines (per stage p50 / p99 / p99.9 / max, late
+# commands, dropped windows, deadlines per minute) and writes the latency histograms to
+# bench/out/latency-<condition>.csv; at the end bench/out/latency.png plots window in -> hand
+# for every condition run (matplotlib, installed into .venv when missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-60}
+short=$(( secs / 5 > 30 ? secs / 5 : 30 ))
+conditions=${CONDITIONS:-quiet recorder load i2c hop100}
+out=bench/out
+mkdir -p "$out"
 cargo build --release --locked --bin daemon
-for hop in 20 200; do
-  threads=2
-  echo "== hop $hop samples ($((hop / 2)) ms), $secs s, $threads engine threads"
-  ./target/release/daemon --sim --quiet --hop "$hop" --threads "$threads" --duration "$secs" --instance "bench_$hop" | tail -n 2
+bin=./target/release/daemon
+cores=$(nproc)
+
+cat > "$out/i2c.toml" <<'EOF'
+[source]
+kind = "i2c"
+[source.i2c]
+bus = "sim"
+[hal]
+kind = "i2c"
+bus = "sim"
+EOF
+
+run() { # name seconds extra-args...
+  local name=$1 s=$2
+  shift 2
+  echo "== $name: $s s, $*"
+  "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
+  grep -E "^(stopped|engine|per stage|deadlines)" "$out/$name.log"
+  grep -E "^real time" "$out/$name.err" || true
+}
+
+for c in $conditions; do
+  case $c in
+    quiet) run quiet "$secs" --hop 20 ;;
+    recorder)
+      ( sleep 2; "$bin" record --instance bench_recorder --out "$out/recorder.mcap" --duration "$((secs - 4))" > "$out/recorder-record.log" 2>&1 ) &
+      rec=$!
+      run recorder "$secs" --hop 20
+      wait "$rec" && echo "   recorder: $(tail -n 1 "$out/recorder-record.log")"
+      ;;
+    load)
+      hogs=()
+      for _ in $(seq "$cores"); do
+        python3 -c 'while True: pass' &
+        hogs+=($!)
+      done
+      run load "$secs" --hop 20 || true
+      kill "${hogs[@]}" 2>/dev/null || true
+      wait "${hogs[@]}" 2>/dev/null || true
+      ;;
+    i2c) run i2c "$short" --hop 20 --config "$out/i2c.toml" ;;
+    hop100) run hop100 "$short" --hop 200 ;;
+    *) echo "unknown condition $c (quiet recorder load i2c hop100)" >&2; exit 2 ;;
+  esac
 done
+
+py=.venv/bin/python
+[ -x "$py" ] || python3 -m venv .venv
+"$py" -c 'import matplotlib' 2>/dev/null || "$py" -m pip install --quiet --disable-pip-version-check matplotlib
+"$py" bench/latency_plot.py "$out/latency.png" $(for c in $conditions; do echo "$out/latency-$c.csv"; done)
+echo "histogram: $out/latency.png"

@@ -32,24 +32,29 @@ pub struct Config {
     pub realtime: RealtimeConfig,
 }
 
-/// Real-time scheduling. Each option that the system does not permit is reported as a warning
-/// and the daemon runs on without it.
+/// Real-time scheduling: the thread layout and priorities of DESIGN.md ("Real time on two
+/// cores"). Every switch is on by default and best-effort: an option the system does not permit
+/// is reported once at start and the daemon runs on without it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RealtimeConfig {
-    /// Run the inference, decision and hand stages under SCHED_FIFO.
+    /// Run the stages under SCHED_FIFO: hand at `priority + 3`, source `+ 2`, decision `+ 1`,
+    /// inference at `priority` (the observer and the model loader stay at normal priority).
     pub sched_fifo: bool,
-    /// SCHED_FIFO priority (1..=99).
+    /// The base SCHED_FIFO priority (1..=96).
     pub priority: i32,
     /// Lock all memory (mlockall) so the hot path never page-faults.
     pub mlockall: bool,
-    /// Pin the inference stage to these CPUs (empty: no pinning).
+    /// Give the inference stage CPUs of its own (`cpus`, or the last CPU this process may use)
+    /// and keep every other thread of the pipeline off them. Needs two CPUs or more.
+    pub pin: bool,
+    /// The inference stage's CPUs (empty: the last one this process may use).
     pub cpus: Vec<usize>,
 }
 
 impl Default for RealtimeConfig {
     fn default() -> Self {
-        RealtimeConfig { sched_fifo: false, priority: 50, mlockall: false, cpus: Vec::new() }
+        RealtimeConfig { sched_fifo: true, priority: 50, mlockall: true, pin: true, cpus: Vec::new() }
     }
 }
 
@@ -137,7 +142,7 @@ impl Default for WindowConfig {
 pub struct ModelConfig {
     /// Weights file.
     pub path: PathBuf,
-    /// Engine threads (1 = no pool).
+    /// Engine threads (1 = no pool, the default: one core for the engine, see DESIGN.md).
     pub threads: usize,
     /// `auto` (bf16 where the CPU has AMX, else f32), `f32` or `bf16` (see DESIGN.md).
     pub precision: Precision,
@@ -148,7 +153,7 @@ pub struct ModelConfig {
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        ModelConfig { path: default_model_path(), threads: 2, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
+        ModelConfig { path: default_model_path(), threads: 1, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
     }
 }
 
@@ -720,6 +725,12 @@ impl Config {
             .unwrap_or(std::time::Duration::from_secs(1))
     }
 
+    /// The time between two windows: a window's command is late when it reaches the hand after
+    /// this much from its last sample's arrival (the next window is due).
+    pub fn hop(&self, sample_rate_hz: f64) -> std::time::Duration {
+        std::time::Duration::try_from_secs_f64(self.window.hop as f64 / sample_rate_hz).unwrap_or(std::time::Duration::from_secs(1))
+    }
+
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
@@ -875,8 +886,8 @@ impl Config {
         if self.ipc.instance.is_empty() || !self.ipc.instance.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
             return bad("ipc.instance", format!("must be non-empty letters, digits, '_' or '-', found {:?}", self.ipc.instance));
         }
-        if !(1..=99).contains(&self.realtime.priority) {
-            return bad("realtime.priority", format!("must be in 1..=99, found {}", self.realtime.priority));
+        if !(1..=96).contains(&self.realtime.priority) {
+            return bad("realtime.priority", format!("must be in 1..=96 (the hand stage runs 3 above it), found {}", self.realtime.priority));
         }
         if let Some((i, c)) = self.realtime.cpus.iter().enumerate().find(|(_, c)| **c >= 1024) {
             return bad("realtime.cpus", format!("value {i}: CPU {c} is out of range (0..1024)"));

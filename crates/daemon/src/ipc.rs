@@ -184,6 +184,8 @@ pub struct Trust {
     pub prediction: OnceLock<UniquePublisherId>,
     /// The decision stage's `command` publisher.
     pub command: OnceLock<UniquePublisherId>,
+    /// The decision stage's `vote` publisher (read by the LSL outlets).
+    pub vote: OnceLock<UniquePublisherId>,
     /// Samples dropped because another publisher sent them.
     pub foreign: AtomicU64,
     /// Samples from the trusted publisher whose contents failed validation.
@@ -243,6 +245,12 @@ impl<'t, S: Service, T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Inbox<'
                 }
             }));
         }
+    }
+
+    /// Whether another sample is already waiting (from any publisher: a foreign one is only
+    /// skipped by [`Inbox::receive`]).
+    pub fn has_more(&self) -> anyhow::Result<bool> {
+        self.sub.has_samples().map_err(|e| anyhow::anyhow!("has_samples: {e:?}"))
     }
 }
 

@@ -42,13 +42,14 @@ pub mod file_source;
 pub mod hal;
 pub mod import_csv;
 pub mod ipc;
+pub mod latency;
 pub mod monitor;
 pub mod os;
 pub mod payload;
 pub mod replay;
 pub mod stage;
 
-pub use os::{apply_realtime, now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
+pub use os::{now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -200,12 +201,9 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());
     os::clear_reload();
-    if cfg.realtime.mlockall {
-        // SAFETY: plain syscall.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-            eprintln!("warning: mlockall not permitted ({}); memory is not locked", std::io::Error::last_os_error());
-        }
-    }
+    // Threads, cores and priorities (DESIGN.md, "Real time on two cores").
+    let layout = Arc::new(os::Layout::plan(&cfg.realtime));
+    layout.lock_memory();
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
@@ -222,14 +220,13 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     }
     let source_name = source.describe();
     let watchdog = cfg.watchdog(model.spec().sample_rate_hz);
+    let hop = cfg.hop(model.spec().sample_rate_hz);
     let mut handles = Vec::new();
     {
-        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
         handles.push(spawn_stage("hand", &sup, move |stop| {
-            for w in apply_realtime(&cfg.realtime, false) {
-                eprintln!("warning: hand stage: {w}");
-            }
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, stop, &counters, &trust, &mut hand)));
+            layout.apply(os::Role::Hand);
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, hop, stop, &counters, &trust, &mut hand)));
             if !matches!(r, Ok(Ok(()))) {
                 // The supervisor is gone with the failed stage: the safe output, directly.
                 stage::force_safe(&cfg, &mut hand);
@@ -241,29 +238,26 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         })?);
     }
     {
-        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
         handles.push(spawn_stage("decision", &sup, move |stop| {
-            // Under SCHED_FIFO the engine's threads would starve a normal-priority decision
-            // stage (measured: decision p99 13.5 ms, max 175 ms), so it runs real-time too.
-            for w in apply_realtime(&cfg.realtime, false) {
-                eprintln!("warning: decision stage: {w}");
-            }
+            layout.apply(os::Role::Decision);
             stage::decision_stage::<S>(&cfg, decision, stop, &counters, &trust)
         })?);
     }
     {
-        let (cfg, counters, trust, fault) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault);
+        let (cfg, counters, trust, fault, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout));
         handles.push(spawn_stage("inference", &sup, move |stop| {
-            for w in apply_realtime(&cfg.realtime, true) {
-                eprintln!("warning: inference stage: {w}");
-            }
+            layout.apply(os::Role::Inference);
             stage::inference_stage::<S>(&cfg, classifier, stop, &counters, &trust, &reload_rx, fault)
         })?);
     }
     {
-        let (cfg, counters) = (cfg.clone(), Arc::clone(&counters));
+        let (cfg, counters, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&layout));
         let expected = (model.spec().input, model.num_classes());
-        handles.push(spawn_stage("reload", &sup, move |stop| reload_loop::<S>(&cfg, stop, &counters, expected, &reload_tx))?);
+        handles.push(spawn_stage("reload", &sup, move |stop| {
+            layout.apply(os::Role::Observer);
+            reload_loop::<S>(&cfg, stop, &counters, expected, &reload_tx)
+        })?);
     }
     // Give subscribers a moment to connect before samples flow.
     std::thread::sleep(Duration::from_millis(100));
@@ -275,15 +269,17 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("hand".to_string(), hand_name.to_string()),
         ("engine".to_string(), engine.clone()),
         ("source".to_string(), source_name.to_string()),
+        ("realtime".to_string(), layout.describe()),
     ]);
     {
-        let (cfg, counters, trust) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust));
+        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
         // An injected source fault wraps the real source; the source loop itself has no test code.
         let mut source: Box<dyn emg_io::Source<Error = emg_source::ReadError> + Send> = match opts.fault {
             Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
             _ => Box::new(source),
         };
         handles.push(spawn_stage("source", &sup, move |stop| {
+            layout.apply(os::Role::Source);
             stage::source_stage::<S>(&cfg, stop, &counters, &trust, &mut *source)?;
             // The stream ended (a session file played to its end): the run ends, the hand goes
             // to its safe state and the summary is printed, as on SIGTERM.
@@ -292,6 +288,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         })?);
     }
     sd_notify("READY=1");
+    let observer_cpus = layout.observe_here();
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
     // then the stages stop (the hand stage last brings the hand to its safe state).
     let report = monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)));
@@ -302,6 +299,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     for h in handles {
         let _ = h.join(); // stage bodies catch their own panics
     }
+    drop(observer_cpus);
     if let Some(f) = sup.failure.lock().ok().and_then(|mut f| f.take()) {
         anyhow::bail!("{f}; the hand was put in its safe state and the pipeline stopped");
     }
@@ -312,6 +310,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     report.reloads = (counters.reloads.load(Ordering::Relaxed), counters.reload_failures.load(Ordering::Relaxed));
     report.rejected += trust.rejected();
     report.stopped_safe = counters.stopped_safe.load(Ordering::SeqCst);
+    report.late_commands = counters.late_commands.load(Ordering::Relaxed);
     Ok(report)
 }
 

@@ -57,6 +57,10 @@ struct Cli {
     /// Plain log lines instead of the live view.
     #[arg(long)]
     quiet: bool,
+    /// At the end, write the latency histograms (CSV: histogram, bin's upper edge in ms,
+    /// count) here, e.g. for bench/latency_plot.py.
+    #[arg(long)]
+    latency_out: Option<PathBuf>,
     /// Service instance name (emg_hand/<instance>/...).
     #[arg(long, global = true)]
     instance: Option<String>,
@@ -223,17 +227,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             println!(
-                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), end-to-end latency p50 {:.2} ms p99 {:.2} ms p99.9 {:.2} ms max {:.2} ms, {} deadline misses, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) p50 {:.2} ms p99 {:.2} ms max {:.2} ms; model reloads {} (refused {})",
-                rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.quantile_ms(0.5),
-                rep.latency.quantile_ms(0.99), rep.latency.quantile_ms(0.999), rep.latency.max_ms(), rep.deadline_misses,
-                rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.quantile_ms(0.5), rep.ipc_hop.quantile_ms(0.99), rep.ipc_hop.max_ms(), rep.reloads.0, rep.reloads.1
+                "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), window in -> command published {}, {} late commands, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) {}; model reloads {} (refused {})",
+                rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.summary(), rep.late_commands,
+                rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.summary(), rep.reloads.0, rep.reloads.1
             );
-            let q = |h: &emg_daemon::monitor::Histogram| format!("p50 {:.2} p99 {:.2} max {:.2} ms", h.quantile_ms(0.5), h.quantile_ms(0.99), h.max_ms());
-            println!("engine: {}", rep.engine);
+            println!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
             println!(
-                "per stage: inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
-                q(&rep.inference_stage), q(&rep.decision_stage), q(&rep.hand_stage), q(&rep.to_hand)
+                "per stage: inference wake-up (chunk published -> taken) {}; engine {}; inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
+                rep.inference_wake.summary(), rep.engine.summary(), rep.inference_stage.summary(), rep.decision_stage.summary(), rep.hand_stage.summary(), rep.to_hand.summary()
             );
+            match rep.worst_minute() {
+                None => println!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
+                Some(w) => println!(
+                    "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {} windows classified, {} dropped, {} late commands",
+                    rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(), rep.minutes.len(), w.index + 1, w.counts.windows, w.counts.dropped, w.counts.late
+                ),
+            }
+            if let Some(p) = &cli.latency_out {
+                emg_daemon::latency::write_csv(p, &[
+                    ("to_hand", &rep.to_hand), ("command", &rep.latency), ("inference_wake", &rep.inference_wake), ("engine", &rep.engine),
+                    ("inference", &rep.inference_stage), ("decision", &rep.decision_stage), ("hand", &rep.hand_stage), ("ipc_hop", &rep.ipc_hop),
+                ])?;
+            }
             if rep.stopped_safe {
                 println!("hand left in its safe state ({})", cfg.safety.safe_state);
             } else {

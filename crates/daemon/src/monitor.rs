@@ -14,55 +14,48 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::config::Config;
+pub use crate::latency::Histogram;
 use crate::now_ns;
 use crate::payload::*;
 use crate::ipc::{open, Open, Trust};
+use crate::stage::deadlines::{Minute, Totals};
 use crate::stage::Counters;
 
-/// A fixed-bin latency histogram (10 us bins up to 200 ms), allocation-free after creation.
-#[derive(Debug, Clone)]
-pub struct Histogram {
-    bins: Vec<u64>,
-    count: u64,
-    max_ns: u64,
+/// Whether the machine keeps up with the hop, judged over 5 s spans: behind when more than 2 %
+/// of the span's windows were dropped or their commands late.
+#[derive(Debug)]
+struct KeepUp {
+    span_start: (u64, u64, u64, u64),
+    behind: Option<f64>,
+    changed: bool,
 }
 
-impl Default for Histogram {
-    fn default() -> Self {
-        Histogram { bins: vec![0; 20_000], count: 0, max_ns: 0 }
-    }
-}
+impl KeepUp {
+    const SPAN_NS: u64 = 5_000_000_000;
 
-impl Histogram {
-    /// Adds one sample.
-    pub fn add(&mut self, ns: u64) {
-        let i = ((ns / 10_000) as usize).min(self.bins.len() - 1);
-        self.bins[i] += 1;
-        self.count += 1;
-        self.max_ns = self.max_ns.max(ns);
+    fn new(now: u64) -> KeepUp {
+        KeepUp { span_start: (now, 0, 0, 0), behind: None, changed: false }
     }
-    /// Samples.
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-    /// The q-quantile in ms (upper bin edge).
-    pub fn quantile_ms(&self, q: f64) -> f64 {
-        if self.count == 0 {
-            return 0.0;
+
+    /// With the running totals at `now`, returns the share of windows missed in the last
+    /// complete span, when it was above 2 %.
+    fn update(&mut self, now: u64, classified: u64, dropped: u64, late: u64) -> Option<f64> {
+        self.changed = false;
+        let (t0, c0, d0, l0) = self.span_start;
+        if now.saturating_sub(t0) >= Self::SPAN_NS {
+            let (c, d, l) = (classified.saturating_sub(c0), dropped.saturating_sub(d0), late.saturating_sub(l0));
+            let share = (d + l) as f64 / (c + d).max(1) as f64;
+            let behind = (share > 0.02).then_some(share);
+            self.changed = behind.is_some() != self.behind.is_some();
+            self.behind = behind;
+            self.span_start = (now, classified, dropped, late);
         }
-        let target = ((self.count as f64) * q).ceil().max(1.0) as u64;
-        let mut acc = 0;
-        for (i, b) in self.bins.iter().enumerate() {
-            acc += b;
-            if acc >= target {
-                return (i + 1) as f64 * 0.01;
-            }
-        }
-        self.max_ns as f64 / 1e6
+        self.behind
     }
-    /// Largest sample, ms.
-    pub fn max_ms(&self) -> f64 {
-        self.max_ns as f64 / 1e6
+
+    /// Whether the last update changed the verdict.
+    fn changed(&self) -> bool {
+        self.changed
     }
 }
 
@@ -94,8 +87,16 @@ pub struct Report {
     /// Delivery time of raw chunks, publisher send -> this observer's receive: the iceoryx2 hop
     /// including the event wake-up of a blocked subscriber.
     pub ipc_hop: Histogram,
-    /// Commands later than one hop after their window's last sample.
-    pub deadline_misses: u64,
+    /// Inside the inference stage: a window's last chunk published -> taken by the stage
+    /// (the iceoryx2 hop, the stage's wake-up, and any wait for the engine to be free).
+    pub inference_wake: Histogram,
+    /// Inside the inference stage: the engine's time per window.
+    pub engine: Histogram,
+    /// Commands that reached the hand after the next window was due (counted by the hand stage).
+    pub late_commands: u64,
+    /// Deadlines per minute of the run, as the inference stage's health messages reported them
+    /// (the run's last, incomplete minute is added when the daemon stops).
+    pub minutes: Vec<Minute>,
     /// Windows the inference stage skipped.
     pub dropped_windows: u64,
     /// Raw chunks lost.
@@ -122,7 +123,9 @@ pub struct Report {
     /// Whether the hand stage brought the hand to its safe state as the daemon stopped.
     pub stopped_safe: bool,
     /// What ran the CNN (kernel, precision, threads).
-    pub engine: String,
+    pub engine_name: String,
+    /// Threads, cores and priorities (`os::Layout::describe`).
+    pub realtime: String,
 }
 
 impl Report {
@@ -133,6 +136,19 @@ impl Report {
     /// Accuracy after the voter.
     pub fn voted_accuracy(&self) -> f64 {
         self.votes_correct as f64 / self.votes_labelled.max(1) as f64
+    }
+    /// The minute with the most dropped windows and late commands, if any minute had one.
+    pub fn worst_minute(&self) -> Option<Minute> {
+        self.minutes.iter().copied().filter(|m| m.counts.dropped + m.counts.late > 0).max_by_key(|m| m.counts.dropped + m.counts.late)
+    }
+    /// Adds the run's last, incomplete minute: what the totals hold beyond the minutes seen.
+    pub fn close_minutes(&mut self, totals: Totals) {
+        let seen = self.minutes.iter().fold(Totals::default(), |a, m| Totals { windows: a.windows + m.counts.windows, dropped: a.dropped + m.counts.dropped, late: a.late + m.counts.late });
+        let index = self.minutes.last().map_or(0, |m| m.index + 1);
+        let rest = Totals { windows: totals.windows.saturating_sub(seen.windows), dropped: totals.dropped.saturating_sub(seen.dropped), late: totals.late.saturating_sub(seen.late) };
+        if rest != Totals::default() {
+            self.minutes.push(Minute { index, counts: rest });
+        }
     }
 }
 
@@ -199,6 +215,7 @@ pub fn observe<S: Service>(
     let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let engine = session_meta.get("engine").cloned().unwrap_or_else(|| "the running daemon's engine".into());
+    let realtime = session_meta.get("realtime").cloned().unwrap_or_default();
     let mut rec = match record {
         Some(p) => {
             let mut r = Recorder::create(p, Compression::Zstd)?;
@@ -211,7 +228,7 @@ pub fn observe<S: Service>(
     // the shipped model's 2 kHz, used for nothing but the deadline of commands before it).
     let mut frame_ns = 1e9 / emg_cnn::ModelSpec::table1().sample_rate_hz;
     let mut rate_hz = 0.0f64;
-    let mut rep = Report { engine: engine.clone(), ..Report::default() };
+    let mut rep = Report { engine_name: engine.clone(), realtime, ..Report::default() };
     let start = now_ns();
     let mut last_draw = start;
     let mut last_ping = start;
@@ -228,6 +245,10 @@ pub fn observe<S: Service>(
     // publish time, so that an in-process and a separate recorder write the same time base.
     let mut wall_minus_stream: Option<u64> = None;
     let to_stream = |off: Option<u64>, wall: u64| off.map_or(0, |o| wall.saturating_sub(o));
+    // Whether the machine keeps up: the share of windows dropped or late over the last 5 s.
+    let mut keep_up = KeepUp::new(start);
+    // The deadline totals as last seen (a separate process: from the inference stage's health).
+    let mut last_totals = Totals::default();
     loop {
         if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
             break;
@@ -280,6 +301,8 @@ pub fn observe<S: Service>(
             }
             rep.predictions += 1;
             rep.inference_stage.add(p.published_ns.saturating_sub(p.ingest_ns));
+            rep.inference_wake.add(p.received_ns.saturating_sub(p.ingest_ns));
+            rep.engine.add(p.compute_ns);
             pred_published[(p.window_seq % 64) as usize] = (p.window_seq, p.published_ns);
             last_pred = p.class as i64;
             last_truth = p.truth as i64;
@@ -315,9 +338,6 @@ pub fn observe<S: Service>(
                 if seq == c.window_seq {
                     rep.decision_stage.add(c.published_ns.saturating_sub(published));
                 }
-                if lat as f64 > cfg.window.hop as f64 * frame_ns {
-                    rep.deadline_misses += 1;
-                }
                 if let Some(rec) = rec.as_mut() {
                     rec.command(&FingersMsg::new(c.stream_ns, c.fingers))?;
                 }
@@ -346,7 +366,17 @@ pub fn observe<S: Service>(
                 // A separate process learns the inference stage's counters from its metrics.
                 rep.dropped_windows = h.dropped_windows;
                 rep.dropped_chunks = h.dropped_chunks;
+                rep.late_commands = h.late_commands;
                 rep.rejected = rep.rejected.max(h.rejected);
+                last_totals = Totals { windows: h.windows, dropped: h.dropped_windows, late: h.late_commands };
+            }
+            if stage == Stage::Inference && h.minute != u32::MAX && rep.minutes.last().is_none_or(|m| h.minute > m.index) {
+                let m = Minute { index: h.minute, counts: Totals { windows: h.minute_windows, dropped: h.minute_dropped, late: h.minute_late } };
+                rep.minutes.push(m);
+                if let Some(rec) = rec.as_mut() {
+                    let detail = format!("minute {}: {} windows classified, {} dropped, {} late commands", m.index + 1, m.counts.windows, m.counts.dropped, m.counts.late);
+                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "deadlines".into(), detail, label: None })?;
+                }
             }
             let slot = &mut fault_now[stage as usize];
             if h.fault != *slot {
@@ -373,12 +403,26 @@ pub fn observe<S: Service>(
         if let Some((c, _)) = &counters {
             rep.dropped_windows = c.dropped_windows.load(Ordering::Relaxed);
             rep.dropped_chunks = c.dropped_chunks.load(Ordering::Relaxed);
+            rep.late_commands = c.late_commands.load(Ordering::Relaxed);
             rep.reloads = (c.reloads.load(Ordering::Relaxed), c.reload_failures.load(Ordering::Relaxed));
         }
         let t = now_ns();
         if t - last_ping >= 1_000_000_000 {
             last_ping = t;
             crate::sd_notify("WATCHDOG=1"); // the observer loop is alive and so are its inputs
+        }
+        let behind = keep_up.update(t, rep.predictions, rep.dropped_windows, rep.late_commands);
+        let behind_line = behind.map(|share| {
+            format!(
+                "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms for a {:.1} ms hop). Try a release build (cargo run --release ...), a larger hop (--hop 200), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
+                100.0 * share, rep.engine.quantile_ms(0.5), cfg.window.hop as f64 * frame_ns / 1e6
+            )
+        });
+        if view == View::Log && keep_up.changed() {
+            match &behind_line {
+                Some(l) => println!("warning: {l}"),
+                None => println!("the machine keeps up again: no window dropped or late in the last 5 s"),
+            }
         }
         let period = if view == View::Live { 200_000_000 } else { 1_000_000_000 };
         if view != View::Silent && t - last_draw >= period {
@@ -401,23 +445,36 @@ pub fn observe<S: Service>(
                     o.push_str(&format!("  {f:<7} {:6.2}   {:6.2}\n", hand_state.output[i], hand_state.positions[i]));
                 }
                 o.push_str(&format!(
-                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   misses {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}   rejected IPC messages: {}\n\nCtrl-C to stop.\n",
+                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   late commands {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}   rejected IPC messages: {}\n\nCtrl-C to stop.\n",
                     100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.predictions,
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected())
+                    rep.late_commands, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected())
                 ));
+                if let Some(l) = &behind_line {
+                    o.push_str(&format!("\n\x1b[1m{l}\x1b[0m\n"));
+                }
                 let mut out = std::io::stdout().lock();
                 let _ = out.write_all(o.as_bytes());
                 let _ = out.flush();
             } else {
                 println!(
-                    "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms misses={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
+                    "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms late={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
                     rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(),
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.deadline_misses, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(class_names, last_truth), name(class_names, last_vote)
+                    rep.late_commands, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(class_names, last_truth), name(class_names, last_vote)
                 );
             }
         }
+    }
+    // The run's last, incomplete minute.
+    if let Some((c, _)) = &counters {
+        last_totals = c.totals();
+    }
+    let minutes = rep.minutes.len();
+    rep.close_minutes(last_totals);
+    if let (Some(rec), Some(m)) = (rec.as_mut(), rep.minutes.get(minutes)) {
+        let detail = format!("minute {} (the last, {:.0} s): {} windows classified, {} dropped, {} late commands", m.index + 1, ((now_ns() - start) as f64 / 1e9) % 60.0, m.counts.windows, m.counts.dropped, m.counts.late);
+        rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, now_ns()), kind: "deadlines".into(), detail, label: None })?;
     }
     if let Some(r) = rec {
         r.finish()?;

@@ -137,31 +137,179 @@ pub fn check_shared_memory() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Applies the real-time options to the calling thread; returns one warning per option the
-/// system refused.
-pub fn apply_realtime(rt: &config::RealtimeConfig, pin: bool) -> Vec<String> {
-    let mut warnings = Vec::new();
-    if rt.sched_fifo {
-        let param = libc::sched_param { sched_priority: rt.priority };
-        // SAFETY: plain syscall on the calling thread (pid 0) with a valid parameter struct.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            warnings.push(format!("SCHED_FIFO priority {} not permitted ({}); running with normal scheduling (needs root or CAP_SYS_NICE)", rt.priority, std::io::Error::last_os_error()));
+/// The role of a pipeline thread in the real-time layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The engine: its own CPUs, the lowest real-time priority (nothing else runs there).
+    Inference,
+    /// Voter and look-up table.
+    Decision,
+    /// The sample source.
+    Source,
+    /// The hand's control loop: the highest priority.
+    Hand,
+    /// Monitor, recorder, model loader: the other CPUs, normal priority.
+    Observer,
+}
+
+impl Role {
+    fn priority_offset(self) -> Option<i32> {
+        match self {
+            Role::Inference => Some(0),
+            Role::Decision => Some(1),
+            Role::Source => Some(2),
+            Role::Hand => Some(3),
+            Role::Observer => None,
         }
     }
-    if pin && !rt.cpus.is_empty() {
-        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it (cpus < 1024 is validated).
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for &c in &rt.cpus {
-                libc::CPU_SET(c, &mut set);
+}
+
+type CpuSet = libc::cpu_set_t;
+
+fn cpus_of(set: &CpuSet) -> Vec<usize> {
+    // SAFETY: CPU_ISSET reads within the set for indexes below CPU_SETSIZE.
+    (0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, set) }).collect()
+}
+
+fn set_of(cpus: &[usize]) -> CpuSet {
+    // SAFETY: cpu_set_t is plain data; CPU_SET is called only below CPU_SETSIZE.
+    unsafe {
+        let mut set: CpuSet = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        set
+    }
+}
+
+fn thread_affinity() -> Option<CpuSet> {
+    // SAFETY: sched_getaffinity writes at most size_of::<CpuSet>() bytes into the set.
+    unsafe {
+        let mut set: CpuSet = std::mem::zeroed();
+        (libc::sched_getaffinity(0, std::mem::size_of::<CpuSet>(), &mut set) == 0).then_some(set)
+    }
+}
+
+fn set_thread_affinity(set: &CpuSet) -> std::io::Result<()> {
+    // SAFETY: plain syscall on the calling thread with a valid set.
+    if unsafe { libc::sched_setaffinity(0, std::mem::size_of::<CpuSet>(), set) } == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+}
+
+/// The pipeline's threads, cores and priorities (DESIGN.md, "Real time on two cores"), planned
+/// once from `[realtime]` and the CPUs this process may use, and applied by each thread to
+/// itself. What the system refuses is said once, on standard error, and the daemon runs on
+/// best-effort.
+#[derive(Debug)]
+pub struct Layout {
+    rt: config::RealtimeConfig,
+    engine: Option<Vec<usize>>,
+    others: Option<Vec<usize>>,
+    warned_fifo: AtomicBool,
+    warned_pin: AtomicBool,
+}
+
+impl Layout {
+    /// Plans the layout for the CPUs the calling thread may use.
+    pub fn plan(rt: &config::RealtimeConfig) -> Layout {
+        let allowed = thread_affinity().map(|s| cpus_of(&s)).unwrap_or_default();
+        let mut notes = Vec::new();
+        let (mut engine, mut others) = (None, None);
+        if rt.pin {
+            let wanted: Vec<usize> = if rt.cpus.is_empty() { allowed.last().copied().into_iter().collect() } else { rt.cpus.clone() };
+            let outside: Vec<usize> = wanted.iter().copied().filter(|c| !allowed.contains(c)).collect();
+            let rest: Vec<usize> = allowed.iter().copied().filter(|c| !wanted.contains(c)).collect();
+            if !outside.is_empty() {
+                notes.push(format!("realtime.cpus {outside:?} are not among the CPUs this process may use ({allowed:?}); no thread is pinned"));
+            } else if allowed.len() < 2 {
+                notes.push(format!("this process may use {} CPU ({allowed:?}): the engine cannot have a core of its own; no thread is pinned", allowed.len()));
+            } else {
+                engine = Some(wanted);
+                // All CPUs named for the engine: the others share them.
+                others = Some(if rest.is_empty() { allowed.clone() } else { rest });
             }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        }
+        for n in notes {
+            eprintln!("real time: {n}");
+        }
+        Layout { rt: rt.clone(), engine, others, warned_fifo: AtomicBool::new(false), warned_pin: AtomicBool::new(false) }
+    }
+
+    /// The engine's CPUs and the others', when pinning applies.
+    pub fn cpus(&self) -> Option<(&[usize], &[usize])> {
+        Some((self.engine.as_deref()?, self.others.as_deref()?))
+    }
+
+    /// One line for the live view and the recording: what the layout is.
+    pub fn describe(&self) -> String {
+        let pin = match self.cpus() {
+            Some((e, o)) => format!("inference on CPU {e:?}, the rest on {o:?}"),
+            None => "no pinning".into(),
         };
-        if rc != 0 {
-            warnings.push(format!("pinning to CPUs {:?} refused ({})", rt.cpus, std::io::Error::last_os_error()));
+        let fifo = if self.rt.sched_fifo { format!("SCHED_FIFO {}..{} where permitted", self.rt.priority, self.rt.priority + 3) } else { "normal scheduling".into() };
+        format!("{pin}; {fifo}")
+    }
+
+    /// Applies the layout to the calling thread: its CPUs and, for the stages, SCHED_FIFO at
+    /// their priority. Returns whether everything asked for was granted.
+    pub fn apply(&self, role: Role) -> bool {
+        let mut ok = true;
+        let cpus = match role {
+            Role::Inference => self.engine.as_deref(),
+            _ => self.others.as_deref(),
+        };
+        if let Some(cpus) = cpus {
+            if let Err(e) = set_thread_affinity(&set_of(cpus)) {
+                ok = false;
+                if !self.warned_pin.swap(true, Ordering::Relaxed) {
+                    eprintln!("real time: pinning threads to CPUs {cpus:?} refused ({e}); threads run where the system puts them");
+                }
+            }
+        }
+        if let (true, Some(offset)) = (self.rt.sched_fifo, role.priority_offset()) {
+            let param = libc::sched_param { sched_priority: self.rt.priority + offset };
+            // SAFETY: plain syscall on the calling thread (pid 0) with a valid parameter struct.
+            if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+                ok = false;
+                if !self.warned_fifo.swap(true, Ordering::Relaxed) {
+                    eprintln!(
+                        "real time: SCHED_FIFO not permitted ({}); the stages run at normal priority, best-effort (grant CAP_SYS_NICE or an rtprio limit, see DESIGN.md, or set realtime.sched_fifo = false to silence this)",
+                        std::io::Error::last_os_error()
+                    );
+                }
+            }
+        }
+        ok
+    }
+
+    /// Locks the process's memory when `realtime.mlockall` asks for it; says once when refused.
+    pub fn lock_memory(&self) {
+        if !self.rt.mlockall {
+            return;
+        }
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            eprintln!(
+                "real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (raise the memlock limit, or set realtime.mlockall = false to silence this)",
+                std::io::Error::last_os_error()
+            );
         }
     }
-    warnings
+
+    /// Pins the calling thread as [`Role::Observer`] until the guard is dropped, then gives it
+    /// its CPUs back (the observer is the caller's thread, e.g. a test's).
+    pub fn observe_here(&self) -> impl Drop {
+        struct Restore(Option<CpuSet>);
+        impl Drop for Restore {
+            fn drop(&mut self) {
+                if let Some(s) = &self.0 {
+                    let _ = set_thread_affinity(s);
+                }
+            }
+        }
+        let before = thread_affinity();
+        self.apply(Role::Observer);
+        Restore(before)
+    }
 }
 
 /// Tells systemd (if it started us with `Type=notify`) something: `READY=1`, `WATCHDOG=1`.

@@ -54,6 +54,11 @@ pub struct Prediction {
     pub stream_ns: u64,
     /// When the window's last frame reached the daemon (monotonic ns).
     pub ingest_ns: u64,
+    /// When the inference stage took the window's last chunk from `raw` (monotonic ns):
+    /// `received_ns - ingest_ns` is the IPC hop and the stage's wake-up.
+    pub received_ns: u64,
+    /// Time the engine took for this window, ns (0 for a window not classified).
+    pub compute_ns: u64,
     /// When the prediction was published.
     pub published_ns: u64,
     /// Arg-max class.
@@ -118,6 +123,19 @@ impl Command {
         }
         if self.fingers.iter().any(|f| !f.is_finite() || *f < 0.0 || *f > 1.0) {
             return Err("command: finger values not finite or outside [0, 1]");
+        }
+        Ok(())
+    }
+}
+
+impl Vote {
+    /// Why this vote cannot be used with a model of `classes` classes, if it cannot.
+    pub fn check(&self, classes: usize) -> Result<(), &'static str> {
+        if self.class as usize >= classes {
+            return Err("vote: class out of range");
+        }
+        if self.majority > 1 {
+            return Err("vote: majority flag neither 0 nor 1");
         }
         Ok(())
     }
@@ -283,7 +301,8 @@ pub struct Health {
     pub time_ns: u64,
     /// Windows classified since start.
     pub windows: u64,
-    /// Windows skipped because inference fell behind (a newer window was due).
+    /// Windows not classified because inference fell behind (a newer window was due, or the
+    /// window was already a hop old when the engine was free: its command would be late).
     pub dropped_windows: u64,
     /// Raw chunks lost (sequence gaps seen by the inference stage).
     pub dropped_chunks: u64,
@@ -304,6 +323,20 @@ pub struct Health {
     pub rejected: u64,
     /// The low 64 bits of the last foreign publisher's iceoryx2 id, 0 if none.
     pub foreign_publisher: u64,
+    /// Commands that reached the hand after the next window was due (one hop after their
+    /// window's last sample came in), since start.
+    pub late_commands: u64,
+    /// The last complete minute of the run (counted from the start), or `u32::MAX` before the
+    /// first minute ends; the three `minute_*` fields are its counts.
+    pub minute: u32,
+    /// Padding.
+    pub _pad2: u32,
+    /// Windows classified in [`Health::minute`].
+    pub minute_windows: u64,
+    /// Windows dropped in [`Health::minute`].
+    pub minute_dropped: u64,
+    /// Late commands in [`Health::minute`].
+    pub minute_late: u64,
 }
 
 impl Health {
@@ -322,6 +355,12 @@ impl Health {
             _pad: 0,
             rejected: 0,
             foreign_publisher: 0,
+            late_commands: 0,
+            minute: u32::MAX,
+            _pad2: 0,
+            minute_windows: 0,
+            minute_dropped: 0,
+            minute_late: 0,
         }
     }
 }

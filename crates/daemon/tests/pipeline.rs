@@ -64,6 +64,23 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     if !r.faults.is_empty() {
         eprintln!("stalls on this machine (not a failure): faults {:?}, stalls {:?}", r.faults, r.stalls);
     }
+    // Deadlines are accounted per minute: one (incomplete) minute here, holding every window
+    // classified, and its line is in the recording.
+    assert_eq!(r.minutes.len(), 1, "{:?}", r.minutes);
+    assert!(r.minutes[0].counts.windows >= r.predictions, "{:?} against {} predictions", r.minutes, r.predictions);
+    assert_eq!(r.minutes[0].counts.dropped, r.dropped_windows, "{:?}", r.minutes);
+    let session = emg_io::mcap_io::read_session(&rec).unwrap();
+    let deadlines: Vec<String> = session
+        .messages
+        .iter()
+        .filter_map(|(_, m)| match m {
+            emg_io::mcap_io::SessionMessage::Event(e) if e.kind == "deadlines" => Some(e.detail.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(deadlines.len(), 1, "{deadlines:?}");
+    assert!(deadlines[0].starts_with("minute 1 (the last, ") && deadlines[0].contains("windows classified"), "{deadlines:?}");
+    assert!(session.metadata["session"]["realtime"].contains("SCHED_FIFO"), "{:?}", session.metadata["session"].get("realtime"));
     // The recording replays to the same decisions.
     let rep = replay::replay(&c, &rec).unwrap();
     assert!(rep.predictions > 150 && rep.votes > 150, "{rep:?}");
@@ -177,6 +194,24 @@ fn ten_ms_hop_runs() {
     // beside a CPU hog classified 82 and dropped 308), so only a floor that any machine meets.
     assert!(r.predictions >= 20, "{} windows classified in 4 s ({} dropped)", r.predictions, r.dropped_windows);
     assert!(r.predictions + r.dropped_windows >= 200, "{} classified + {} dropped of about 390 due", r.predictions, r.dropped_windows);
+}
+
+#[test]
+fn late_commands_and_dropped_windows_are_counted() {
+    // A hop of one sample (0.5 ms at 2 kHz) that no engine meets: 19 of every chunk's 20 windows
+    // are superseded (dropped), and every command reaches the hand after the next window was
+    // due (late). Both are counted, per minute too, and none is hidden.
+    let _g = serial();
+    let mut c = cfg("late");
+    c.window.hop = 1;
+    let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert!(r.predictions >= 10, "{} windows classified", r.predictions);
+    assert!(r.dropped_windows >= 10 * r.predictions, "{} dropped, {} classified", r.dropped_windows, r.predictions);
+    assert!(r.late_commands >= r.predictions / 2 && r.late_commands <= r.predictions + 2, "{} late of {} classified", r.late_commands, r.predictions);
+    let m = r.worst_minute().expect("a minute with misses");
+    assert_eq!((m.index, r.minutes.len()), (0, 1), "{:?}", r.minutes);
+    assert!(m.counts.late > 0 && m.counts.dropped > 0, "{m:?}");
 }
 
 #[test]

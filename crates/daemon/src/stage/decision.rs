@@ -21,6 +21,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
     let pred = Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?, 16)?, &trust.prediction, trust);
     let pred_ready = listener(&open_event(&node, inst, "prediction", Open::Existing)?)?;
     let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16, Open::Existing)?)?;
+    let _ = trust.vote.set(vote.id());
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?)?;
     let _ = trust.command.set(cmd.id());
     let cmd_ready = notifier(&open_event(&node, inst, "command", Open::Existing)?)?;

@@ -35,8 +35,11 @@ pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
 /// in time) or a hand error is published on `health`, naming the stalled stage. Only the
 /// decision stage's commands are heeded ([`Trust`]); a malformed one from it is a fault. When
 /// `stop` is set the hand is brought to its safe state through the limiter (at most
-/// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published.
-pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
+/// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published. A command written
+/// to the hand more than `deadline` (one hop) after its window's last sample came in is late:
+/// the next window was already due; it is counted in [`Counters::late_commands`].
+#[allow(clippy::too_many_arguments)]
+pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Duration, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
@@ -47,6 +50,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBoo
     let safe_state = safe_state(cfg);
     let start = now_ns();
     let watchdog_ns = watchdog.as_nanos() as u64;
+    let deadline_ns = deadline.as_nanos() as u64;
     let mut sup = Supervisor::new(limiter, safe_state, watchdog);
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
@@ -102,6 +106,9 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, stop: &AtomicBoo
         if hand.set_command(&out).is_ok() && hand.read_positions(&mut positions).is_ok() {
             if let Some((ingest, published)) = pending.take() {
                 (last_ingest, command_ns, applied_ns) = (ingest, published, now_ns());
+                if applied_ns.saturating_sub(ingest) > deadline_ns {
+                    counters.late_commands.fetch_add(1, Ordering::Relaxed);
+                }
             }
             if hand_fault {
                 hand_fault = false;

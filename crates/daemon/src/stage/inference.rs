@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use iceoryx2::prelude::*;
 
+use super::deadlines::{Minute, MinuteLedger};
 use super::{Counters, InjectedFault, IDLE_WAIT};
 use emg_io::Chunk;
 
@@ -39,18 +40,26 @@ pub fn inference_stage<S: Service>(
     let classes = clf.classes();
     let rate = clf.sample_rate_hz();
     let frame_ns = 1e9 / rate;
+    // A window's command is due before the next window is: one hop after its last sample.
+    let hop_ns = (cfg.window.hop as f64 * frame_ns) as u64;
     let c = clf.channels();
     let mut fault_active: Option<(FaultKind, usize)> = None;
     let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);
-    let mut last_metrics = now_ns();
-    let metrics = |fault_active: Option<(FaultKind, usize)>| {
+    let start = now_ns();
+    let mut ledger = MinuteLedger::default();
+    let mut last_metrics = start;
+    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>| {
         let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
         h.windows = counters.windows.load(Ordering::Relaxed);
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
         h.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
+        h.late_commands = counters.late_commands.load(Ordering::Relaxed);
         h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
         h.rejected = trust.rejected();
         h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);
+        if let Some(m) = minute {
+            (h.minute, h.minute_windows, h.minute_dropped, h.minute_late) = (m.index, m.counts.windows, m.counts.dropped, m.counts.late);
+        }
         h
     };
     crate::mark_stage_thread();
@@ -58,62 +67,74 @@ pub fn inference_stage<S: Service>(
         if let Ok(session) = reload.try_recv() {
             clf.set_session(session); // between two windows: none is dropped
         }
-        if now_ns() - last_metrics >= 1_000_000_000 {
-            last_metrics = now_ns();
-            send(&health, metrics(fault_active))?;
+        let t = now_ns();
+        if t - last_metrics >= 1_000_000_000 {
+            last_metrics = t;
+            let minute = ledger.update(Duration::from_nanos(t - start), counters.totals());
+            send(&health, metrics(fault_active, minute))?;
         }
-        let mut due: Option<(u64, u64, u64, i32)> = None; // (window seq, stream ns, ingest ns, truth)
-        let mut got = false;
-        while let Some(received) = raw.receive(|r| r.check(c, rate))? {
-            got = true;
-            let r = match received {
-                Received::Valid(r) => r,
-                Received::Invalid(_) => {
-                    // Never bridged: what follows is treated as after a gap.
-                    clf.reset();
-                    due = None;
-                    continue;
-                }
-            };
-            if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
-                stall = None;
-                std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
-            }
-            let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
-            let fed = clf.feed(&chunk, &r.data[..r.frames as usize * c])?;
-            if fed.backwards {
-                trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
-                continue;
-            }
-            if fed.discontinuity {
-                counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
-            }
-            counters.dropped_windows.fetch_add(fed.superseded, Ordering::Relaxed);
-            if let Some((wseq, i)) = fed.due {
-                if due.is_some() {
-                    counters.dropped_windows.fetch_add(1, Ordering::Relaxed); // an older chunk's window
-                }
-                let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
-                due = Some((wseq, stream_ns, r.published_ns, r.labels[i] as i32));
-            }
-        }
-        let Some((wseq, stream_ns, ingest_ns, truth)) = due else {
-            if !got {
-                wait(&raw_ready, IDLE_WAIT)?;
-            }
+        // One chunk at a time, each due window classified as soon as its chunk is in: a chunk
+        // that came late behind another (a source that woke late) costs no window.
+        let Some(received) = raw.receive(|r| r.check(c, rate))? else {
+            wait(&raw_ready, IDLE_WAIT)?;
             continue;
         };
+        let received_ns = now_ns();
+        let r = match received {
+            Received::Valid(r) => r,
+            Received::Invalid(_) => {
+                // Never bridged: what follows is treated as after a gap.
+                clf.reset();
+                continue;
+            }
+        };
+        if let Some(f) = stall.filter(|f| r.seq as f64 / rate >= f.from_s) {
+            stall = None;
+            std::thread::sleep(Duration::from_secs_f64(f.to_s - f.from_s));
+        }
+        let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
+        let fed = clf.feed(&chunk, &r.data[..r.frames as usize * c])?;
+        if fed.backwards {
+            trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
+            continue;
+        }
+        if fed.discontinuity {
+            counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
+        }
+        counters.dropped_windows.fetch_add(fed.superseded, Ordering::Relaxed);
+        let Some((wseq, i)) = fed.due else { continue };
+        // A window already a hop old when the engine is free would give a late command; when a
+        // newer chunk is waiting, that one is worth the engine's time instead.
+        if now_ns().saturating_sub(r.published_ns) > hop_ns && raw.has_more()? {
+            counters.dropped_windows.fetch_add(1, Ordering::Relaxed);
+            continue;
+        }
+        let stream_ns = r.stream_ns.saturating_add((i as f64 * frame_ns) as u64);
+        let mut p = Prediction {
+            window_seq: wseq,
+            stream_ns,
+            ingest_ns: r.published_ns,
+            received_ns,
+            compute_ns: 0,
+            published_ns: 0,
+            class: 0,
+            classes: classes as u32,
+            truth: i32::from(r.labels[i]),
+            fault: 0,
+            fault_channel: -1,
+            probabilities: [0.0; MAX_CLASSES],
+        };
         let t0 = now_ns();
-        let mut p = Prediction { window_seq: wseq, stream_ns, ingest_ns, published_ns: 0, class: 0, classes: classes as u32, truth, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
         match clf.classify() {
             Classified::Ok { class } => {
                 let t1 = now_ns();
+                p.compute_ns = t1 - t0;
                 counters.infer_ns.store(t1 - t0, Ordering::Relaxed);
                 counters.windows.fetch_add(1, Ordering::Relaxed);
                 counters.inference_ns.store(t1, Ordering::Relaxed);
                 if fault_active.is_some() {
                     fault_active = None;
-                    send(&health, metrics(None))?;
+                    send(&health, metrics(None, ledger.update(Duration::from_nanos(t1 - start), counters.totals())))?;
                 }
                 p.class = class as u32;
                 p.probabilities[..classes].copy_from_slice(clf.probabilities());
@@ -123,7 +144,7 @@ pub fn inference_stage<S: Service>(
                 (p.fault, p.fault_channel) = (kind as u32, channel as i32);
                 if fault_active != Some((kind, channel)) {
                     fault_active = Some((kind, channel));
-                    send(&health, metrics(fault_active))?;
+                    send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(now_ns() - start), counters.totals())))?;
                 }
             }
         }

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use crate::payload::{FaultKind, Stage};
 
+pub mod deadlines;
 pub mod decision;
 pub mod fault;
 pub mod hand;
@@ -28,8 +29,11 @@ pub(crate) const IDLE_WAIT: Duration = Duration::from_millis(20);
 pub struct Counters {
     /// Windows classified.
     pub windows: AtomicU64,
-    /// Windows skipped because a newer one was already due (inference fell behind).
+    /// Windows not classified because inference fell behind: a newer one was already due, or
+    /// the window was a hop old when the engine got to it and a newer chunk was waiting.
     pub dropped_windows: AtomicU64,
+    /// Commands that reached the hand after the next window was due (counted by the hand stage).
+    pub late_commands: AtomicU64,
     /// Raw chunks missing (sequence gaps).
     pub dropped_chunks: AtomicU64,
     /// Last inference time, ns.
@@ -46,6 +50,13 @@ pub struct Counters {
     pub decision_ns: AtomicU64,
     /// Set by the hand stage once the hand is in its safe state after `stop`.
     pub stopped_safe: AtomicBool,
+}
+
+impl Counters {
+    /// The running totals that deadlines are accounted from.
+    pub fn totals(&self) -> deadlines::Totals {
+        deadlines::Totals { windows: self.windows.load(Ordering::Relaxed), dropped: self.dropped_windows.load(Ordering::Relaxed), late: self.late_commands.load(Ordering::Relaxed) }
+    }
 }
 
 /// Which stage stopped producing, judged from the progress stamps: the first one (upstream
