@@ -190,7 +190,7 @@ impl SessionWriter {
 
 /// Whole frames, one label per frame, finite samples, labels within `classes` (0: unchecked).
 fn check_frames(c: usize, data: &[f32], labels: &[Label], classes: usize) -> Result<(), WriteError> {
-    if data.len() % c != 0 {
+    if !data.len().is_multiple_of(c) {
         return bad("data", format!("{} samples are not whole frames of {c} channels", data.len()));
     }
     let frames = data.len() / c;
