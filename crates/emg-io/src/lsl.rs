@@ -215,6 +215,7 @@ api! {
     open_stream: "lsl_open_stream" => fn(InletPtr, f64, *mut i32);
     get_fullinfo: "lsl_get_fullinfo" => fn(InletPtr, f64, *mut i32) -> InfoPtr;
     time_correction: "lsl_time_correction" => fn(InletPtr, f64, *mut i32) -> f64;
+    inlet_flush: "lsl_inlet_flush" => fn(InletPtr) -> u32;
     pull_chunk_f: "lsl_pull_chunk_f" => fn(InletPtr, *mut f32, *mut f64, c_ulong, c_ulong, f64, *mut i32) -> c_ulong;
     create_outlet: "lsl_create_outlet" => fn(InfoPtr, i32, i32) -> OutletPtr;
     destroy_outlet: "lsl_destroy_outlet" => fn(OutletPtr);
@@ -487,6 +488,9 @@ pub struct LslStats {
     pub non_finite_samples: AtomicU64,
     /// Pulls whose element count was not whole frames.
     pub partial_frames: AtomicU64,
+    /// Samples the outlet had buffered before a connection (flushed, or already stale on
+    /// arrival after a connection or a silence), dropped.
+    pub flushed: AtomicU64,
     /// Times the stream was lost.
     pub lost: AtomicU64,
     /// Times it was found again by resolving.
@@ -512,6 +516,7 @@ impl LslStats {
             bad_timestamps: AtomicU64::new(0),
             non_finite_samples: AtomicU64::new(0),
             partial_frames: AtomicU64::new(0),
+            flushed: AtomicU64::new(0),
             lost: AtomicU64::new(0),
             reconnects: AtomicU64::new(0),
             rate_drift: AtomicU64::new(0),
@@ -555,8 +560,8 @@ impl LslStats {
     pub fn summary(&self) -> String {
         let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
         format!(
-            "LSL: {} frames in {} reads, {} gaps ({} frames missing, {} backward jumps), {} lost / {} reconnected, {} rate-drift reports (measured {:.2} samples/s), time correction {:.3} ms, {} bad timestamps, {} non-finite samples, {} partial frames; push -> read latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
-            g(&self.frames), g(&self.chunks), g(&self.gaps), g(&self.missing_frames), g(&self.backwards), g(&self.lost), g(&self.reconnects), g(&self.rate_drift),
+            "LSL: {} frames in {} reads ({} stale ones dropped on (re)connection), {} gaps ({} frames missing, {} backward jumps), {} lost / {} reconnected, {} rate-drift reports (measured {:.2} samples/s), time correction {:.3} ms, {} bad timestamps, {} non-finite samples, {} partial frames; push -> read latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
+            g(&self.frames), g(&self.chunks), g(&self.flushed), g(&self.gaps), g(&self.missing_frames), g(&self.backwards), g(&self.lost), g(&self.reconnects), g(&self.rate_drift),
             f64::from_bits(g(&self.measured_rate_bits)), f64::from_bits(g(&self.correction_bits)) * 1e3, g(&self.bad_timestamps), g(&self.non_finite_samples), g(&self.partial_frames),
             self.latency_quantile_ms(0.5), self.latency_quantile_ms(0.99), g(&self.latency_max_ns) as f64 / 1e6
         )
@@ -591,6 +596,9 @@ pub struct LslSource {
     drifting: bool,
     pending: Option<LslError>,
     correction: f64,
+    /// Whether `correction` came from liblsl (without one, ages cannot be judged).
+    correction_ok: bool,
+    catch_up: Option<(Instant, Stale)>,
     last_correction: Instant,
     stats: Arc<LslStats>,
     clock: Arc<ClockMap>,
@@ -615,6 +623,23 @@ const INLET_BUFFER_S: i32 = 2;
 const CHUNK_COMPLETION_S: f64 = 0.0003;
 /// No sample for this long is reported as a stall ([`LslError::Stalled`]).
 const STALL_S: f64 = 0.5;
+/// What an outlet buffered before the inlet (re)connected is not live EMG: after a connection,
+/// samples stamped before it (less this margin, s) are dropped; after this much silence (an
+/// outlet that liblsl reconnected by itself), samples older than [`STALE_S`] on arrival are;
+/// until the first fresh sample, for at most [`CATCH_UP_S`].
+const CONNECT_MARGIN_S: f64 = 0.05;
+const RESUME_S: f64 = 0.25;
+const CATCH_UP_S: f64 = 2.0;
+const STALE_S: f64 = 0.25;
+
+/// How a catch-up tells old samples (see [`CONNECT_MARGIN_S`]).
+#[derive(Debug, Clone, Copy)]
+enum Stale {
+    /// Stamped before this LSL time (here).
+    Before(f64),
+    /// Older than [`STALE_S`] on arrival.
+    Age,
+}
 
 impl LslSource {
     /// Resolves the stream, checks its channel count, format and nominal rate against
@@ -622,7 +647,7 @@ impl LslSource {
     pub fn open(lsl: Lsl, cfg: LslSourceConfig) -> Result<LslSource, LslError> {
         let rate = cfg.sample_rate_hz;
         let channels = cfg.channels;
-        let (inlet, stream) = connect(lsl, &cfg, cfg.resolve_timeout)?.ok_or_else(|| LslError::NotFound { query: cfg.query.to_string(), timeout_s: cfg.resolve_timeout.as_secs_f64() })?;
+        let (inlet, stream, stale) = connect(lsl, &cfg, cfg.resolve_timeout)?.ok_or_else(|| LslError::NotFound { query: cfg.query.to_string(), timeout_s: cfg.resolve_timeout.as_secs_f64() })?;
         let mut src = LslSource {
             lsl,
             info: StreamInfo { channels, sample_rate_hz: rate, units: "mV".into() },
@@ -640,11 +665,14 @@ impl LslSource {
             drifting: false,
             pending: None,
             correction: 0.0,
+            correction_ok: false,
+            catch_up: Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Before(lsl.local_clock() - CONNECT_MARGIN_S))),
             last_correction: Instant::now(),
             stats: Arc::new(LslStats::new()),
             clock: Arc::new(ClockMap::new(rate)),
             cfg,
         };
+        src.stats.flushed.fetch_add(stale, Ordering::Relaxed);
         src.update_correction(2.0);
         Ok(src)
     }
@@ -671,9 +699,36 @@ impl LslSource {
         let c = unsafe { (self.lsl.api.time_correction)(inlet.ptr, timeout, &mut ec) };
         if ec == 0 && c.is_finite() {
             self.correction = c;
+            self.correction_ok = true;
             self.stats.correction_bits.store(c.to_bits(), Ordering::Relaxed);
         }
         self.last_correction = Instant::now();
+    }
+
+    /// During a catch-up, drops the leading frames that were already old on arrival; returns
+    /// the frames left (moved to the front).
+    fn drop_stale(&mut self, frames: &mut [f32], got: usize) -> usize {
+        let Some((until, stale)) = self.catch_up else { return got };
+        if !self.correction_ok || Instant::now() > until {
+            self.catch_up = None;
+            return got;
+        }
+        let since = match stale {
+            Stale::Before(t) => t,
+            Stale::Age => self.lsl.local_clock() - STALE_S,
+        };
+        let fresh = self.ts[..got].iter().position(|t| !t.is_finite() || t + self.correction >= since);
+        let k = fresh.unwrap_or(got);
+        if fresh.is_some() {
+            self.catch_up = None;
+        }
+        if k > 0 {
+            let c = self.info.channels;
+            frames.copy_within(k * c..got * c, 0);
+            self.ts.copy_within(k..got, 0);
+            self.stats.flushed.fetch_add(k as u64, Ordering::Relaxed);
+        }
+        got - k
     }
 
     /// A read that found no sample: no frames, or a stall once the silence is long.
@@ -739,11 +794,13 @@ impl LslSource {
     /// Finds the stream again after it was lost (briefly: the caller reads on).
     fn reconnect(&mut self) -> Result<bool, LslError> {
         match connect(self.lsl, &self.cfg, Duration::from_millis(250))? {
-            Some((inlet, stream)) => {
+            Some((inlet, stream, stale)) => {
+                self.stats.flushed.fetch_add(stale, Ordering::Relaxed);
                 self.inlet = Some(inlet);
                 self.stream_arc = Arc::from(stream.as_str());
                 self.stream = stream;
                 self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                self.catch_up = Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Before(self.lsl.local_clock() - CONNECT_MARGIN_S)));
                 self.update_correction(1.0);
                 Ok(true)
             }
@@ -820,7 +877,7 @@ impl LslSource {
 }
 
 /// Resolves and opens the stream `cfg` asks for, checking its shape; `None` when not found.
-fn connect(lsl: Lsl, cfg: &LslSourceConfig, timeout: Duration) -> Result<Option<(Inlet, String)>, LslError> {
+fn connect(lsl: Lsl, cfg: &LslSourceConfig, timeout: Duration) -> Result<Option<(Inlet, String, u64)>, LslError> {
     let Some(info) = resolve(lsl, &cfg.query, timeout)? else { return Ok(None) };
     let stream = info.describe();
     info.check(cfg.channels, cfg.sample_rate_hz)?;
@@ -846,7 +903,11 @@ fn connect(lsl: Lsl, cfg: &LslSourceConfig, timeout: Duration) -> Result<Option<
         return Err(LslError::Call { stream, what: "reading the stream's full info", code: ec });
     }
     Info { lsl, ptr: full }.check(cfg.channels, cfg.sample_rate_hz)?;
-    Ok(Some((inlet, stream)))
+    // What the outlet had buffered before we connected is old news for a controller: dropped
+    // (the next sample's timestamp then starts the stream, or shows the gap after a reconnect).
+    // SAFETY: a valid inlet.
+    let stale = unsafe { (lsl.api.inlet_flush)(inlet.ptr) };
+    Ok(Some((inlet, stream, u64::from(stale))))
 }
 
 impl Source for LslSource {
@@ -889,7 +950,14 @@ impl Source for LslSource {
         if got == 0 {
             return self.idle();
         }
+        if !from_carry && self.last_sample.elapsed().as_secs_f64() >= RESUME_S {
+            self.catch_up = Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Age));
+        }
         self.last_sample = Instant::now();
+        let got = if from_carry { got } else { self.drop_stale(frames, got) };
+        if got == 0 {
+            return Ok(Some(self.stall()));
+        }
         // Latency of the newest frame just pulled: its LSL time here -> now.
         let newest = self.ts[got - 1];
         if newest.is_finite() && !from_carry {
