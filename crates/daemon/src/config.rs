@@ -30,6 +30,8 @@ pub struct Config {
     pub ipc: IpcConfig,
     /// Real-time options for the inference, decision and hand stages.
     pub realtime: RealtimeConfig,
+    /// Lab Streaming Layer: the library and the outlets (`source.kind = "lsl"` reads from it).
+    pub lsl: LslConfig,
 }
 
 /// Real-time scheduling: the thread layout and priorities of DESIGN.md ("Real time on two
@@ -80,6 +82,61 @@ pub struct SourceConfig {
     pub file: FileSourceConfig,
     /// The EMG board, for `kind = "i2c"`.
     pub i2c: I2cSourceConfig,
+    /// An LSL stream, for `kind = "lsl"`.
+    pub lsl: LslSourceConfig,
+}
+
+/// An EMG stream on the Lab Streaming Layer (any amplifier with an LSL app): found by any of
+/// name, type and source id; its channel count, format and nominal rate must be the model's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LslSourceConfig {
+    /// The stream's name.
+    pub name: Option<String>,
+    /// The stream's content type (e.g. "EMG").
+    #[serde(rename = "type")]
+    pub stream_type: Option<String>,
+    /// The stream's source id (the device's serial number, typically).
+    pub source_id: Option<String>,
+    /// How long to look for the stream at start, seconds.
+    pub resolve_timeout_s: f64,
+    /// A sample stamped further than this from where the stream's clock puts it is a
+    /// discontinuity (missing samples: the pipeline resets), ms.
+    pub gap_ms: f64,
+    /// The stream's rate measured from its timestamps may differ from its nominal rate by this
+    /// fraction before it is reported.
+    pub max_rate_error: f64,
+    /// Samples times this are mV (1000 for a stream in volts, 0.001 for one in microvolts).
+    pub scale: f32,
+}
+
+impl Default for LslSourceConfig {
+    fn default() -> Self {
+        LslSourceConfig { name: None, stream_type: None, source_id: None, resolve_timeout_s: 10.0, gap_ms: 20.0, max_rate_error: 0.01, scale: 1.0 }
+    }
+}
+
+/// A stream the daemon offers on LSL.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LslOutlet {
+    /// Each window's class and probabilities.
+    Prediction,
+    /// Each voter decision (class, majority).
+    Vote,
+    /// Each finger command (five fingers and the fault code).
+    Command,
+}
+
+/// Lab Streaming Layer.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct LslConfig {
+    /// liblsl to load; unset: the environment variable `EMG_HAND_LIBLSL`, then `liblsl.so` and
+    /// `liblsl.so.2` on the loader's search path.
+    pub library: Option<PathBuf>,
+    /// Outlets to offer: any of `prediction`, `vote`, `command`.
+    pub outlets: Vec<LslOutlet>,
 }
 
 /// The paper's EMG board: one ADS112C04 per electrode (AIN0-AIN1, gain 1, 2000 SPS turbo).
@@ -103,7 +160,7 @@ impl Default for I2cSourceConfig {
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, file: FileSourceConfig::default(), i2c: I2cSourceConfig::default() }
+        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, file: FileSourceConfig::default(), i2c: I2cSourceConfig::default(), lsl: LslSourceConfig::default() }
     }
 }
 
@@ -379,6 +436,8 @@ pub enum SourceKind {
     File,
     /// The paper's EMG board over I2C (`[source.i2c]`).
     I2c,
+    /// An LSL stream (`[source.lsl]`, liblsl from `[lsl]`).
+    Lsl,
 }
 
 /// Which hand the daemon drives.
@@ -542,6 +601,7 @@ impl Default for Config {
             hal: HalConfig::default(),
             ipc: IpcConfig::default(),
             realtime: RealtimeConfig::default(),
+            lsl: LslConfig::default(),
         }
     }
 }
@@ -769,6 +829,10 @@ impl Config {
             ("source.hold_s", Some(1), s.hold_s[1], false),
             ("source.rest_s", None, s.rest_s, false),
             ("source.i2c.front_end_gain", None, f64::from(s.i2c.front_end_gain), true),
+            ("source.lsl.resolve_timeout_s", None, s.lsl.resolve_timeout_s, false),
+            ("source.lsl.gap_ms", None, s.lsl.gap_ms, false),
+            ("source.lsl.max_rate_error", None, s.lsl.max_rate_error, false),
+            ("source.lsl.scale", None, f64::from(s.lsl.scale), true),
             ("voter.reject_below", None, f64::from(self.voter.reject_below), true),
             ("limiter.max_rate", None, f64::from(self.limiter.max_rate), true),
             ("limiter.max_accel", None, f64::from(self.limiter.max_accel), true),
@@ -784,6 +848,42 @@ impl Config {
         v.extend(h.flex.relaxed_mv.iter().enumerate().map(|(i, x)| ("hal.flex.relaxed_mv", Some(i), f64::from(*x), true)));
         v.extend(h.flex.contracted_mv.iter().enumerate().map(|(i, x)| ("hal.flex.contracted_mv", Some(i), f64::from(*x), true)));
         v
+    }
+
+    /// `[source.lsl]` and `[lsl]`, whether or not the source is LSL (the outlets work with any).
+    fn check_lsl(&self) -> Result<(), (&'static str, String)> {
+        let l = &self.source.lsl;
+        for (field, v) in [("source.lsl.name", &l.name), ("source.lsl.type", &l.stream_type), ("source.lsl.source_id", &l.source_id)] {
+            if let Some(v) = v {
+                if v.is_empty() {
+                    return Err((field, "must not be empty (leave it out to match any)".into()));
+                }
+                if let Some(ch) = v.chars().find(|c| c.is_control() || *c == '\'' || *c == '"') {
+                    return Err((field, format!("{v:?}: {ch:?} cannot be part of an LSL query")));
+                }
+            }
+        }
+        if !(l.resolve_timeout_s > 0.0 && l.resolve_timeout_s <= 600.0) {
+            return Err(("source.lsl.resolve_timeout_s", format!("must be in (0, 600] s, found {}", l.resolve_timeout_s)));
+        }
+        if !(l.gap_ms >= 1.0 && l.gap_ms <= 1000.0) {
+            return Err(("source.lsl.gap_ms", format!("must be in [1, 1000] ms, found {}", l.gap_ms)));
+        }
+        if !(l.max_rate_error > 0.0 && l.max_rate_error <= 0.5) {
+            return Err(("source.lsl.max_rate_error", format!("must be in (0, 0.5], found {}", l.max_rate_error)));
+        }
+        if l.scale == 0.0 {
+            return Err(("source.lsl.scale", "must not be 0".into()));
+        }
+        if self.lsl.library.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
+            return Err(("lsl.library", "must name a liblsl file (leave it out to search the usual places)".into()));
+        }
+        for (i, o) in self.lsl.outlets.iter().enumerate() {
+            if let Some(j) = self.lsl.outlets[..i].iter().position(|p| p == o) {
+                return Err(("lsl.outlets", format!("values {j} and {i} are both {:?}", format!("{o:?}").to_lowercase())));
+            }
+        }
+        Ok(())
     }
 
     /// Checks every value.
@@ -818,6 +918,12 @@ impl Config {
                 }
             }
             SourceKind::Sim => {}
+            SourceKind::Lsl => {
+                let l = &self.source.lsl;
+                if l.name.is_none() && l.stream_type.is_none() && l.source_id.is_none() {
+                    return bad("source.lsl", "needs at least one of name, type and source_id to find the stream".into());
+                }
+            }
             SourceKind::I2c => {
                 let s = &self.source.i2c;
                 if s.front_end_gain <= 0.0 {
@@ -834,6 +940,9 @@ impl Config {
                     }
                 }
             }
+        }
+        if let Err((field, reason)) = self.check_lsl() {
+            return bad(field, reason);
         }
         let [lo, hi] = self.source.hold_s;
         if !(lo > 0.0 && hi >= lo && hi <= MAX_SIM_SECONDS) {
@@ -1064,6 +1173,26 @@ mod tests {
             assert!(c.validate("x").is_err(), "{w}");
             assert!(c.watchdog(2000.0) <= std::time::Duration::from_secs(1 << 62), "{w}");
         }
+    }
+
+    #[test]
+    fn lsl_settings_are_checked() {
+        let ok = Config::parse("[source]\nkind = \"lsl\"\n[source.lsl]\nname = \"EMG amp\"\ntype = \"EMG\"\n[lsl]\nlibrary = \"/opt/liblsl.so\"\noutlets = [\"vote\", \"command\"]\n", "l.toml").unwrap();
+        assert_eq!((ok.source.kind, ok.source.lsl.name.as_deref(), ok.source.lsl.stream_type.as_deref()), (SourceKind::Lsl, Some("EMG amp"), Some("EMG")));
+        assert_eq!(ok.lsl.outlets, vec![LslOutlet::Vote, LslOutlet::Command]);
+        assert_eq!(Config::parse(&Config::generate(), "g.toml").unwrap().lsl, LslConfig::default(), "the defaults round-trip");
+        assert_eq!(err("[source]\nkind = \"lsl\"\n"), "c.toml: field `source.lsl`: needs at least one of name, type and source_id to find the stream");
+        assert_eq!(err("[source.lsl]\nname = \"\"\n"), "c.toml: field `source.lsl.name`: must not be empty (leave it out to match any)");
+        assert_eq!(err("[source.lsl]\ntype = \"E'G\"\n"), "c.toml: field `source.lsl.type`: \"E'G\": '\\'' cannot be part of an LSL query");
+        assert_eq!(err("[source.lsl]\ngap_ms = 0.1\n"), "c.toml: field `source.lsl.gap_ms`: must be in [1, 1000] ms, found 0.1");
+        assert_eq!(err("[source.lsl]\nresolve_timeout_s = 0\n"), "c.toml: field `source.lsl.resolve_timeout_s`: must be in (0, 600] s, found 0");
+        assert_eq!(err("[source.lsl]\nmax_rate_error = 0.9\n"), "c.toml: field `source.lsl.max_rate_error`: must be in (0, 0.5], found 0.9");
+        assert_eq!(err("[source.lsl]\nscale = 0.0\n"), "c.toml: field `source.lsl.scale`: must not be 0");
+        assert_eq!(err("[source.lsl]\nscale = inf\n"), "c.toml: field `source.lsl.scale`: must be a finite number, found inf (single precision: |x| < 3.4e38)");
+        assert_eq!(err("[source.lsl]\nstream = \"x\"\n"), "c.toml:2: unknown field `stream`, expected one of `name`, `type`, `source_id`, `resolve_timeout_s`, `gap_ms`, `max_rate_error`, `scale`");
+        assert_eq!(err("[lsl]\noutlets = [\"vote\", \"votes\"]\n"), "c.toml:2: field `lsl.outlets`: unknown variant `votes`, expected one of `prediction`, `vote`, `command`");
+        assert_eq!(err("[lsl]\noutlets = [\"vote\", \"command\", \"vote\"]\n"), "c.toml: field `lsl.outlets`: values 0 and 2 are both \"vote\"");
+        assert_eq!(err("[lsl]\nlibrary = \"\"\n"), "c.toml: field `lsl.library`: must name a liblsl file (leave it out to search the usual places)");
     }
 
     #[test]

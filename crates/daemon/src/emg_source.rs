@@ -1,10 +1,14 @@
 //! The daemon's live EMG sources, opened from `[source]`: the simulator (`source.kind = "sim"`),
 //! or the paper's EMG board over I2C (`source.kind = "i2c"`, [`emg_io::i2c`]); with
 //! `source.i2c.bus = "sim"` the board's drivers read the simulated subject through register
-//! models of the eight converters, paced in real time. All of them are [`Source`]s; this
-//! module only chooses one from the configuration.
+//! models of the eight converters, paced in real time; or an LSL stream (`source.kind = "lsl"`,
+//! [`emg_io::lsl`], liblsl loaded at run time). All of them are [`Source`]s; this module only
+//! chooses one from the configuration.
+
+use std::sync::Arc;
 
 use emg_io::i2c::{I2cEmg, SimulatedBoard};
+use emg_io::lsl::{ClockMap, Lsl, LslError, LslQuery, LslSource, LslSourceConfig, LslStats};
 use emg_io::pacing::Paced;
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Chunk, Label, Source, StreamInfo};
@@ -12,12 +16,24 @@ use hand_hal::linux::{open_bus, I2cdev};
 
 use crate::config::{Bus, Config, SourceKind};
 
+/// A read that failed but may succeed next time.
+#[derive(Debug, thiserror::Error)]
+pub enum TransientError {
+    /// A bus error on the EMG board.
+    #[error("{0}")]
+    Board(#[from] emg_io::i2c::BoardReadError),
+    /// An LSL stream lost (being reconnected) or off its nominal rate.
+    #[error("{0}")]
+    Lsl(LslError),
+}
+
 /// Why a live source gave no samples.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    /// This read failed (a bus error); the next may succeed. The frames it cost are a gap.
+    /// This read failed (a bus error, a lost LSL stream); the next may succeed. The frames it
+    /// cost are a gap.
     #[error("{0}")]
-    Transient(emg_io::i2c::BoardReadError),
+    Transient(TransientError),
     /// The source cannot go on.
     #[error("{0}")]
     Fatal(String),
@@ -34,6 +50,13 @@ pub enum LiveSource {
     /// The EMG board's drivers on a simulated bus, fed by the simulated subject, paced like
     /// the real converters.
     I2cSim(Box<Paced<SimulatedBoard>>),
+    /// An LSL stream (paced by its sender).
+    Lsl(Box<LslSource>),
+}
+
+/// Loads liblsl as `[lsl]` and the environment (`EMG_HAND_LIBLSL`) say.
+pub fn load_lsl(cfg: &Config) -> Result<Lsl, LslError> {
+    Lsl::load(cfg.lsl.library.as_deref(), std::env::var_os(emg_io::lsl::LIBLSL_ENV))
 }
 
 impl std::fmt::Debug for LiveSource {
@@ -56,7 +79,28 @@ impl LiveSource {
     /// Opens the configured source; for I2C, opens the bus and resets, configures (with
     /// read-back) and starts every converter. Errors name the field, the bus and the device.
     pub fn open(cfg: &Config) -> anyhow::Result<LiveSource> {
+        Self::open_for_model(cfg, None)
+    }
+
+    /// As [`LiveSource::open`]; an LSL stream is checked against `model` (channels, rate) as it
+    /// is resolved, so that a mismatch names the stream and both figures (without a model, the
+    /// shipped one's 8 channels at 2 kHz).
+    pub fn open_for_model(cfg: &Config, model: Option<(usize, f64)>) -> anyhow::Result<LiveSource> {
         Ok(match cfg.source.kind {
+            SourceKind::Lsl => {
+                let (channels, sample_rate_hz) = model.unwrap_or((emg_cnn::ModelSpec::table1().input.channels, emg_cnn::ModelSpec::table1().sample_rate_hz));
+                let l = &cfg.source.lsl;
+                let lsl_cfg = LslSourceConfig {
+                    query: LslQuery { name: l.name.clone(), stream_type: l.stream_type.clone(), source_id: l.source_id.clone() },
+                    resolve_timeout: std::time::Duration::from_secs_f64(l.resolve_timeout_s),
+                    channels,
+                    sample_rate_hz,
+                    gap_s: l.gap_ms / 1000.0,
+                    max_rate_error: l.max_rate_error,
+                    scale: l.scale,
+                };
+                LiveSource::Lsl(Box::new(LslSource::open(load_lsl(cfg)?, lsl_cfg)?))
+            }
             SourceKind::Sim => {
                 let sim = simulator(cfg)?;
                 LiveSource::Sim(if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) })
@@ -98,6 +142,16 @@ impl LiveSource {
             LiveSource::File(_) => "recorded session (source.file.path)",
             LiveSource::I2c(_) => "EMG board over I2C (8 x ADS112C04)",
             LiveSource::I2cSim(_) => "EMG board drivers on a simulated bus, fed by the simulated subject",
+            LiveSource::Lsl(_) => "LSL stream",
+        }
+    }
+
+    /// For an LSL source: the LSL time of its samples and its counters (for the outlets and the
+    /// closing report).
+    pub fn lsl(&self) -> Option<(Arc<ClockMap>, Arc<LslStats>)> {
+        match self {
+            LiveSource::Lsl(s) => Some((s.clock(), s.stats())),
+            _ => None,
         }
     }
 }
@@ -111,6 +165,7 @@ impl Source for LiveSource {
             LiveSource::File(s) => s.info(),
             LiveSource::I2c(e) => e.info(),
             LiveSource::I2cSim(b) => b.info(),
+            LiveSource::Lsl(s) => s.info(),
         }
     }
 
@@ -118,8 +173,9 @@ impl Source for LiveSource {
         match self {
             LiveSource::Sim(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
             LiveSource::File(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
-            LiveSource::I2c(e) => e.read(frames, labels).map_err(ReadError::Transient),
-            LiveSource::I2cSim(b) => b.read(frames, labels).map_err(ReadError::Transient),
+            LiveSource::I2c(e) => e.read(frames, labels).map_err(|e| ReadError::Transient(e.into())),
+            LiveSource::I2cSim(b) => b.read(frames, labels).map_err(|e| ReadError::Transient(e.into())),
+            LiveSource::Lsl(s) => s.read(frames, labels).map_err(|e| if e.is_transient() { ReadError::Transient(TransientError::Lsl(e)) } else { ReadError::Fatal(e.to_string()) }),
         }
     }
 }

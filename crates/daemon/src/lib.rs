@@ -211,7 +211,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // chip that does not answer stops the start with its name.
     let mut hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
     let hand_name = hand.describe();
-    let source = emg_source::LiveSource::open(cfg).context("opening the EMG source (see [source] in the configuration)")?;
+    let source = emg_source::LiveSource::open_for_model(cfg, Some((model.spec().input.channels, model.spec().sample_rate_hz))).context("opening the EMG source (see [source] in the configuration)")?;
     if source.info().channels != model.spec().input.channels {
         anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, model.spec().input.channels);
     }
@@ -219,6 +219,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         anyhow::bail!("the source delivers {} samples/s, the model {} expects {}", source.info().sample_rate_hz, cfg.model.path.display(), model.spec().sample_rate_hz);
     }
     let source_name = source.describe();
+    // LSL outlets, created before anything runs (a missing liblsl stops the start, naming it).
+    let lsl_source = source.lsl();
+    let outlets = if cfg.lsl.outlets.is_empty() {
+        None
+    } else {
+        let lsl = emg_source::load_lsl(cfg).context("loading liblsl for the outlets (see [lsl] in the configuration)")?;
+        Some(stage::lsl_out::Outlets::open(cfg, lsl, &model.spec().class_names, model.spec().sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
+    };
+    let outlet_counts = outlets.as_ref().map(|o| (Arc::clone(&o.pushed), Arc::clone(&o.refused)));
     let watchdog = cfg.watchdog(model.spec().sample_rate_hz);
     let hop = cfg.hop(model.spec().sample_rate_hz);
     let mut handles = Vec::new();
@@ -257,6 +266,13 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         handles.push(spawn_stage("reload", &sup, move |stop| {
             layout.apply(os::Role::Observer);
             reload_loop::<S>(&cfg, stop, &counters, expected, &reload_tx)
+        })?);
+    }
+    if let Some(outlets) = outlets {
+        let (cfg, trust, layout) = (cfg.clone(), Arc::clone(&trust), Arc::clone(&layout));
+        handles.push(spawn_stage("lsl-outlet", &sup, move |stop| {
+            layout.apply(os::Role::Observer);
+            stage::lsl_out::lsl_outlet_stage::<S>(&cfg, outlets, stop, &trust)
         })?);
     }
     // Give subscribers a moment to connect before samples flow.
@@ -310,6 +326,8 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     report.reloads = (counters.reloads.load(Ordering::Relaxed), counters.reload_failures.load(Ordering::Relaxed));
     report.rejected += trust.rejected();
     report.stopped_safe = counters.stopped_safe.load(Ordering::SeqCst);
+    report.lsl = lsl_source.map(|(_, stats)| stats);
+    report.lsl_outlets = outlet_counts.map(|(p, r)| (p.load(Ordering::Relaxed), r.load(Ordering::Relaxed)));
     report.late_commands = counters.late_commands.load(Ordering::Relaxed);
     Ok(report)
 }

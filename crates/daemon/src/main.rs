@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! daemon --sim [--hal sim|i2c] [--config FILE] [--model FILE] [--hop N] [--duration S] [--record FILE.mcap] [--quiet]
+//! daemon [--lsl-name NAME] [--lsl-type TYPE] [--lsl-source-id ID] [...]   EMG from an LSL stream
 //! daemon config generate
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
@@ -64,6 +65,15 @@ struct Cli {
     /// Service instance name (emg_hand/<instance>/...).
     #[arg(long, global = true)]
     instance: Option<String>,
+    /// Read EMG from the LSL stream of this name (source.kind = "lsl"; see [source.lsl]).
+    #[arg(long)]
+    lsl_name: Option<String>,
+    /// Read EMG from the LSL stream of this type (e.g. EMG).
+    #[arg(long)]
+    lsl_type: Option<String>,
+    /// Read EMG from the LSL stream with this source id.
+    #[arg(long)]
+    lsl_source_id: Option<String>,
 }
 
 /// The hand, on the command line.
@@ -148,6 +158,12 @@ fn config(cli: &Cli) -> anyhow::Result<Config> {
     }
     if let Some(i) = &cli.instance {
         cfg.ipc.instance = i.clone();
+    }
+    if cli.lsl_name.is_some() || cli.lsl_type.is_some() || cli.lsl_source_id.is_some() {
+        cfg.source.kind = SourceKind::Lsl;
+        cfg.source.lsl.name = cli.lsl_name.clone().or(cfg.source.lsl.name);
+        cfg.source.lsl.stream_type = cli.lsl_type.clone().or(cfg.source.lsl.stream_type);
+        cfg.source.lsl.source_id = cli.lsl_source_id.clone().or(cfg.source.lsl.source_id);
     }
     if cli.sim {
         cfg.source.kind = SourceKind::Sim;
@@ -248,6 +264,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     ("to_hand", &rep.to_hand), ("command", &rep.latency), ("inference_wake", &rep.inference_wake), ("engine", &rep.engine),
                     ("inference", &rep.inference_stage), ("decision", &rep.decision_stage), ("hand", &rep.hand_stage), ("ipc_hop", &rep.ipc_hop),
                 ])?;
+            }
+            if let Some(lsl) = &rep.lsl {
+                println!("{}", lsl.summary());
+            }
+            if let Some((pushed, refused)) = rep.lsl_outlets {
+                println!("LSL outlets: {pushed} samples pushed, {refused} refused");
             }
             if rep.stopped_safe {
                 println!("hand left in its safe state ({})", cfg.safety.safe_state);

@@ -126,6 +126,10 @@ pub struct Report {
     pub engine_name: String,
     /// Threads, cores and priorities (`os::Layout::describe`).
     pub realtime: String,
+    /// For an LSL source: its counters (gaps, reconnections, push -> read latency).
+    pub lsl: Option<std::sync::Arc<emg_io::lsl::LslStats>>,
+    /// With LSL outlets: samples pushed and samples refused.
+    pub lsl_outlets: Option<(u64, u64)>,
 }
 
 impl Report {

@@ -12,6 +12,7 @@ pub mod decision;
 pub mod fault;
 pub mod hand;
 pub mod inference;
+pub mod lsl_out;
 pub mod source;
 
 pub use crate::ipc::LOANS;
