@@ -35,6 +35,7 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod collect;
 pub mod config;
 pub mod decide;
 pub mod emg_source;

@@ -8,6 +8,7 @@
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
 //! daemon calibrate FILE.mcap [--config FILE] [--model FILE] [--hop N] [--max-n N] [--write-config FILE]
 //! daemon import-csv DIR --pattern "S{subject}_G{class}_R{rep}.csv" --rate HZ --out FILE.mcap
+//! daemon collect --out FILE.mcap [--gestures A,B,..] [--reps R] [--hold S] [--rest S] [--in-order] [--quiet]
 //! daemon control reload [--instance NAME]
 //! ```
 
@@ -125,6 +126,9 @@ enum Cmd {
     },
     /// Turn a directory of CSV trials into a session (class and repetition from file names).
     ImportCsv(emg_daemon::import_csv::ImportArgs),
+    /// Prompted recording: tell the person which gesture to hold, record the live source
+    /// labelled by the prompts (a session for training and calibration).
+    Collect(emg_daemon::collect::CollectArgs),
 }
 
 #[derive(Debug, Subcommand)]
@@ -221,6 +225,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Some(Cmd::ImportCsv(a)) => {
             print!("{}", a.run()?);
+            Ok(())
+        }
+        Some(Cmd::Collect(a)) => {
+            let cfg = config(&cli)?;
+            let r = emg_daemon::collect::collect(&cfg, a)?;
+            println!(
+                "{}: {} frames, {} labelled by the prompts, {} repetitions{}{}{}",
+                a.out.display(), r.written.frames, r.written.labelled, r.written.trials,
+                if r.complete { "" } else { " (stopped before the end of the protocol)" },
+                if r.lost_frames > 0 { format!(", {} frames lost by the source (recorded as gaps)", r.lost_frames) } else { String::new() },
+                r.agreement.map_or(String::new(), |a| format!("; labels agree with what the simulated subject did on {:.2} % of the labelled frames", 100.0 * a))
+            );
             Ok(())
         }
         Some(Cmd::Replay { file }) => {

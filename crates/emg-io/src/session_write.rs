@@ -151,6 +151,14 @@ impl SessionWriter {
         Ok(())
     }
 
+    /// Writes an event (`kind`, `detail`, `label`) at the current position: the time of the
+    /// next frame appended.
+    pub fn event(&mut self, kind: &str, detail: &str, label: Option<i32>) -> Result<(), WriteError> {
+        let ts = self.timestamp(self.next_seq);
+        self.rec.event(&EventMsg { timestamp_ns: ts, kind: kind.into(), detail: detail.into(), label })?;
+        Ok(())
+    }
+
     fn timestamp(&self, seq: u64) -> u64 {
         (seq as f64 * self.info.frame_period_ns()).round() as u64
     }

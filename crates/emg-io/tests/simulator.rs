@@ -183,3 +183,22 @@ fn random_schedule_is_endless_and_labelled() {
     }
     assert!(seen.iter().filter(|s| **s).count() >= 12, "{seen:?}");
 }
+
+#[test]
+fn a_script_is_performed_step_by_step_and_then_the_stream_ends() {
+    let steps = vec![(None, 0.5), (Some(4u8), 1.0), (None, 0.25), (Some(9), 0.75)];
+    let cfg = SimConfig { schedule: Schedule::Script(steps), ..SimConfig::default() };
+    assert_eq!(Simulator::new(cfg.clone()).unwrap().total_frames(), Some(5000));
+    let (data, labels) = run(cfg);
+    assert_eq!(labels.len(), 5000);
+    assert_eq!(data.len(), 5000 * 8);
+    assert!(labels[..1000].iter().all(|l| l.is_none()));
+    assert!(labels[1000..3000].iter().all(|l| *l == Some(4)));
+    assert!(labels[3000..3500].iter().all(|l| l.is_none()));
+    assert!(labels[3500..].iter().all(|l| *l == Some(9)));
+    // Nonsense steps are refused, naming the step.
+    for bad in [vec![], vec![(Some(15u8), 1.0)], vec![(None, 0.0)], vec![(Some(1), f64::NAN)]] {
+        let e = Simulator::new(SimConfig { schedule: Schedule::Script(bad.clone()), ..SimConfig::default() }).unwrap_err();
+        assert!(e.to_string().contains("schedule"), "{bad:?}: {e}");
+    }
+}

@@ -59,6 +59,10 @@ pub enum Schedule {
         /// Gestures before the stream ends, or endless.
         count: Option<u32>,
     },
+    /// A given sequence: each step a gesture (or rest, `None`) held for its seconds, then the
+    /// stream ends. What a prompted recording asks of a person (`daemon collect`), performed
+    /// by the simulated subject.
+    Script(Vec<(Label, f64)>),
 }
 
 /// A lift-off fault on one electrode.
@@ -275,15 +279,23 @@ impl Simulator {
                 return bad("lift_off", format!("channel {} at {} s is out of range", l.channel, l.at_s));
             }
         }
-        match cfg.schedule {
-            Schedule::Paper { reps, hold_s, rest_s } => {
+        match &cfg.schedule {
+            &Schedule::Paper { reps, hold_s, rest_s } => {
                 if reps == 0 || !(hold_s > 0.0) || !(rest_s >= 0.0) {
                     return bad("schedule", format!("paper schedule needs reps >= 1, hold > 0, rest >= 0; found {reps}, {hold_s}, {rest_s}"));
                 }
             }
-            Schedule::Random { hold_s: (lo, hi), rest_s, count } => {
+            &Schedule::Random { hold_s: (lo, hi), rest_s, count } => {
                 if !(lo > 0.0 && hi >= lo) || !(rest_s >= 0.0) || count == Some(0) {
                     return bad("schedule", format!("random schedule needs 0 < min hold <= max hold, rest >= 0, count >= 1; found ({lo}, {hi}), {rest_s}, {count:?}"));
+                }
+            }
+            Schedule::Script(steps) => {
+                if steps.is_empty() {
+                    return bad("schedule", "a script needs at least one step".into());
+                }
+                if let Some((i, (g, secs))) = steps.iter().enumerate().find(|(_, (g, secs))| !(secs.is_finite() && *secs > 0.0 && *secs <= 86_400.0) || g.is_some_and(|g| usize::from(g) >= GESTURES)) {
+                    return bad("schedule", format!("script step {i}: gesture {g:?} for {secs} s (gestures 0..{GESTURES}, 0 < seconds <= 86400)"));
                 }
             }
         }
@@ -320,8 +332,8 @@ impl Simulator {
             })
             .collect();
         let sched_rng = Rng::derive(cfg.session_seed, 0x5C4ED);
-        let segments = match cfg.schedule {
-            Schedule::Paper { reps, hold_s, rest_s } => {
+        let segments = match &cfg.schedule {
+            &Schedule::Paper { reps, hold_s, rest_s } => {
                 let mut v = Vec::new();
                 let mut start = 0u64;
                 for rep in 0..reps {
@@ -339,6 +351,23 @@ impl Simulator {
                 v
             }
             Schedule::Random { .. } => Vec::new(),
+            Schedule::Script(steps) => {
+                let mut reps = [0u32; GESTURES];
+                let mut start = 0u64;
+                steps
+                    .iter()
+                    .map(|&(gesture, secs)| {
+                        let frames = (secs * fs).round().max(1.0) as u64;
+                        let rep = gesture.map_or(0, |g| {
+                            reps[usize::from(g)] += 1;
+                            reps[usize::from(g)] - 1
+                        });
+                        let seg = Segment { gesture, rep, start, frames };
+                        start += frames;
+                        seg
+                    })
+                    .collect()
+            }
         };
         let info = StreamInfo { channels: cfg.channels, sample_rate_hz: fs, units: "mV".into() };
         let noise_rng = Rng::derive(cfg.session_seed, 0x901E ^ cfg.subject_seed);
@@ -388,7 +417,7 @@ impl Simulator {
     /// Frames in the whole session, if finite.
     pub fn total_frames(&self) -> Option<u64> {
         match self.cfg.schedule {
-            Schedule::Paper { .. } => self.segments.last().map(|s| s.start + s.frames),
+            Schedule::Paper { .. } | Schedule::Script(_) => self.segments.last().map(|s| s.start + s.frames),
             Schedule::Random { .. } => None,
         }
     }
@@ -402,7 +431,7 @@ impl Simulator {
         }
         let fs = self.cfg.sample_rate_hz;
         let next = match self.cfg.schedule {
-            Schedule::Paper { .. } => {
+            Schedule::Paper { .. } | Schedule::Script(_) => {
                 let s = self.segments.get(self.seg_index).copied();
                 self.seg_index += 1;
                 s
