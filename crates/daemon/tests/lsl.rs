@@ -313,3 +313,43 @@ fn hostile_timestamps_and_samples_are_counted_not_trusted_and_reads_do_not_alloc
     assert_eq!((jumps[0].0, jumps[1].0), (400, 1600), "{jumps:?}");
     assert!((999..=1001).contains(&jumps[0].1) && jumps[1].1 == 1, "{jumps:?}");
 }
+
+#[test]
+fn a_sender_off_its_nominal_rate_is_reported_once_and_followed_without_false_gaps() {
+    let py = py();
+    let name = unique("drift");
+    let _p = peer(&py, "drift.log", &["drift", "--name", &name, "--duration", "60", "--actual-rate", "2030"]);
+    let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
+    let cfg = LslSourceConfig {
+        query: LslQuery { name: Some(name.clone()), ..LslQuery::default() },
+        resolve_timeout: Duration::from_secs(30),
+        channels: 8,
+        sample_rate_hz: 2000.0,
+        gap_s: 0.02,
+        max_rate_error: 0.01,
+        scale: 1.0,
+    };
+    let mut src = LslSource::open(lsl, cfg).unwrap();
+    let stats = src.stats();
+    let (mut frames, mut labels) = (vec![0.0f32; 20 * 8], vec![None; 20]);
+    let mut drift = Vec::new();
+    let t0 = Instant::now();
+    // The rate is judged over 5 s of the stream; read well past that.
+    while t0.elapsed() < Duration::from_secs(12) {
+        match src.read(&mut frames, &mut labels) {
+            Ok(_) => {}
+            Err(e) => {
+                assert!(e.is_transient(), "{e}");
+                drift.push(e.to_string());
+            }
+        }
+    }
+    eprintln!("{}; {drift:?}", stats.summary());
+    let g = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(drift.len(), 1, "reported once while it lasts: {drift:?}");
+    assert!(drift[0].contains(&format!("LSL stream \"{name}\"")) && drift[0].contains("differs from its nominal 2000"), "{}", drift[0]);
+    let measured = f64::from_bits(g(&stats.measured_rate_bits));
+    assert!((2015.0..2045.0).contains(&measured), "measured {measured}");
+    assert_eq!(g(&stats.gaps), 0, "a slow drift is followed, not taken for gaps: {}", stats.summary());
+    assert!(g(&stats.frames) > 15_000, "{}", stats.summary());
+}

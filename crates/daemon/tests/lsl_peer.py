@@ -10,6 +10,7 @@ outlet   streams EMG frames from a raw little-endian float32 file ([frames, chan
 inlet    resolves a stream by name and writes "timestamp received values..." lines.
 shapes   offers streams of the wrong shape (16 channels; 8 channels at 1000 Hz; int16).
 hostile  pushes samples with NaN, timestamps going backwards and a forward gap.
+drift    declares 2000 Hz but sends (and stamps) --actual-rate samples/s.
 """
 
 import argparse
@@ -123,9 +124,27 @@ def hostile(a):
     time.sleep(a.duration)
 
 
+def drift(a):
+    # Declares 2000 Hz, sends (and stamps) a.actual_rate: an amplifier whose clock is off.
+    out = pylsl.StreamOutlet(outlet_info(a.name, 8, 2000.0))
+    if not out.wait_for_consumers(30):
+        sys.exit(3)
+    start = pylsl.local_clock()
+    sent = 0
+    rng = np.random.default_rng(1)
+    while pylsl.local_clock() < start + a.duration:
+        due = int((pylsl.local_clock() - start) * a.actual_rate)
+        if due - sent >= 20:
+            n = due - sent
+            out.push_chunk(rng.normal(0.0, 0.05, (n, 8)).astype(np.float32), [start + (sent + k) / a.actual_rate for k in range(n)])
+            sent = due
+        time.sleep(0.002)
+
+
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["outlet", "inlet", "shapes", "hostile"])
+    p.add_argument("mode", choices=["outlet", "inlet", "shapes", "hostile", "drift"])
+    p.add_argument("--actual-rate", type=float, default=2030.0)
     p.add_argument("--name", required=True)
     p.add_argument("--data")
     p.add_argument("--channels", type=int, default=8)
@@ -137,7 +156,7 @@ def main():
     p.add_argument("--out")
     p.add_argument("--resolve-timeout", type=float, default=30.0)
     a = p.parse_args()
-    {"outlet": outlet, "inlet": inlet, "shapes": shapes, "hostile": hostile}[a.mode](a)
+    {"outlet": outlet, "inlet": inlet, "shapes": shapes, "hostile": hostile, "drift": drift}[a.mode](a)
 
 
 if __name__ == "__main__":

@@ -539,7 +539,9 @@ impl LslStats {
     }
 
     /// The q-quantile of the latency from a sample's LSL timestamp (its push, for an outlet
-    /// that stamps at push time) to the read that delivered it, ms (upper bin edge).
+    /// that stamps at push time) to the read that delivered it, ms (upper bin edge): the newest
+    /// sample of each read, once the inlet's buffer was found drained after a (re)connection or
+    /// a silence (before, what is measured is the age of the backlog).
     pub fn latency_quantile_ms(&self, q: f64) -> f64 {
         let count = self.latency_count();
         if count == 0 {
@@ -599,6 +601,9 @@ pub struct LslSource {
     /// Whether `correction` came from liblsl (without one, ages cannot be judged).
     correction_ok: bool,
     catch_up: Option<(Instant, Stale)>,
+    /// Whether a read has found the inlet's buffer drained since the last (re)connection or
+    /// silence: latency is recorded from then on (before, it is the backlog's age).
+    caught_up: bool,
     last_correction: Instant,
     stats: Arc<LslStats>,
     clock: Arc<ClockMap>,
@@ -666,6 +671,7 @@ impl LslSource {
             pending: None,
             correction: 0.0,
             correction_ok: false,
+            caught_up: false,
             catch_up: Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Before(lsl.local_clock() - CONNECT_MARGIN_S))),
             last_correction: Instant::now(),
             stats: Arc::new(LslStats::new()),
@@ -761,7 +767,7 @@ impl LslSource {
         if ec == 0 && total == 1 && n > 1 {
             // SAFETY: the rest of the buffers, (n - 1) frames.
             let more = unsafe { (api.pull_chunk_f)(inlet, frames[c..].as_mut_ptr(), self.ts[1..].as_mut_ptr(), ((n - 1) * c) as c_ulong, (n - 1) as c_ulong, CHUNK_COMPLETION_S, &mut ec) } as usize;
-            if more % c != 0 {
+            if !more.is_multiple_of(c) {
                 self.stats.partial_frames.fetch_add(1, Ordering::Relaxed);
             }
             total += (more / c).min(n - 1);
@@ -800,6 +806,7 @@ impl LslSource {
                 self.stream_arc = Arc::from(stream.as_str());
                 self.stream = stream;
                 self.stats.reconnects.fetch_add(1, Ordering::Relaxed);
+                self.caught_up = false;
                 self.catch_up = Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Before(self.lsl.local_clock() - CONNECT_MARGIN_S)));
                 self.update_correction(1.0);
                 Ok(true)
@@ -950,8 +957,12 @@ impl Source for LslSource {
         if got == 0 {
             return self.idle();
         }
-        if !from_carry && self.last_sample.elapsed().as_secs_f64() >= RESUME_S {
+        if self.catch_up.is_none() && !from_carry && self.last_sample.elapsed().as_secs_f64() >= RESUME_S {
             self.catch_up = Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Age));
+            self.caught_up = false;
+        }
+        if !from_carry && got < n {
+            self.caught_up = true; // nothing more was waiting
         }
         self.last_sample = Instant::now();
         let got = if from_carry { got } else { self.drop_stale(frames, got) };
@@ -960,7 +971,7 @@ impl Source for LslSource {
         }
         // Latency of the newest frame just pulled: its LSL time here -> now.
         let newest = self.ts[got - 1];
-        if newest.is_finite() && !from_carry {
+        if newest.is_finite() && !from_carry && self.caught_up {
             let lat = self.lsl.local_clock() - (newest + self.correction);
             if lat.is_finite() && lat >= 0.0 {
                 self.stats.add_latency((lat * 1e9) as u64);
