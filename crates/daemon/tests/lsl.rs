@@ -353,3 +353,45 @@ fn a_sender_off_its_nominal_rate_is_reported_once_and_followed_without_false_gap
     assert_eq!(g(&stats.gaps), 0, "a slow drift is followed, not taken for gaps: {}", stats.summary());
     assert!(g(&stats.frames) > 15_000, "{}", stats.summary());
 }
+
+#[test]
+fn an_outlet_liblsl_cannot_recover_is_found_again_by_name() {
+    let py = py();
+    let name = unique("restart");
+    let _p = peer(&py, "restart.log", &["restart", "--name", &name, "--duration", "60"]);
+    let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
+    let cfg = LslSourceConfig {
+        query: LslQuery { name: Some(name.clone()), ..LslQuery::default() },
+        resolve_timeout: Duration::from_secs(30),
+        channels: 8,
+        sample_rate_hz: 2000.0,
+        gap_s: 0.02,
+        max_rate_error: 0.01,
+        scale: 1.0,
+    };
+    let mut src = LslSource::open(lsl, cfg).unwrap();
+    let stats = src.stats();
+    let (mut frames, mut labels) = (vec![0.0f32; 20 * 8], vec![None; 20]);
+    let g = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+    let mut errors = Vec::new();
+    let mut after = 0;
+    let t0 = Instant::now();
+    // Read until 2 s of samples came after the reconnection (or give up after 40 s).
+    while after < 4000 && t0.elapsed() < Duration::from_secs(40) {
+        match src.read(&mut frames, &mut labels) {
+            Ok(Some(c)) if g(&stats.reconnects) > 0 => after += c.frames,
+            Ok(_) => {}
+            Err(e) => {
+                assert!(e.is_transient(), "{e}");
+                if errors.len() < 50 {
+                    errors.push(e.to_string());
+                }
+            }
+        }
+    }
+    eprintln!("{}; {:?}", stats.summary(), &errors[..errors.len().min(3)]);
+    assert!(after >= 4000, "samples after the outlet came back: {after}; {}", stats.summary());
+    assert!(g(&stats.reconnects) >= 1, "{}", stats.summary());
+    assert!(errors.iter().any(|e| e.contains("lost; reconnecting") || e.contains("no samples for")), "{errors:?}");
+    assert!(g(&stats.gaps) >= 1, "the outage is a gap: {}", stats.summary());
+}

@@ -11,6 +11,7 @@ inlet    resolves a stream by name and writes "timestamp received values..." lin
 shapes   offers streams of the wrong shape (16 channels; 8 channels at 1000 Hz; int16).
 hostile  pushes samples with NaN, timestamps going backwards and a forward gap.
 drift    declares 2000 Hz but sends (and stamps) --actual-rate samples/s.
+restart  an outlet without a source id that goes away for 2 s and comes back.
 """
 
 import argparse
@@ -22,7 +23,7 @@ import pylsl
 
 
 def outlet_info(name, channels, rate, fmt=pylsl.cf_float32, source_id=None):
-    info = pylsl.StreamInfo(name, "EMG", channels, rate, fmt, source_id or f"{name}-id")
+    info = pylsl.StreamInfo(name, "EMG", channels, rate, fmt, f"{name}-id" if source_id is None else source_id)
     chans = info.desc().append_child("channels")
     for c in range(channels):
         ch = chans.append_child("channel")
@@ -141,9 +142,27 @@ def drift(a):
         time.sleep(0.002)
 
 
+def restart(a):
+    # An outlet without a source id (liblsl cannot recover it by itself): 3 s of noise, gone
+    # for 2 s, then back under the same name.
+    rng = np.random.default_rng(2)
+    for life in range(2):
+        out = pylsl.StreamOutlet(outlet_info(a.name, 8, 2000.0, source_id=""))
+        start = pylsl.local_clock()
+        sent = 0
+        while pylsl.local_clock() < start + (3.0 if life == 0 else a.duration):
+            due = int((pylsl.local_clock() - start) * 2000.0)
+            if due - sent >= 20:
+                out.push_chunk(rng.normal(0.0, 0.05, (due - sent, 8)).astype(np.float32), pylsl.local_clock())
+                sent = due
+            time.sleep(0.002)
+        del out
+        time.sleep(2.0)
+
+
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("mode", choices=["outlet", "inlet", "shapes", "hostile", "drift"])
+    p.add_argument("mode", choices=["outlet", "inlet", "shapes", "hostile", "drift", "restart"])
     p.add_argument("--actual-rate", type=float, default=2030.0)
     p.add_argument("--name", required=True)
     p.add_argument("--data")
@@ -156,7 +175,7 @@ def main():
     p.add_argument("--out")
     p.add_argument("--resolve-timeout", type=float, default=30.0)
     a = p.parse_args()
-    {"outlet": outlet, "inlet": inlet, "shapes": shapes, "hostile": hostile, "drift": drift}[a.mode](a)
+    {"outlet": outlet, "inlet": inlet, "shapes": shapes, "hostile": hostile, "drift": drift, "restart": restart}[a.mode](a)
 
 
 if __name__ == "__main__":
