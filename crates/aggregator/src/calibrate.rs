@@ -8,6 +8,11 @@
 //! per segment we measure the *switching delay* (windows from the segment's start until the voted
 //! class first equals the true class) and the *output changes inside the segment* after that.
 //! A size is *stable* when every segment reaches its true class and never leaves it.
+//!
+//! Windows whose truth is unknown (a reaction-time transition, rest without a class; see
+//! [`calibrate_windows`]) are pushed through the voter like any other, as the live voter sees
+//! them, but nothing is scored on them, and they end the segment they interrupt: the next
+//! labelled window starts a new one, whose switching delay counts from there.
 
 use crate::voter::{FifoSize, Voter, VoterError};
 
@@ -18,6 +23,21 @@ pub struct Labelled {
     pub truth: usize,
     /// The classifier's prediction.
     pub predicted: usize,
+}
+
+/// One window whose truth may be unknown ([`calibrate_windows`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    /// Ground truth, or `None` when the window has no label (not scored).
+    pub truth: Option<usize>,
+    /// The classifier's prediction (the voter sees it either way).
+    pub predicted: usize,
+}
+
+impl From<Labelled> for Window {
+    fn from(l: Labelled) -> Window {
+        Window { truth: Some(l.truth), predicted: l.predicted }
+    }
 }
 
 /// Calibration errors.
@@ -35,7 +55,7 @@ pub enum CalibrationError {
         /// Classes.
         classes: usize,
     },
-    /// No windows at all.
+    /// No labelled windows at all.
     #[error("no windows to calibrate on")]
     Empty,
     /// Hop not a positive finite number of milliseconds.
@@ -86,33 +106,44 @@ pub struct Calibration {
     pub sizes: Vec<SizeReport>,
     /// Constant-gesture segments found.
     pub segments: usize,
-    /// Windows in all streams.
+    /// Labelled windows in all streams (the ones scored).
     pub windows: usize,
+    /// Windows without a label (voted on, not scored).
+    pub unscored: usize,
 }
 
 /// Evaluates every odd FIFO size from 1 to `max_n` on the streams. `hop_ms` is the window hop
 /// (10 ms in the paper's offline evaluation, 100 ms in its real-time loop).
 pub fn calibrate(streams: &[Vec<Labelled>], classes: usize, max_n: FifoSize, hop_ms: f64) -> Result<Calibration, CalibrationError> {
+    let windows: Vec<Vec<Window>> = streams.iter().map(|s| s.iter().map(|&l| Window::from(l)).collect()).collect();
+    calibrate_windows(&windows, classes, max_n, hop_ms)
+}
+
+/// As [`calibrate`], with windows whose truth may be unknown: the voter runs over them, they are
+/// not scored, and they end the segment they interrupt (see the module docs).
+pub fn calibrate_windows(streams: &[Vec<Window>], classes: usize, max_n: FifoSize, hop_ms: f64) -> Result<Calibration, CalibrationError> {
     if !(hop_ms.is_finite() && hop_ms > 0.0) {
         return Err(CalibrationError::BadHop { hop_ms });
     }
-    let windows: usize = streams.iter().map(Vec::len).sum();
+    let labelled = |w: &&Window| w.truth.is_some();
+    let windows: usize = streams.iter().map(|s| s.iter().filter(labelled).count()).sum();
+    let unscored = streams.iter().map(Vec::len).sum::<usize>() - windows;
     if windows == 0 {
         return Err(CalibrationError::Empty);
     }
     for (s, stream) in streams.iter().enumerate() {
         for (w, l) in stream.iter().enumerate() {
-            for class in [l.truth, l.predicted] {
+            for class in l.truth.into_iter().chain([l.predicted]) {
                 if class >= classes {
                     return Err(CalibrationError::ClassOutOfRange { stream: s, window: w, class, classes });
                 }
             }
         }
     }
+    // A segment starts at every labelled window whose predecessor has another truth or none.
     let segments = streams
         .iter()
-        .filter(|s| !s.is_empty())
-        .map(|s| 1 + s.windows(2).filter(|p| p[0].truth != p[1].truth).count())
+        .map(|s| s.iter().enumerate().filter(|(i, w)| w.truth.is_some() && (*i == 0 || s[i - 1].truth != w.truth)).count())
         .sum();
     let mut sizes = Vec::new();
     let mut minimum_stable = None;
@@ -124,10 +155,10 @@ pub fn calibrate(streams: &[Vec<Labelled>], classes: usize, max_n: FifoSize, hop
         }
         sizes.push(r);
     }
-    Ok(Calibration { minimum_stable, sizes, segments, windows })
+    Ok(Calibration { minimum_stable, sizes, segments, windows, unscored })
 }
 
-fn evaluate(streams: &[Vec<Labelled>], classes: usize, size: FifoSize, hop_ms: f64) -> Result<SizeReport, CalibrationError> {
+fn evaluate(streams: &[Vec<Window>], classes: usize, size: FifoSize, hop_ms: f64) -> Result<SizeReport, CalibrationError> {
     let mut errors = 0usize;
     let mut windows = 0usize;
     let mut changes = 0usize;
@@ -136,27 +167,41 @@ fn evaluate(streams: &[Vec<Labelled>], classes: usize, size: FifoSize, hop_ms: f
     let mut voter = Voter::new(size, classes)?;
     for (si, stream) in streams.iter().enumerate() {
         voter.reset();
-        let mut seg_start = 0usize;
+        // The current segment: its truth and first window.
+        let mut segment: Option<(usize, usize)> = None;
         let mut reached: Option<usize> = None; // the output once the truth was reached
         let mut prev_out: Option<usize> = None;
         for (w, l) in stream.iter().enumerate() {
-            if w > 0 && l.truth != stream[w - 1].truth {
-                if reached.is_none() {
-                    never += 1;
-                }
-                seg_start = w;
-                reached = None;
-            }
             let out = voter
                 .push(l.predicted)
                 .map_err(|_| CalibrationError::ClassOutOfRange { stream: si, window: w, class: l.predicted, classes })?
                 .class;
+            let Some(truth) = l.truth else {
+                // Not scored; the segment it interrupts ends here.
+                if segment.take().is_some() && reached.is_none() {
+                    never += 1;
+                }
+                reached = None;
+                prev_out = Some(out);
+                continue;
+            };
+            let seg_start = match segment {
+                Some((t, start)) if t == truth => start,
+                _ => {
+                    if segment.is_some() && reached.is_none() {
+                        never += 1;
+                    }
+                    segment = Some((truth, w));
+                    reached = None;
+                    w
+                }
+            };
             windows += 1;
-            if out != l.truth {
+            if out != truth {
                 errors += 1;
             }
             match reached {
-                None if out == l.truth => {
+                None if out == truth => {
                     reached = Some(out);
                     delays.push(w - seg_start);
                 }
@@ -165,7 +210,7 @@ fn evaluate(streams: &[Vec<Labelled>], classes: usize, size: FifoSize, hop_ms: f
             }
             prev_out = Some(out);
         }
-        if !stream.is_empty() && reached.is_none() {
+        if segment.is_some() && reached.is_none() {
             never += 1;
         }
     }
@@ -211,6 +256,30 @@ mod tests {
         assert_eq!(c.sizes[2].worst_delay_windows, 2);
         assert_eq!(c.sizes[2].worst_delay_ms, 20.0);
         assert_eq!(c.sizes[0].window_error_rate, 4.0 / 24.0);
+    }
+
+    #[test]
+    fn unlabelled_windows_are_voted_on_not_scored_and_end_their_segment() {
+        let w = |t: Option<usize>, p: usize| Window { truth: t, predicted: p };
+        // Gesture 0, a transition of three unlabelled windows, then gesture 1, at n = 5.
+        let run = |transition: usize| {
+            let s: Vec<Window> = [w(Some(0), 0), w(Some(0), 0), w(Some(0), 0), w(None, transition), w(None, transition), w(None, transition), w(Some(1), 1), w(Some(1), 1), w(Some(1), 1)].to_vec();
+            calibrate_windows(&[s], 2, FifoSize::new(5).unwrap(), 10.0).unwrap()
+        };
+        let c = run(1);
+        assert_eq!((c.segments, c.windows, c.unscored), (2, 6, 3));
+        // The FIFO carries the transition's votes for 1: gesture 1 is voted at once.
+        assert_eq!((c.sizes[2].window_error_rate, c.sizes[2].worst_delay_windows, c.sizes[2].segments_never_reached), (0.0, 0, 0));
+        // A transition still voted 0 keeps the FIFO on 0: gesture 1 needs three of five windows,
+        // as it would live (a voter restarted after the transition would switch at once).
+        let c = run(0);
+        assert_eq!((c.sizes[2].worst_delay_windows, c.sizes[2].worst_delay_ms), (2, 20.0));
+        assert_eq!(c.sizes[2].window_error_rate, 2.0 / 6.0);
+        // A labelled gesture interrupted by an unlabelled window is two segments.
+        let split = [w(Some(0), 0), w(None, 0), w(Some(0), 0)].to_vec();
+        assert_eq!(calibrate_windows(&[split], 2, FifoSize::new(1).unwrap(), 10.0).unwrap().segments, 2);
+        // Only unlabelled windows: nothing to calibrate on.
+        assert_eq!(calibrate_windows(&[vec![w(None, 0)]], 2, FifoSize::PAPER, 10.0).unwrap_err(), CalibrationError::Empty);
     }
 
     #[test]

@@ -3,15 +3,17 @@
 //!
 //! The session's raw EMG goes through the daemon's one classify step ([`Classifier::feed`], in
 //! the live source's 20-frame chunks, then [`Classifier::classify`]), exactly as `daemon replay`
-//! and the live inference stage run it; the labelled windows (truth: the label of the window's
-//! last frame) become the streams of [`aggregator::calibrate::calibrate`], which runs a fresh
-//! voter per odd n and reports, per n, the voted error rate, output changes inside holds, holds
-//! never reached and the switching delay.
+//! and the live inference stage run it; the classified windows (truth: the label of the
+//! window's last frame) become the streams of [`aggregator::calibrate::calibrate_windows`], which
+//! runs a fresh voter per odd n and reports, per n, the voted error rate, output changes inside
+//! holds, holds never reached and the switching delay.
 //!
-//! A stream is a run of labelled, classified windows on contiguous samples: a sequence gap (as
-//! between imported CSV trials), a window that fails the signal checks (live, the fault empties
-//! the voter's FIFO) and an unlabelled window (rest or unknown) each end one, and the voter
-//! starts empty on the next, as the aggregator's calibration does on every stream.
+//! A stream is a run of classified windows on contiguous samples: a sequence gap (as between
+//! imported CSV trials) and a window that fails the signal checks (live, the fault empties the
+//! voter's FIFO) each end one, and the voter starts empty on the next. A window without a label
+//! (a prompted session's transition, rest without a class) stays in its stream: the voter sees
+//! it as live, it is not scored, and the hold after it is a new segment whose switching delay
+//! counts from its first labelled window.
 //!
 //! The recommendation is the paper's criterion, the minimum odd n whose output is constant on
 //! every hold; when no n up to the bound is stable, the n with the lowest voted error rate
@@ -21,7 +23,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use aggregator::calibrate::{calibrate as fifo_calibration, Calibration, Labelled};
+use aggregator::calibrate::{calibrate_windows, Calibration, Window};
 use aggregator::FifoSize;
 use emg_io::mcap_io::read_session;
 
@@ -41,11 +43,11 @@ pub struct CalibrationReport {
     pub stable: bool,
     /// The hop the windows were taken at, ms.
     pub hop_ms: f64,
-    /// Streams (runs of labelled windows on contiguous samples).
+    /// Streams (runs of classified windows on contiguous samples).
     pub streams: usize,
     /// Windows classified and labelled (the ones calibrated on).
     pub windows: usize,
-    /// Windows classified without a label (not scored).
+    /// Windows classified without a label (voted on, not scored).
     pub unlabelled: usize,
     /// Windows that failed a signal check (not classified).
     pub faults: usize,
@@ -75,9 +77,9 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     }
     let hop_ms = cfg.window.hop as f64 * 1000.0 / fs;
     let frame_ns = 1e9 / fs;
-    let mut streams: Vec<Vec<Labelled>> = Vec::new();
-    let mut current: Vec<Labelled> = Vec::new();
-    let end = |current: &mut Vec<Labelled>, streams: &mut Vec<Vec<Labelled>>| {
+    let mut streams: Vec<Vec<Window>> = Vec::new();
+    let mut current: Vec<Window> = Vec::new();
+    let end = |current: &mut Vec<Window>, streams: &mut Vec<Vec<Window>>| {
         if !current.is_empty() {
             streams.push(std::mem::take(current));
         }
@@ -98,12 +100,12 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
                 Classified::Ok { class } => match usize::try_from(label) {
                     Ok(truth) if truth < classes => {
                         correct += usize::from(class == truth);
-                        current.push(Labelled { truth, predicted: class });
+                        current.push(Window { truth: Some(truth), predicted: class });
                     }
                     Ok(truth) => anyhow::bail!("{file}: the window ending at sample {wseq} is labelled class {truth}; the model {} has {classes} classes", cfg.model.path.display()),
                     Err(_) => {
                         unlabelled += 1;
-                        end(&mut current, &mut streams);
+                        current.push(Window { truth: None, predicted: class });
                     }
                 },
                 Classified::Fault { .. } => {
@@ -114,11 +116,11 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
         }
     }
     end(&mut current, &mut streams);
-    let windows: usize = streams.iter().map(Vec::len).sum();
+    let windows: usize = streams.iter().map(|s| s.iter().filter(|w| w.truth.is_some()).count()).sum();
     if windows == 0 {
         anyhow::bail!("{file}: no labelled window to calibrate on ({unlabelled} unlabelled, {faults} failed the signal checks): calibration needs the true gesture of each window");
     }
-    let calibration = fifo_calibration(&streams, classes, max, hop_ms).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
+    let calibration = calibrate_windows(&streams, classes, max, hop_ms).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
     let (recommended, stable) = match calibration.minimum_stable {
         Some(n) => (n.get(), true),
         None => {
@@ -151,7 +153,7 @@ impl CalibrationReport {
             self.streams,
             cal.segments,
             100.0 * self.window_correct as f64 / self.windows.max(1) as f64,
-            if self.unlabelled > 0 { format!("; {} unlabelled windows not scored", self.unlabelled) } else { String::new() },
+            if self.unlabelled > 0 { format!("; {} unlabelled windows voted on, not scored", self.unlabelled) } else { String::new() },
             if self.faults > 0 { format!("; {} windows failed the signal checks", self.faults) } else { String::new() },
         );
         s.push_str("    n   error %   changes in holds   holds never reached   switching delay mean / worst ms\n");

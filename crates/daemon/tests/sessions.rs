@@ -158,6 +158,22 @@ fn calibrate_prints_a_table_and_recommends_an_odd_n() {
     for line in ["error %", "changes in holds", "holds never reached", "switching delay mean / worst ms", &format!("recommended: voter.fifo = {} (", r.recommended)] {
         assert!(table.contains(line), "{line:?} in\n{table}");
     }
+    // Rest between the holds (unlabelled): voted on, not scored, and no new stream (the live
+    // voter does not restart after a rest either).
+    let cfg_rest = SimConfig { subject_seed: 1, session_seed: 11, schedule: Schedule::Random { hold_s: (1.5, 2.5), rest_s: 0.5, count: Some(4) }, ..SimConfig::default() };
+    let mut sim = Simulator::new(cfg_rest).unwrap();
+    let info = sim.info().clone();
+    let (mut data, mut labels) = (Vec::new(), Vec::new());
+    let (mut buf, mut lab) = (vec![0.0f32; 400 * info.channels], vec![None; 400]);
+    while let Some(ch) = sim.read(&mut buf, &mut lab).unwrap() {
+        data.extend_from_slice(&buf[..ch.frames * info.channels]);
+        labels.extend_from_slice(&lab[..ch.frames]);
+    }
+    let q = tmp("rest.mcap");
+    write_session(&q, &info, &data, &labels, None, &WriteOptions::default()).unwrap();
+    let r = calibrate::calibrate(&c, &q, 5).unwrap();
+    assert_eq!((r.streams, r.calibration.segments), (1, 4), "{r:?}");
+    assert!(r.unlabelled >= 3 && r.calibration.unscored == r.unlabelled && r.table().contains("unlabelled windows voted on, not scored"), "{r:?}");
     // Bad bounds and unlabelled sessions are refused, naming what.
     assert!(calibrate::calibrate(&c, &p, 4).unwrap_err().to_string().starts_with("--max-n: "));
     let q = tmp("unlabelled.mcap");
