@@ -60,7 +60,7 @@ fn a_prompted_session_is_labelled_by_the_prompts_and_feeds_calibration() {
     assert_eq!(holds.len(), 6);
     assert!(holds[0].1.starts_with("repetition 1 of 2, gesture 1 of 3: "), "{holds:?}");
     assert!(events.iter().any(|e| e.1.contains("Hand Close (flex thumb, index, middle, ring, little)")), "the fingers from the look-up table: {events:?}");
-    // The labels in the file are the prompted classes only (0 Thumb, 8 Index-Middle, 14 Hand Close).
+    // The labels in the file are the prompted classes only (Thumb, Index-Middle, Hand Close).
     let mut classes: Vec<u8> = s.raw().flat_map(|c| c.labels.iter().filter_map(|l| u8::try_from(*l).ok())).collect();
     classes.sort();
     classes.dedup();

@@ -3,6 +3,15 @@ engine. Needs the ``train`` extra (PyTorch).
 
     emg-hand-train --out models/table1-sim.safetensors            # train on the simulator
     emg-hand-train --finetune models/table1-sim.safetensors --session me.mcap --out mine.safetensors
+    emg-hand-train --session day1.mcap day2.mcap --split session --out mine.safetensors  # from scratch
+    emg-hand-train --spec armband.json --session myo.mcap --split rep --out myo.safetensors
+
+Any architecture the engine runs trains: ``--spec FILE.json`` is an engine spec (the JSON of
+``emg_hand.table1_spec()``: input time and channels, sample_rate_hz, class_names, layers); a
+session must have the spec's rate and channels, and is refused naming both when it does not.
+Sessions are split by gesture hold (``--split hold``: every third hold of each gesture
+validates), by repetition (``rep``: each session's last repetition validates, as the paper's
+third) or by session (``session``: the last session given validates).
 
 Splits follow the paper: of each training subject's three repetitions, two train and the third
 validates; held-out subjects test. The optimiser is Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8 by
@@ -175,18 +184,20 @@ class DataConfig:
     hop: int = 20
     eval_hop: int = 100
     window: int = 200
+    sample_rate_hz: float = 2000.0
+    channels: int = 8
 
 
 def simulated_splits(cfg: DataConfig) -> Dict[str, Windows]:
     """train: reps 0-1 of the training subjects; val: their rep 2; test: held-out subjects."""
     train, val, test = [], [], []
     for s in cfg.train_subjects:
-        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s)
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s, sample_rate_hz=cfg.sample_rate_hz, channels=cfg.channels)
         labels = labels.astype(np.int64)
         train.append(windows_of(data, labels, reps < 2, cfg.window, cfg.hop))
         val.append(windows_of(data, labels, reps == 2, cfg.window, cfg.eval_hop))
     for s in cfg.test_subjects:
-        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s)
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s, sample_rate_hz=cfg.sample_rate_hz, channels=cfg.channels)
         test.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.eval_hop))
     return {"train": concat(train), "val": concat(val), "test": concat(test)}
 
@@ -317,10 +328,41 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     return history
 
 
-def session_windows(path: str, window: int, hop: int) -> Windows:
+def load_spec(path: str) -> Dict[str, Any]:
+    """An engine spec from a JSON file; a missing or mistyped field is named with the file."""
+    try:
+        with open(path) as f:
+            spec = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable JSON engine spec: {e}") from None
+    need = {"input": dict, "sample_rate_hz": (int, float), "class_names": list, "layers": list}
+    for key, typ in need.items():
+        if not isinstance(spec.get(key), typ):
+            raise ValueError(f"{path}: field `{key}` is missing or has the wrong type (see emg_hand.table1_spec())")
+    for key in ("time", "channels"):
+        if not isinstance(spec["input"].get(key), int) or spec["input"][key] < 1:
+            raise ValueError(f"{path}: field `input.{key}` must be a positive integer, found {spec['input'].get(key)!r}")
+    # The layers themselves (kinds, shapes) are checked by the engine when the model is built.
+    return spec
+
+
+def check_session_fits(path: str, s: Mapping[str, Any], spec: Mapping[str, Any]) -> None:
+    """Refuses a session whose rate or channel count is not the spec's, naming both figures."""
+    rate, channels = float(s["sample_rate_hz"]), int(s["data"].shape[1])
+    if rate != float(spec["sample_rate_hz"]):
+        raise ValueError(f"{path}: the session has {rate:g} samples/s, the model spec {float(spec['sample_rate_hz']):g}")
+    if channels != int(spec["input"]["channels"]):
+        raise ValueError(f"{path}: the session has {channels} channels, the model spec {spec['input']['channels']}")
+
+
+def session_windows(path: str, window: int, hop: int, spec: Optional[Mapping[str, Any]] = None, reps_out: Optional[list] = None) -> Windows:
     """Windows of one recorded session, labelled from its `/emg/raw` labels; windows that span a
-    gesture change or an unlabelled frame are left out. A session without labels is refused."""
+    gesture change or an unlabelled frame are left out. A session without labels is refused,
+    and so is one whose rate or channels differ from `spec`. With `reps_out`, the repetition of
+    each window (from the session's trial events, -1 outside one) is appended to it."""
     s = read_session(path)
+    if spec is not None:
+        check_session_fits(path, s, spec)
     labels = s["labels"].astype(np.int64)
     if not (labels >= 0).any():
         raise ValueError(f"{path}: no labelled frames in /emg/raw; fine-tuning needs the gesture the subject performed")
@@ -328,6 +370,8 @@ def session_windows(path: str, window: int, hop: int) -> Windows:
     # Frames lost in the recording (sequence gaps) would join two moments into one window.
     seq = s["seq"].astype(np.int64)
     ok = seq[w.starts + window - 1] - seq[w.starts] == window - 1
+    if reps_out is not None:
+        reps_out.append(np.asarray(s["reps"], dtype=np.int64)[w.starts[ok]])
     return Windows(w.data, w.starts[ok], w.labels[ok], window)
 
 
@@ -354,6 +398,31 @@ def session_splits(w: Windows) -> Dict[str, Windows]:
                 val |= seg == sid
     pick = lambda m: Windows(w.data, w.starts[m], w.labels[m], w.window)
     return {"train": pick(~val), "val": pick(val)}
+
+
+def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: Mapping[str, Any]) -> Dict[str, Windows]:
+    """The train / val split of recorded sessions: by ``hold`` (see ``session_splits``), by
+    ``rep`` (each session's last repetition validates) or by ``session`` (the last validates)."""
+    reps: list = []
+    ws = [session_windows(p, window, hop, spec, reps) for p in paths]
+    pick = lambda w, m: Windows(w.data, w.starts[m], w.labels[m], w.window)
+    if how == "hold":
+        return session_splits(concat(ws))
+    if how == "session":
+        if len(ws) < 2:
+            raise ValueError("--split session needs two sessions or more (the last one validates)")
+        return {"train": concat(ws[:-1]), "val": ws[-1]}
+    if how == "rep":
+        train, val = [], []
+        for p, w, r in zip(paths, ws, reps):
+            known = np.unique(r[r >= 0])
+            if len(known) < 2:
+                raise ValueError(f"{p}: --split rep needs two repetitions or more (trial events), found {len(known)}")
+            last = r == known[-1]
+            train.append(pick(w, ~last))
+            val.append(pick(w, last))
+        return {"train": concat(train), "val": concat(val)}
+    raise ValueError(f"--split: hold, rep or session, found {how!r}")
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
@@ -383,10 +452,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
     ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (e.g. a later session of the same person) before and after fine-tuning")
+    ap.add_argument("--split", default="hold", choices=["hold", "rep", "session"], help="with --session: validate on every third hold of each gesture, each session's last repetition, or the last session")
+    ap.add_argument("--spec", help="engine spec (JSON, the layout of emg_hand.table1_spec()) to train instead of Table I; with --finetune the file's own spec is used")
     args = ap.parse_args(argv)
 
     t_start = time.time()
-    spec = table1_spec()
+    try:
+        spec = Model.load(args.finetune).spec if args.finetune else (load_spec(args.spec) if args.spec else table1_spec())
+    except (ValueError, OSError, RuntimeError) as e:
+        ap.error(str(e))
     net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
     if args.finetune:
         net.load_engine(Model.load(args.finetune))
@@ -404,15 +478,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     before: Dict[str, Any] = {}
     if args.session:
         T = spec["input"]["time"]
-        splits = session_splits(concat([session_windows(p, T, args.hop) for p in args.session]))
-        if args.eval_session:
-            splits["test"] = concat([session_windows(p, T, args.eval_hop) for p in args.eval_session])
-        data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "hop": args.hop, "eval_hop": args.eval_hop}
+        try:
+            splits = split_sessions(args.session, args.split, T, args.hop, spec)
+            if args.eval_session:
+                splits["test"] = concat([session_windows(p, T, args.eval_hop, spec) for p in args.eval_session])
+        except ValueError as e:
+            ap.error(str(e))
+        data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "split": args.split, "hop": args.hop, "eval_hop": args.eval_hop}
         net.eval()
         start_engine = net.to_engine(threads=args.threads)
         before = {name: evaluate(start_engine, splits[name]) for name in ("val", "test") if name in splits and len(splits[name])}
     else:
-        dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop)
+        dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop,
+                        window=spec["input"]["time"], sample_rate_hz=float(spec["sample_rate_hz"]), channels=spec["input"]["channels"])
         splits = simulated_splits(dc)
         data_cfg = asdict(dc)
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
