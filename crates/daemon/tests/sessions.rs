@@ -78,7 +78,8 @@ fn a_session_file_plays_through_the_pipeline_to_its_end_with_accuracy() {
     let c = cfg("file", &p);
     let t = Instant::now();
     // No duration: the end of the file ends the run (the bound is only against a hang).
-    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: None, view: View::Silent, fault: None };
+    let rec = tmp("play-recorded.mcap");
+    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: Some(rec.clone()), view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let took = t.elapsed();
     let played_s = frames as f64 / 2000.0;
@@ -93,6 +94,10 @@ fn a_session_file_plays_through_the_pipeline_to_its_end_with_accuracy() {
     assert_eq!(r.predictions_labelled, r.predictions, "every window of the session is labelled");
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} (window {:.3})", r.voted_accuracy(), r.accuracy());
     assert!(r.stopped_safe, "the hand reached its safe state at the end of the file");
+    // What the daemon recorded while playing the file replays to the same decisions.
+    let rep = emg_daemon::replay::replay(&c, &rec).unwrap();
+    assert!(rep.predictions as u64 + rep.skipped_live as u64 >= r.predictions / 2 && rep.predictions > 0, "{rep:?}");
+    assert_eq!(rep.first_mismatch, None);
 }
 
 #[test]
