@@ -132,7 +132,7 @@ fn emg_over_lsl_is_classified_an_outlet_restart_is_a_stall_and_votes_go_back_out
     let _outlet = peer(&py, "outlet.log", &["outlet", "--name", &name, "--data", data.to_str().unwrap(), "--duration", "45", "--start-out", start_file.to_str().unwrap(), "--pause-at", "14", "--pause-for", "3"]);
     let start: f64 = first_line(&start_file, Duration::from_secs(60)).parse().unwrap();
     let mut c = lsl_cfg(&py, "lslrun", &name);
-    c.lsl.outlets = vec![LslOutlet::Vote, LslOutlet::Command];
+    c.lsl.outlets = vec![LslOutlet::Prediction, LslOutlet::Vote, LslOutlet::Command];
     let votes_file = tmp("votes.txt");
     let vote_stream = format!("emg-hand {} vote", c.ipc.instance);
     let _inlet = peer(&py, "inlet.log", &["inlet", "--name", &vote_stream, "--duration", "60", "--out", votes_file.to_str().unwrap()]);
@@ -168,12 +168,15 @@ fn emg_over_lsl_is_classified_an_outlet_restart_is_a_stall_and_votes_go_back_out
                 (v.len() == 4).then(|| (v[0], v[1], v[2] as u32))
             })
             .collect();
-        if votes.len() as u64 + 20 >= pushed / 2 || t0.elapsed() > Duration::from_secs(20) {
+        if votes.len() as u64 + 20 >= pushed / 3 || t0.elapsed() > Duration::from_secs(20) {
             break votes;
         }
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(votes.len() > 100, "{} votes read over LSL", votes.len());
+    // The outlet describes itself: one vote per 100 ms hop, its channels named.
+    let header = first_line(&votes_file, Duration::from_secs(1));
+    assert_eq!(header, "ready EMGHandVote 10.0 class/class index majority/boolean", "the vote outlet's type, rate and channels");
     let (mut labelled, mut correct, mut after_pause) = (0u64, 0u64, 0u64);
     let mut grid: Option<i64> = None;
     let resume = start + pause_at + pause_for;

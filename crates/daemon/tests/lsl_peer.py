@@ -7,7 +7,8 @@ outlet   streams EMG frames from a raw little-endian float32 file ([frames, chan
          due (stamped with the push time: the push -> read latency is measurable). With
          --pause-at/--pause-for the outlet is destroyed and re-created with the same source id
          (the samples of the pause are lost, as from an amplifier whose app restarted).
-inlet    resolves a stream by name and writes "timestamp received values..." lines.
+inlet    resolves a stream by name and writes "timestamp received values..." lines (after a
+         first line with its type, nominal rate and channel labels / units).
 shapes   offers streams of the wrong shape (16 channels; 8 channels at 1000 Hz; int16).
 hostile  pushes samples with NaN, timestamps going backwards and a forward gap.
 drift    declares 2000 Hz but sends (and stamps) --actual-rate samples/s.
@@ -73,8 +74,15 @@ def inlet(a):
         sys.exit(2)
     inl = pylsl.StreamInlet(streams[0], max_buflen=60)
     inl.open_stream(10)
+    info = inl.info(10)
+    labels = []
+    ch = info.desc().child("channels").child("channel")
+    while not ch.empty():
+        labels.append(ch.child_value("label") + "/" + ch.child_value("unit"))
+        ch = ch.next_sibling()
     with open(a.out, "w") as f:
-        f.write("ready\n")
+        # The first line: the stream's type, nominal rate and channel labels / units.
+        f.write(" ".join(["ready", info.type(), repr(info.nominal_srate())] + labels) + "\n")
         f.flush()
         end = time.time() + a.duration
         while time.time() < end:
