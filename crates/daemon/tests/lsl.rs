@@ -15,10 +15,12 @@ use emg_io::lsl::{Lsl, LslQuery, LslSource, LslSourceConfig};
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::Source;
 use iceoryx2::prelude::*;
-use test_support::alloc::{count_allocations, CountingAlloc};
+use test_support::alloc::{count_allocations, count_allocations_on_threads, CountingAlloc};
 
+/// Counts on the calling thread (`count_allocations`) or on the daemon's stage threads past
+/// their start-up (`count_allocations_on_threads`, as tests/steady_state_alloc.rs).
 #[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc::new();
+static GLOBAL: CountingAlloc = CountingAlloc::with_thread_filter(emg_daemon::on_stage_thread);
 
 /// The simulator path's floor (tests/pipeline.rs): the same subject, session and model.
 const VOTED_ACCURACY_FLOOR: f64 = 0.6;
@@ -137,7 +139,20 @@ fn emg_over_lsl_is_classified_an_outlet_restart_is_a_stall_and_votes_go_back_out
     let vote_stream = format!("emg-hand {} vote", c.ipc.instance);
     let _inlet = peer(&py, "inlet.log", &["inlet", "--name", &vote_stream, "--duration", "60", "--out", votes_file.to_str().unwrap()]);
     let opts = RunOptions { duration: Some(Duration::from_secs(34)), record: None, view: View::Silent, fault: None };
+    // Steady state before the pause: the LSL source and the outlet thread allocate nothing (the
+    // other stages one per iceoryx2 loan, see tests/steady_state_alloc.rs).
+    let counting = std::thread::spawn(|| {
+        std::thread::sleep(Duration::from_secs(5));
+        count_allocations_on_threads(|| {
+            let l0 = emg_daemon::stage::LOANS.load(std::sync::atomic::Ordering::SeqCst);
+            std::thread::sleep(Duration::from_secs(4));
+            emg_daemon::stage::LOANS.load(std::sync::atomic::Ordering::SeqCst) - l0
+        })
+    });
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    let (loans, allocs) = counting.join().unwrap();
+    eprintln!("steady state over LSL: {allocs} allocations on stage threads, {loans} iceoryx2 loans");
+    assert!(loans > 300 && allocs as u64 <= loans + 8, "{allocs} allocations on stage threads for {loans} iceoryx2 loans in 4 s over LSL");
     let stats = r.lsl.clone().expect("an LSL source reports its counters");
     eprintln!("{}", stats.summary());
     eprintln!("faults {:?}, stalls {:?}, outlets {:?}", r.faults, r.stalls, r.lsl_outlets);
