@@ -13,7 +13,7 @@
 //! With the simulated source the simulated subject performs the prompted gestures, reacting
 //! [`SIM_REACTION_S`] after each prompt: that is how the tests check the labelling.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use aggregator::FingerTable;
@@ -241,26 +241,19 @@ fn prompt_text(p: &Protocol, table: &FingerTable, step: &Step) -> (String, Optio
     }
 }
 
-fn draw(p: &Protocol, table: &FingerTable, f: u64) {
-    let Some((i, step)) = p.step_at(f) else { return };
-    let (text, _) = prompt_text(p, table, step);
-    let left = (step.start + step.frames).saturating_sub(f) as f64 / p.rate;
-    let done = (f - step.start) as f64 / step.frames.max(1) as f64;
-    let bar: String = (0..40).map(|k| if (k as f64) < done * 40.0 { '#' } else { '.' }).collect();
+/// What the prompt screen shows at frame `f`.
+pub fn prompt_view(p: &Protocol, table: &FingerTable, f: u64) -> Option<crate::tui::PromptView> {
+    let (i, step) = p.step_at(f)?;
     let next = p.steps.get(i + 1).map_or_else(|| "the end".to_string(), |s| prompt_text(p, table, s).0);
-    let verb = match step.ask {
-        Ask::Hold { .. } => "HOLD",
-        _ => "RELAX",
-    };
-    let mut out = std::io::stdout().lock();
-    let _ = write!(
-        out,
-        "\x1b[H\x1b[2J emg-hand collect   step {} of {}   {:.0} s left in the session\n\n  {text}\n\n  {verb}  [{bar}] {left:4.1} s\n\n  next: {next}\n\n  Ctrl-C stops; what was recorded is kept.\n",
-        i + 1,
-        p.steps.len(),
-        (p.total_frames().saturating_sub(f)) as f64 / p.rate
-    );
-    let _ = out.flush();
+    Some(crate::tui::PromptView {
+        text: prompt_text(p, table, step).0,
+        verb: if matches!(step.ask, Ask::Hold { .. }) { "HOLD" } else { "RELAX" },
+        fraction: (f - step.start) as f64 / step.frames.max(1) as f64,
+        seconds_left: (step.start + step.frames).saturating_sub(f) as f64 / p.rate,
+        step: (i + 1, p.steps.len()),
+        session_left_s: p.total_frames().saturating_sub(f) as f64 / p.rate,
+        next,
+    })
 }
 
 /// Runs the protocol on the configured source and writes the session. The simulated source
@@ -290,7 +283,8 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
     ]);
     let opts = WriteOptions { class_names, source: format!("daemon collect: {}", source.describe()), metadata: meta, ..WriteOptions::default() };
     let mut writer = SessionWriter::create(&args.out, &info, &opts).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
-    let live = !args.quiet && std::io::stdout().is_terminal();
+    let mut screen = if !args.quiet && std::io::stdout().is_terminal() { crate::tui::Screen::open().ok() } else { None };
+    let live = screen.is_some();
     let c = info.channels;
     let (mut buf, mut truth) = (vec![0.0f32; 200 * c], vec![None; 200]);
     let mut labels: Vec<Label> = vec![None; 200];
@@ -356,15 +350,20 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
             writer.append(&buf[i * c..(i + n) * c], &labels[..n]).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
             i += n;
         }
-        if live && last_draw.elapsed() >= std::time::Duration::from_millis(100) {
-            last_draw = std::time::Instant::now();
-            draw(&protocol, &table, expected);
+        if let Some(screen) = screen.as_mut() {
+            if last_draw.elapsed() >= std::time::Duration::from_millis(100) {
+                last_draw = std::time::Instant::now();
+                if let Some(v) = prompt_view(&protocol, &table, expected) {
+                    screen.draw(|f| crate::tui::render_prompt(f, &v));
+                }
+            }
         }
         if expected >= total {
             complete = true;
             break;
         }
     }
+    drop(screen); // the terminal back before the summary
     let written = writer.finish().map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
     Ok(Collected { written, complete, lost_frames: lost, agreement: (with_truth > 0).then(|| agree as f64 / with_truth as f64) })
 }
@@ -403,6 +402,23 @@ mod tests {
         let script = p.sim_script();
         assert_eq!(script[0], (None, SIM_REACTION_S));
         assert!((script.iter().map(|s| s.1).sum::<f64>() - SIM_REACTION_S - 7.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_prompt_screen_shows_what_the_protocol_asks_at_each_frame() {
+        let table = FingerTable::default();
+        let p = Protocol::new(&CollectArgs { gestures: vec!["Hand Close".into()], reps: 1, ..args() }, &table, 100.0).unwrap();
+        let v = prompt_view(&p, &table, 150).unwrap(); // half-way through the hold
+        assert_eq!(v.text, "repetition 1 of 1, gesture 1 of 1: Hand Close (flex thumb, index, middle, ring, little)");
+        assert_eq!((v.verb, v.step, v.next.as_str()), ("HOLD", (2, 3), "rest: relax your hand"));
+        assert!((v.fraction - 0.5).abs() < 1e-9 && (v.seconds_left - 0.5).abs() < 1e-9, "{v:?}");
+        let mut t = ratatui::Terminal::new(ratatui::backend::TestBackend::new(100, 14)).unwrap();
+        t.draw(|f| crate::tui::render_prompt(f, &v)).unwrap();
+        let rows = crate::tui::rows(t.backend().buffer());
+        assert!(rows.iter().any(|r| r.contains("Hand Close (flex thumb, index, middle, ring, little)")), "{rows:#?}");
+        assert!(rows.iter().any(|r| r.contains("HOLD 0.5 s")), "{rows:#?}");
+        assert_eq!(prompt_view(&p, &table, 10).unwrap().verb, "RELAX"); // getting ready
+        assert!(prompt_view(&p, &table, 10_000).is_none());
     }
 
     #[test]

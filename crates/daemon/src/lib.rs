@@ -49,6 +49,7 @@ pub mod os;
 pub mod payload;
 pub mod replay;
 pub mod stage;
+pub mod tui;
 
 pub use os::{now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
 

@@ -3,7 +3,7 @@
 //! process by `daemon record`.
 
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -251,6 +251,9 @@ pub fn observe<S: Service>(
     let to_stream = |off: Option<u64>, wall: u64| off.map_or(0, |o| wall.saturating_sub(o));
     // Whether the machine keeps up: the share of windows dropped or late over the last 5 s.
     let mut keep_up = KeepUp::new(start);
+    // The live view takes over the terminal until the observer returns.
+    let mut screen = if view == View::Live { crate::tui::Screen::open().ok() } else { None };
+    let mut rate_channels = 0usize;
     // The deadline totals as last seen (a separate process: from the inference stage's health).
     let mut last_totals = Totals::default();
     loop {
@@ -279,6 +282,7 @@ pub fn observe<S: Service>(
             rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
             wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + ((r.frames.max(1) - 1) as f64 * frame_ns) as u64));
             let c = r.channels as usize;
+            rate_channels = c;
             for ch in 0..c {
                 let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
                 activity[ch] = 0.9 * activity[ch] + 0.1 * ms.sqrt();
@@ -434,32 +438,27 @@ pub fn observe<S: Service>(
             let secs = (t - start) as f64 / 1e9;
             let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting", "SAFE (stopped)"][hand_state.safe.min(4) as usize];
             let fault = fault_now.iter().find(|f| **f != 0).map_or("none", |f| FaultKind::from_code(*f).name());
-            if view == View::Live {
-                let mut o = String::new();
-                o.push_str("\x1b[H\x1b[2J");
-                o.push_str(&format!("emg-hand daemon   {secs:7.1} s   instance {}   hop {:.1} ms\n{source} -> {hand}\nengine: {engine}\n\n", cfg.ipc.instance, cfg.window.hop as f64 * frame_ns / 1e6));
-                o.push_str("channel activity (RMS, mV)\n");
-                for (i, a) in activity.iter().enumerate() {
-                    let bar = "#".repeat(((a * 40.0).min(40.0)) as usize);
-                    o.push_str(&format!("  e{i} {a:6.3} {bar}\n"));
-                }
-                o.push_str(&format!("\ntrue gesture   {:<18}\npredicted      {:<18}\nvoted          {:<18}\n", name(class_names, last_truth), name(class_names, last_pred), name(class_names, last_vote)));
-                o.push_str("\nfinger   command  position\n");
-                for (i, f) in ["thumb", "index", "middle", "ring", "little"].iter().enumerate() {
-                    o.push_str(&format!("  {f:<7} {:6.2}   {:6.2}\n", hand_state.output[i], hand_state.positions[i]));
-                }
-                o.push_str(&format!(
-                    "\naccuracy  window {:5.1} %   voted {:5.1} %   ({} windows)\nlatency   p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms   late commands {}  dropped windows {}  lost chunks {}\nhand      {safe}   signal fault: {fault}   rejected IPC messages: {}\n\nCtrl-C to stop.\n",
-                    100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.predictions,
-                    rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
-                    rep.late_commands, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected())
-                ));
-                if let Some(l) = &behind_line {
-                    o.push_str(&format!("\n\x1b[1m{l}\x1b[0m\n"));
-                }
-                let mut out = std::io::stdout().lock();
-                let _ = out.write_all(o.as_bytes());
-                let _ = out.flush();
+            if let Some(screen) = screen.as_mut() {
+                let c = activity.len().min(rate_channels.max(1));
+                let v = crate::tui::LiveView {
+                    seconds: secs,
+                    instance: cfg.ipc.instance.clone(),
+                    hop_ms: cfg.window.hop as f64 * frame_ns / 1e6,
+                    source: source.clone(),
+                    hand: hand.clone(),
+                    engine: engine.clone(),
+                    activity: activity[..c].to_vec(),
+                    gestures: [name(class_names, last_truth).to_string(), name(class_names, last_pred).to_string(), name(class_names, last_vote).to_string()],
+                    fingers: std::array::from_fn(|i| (hand_state.output[i], hand_state.positions[i])),
+                    accuracy: (rep.accuracy(), rep.voted_accuracy(), rep.predictions),
+                    latency_ms: (rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms()),
+                    misses: (rep.late_commands, rep.dropped_windows, rep.dropped_chunks),
+                    hand_state: safe.to_string(),
+                    fault: fault.to_string(),
+                    rejected: rep.rejected + counters.map_or(0, |(_, t)| t.rejected()),
+                    behind: behind_line.clone(),
+                };
+                screen.draw(|f| crate::tui::render_live(f, &v));
             } else {
                 println!(
                     "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms late={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
@@ -470,6 +469,7 @@ pub fn observe<S: Service>(
             }
         }
     }
+    drop(screen.take()); // the terminal back before the closing lines
     // The run's last, incomplete minute.
     if let Some((c, _)) = &counters {
         last_totals = c.totals();
