@@ -604,6 +604,8 @@ pub struct LslSource {
     /// Whether a read has found the inlet's buffer drained since the last (re)connection or
     /// silence: latency is recorded from then on (before, it is the backlog's age).
     caught_up: bool,
+    /// The newest finite timestamp seen (sender's clock).
+    last_ts: f64,
     last_correction: Instant,
     stats: Arc<LslStats>,
     clock: Arc<ClockMap>,
@@ -629,9 +631,9 @@ const CHUNK_COMPLETION_S: f64 = 0.0003;
 /// No sample for this long is reported as a stall ([`LslError::Stalled`]).
 const STALL_S: f64 = 0.5;
 /// What an outlet buffered before the inlet (re)connected is not live EMG: after a connection,
-/// samples stamped before it (less this margin, s) are dropped; after this much silence (an
-/// outlet that liblsl reconnected by itself), samples older than [`STALE_S`] on arrival are;
-/// until the first fresh sample, for at most [`CATCH_UP_S`].
+/// samples stamped before it (less this margin, s) are dropped; after the stream's timestamps
+/// jump forward by this much (an outlet that liblsl reconnected by itself), samples older than
+/// [`STALE_S`] on arrival are; until the first fresh sample, for at most [`CATCH_UP_S`].
 const CONNECT_MARGIN_S: f64 = 0.05;
 const RESUME_S: f64 = 0.25;
 const CATCH_UP_S: f64 = 2.0;
@@ -672,6 +674,7 @@ impl LslSource {
             correction: 0.0,
             correction_ok: false,
             caught_up: false,
+            last_ts: f64::NAN,
             catch_up: Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Before(lsl.local_clock() - CONNECT_MARGIN_S))),
             last_correction: Instant::now(),
             stats: Arc::new(LslStats::new()),
@@ -957,9 +960,15 @@ impl Source for LslSource {
         if got == 0 {
             return self.idle();
         }
-        if self.catch_up.is_none() && !from_carry && self.last_sample.elapsed().as_secs_f64() >= RESUME_S {
+        // A silence in the stream itself (its timestamps jump forward: an outlet that liblsl
+        // reconnected by itself), not a pause of this reader, starts a catch-up.
+        let first = self.ts[0];
+        if self.catch_up.is_none() && !from_carry && first.is_finite() && self.last_ts.is_finite() && first - self.last_ts >= RESUME_S {
             self.catch_up = Some((Instant::now() + Duration::from_secs_f64(CATCH_UP_S), Stale::Age));
             self.caught_up = false;
+        }
+        if let Some(t) = self.ts[..got].iter().rev().find(|t| t.is_finite()) {
+            self.last_ts = *t;
         }
         if !from_carry && got < n {
             self.caught_up = true; // nothing more was waiting
