@@ -275,6 +275,7 @@ fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
     });
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     t.join().unwrap();
+    let _ = std::fs::remove_file(&path); // 32 MB per run otherwise
     assert_eq!(r.reloads, (1, 1), "one refused, one swapped in");
     // 6 s at a 100 ms hop is at most 60 windows; the loop kept going through both reloads.
     assert!(r.predictions > 20, "kept classifying through both: {}", r.predictions);
