@@ -1,7 +1,11 @@
 //! Times Table I (or a given model file) per window, for `bench/peers`.
 //!
 //! `cargo run --release -p emg-cnn --example bench_window -- [--model FILE] [--threads N]
-//!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx512|amx] [--precision f32|bf16|auto]`
+//!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx512|amx] [--precision f32|bf16|auto]
+//!  [--idle-ms MS]`
+//!
+//! `--idle-ms` sleeps that long between windows (not timed), as the daemon's engine thread does
+//! between two 10 ms hops: what an idle core costs the next window.
 //!
 //! Prints one line of JSON: per-window latency samples summarised as median and p99 (ms), the
 //! batch, the thread count, the kernel and precision in force and the model's FLOP count.
@@ -25,6 +29,7 @@ fn run() -> Result<(), String> {
     let mut model_path = None;
     let (mut threads, mut batch, mut iters, mut warmup) = (1usize, 1usize, 200usize, 20usize);
     let (mut kernel, mut precision) = (Kernel::Auto, Precision::F32);
+    let mut idle_ms = 0.0f64;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().ok_or_else(|| format!("{a} needs a value"));
@@ -36,6 +41,7 @@ fn run() -> Result<(), String> {
             "--warmup" => warmup = val()?.parse().map_err(|e| format!("--warmup: {e}"))?,
             "--kernel" => kernel = val()?.parse().map_err(|e| format!("--kernel: {e}"))?,
             "--precision" => precision = val()?.parse().map_err(|e| format!("--precision: {e}"))?,
+            "--idle-ms" => idle_ms = val()?.parse().map_err(|e| format!("--idle-ms: {e}"))?,
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -55,7 +61,13 @@ fn run() -> Result<(), String> {
         session.run(&input, batch, &mut out).map_err(|e| e.to_string())?;
     }
     let mut ms = Vec::with_capacity(iters);
+    if !(idle_ms.is_finite() && (0.0..=10_000.0).contains(&idle_ms)) {
+        return Err(format!("--idle-ms: must be in [0, 10000], found {idle_ms}"));
+    }
     for _ in 0..iters {
+        if idle_ms > 0.0 {
+            std::thread::sleep(std::time::Duration::from_secs_f64(idle_ms / 1e3));
+        }
         let t = Instant::now();
         session.run(&input, batch, &mut out).map_err(|e| e.to_string())?;
         ms.push(t.elapsed().as_secs_f64() * 1e3 / batch as f64);
@@ -64,7 +76,7 @@ fn run() -> Result<(), String> {
     let median = ms[ms.len() / 2];
     let p99 = ms[((ms.len() as f64 * 0.99).ceil() as usize).min(ms.len()) - 1];
     println!(
-        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"kernel\": \"{kernel}\", \"precision\": \"{}\", \"iters\": {iters}, \
+        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"kernel\": \"{kernel}\", \"precision\": \"{}\", \"iters\": {iters}, \"idle_ms\": {idle_ms}, \
          \"median_ms_per_window\": {median:.4}, \"p99_ms_per_window\": {p99:.4}, \"gflops\": {:.1}, \"out0\": {:.6}}}",
         format!("{precision:?}").to_lowercase(),
         flops as f64 / (median * 1e-3) / 1e9,
