@@ -197,6 +197,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Cmd::Record { out, duration }) => {
             let cfg = config(&cli)?;
             emg_daemon::os::install_signal_handlers();
+            // A recorder is an observer: off the daemon's engine core, like its own observer.
+            let layout = emg_daemon::os::Layout::plan(&cfg.realtime);
+            let _cpus = layout.observe_here();
             let node = emg_daemon::ipc::node::<ipc::Service>()?;
             let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
             let stop = AtomicBool::new(false);
