@@ -485,3 +485,29 @@ pub fn observe<S: Service>(
     }
     Ok(rep)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keep_up_judges_whole_five_second_spans_and_says_when_the_verdict_changes() {
+        let s = 1_000_000_000u64;
+        let mut k = KeepUp::new(0);
+        // Within the first span nothing is judged yet.
+        assert_eq!(k.update(4 * s, 400, 50, 0), None);
+        assert!(!k.changed());
+        // 500 classified, 0 dropped, 5 late: 1 % -> keeping up.
+        assert_eq!(k.update(5 * s, 500, 0, 5), None);
+        // Next span: 400 more classified, 100 dropped: 20 % -> behind, and said once.
+        let share = k.update(10 * s, 900, 100, 5).unwrap();
+        assert!((share - 0.2).abs() < 1e-9, "{share}");
+        assert!(k.changed());
+        assert!(k.update(12 * s, 950, 100, 5).is_some() && !k.changed(), "the verdict holds between spans");
+        // A clean span: recovered, and that is said too.
+        assert_eq!(k.update(15 * s, 1400, 100, 5), None);
+        assert!(k.changed());
+        // Exactly 2 % is still keeping up.
+        assert_eq!(k.update(20 * s, 1890, 110, 5), None);
+    }
+}
