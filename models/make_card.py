@@ -15,6 +15,31 @@ NAMES = ["Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Mid
          "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Middle-Ring", "Middle-Ring-Little"]
 
 
+SPLITS = {"val": "training subjects, repetition 3 of the training session", "new_session": "training subjects, a new session",
+          "test": "held-out subjects"}
+
+
+def write_curve(path, hist, offset):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = [offset + h["cpu_minutes"] for h in hist]
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=100)
+    for key, label in (("val_accuracy", SPLITS["val"]), ("new_session_accuracy", SPLITS["new_session"])):
+        y = [h.get(key) for h in hist]
+        if any(v is not None for v in y):
+            ax.plot(x, [100 * v if v is not None else float("nan") for v in y], marker=".", label=label)
+    ax.set_xlabel("CPU minutes of this run (2 cores: wall minutes are about half)")
+    ax.set_ylabel("window accuracy, %")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main():
     r = json.load(open(sys.argv[1]))
     cmd = r.get("command", "see below")
@@ -41,11 +66,36 @@ def main():
     out.append("## Results (window accuracy, Rust engine on the exported file)\n")
     out.append("| split | windows | before the voter | after the voter (n = 5) | constant-gesture segments constant after the FIFO fills |")
     out.append("|---|---|---|---|---|")
-    for k in ("val", "test"):
+    for k in SPLITS:
         if k in r:
             e = r[k]
-            out.append(f"| {'within subjects (rep 3)' if k == 'val' else 'held-out subjects'} | {e['windows']} | {100 * e['accuracy']:.1f} % | {100 * e['voted_accuracy']:.1f} % | {e['segments_constant_after_fill']} / {e['segments']} |")
+            out.append(f"| {SPLITS[k]} | {e['windows']} | {100 * e['accuracy']:.1f} % | {100 * e['voted_accuracy']:.1f} % | {e['segments_constant_after_fill']} / {e['segments']} |")
     out.append("")
+    if "baselines" in r:
+        b = r["baselines"]
+        cols = [k for k in SPLITS if k in r]
+        out.append("### Beside classical models on the same windows
+")
+        out.append("Fitted by `emg_hand.train --baselines` on 30,000 of the CNN's training windows (`emg_hand.classical`), window accuracy, no voter:
+")
+        out.append("| model | " + " | ".join(SPLITS[k] for k in cols) + " |")
+        out.append("|---" * (len(cols) + 1) + "|")
+        out.append("| Table I (this file) | " + " | ".join(f"{100 * r[k]['accuracy']:.1f} %" for k in cols) + " |")
+        for name, scores in b.items():
+            out.append(f"| {name} | " + " | ".join(f"{100 * scores[k]:.1f} %" if k in scores else "-" for k in cols) + " |")
+        out.append("")
+    hist = [h for h in r.get("history", []) if h.get("cpu_minutes") is not None]
+    if hist:
+        here = os.path.dirname(os.path.abspath(__file__))
+        try:
+            write_curve(os.path.join(here, "table1-sim.curve.png"), hist, r.get("cpu_minutes_before", 0.0))
+            out.append("### Accuracy against CPU time
+")
+            out.append("Per epoch, through the engine, on fixed subsets of the splits (`history` in the report):
+")
+            out.append("![accuracy against CPU minutes](table1-sim.curve.png)\n")
+        except ImportError:
+            pass
     if "extra_results" in r:
         out.append(r["extra_results"] + "\n")
     here = os.path.dirname(os.path.abspath(__file__))

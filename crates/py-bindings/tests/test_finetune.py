@@ -56,7 +56,8 @@ def test_finetune_cli_writes_a_loadable_model_and_reports_before_and_after(sessi
     rep = json.load(open(tmp_path / "report.json"))
     assert rep["data"]["sessions"] == [str(session)]
     assert set(rep["before"]) == {"val", "test"} and set(rep) >= {"val", "test", "history"}
-    assert rep["history"][0]["loss"] > 0 and np.isfinite(rep["history"][0]["loss"])
+    first = rep["history"][1]  # [0] is the starting point, scored before any step
+    assert rep["history"][0]["loss"] is None and first["loss"] > 0 and np.isfinite(first["loss"])
     m = Model.load(str(out))
     start = Model.load(str(SHIPPED))
     # The weights moved, and the model still gives distributions.

@@ -33,7 +33,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from . import Model, Voter, read_session, simulate, table1_spec
+from . import Model, Voter, classical, read_session, simulate, table1_spec
+from .augment import SessionAugment
 from .export import canonical_to_torch, from_torch_state_dict
 
 
@@ -145,16 +146,21 @@ class Windows:
     starts: np.ndarray  # int64
     labels: np.ndarray  # int64, one per window
     window: int
+    #: Who each window comes from (the simulator's subject seed), where that is known.
+    groups: Optional[np.ndarray] = None
 
     def batch(self, idx: np.ndarray) -> Tuple[torch.Tensor, torch.Tensor]:
         rows = self.starts[idx][:, None] + np.arange(self.window)[None, :]
         return torch.from_numpy(self.data[rows]), torch.from_numpy(self.labels[idx])
 
+    def subset(self, idx: np.ndarray) -> "Windows":
+        return Windows(self.data, self.starts[idx], self.labels[idx], self.window, None if self.groups is None else self.groups[idx])
+
     def __len__(self) -> int:
         return len(self.starts)
 
 
-def windows_of(data: np.ndarray, labels: np.ndarray, keep: np.ndarray, window: int, hop: int) -> Windows:
+def windows_of(data: np.ndarray, labels: np.ndarray, keep: np.ndarray, window: int, hop: int, group: Optional[int] = None) -> Windows:
     """Windows of `window` frames every `hop` whose frames all carry the same gesture label and
     satisfy `keep`."""
     n = len(labels)
@@ -162,16 +168,19 @@ def windows_of(data: np.ndarray, labels: np.ndarray, keep: np.ndarray, window: i
     first, last = labels[starts], labels[starts + window - 1]
     ok = (first >= 0) & (first == last) & keep[starts] & keep[starts + window - 1]
     starts = starts[ok]
-    return Windows(data=data, starts=starts.astype(np.int64), labels=labels[starts].astype(np.int64), window=window)
+    groups = None if group is None else np.full(len(starts), group, dtype=np.int64)
+    return Windows(data=data, starts=starts.astype(np.int64), labels=labels[starts].astype(np.int64), window=window, groups=groups)
 
 
 def concat(ws: Sequence[Windows]) -> Windows:
     offsets = np.cumsum([0] + [len(w.data) for w in ws[:-1]])
+    grouped = all(w.groups is not None for w in ws)
     return Windows(
         data=np.concatenate([w.data for w in ws]),
         starts=np.concatenate([w.starts + o for w, o in zip(ws, offsets)]),
         labels=np.concatenate([w.labels for w in ws]),
         window=ws[0].window,
+        groups=np.concatenate([w.groups for w in ws]) if grouped else None,
     )
 
 
@@ -186,20 +195,47 @@ class DataConfig:
     window: int = 200
     sample_rate_hz: float = 2000.0
     channels: int = 8
+    #: Sittings per training subject: the paper's session (session seed = subject seed; its
+    #: repetitions 1-2 train, 3 validates) and `sessions_per_subject - 1` more, all of whose
+    #: repetitions train (session seeds subject + 100000 k). What changes between sittings (the
+    #: armband's small re-placement, contact gains, noise and mains pick-up) is what a person
+    #: meets every time they put the electrodes on.
+    sessions_per_subject: int = 1
+    #: Hold length of the extra sittings, s (more sittings, not longer ones).
+    session_hold_s: float = 6.0
+    #: A sitting no training run uses (session seed `new_session_seed + subject`), of every
+    #: training subject: the figure a user lives with. 0 turns it off.
+    new_session_seed: int = 1000
+    new_session_hold_s: float = 5.0
+    new_session_reps: int = 2
 
 
 def simulated_splits(cfg: DataConfig) -> Dict[str, Windows]:
-    """train: reps 0-1 of the training subjects; val: their rep 2; test: held-out subjects."""
-    train, val, test = [], [], []
+    """train: reps 0-1 of the training subjects' paper session (and every rep of their extra
+    sittings); val: rep 2 of the paper session; new_session: a sitting never trained on, of the
+    same subjects; test: held-out subjects."""
+    train, val, new, test = [], [], [], []
+    sim = dict(rest_s=cfg.rest_s, sample_rate_hz=cfg.sample_rate_hz, channels=cfg.channels)
     for s in cfg.train_subjects:
-        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s, sample_rate_hz=cfg.sample_rate_hz, channels=cfg.channels)
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, **sim)
         labels = labels.astype(np.int64)
-        train.append(windows_of(data, labels, reps < 2, cfg.window, cfg.hop))
-        val.append(windows_of(data, labels, reps == 2, cfg.window, cfg.eval_hop))
+        train.append(windows_of(data, labels, reps < 2, cfg.window, cfg.hop, s))
+        val.append(windows_of(data, labels, reps == 2, cfg.window, cfg.eval_hop, s))
+        for k in range(1, cfg.sessions_per_subject):
+            data, labels, reps = simulate(subject_seed=s, session_seed=s + 100_000 * k, reps=3, hold_s=cfg.session_hold_s, **sim)
+            train.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.hop, s))
+        if cfg.new_session_seed:
+            data, labels, reps = simulate(subject_seed=s, session_seed=cfg.new_session_seed + s, reps=cfg.new_session_reps, hold_s=cfg.new_session_hold_s, **sim)
+            new.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.eval_hop, s))
     for s in cfg.test_subjects:
-        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, rest_s=cfg.rest_s, sample_rate_hz=cfg.sample_rate_hz, channels=cfg.channels)
-        test.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.eval_hop))
-    return {"train": concat(train), "val": concat(val), "test": concat(test)}
+        data, labels, reps = simulate(subject_seed=s, session_seed=s, reps=3, hold_s=cfg.hold_s, **sim)
+        test.append(windows_of(data, labels.astype(np.int64), reps >= 0, cfg.window, cfg.eval_hop, s))
+    out = {"train": concat(train), "val": concat(val)}
+    if new:
+        out["new_session"] = concat(new)
+    if test:
+        out["test"] = concat(test)
+    return out
 
 
 # ---------------------------------------------------------------- evaluation
@@ -257,6 +293,27 @@ class TrainConfig:
     dropout: float = 0.5
     val_windows: int = 1500
     out_dir: str = "train-out"
+    #: "constant" (lr throughout) or "cosine": a linear warm-up over `warmup` of the steps from
+    #: lr / 10, then a cosine down to lr / 100 at the last step of the run.
+    schedule: str = "constant"
+    warmup: float = 0.05
+    label_smoothing: float = 0.0
+    #: Session augmentation (emg_hand.augment.SessionAugment) on the training windows.
+    augment: bool = False
+    #: Stop after this many CPU minutes of the process (0: no limit); the epoch running finishes.
+    cpu_minutes: float = 0.0
+
+
+def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
+    if cfg.schedule == "constant":
+        return cfg.lr
+    if cfg.schedule != "cosine":
+        raise ValueError(f"schedule must be constant or cosine, found {cfg.schedule!r}")
+    warm = max(1, int(cfg.warmup * total))
+    if step < warm:
+        return cfg.lr * (0.1 + 0.9 * step / warm)
+    q = min(1.0, (step - warm) / max(1, total - warm))
+    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * q)))
 
 
 def _progress(it, total: int, desc: str):
@@ -278,10 +335,14 @@ def _progress(it, total: int, desc: str):
 
 def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print,
           opt_state: Optional[Mapping[str, Any]] = None, first_epoch: int = 0) -> List[Dict[str, Any]]:
-    """Train `net` in place; `opt_state` resumes Adam's moments (the lr, betas and eps of `cfg` win)."""
+    """Train `net` in place; `opt_state` resumes Adam's moments (the lr, betas and eps of `cfg` win).
+    Each epoch's record carries the process's CPU seconds so far, and the accuracy (through the
+    engine) on a fixed subset of each evaluation split: the accuracy-against-CPU-time curve."""
     torch.manual_seed(cfg.seed + first_epoch)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed + first_epoch)
+    gen = torch.Generator().manual_seed(cfg.seed + first_epoch)
+    aug = SessionAugment(sample_rate_hz=float(net.spec.get("sample_rate_hz", 2000.0))) if cfg.augment else None
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
     if opt_state is not None:
         opt.load_state_dict(opt_state)
@@ -290,42 +351,95 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     os.makedirs(cfg.out_dir, exist_ok=True)
     history = []
     tr = splits["train"]
+    n = min(cfg.windows_per_epoch, len(tr))
+    steps_per_epoch = len(range(0, n, cfg.batch))
+    total_steps = steps_per_epoch * cfg.epochs
+    step = 0
+    cpu0 = time.process_time()
+    # Fixed subsets of the evaluation splits, the same every epoch.
+    monitor = {}
+    for name in ("val", "new_session"):
+        if name in splits and len(splits[name]):
+            v = splits[name]
+            monitor[name] = v.subset(np.sort(np.random.default_rng(1).permutation(len(v))[: cfg.val_windows]))
+    if monitor and cfg.epochs:
+        # Where the run starts from (the curve's first point).
+        net.eval()
+        engine = net.to_engine(threads=cfg.threads)
+        scores = {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
+        rec0 = {"epoch": first_epoch, "loss": None, "train_accuracy": None, "val_accuracy": scores.get("val"), "new_session_accuracy": scores.get("new_session"), "cpu_minutes": 0.0}
+        history.append(rec0)
+        log(json.dumps(rec0), flush=True)
+        cpu0 = time.process_time()
     for epoch in range(cfg.epochs):
         net.train()
-        n = min(cfg.windows_per_epoch, len(tr))
         order = rng.permutation(len(tr))[:n]
         t0 = time.time()
         total_loss, correct = 0.0, 0
         steps = range(0, n, cfg.batch)
         for i in _progress(steps, len(steps), f"epoch {epoch + 1}/{cfg.epochs}"):
             x, y = tr.batch(order[i : i + cfg.batch])
+            if aug is not None:
+                x = aug(x, gen)
+            for g in opt.param_groups:
+                g["lr"] = lr_at(cfg, step, total_steps)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 logits = net(x)
-            loss = F.cross_entropy(logits.float(), y)
+            loss = F.cross_entropy(logits.float(), y, label_smoothing=cfg.label_smoothing)
             opt.zero_grad()
             loss.backward()
             opt.step()
+            step += 1
             total_loss += float(loss.detach()) * len(y)
             correct += int((logits.argmax(1) == y).sum())
         net.eval()
-        val = None
-        if "val" in splits and len(splits["val"]):
-            # A fixed random subset, through the engine, keeps epochs short.
-            v = splits["val"]
-            pick = np.sort(np.random.default_rng(1).permutation(len(v))[: cfg.val_windows])
-            sub = Windows(v.data, v.starts[pick], v.labels[pick], v.window)
-            val = evaluate(net.to_engine(threads=cfg.threads), sub)
+        engine = net.to_engine(threads=cfg.threads) if monitor else None
+        scores = {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
         rec = {
             "epoch": first_epoch + epoch + 1,
             "loss": total_loss / n,
             "train_accuracy": correct / n,
-            "val_accuracy": val["accuracy"] if val else None,
+            "val_accuracy": scores.get("val"),
+            "new_session_accuracy": scores.get("new_session"),
+            "lr": opt.param_groups[0]["lr"],
             "seconds": time.time() - t0,
+            "cpu_minutes": (time.process_time() - cpu0) / 60,
         }
         history.append(rec)
         log(json.dumps(rec), flush=True)
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
+        if cfg.cpu_minutes and rec["cpu_minutes"] >= cfg.cpu_minutes:
+            log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min reached after epoch {rec['epoch']}"}), flush=True)
+            break
     return history
+
+
+def baselines(splits: Mapping[str, Windows], classes: int, fit_windows: int = 30000, seed: int = 0) -> Dict[str, Dict[str, float]]:
+    """Classical models fitted on (a sample of) the training windows and scored on every other
+    split: pooled LDA on Hudgins TD, pooled QDA and LDA on log TD + channel covariance, and, where
+    windows carry their subject, one LDA per subject (log TD + covariance)."""
+    tr = splits["train"]
+    pick = np.sort(np.random.default_rng(seed).permutation(len(tr))[:fit_windows])
+    sub = tr.subset(pick)
+    out: Dict[str, Dict[str, float]] = {}
+    feats = {k: classical.features_of(sub, k) for k in ("hudgins_td", "log_td_cov")}
+    evals = {name: w for name, w in splits.items() if name != "train" and len(w)}
+    eval_feats = {name: {k: classical.features_of(w, k) for k in feats} for name, w in evals.items()}
+    for label, kind, model in (("pooled LDA, Hudgins TD", "hudgins_td", "lda"), ("pooled LDA, log-TD + covariance", "log_td_cov", "lda"),
+                               ("pooled QDA, log-TD + covariance", "log_td_cov", "qda")):
+        m = classical.MODELS[model]().fit(feats[kind], sub.labels, classes)
+        out[label] = {name: float((m.predict(eval_feats[name][kind]) == w.labels).mean()) for name, w in evals.items()}
+    if sub.groups is not None:
+        per: Dict[str, List[Tuple[int, int]]] = {}
+        for g in np.unique(sub.groups):
+            m = classical.Lda().fit(feats["log_td_cov"][sub.groups == g], sub.labels[sub.groups == g], classes)
+            for name, w in evals.items():
+                if w.groups is None or not (w.groups == g).any():
+                    continue
+                sel = w.groups == g
+                per.setdefault(name, []).append((int((m.predict(eval_feats[name]["log_td_cov"][sel]) == w.labels[sel]).sum()), int(sel.sum())))
+        out["per-subject LDA, log-TD + covariance"] = {name: sum(a for a, _ in v) / sum(b for _, b in v) for name, v in per.items()}
+    return out
 
 
 def load_spec(path: str) -> Dict[str, Any]:
@@ -425,6 +539,10 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
     raise ValueError(f"--split: hold, rep or session, found {how!r}")
 
 
+#: The splits scored at the end, in the report's order.
+EVAL_SPLITS = ("val", "new_session", "test")
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="emg-hand-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="engine weights file to write (.safetensors)")
@@ -454,7 +572,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (e.g. a later session of the same person) before and after fine-tuning")
     ap.add_argument("--split", default="hold", choices=["hold", "rep", "session"], help="with --session: validate on every third hold of each gesture, each session's last repetition, or the last session")
     ap.add_argument("--spec", help="engine spec (JSON, the layout of emg_hand.table1_spec()) to train instead of Table I; with --finetune the file's own spec is used")
+    ap.add_argument("--sessions-per-subject", type=int, default=1, help="simulated sittings per training subject (the paper's, and more whose every repetition trains)")
+    ap.add_argument("--session-hold-s", type=float, default=6.0, help="hold length of the extra sittings, s")
+    ap.add_argument("--new-session-seed", type=int, default=1000, help="score a sitting no run trains on (session seed N + subject) of the training subjects; 0: off")
+    ap.add_argument("--new-session-hold-s", type=float, default=5.0, help="hold length of that new sitting (2 repetitions), s")
+    ap.add_argument("--schedule", default="constant", choices=["constant", "cosine"], help="lr schedule: constant, or warm-up then cosine to lr/100")
+    ap.add_argument("--warmup", type=float, default=0.05, help="with --schedule cosine: fraction of the steps spent warming up")
+    ap.add_argument("--label-smoothing", type=float, default=0.0)
+    ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
+    ap.add_argument("--cpu-minutes", type=float, default=0.0, help="stop after the epoch that passes this many CPU minutes (0: run every epoch)")
+    ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
+    ap.add_argument("--baselines", action="store_true", help="also fit classical models (LDA on Hudgins TD, LDA / QDA on log-TD + covariance, per subject) on the training windows and score them on every split")
     args = ap.parse_args(argv)
+    for name in ("sessions_per_subject", "epochs", "windows_per_epoch", "batch", "val_windows"):
+        if getattr(args, name) < (1 if name != "epochs" else 0):
+            ap.error(f"--{name.replace('_', '-')} must be at least {1 if name != 'epochs' else 0}, found {getattr(args, name)}")
+    if not (args.lr > 0 and math.isfinite(args.lr)):
+        ap.error(f"--lr must be a positive number, found {args.lr}")
+    if not 0.0 <= args.label_smoothing < 1.0:
+        ap.error(f"--label-smoothing must be in [0, 1), found {args.label_smoothing}")
+    if not 0.0 <= args.warmup < 1.0:
+        ap.error(f"--warmup must be in [0, 1), found {args.warmup}")
 
     t_start = time.time()
     try:
@@ -472,7 +610,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(json.dumps({"resumed_from": args.from_checkpoint, "epoch": ckpt.get("epoch")}), file=sys.stderr)
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
-                      seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir)
+                      seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir,
+                      schedule=args.schedule, warmup=args.warmup, label_smoothing=args.label_smoothing, augment=args.augment,
+                      cpu_minutes=args.cpu_minutes)
     if args.eval_session and not args.session:
         ap.error("--eval-session needs --session")
     before: Dict[str, Any] = {}
@@ -487,10 +627,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "split": args.split, "hop": args.hop, "eval_hop": args.eval_hop}
         net.eval()
         start_engine = net.to_engine(threads=args.threads)
-        before = {name: evaluate(start_engine, splits[name]) for name in ("val", "test") if name in splits and len(splits[name])}
+        before = {name: evaluate(start_engine, splits[name]) for name in EVAL_SPLITS if name in splits and len(splits[name])}
     else:
         dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop,
-                        window=spec["input"]["time"], sample_rate_hz=float(spec["sample_rate_hz"]), channels=spec["input"]["channels"])
+                        window=spec["input"]["time"], sample_rate_hz=float(spec["sample_rate_hz"]), channels=spec["input"]["channels"],
+                        sessions_per_subject=args.sessions_per_subject, session_hold_s=args.session_hold_s, new_session_seed=args.new_session_seed,
+                        new_session_hold_s=args.new_session_hold_s)
         splits = simulated_splits(dc)
         data_cfg = asdict(dc)
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
@@ -500,9 +642,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
     if before:
         report["before"] = before
-    for name in ("val", "test"):
+    for name in EVAL_SPLITS if not args.no_final_eval else ():
         if name in splits and len(splits[name]):
             report[name] = evaluate(engine, splits[name])
+    if args.baselines:
+        report["baselines"] = baselines(splits, len(spec["class_names"]))
+        print(json.dumps({"baselines": report["baselines"]}), file=sys.stderr)
     report["wall_seconds"] = time.time() - t_start
     meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
     engine.save(args.out, args.dtype, meta)
