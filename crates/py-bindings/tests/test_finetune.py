@@ -50,10 +50,14 @@ def test_finetune_cli_writes_a_loadable_model_and_reports_before_and_after(sessi
     rc = main([
         "--finetune", str(SHIPPED), "--session", str(session), "--eval-session", str(session),
         "--out", str(out), "--out-dir", str(tmp_path), "--epochs", "1", "--windows-per-epoch", "128",
-        "--batch", "32", "--lr", "1e-4", "--val-windows", "64", "--threads", "2", "--dropout", "0.3",
+        "--batch", "32", "--lr", "1e-4", "--val-windows", "64", "--threads", "2", "--dropout", "0.3", "--baselines",
     ])
     assert rc == 0
     rep = json.load(open(tmp_path / "report.json"))
+    # The person's own classical models, fitted on the same training holds, scored on the same
+    # held-out holds as the fine-tuned network.
+    assert set(rep["baselines"]) == {"LDA, Hudgins TD", "LDA, log-TD + covariance", "QDA, log-TD + covariance"}
+    assert all(set(v) == {"val", "test"} and all(0 <= a <= 1 for a in v.values()) for v in rep["baselines"].values())
     assert rep["data"]["sessions"] == [str(session)]
     assert set(rep["before"]) == {"val", "test"} and set(rep) >= {"val", "test", "history"}
     first = rep["history"][1]  # [0] is the starting point, scored before any step

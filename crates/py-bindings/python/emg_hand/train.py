@@ -425,11 +425,14 @@ def baselines(splits: Mapping[str, Windows], classes: int, fit_windows: int = 30
     feats = {k: classical.features_of(sub, k) for k in ("hudgins_td", "log_td_cov")}
     evals = {name: w for name, w in splits.items() if name != "train" and len(w)}
     eval_feats = {name: {k: classical.features_of(w, k) for k in feats} for name, w in evals.items()}
-    for label, kind, model in (("pooled LDA, Hudgins TD", "hudgins_td", "lda"), ("pooled LDA, log-TD + covariance", "log_td_cov", "lda"),
-                               ("pooled QDA, log-TD + covariance", "log_td_cov", "qda")):
+    # One person's recording (no subjects, or one): its models are that person's own.
+    pooled = "pooled " if sub.groups is not None and len(np.unique(sub.groups)) > 1 else ""
+    for label, kind, model in (("LDA, Hudgins TD", "hudgins_td", "lda"), ("LDA, log-TD + covariance", "log_td_cov", "lda"),
+                               ("QDA, log-TD + covariance", "log_td_cov", "qda")):
+        label = pooled + label
         m = classical.MODELS[model]().fit(feats[kind], sub.labels, classes)
         out[label] = {name: float((m.predict(eval_feats[name][kind]) == w.labels).mean()) for name, w in evals.items()}
-    if sub.groups is not None:
+    if pooled:
         per: Dict[str, List[Tuple[int, int]]] = {}
         for g in np.unique(sub.groups):
             m = classical.Lda().fit(feats["log_td_cov"][sub.groups == g], sub.labels[sub.groups == g], classes)
@@ -582,6 +585,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="stop after the epoch that passes this many CPU minutes (0: run every epoch)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
+    ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
     ap.add_argument("--baselines", action="store_true", help="also fit classical models (LDA on Hudgins TD, LDA / QDA on log-TD + covariance, per subject) on the training windows and score them on every split")
     args = ap.parse_args(argv)
     for name in ("sessions_per_subject", "epochs", "windows_per_epoch", "batch", "val_windows"):
@@ -638,8 +642,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
     history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch)
     net.eval()
-    engine = net.to_engine(threads=args.threads)
     report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
+    meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
+    # Written before it is scored, so nothing trained is lost if scoring fails; scored as the
+    # daemon will run it: the exported file (its storage rounding included), loaded back.
+    net.to_engine(threads=args.threads).save(args.out, args.dtype, meta)
+    engine = Model.load(args.out, threads=args.threads, precision=args.eval_precision)
+    report["eval_precision"] = args.eval_precision
     if before:
         report["before"] = before
     for name in EVAL_SPLITS if not args.no_final_eval else ():
@@ -649,8 +658,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         report["baselines"] = baselines(splits, len(spec["class_names"]))
         print(json.dumps({"baselines": report["baselines"]}), file=sys.stderr)
     report["wall_seconds"] = time.time() - t_start
-    meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
-    engine.save(args.out, args.dtype, meta)
     with open(os.path.join(args.out_dir, "report.json"), "w") as f:
         json.dump(report, f, indent=1)
     summary = {k: (v["accuracy"], v["voted_accuracy"]) for k, v in report.items() if isinstance(v, dict) and "accuracy" in v}
