@@ -77,15 +77,26 @@ def test_gain_scales_each_channel_by_one_factor_and_mains_stays_within_its_ampli
 
 def test_cosine_schedule_warms_up_then_decays_to_a_hundredth():
     cfg = TrainConfig(lr=1e-3, schedule="cosine", warmup=0.1)
-    total = 1000
-    lrs = [lr_at(cfg, s, total) for s in range(total)]
+    ps = np.linspace(0, 1, 1001)
+    lrs = [lr_at(cfg, p) for p in ps]
     assert math.isclose(lrs[0], 1e-4)
     assert math.isclose(max(lrs), 1e-3, rel_tol=1e-3) and int(np.argmax(lrs)) == 100
     assert all(a >= b for a, b in zip(lrs[100:], lrs[101:])), "after the warm-up the lr only falls"
-    assert 1e-5 <= lrs[-1] < 2e-5
-    assert lr_at(TrainConfig(lr=3e-4), 999, total) == 3e-4
+    assert math.isclose(lrs[-1], 1e-5) and lr_at(cfg, 7.0) == lrs[-1], "past the end it stays at the floor"
+    assert lr_at(TrainConfig(lr=3e-4), 0.99) == 3e-4
     with pytest.raises(ValueError, match="schedule"):
-        lr_at(TrainConfig(schedule="step"), 0, 10)
+        lr_at(TrainConfig(schedule="step"), 0.0)
+
+
+def test_a_cpu_budget_ends_the_run_and_its_schedule(tmp_path):
+    # A budget far below one epoch's CPU time: the run stops inside its first epoch, and says so.
+    rc = main(["--out", str(tmp_path / "m.safetensors"), "--out-dir", str(tmp_path), "--epochs", "50", "--windows-per-epoch", "100000",
+               "--batch", "32", "--schedule", "cosine", "--cpu-minutes", "0.05", "--train-subjects", "1", "--test-subjects", "101",
+               "--hold-s", "1", "--new-session-seed", "0", "--val-windows", "16", "--no-final-eval"])
+    assert rc == 0
+    h = json.load(open(tmp_path / "report.json"))["history"]
+    assert len(h) == 2 and 0 < h[1]["windows"] < 100000
+    assert h[1]["cpu_minutes"] < 1.0
 
 
 # ---------------------------------------------------------------- classical baselines

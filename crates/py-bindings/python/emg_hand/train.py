@@ -300,19 +300,23 @@ class TrainConfig:
     label_smoothing: float = 0.0
     #: Session augmentation (emg_hand.augment.SessionAugment) on the training windows.
     augment: bool = False
-    #: Stop after this many CPU minutes of the process (0: no limit); the epoch running finishes.
+    #: A CPU budget in minutes of this process (0: none): the run stops when it is spent, and the
+    #: cosine schedule runs over the budget instead of over the steps.
     cpu_minutes: float = 0.0
 
 
-def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
+def lr_at(cfg: TrainConfig, progress: float) -> float:
+    """The lr at `progress` in [0, 1] of the run: the fraction of the steps done, or, with a CPU
+    budget, the fraction of the budget spent (so a run on a shared machine still ends its
+    schedule when its budget ends)."""
     if cfg.schedule == "constant":
         return cfg.lr
     if cfg.schedule != "cosine":
         raise ValueError(f"schedule must be constant or cosine, found {cfg.schedule!r}")
-    warm = max(1, int(cfg.warmup * total))
-    if step < warm:
-        return cfg.lr * (0.1 + 0.9 * step / warm)
-    q = min(1.0, (step - warm) / max(1, total - warm))
+    p = min(max(progress, 0.0), 1.0)
+    if p < cfg.warmup:
+        return cfg.lr * (0.1 + 0.9 * p / cfg.warmup)
+    q = (p - cfg.warmup) / max(1e-12, 1.0 - cfg.warmup)
     return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * q)))
 
 
@@ -371,18 +375,24 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         history.append(rec0)
         log(json.dumps(rec0), flush=True)
         cpu0 = time.process_time()
+    out_of_budget = False
     for epoch in range(cfg.epochs):
         net.train()
         order = rng.permutation(len(tr))[:n]
         t0 = time.time()
-        total_loss, correct = 0.0, 0
+        total_loss, correct, seen = 0.0, 0, 0
         steps = range(0, n, cfg.batch)
         for i in _progress(steps, len(steps), f"epoch {epoch + 1}/{cfg.epochs}"):
             x, y = tr.batch(order[i : i + cfg.batch])
             if aug is not None:
                 x = aug(x, gen)
+            spent = (time.process_time() - cpu0) / 60
+            if cfg.cpu_minutes and spent >= cfg.cpu_minutes:
+                out_of_budget = True
+                break
+            progress = spent / cfg.cpu_minutes if cfg.cpu_minutes else step / max(1, total_steps)
             for g in opt.param_groups:
-                g["lr"] = lr_at(cfg, step, total_steps)
+                g["lr"] = lr_at(cfg, progress)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 logits = net(x)
             loss = F.cross_entropy(logits.float(), y, label_smoothing=cfg.label_smoothing)
@@ -392,13 +402,15 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             step += 1
             total_loss += float(loss.detach()) * len(y)
             correct += int((logits.argmax(1) == y).sum())
+            seen += len(y)
         net.eval()
         engine = net.to_engine(threads=cfg.threads) if monitor else None
         scores = {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
         rec = {
             "epoch": first_epoch + epoch + 1,
-            "loss": total_loss / n,
-            "train_accuracy": correct / n,
+            "loss": total_loss / max(1, seen),
+            "train_accuracy": correct / max(1, seen),
+            "windows": seen,
             "val_accuracy": scores.get("val"),
             "new_session_accuracy": scores.get("new_session"),
             "lr": opt.param_groups[0]["lr"],
@@ -408,8 +420,8 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         history.append(rec)
         log(json.dumps(rec), flush=True)
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
-        if cfg.cpu_minutes and rec["cpu_minutes"] >= cfg.cpu_minutes:
-            log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min reached after epoch {rec['epoch']}"}), flush=True)
+        if out_of_budget:
+            log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min spent in epoch {rec['epoch']}"}), flush=True)
             break
     return history
 
@@ -583,7 +595,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--warmup", type=float, default=0.05, help="with --schedule cosine: fraction of the steps spent warming up")
     ap.add_argument("--label-smoothing", type=float, default=0.0)
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
-    ap.add_argument("--cpu-minutes", type=float, default=0.0, help="stop after the epoch that passes this many CPU minutes (0: run every epoch)")
+    ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
     ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
     ap.add_argument("--baselines", action="store_true", help="also fit classical models (LDA on Hudgins TD, LDA / QDA on log-TD + covariance, per subject) on the training windows and score them on every split")
