@@ -74,10 +74,8 @@ def main():
     if "baselines" in r:
         b = r["baselines"]
         cols = [k for k in SPLITS if k in r]
-        out.append("### Beside classical models on the same windows
-")
-        out.append("Fitted by `emg_hand.train --baselines` on 30,000 of the CNN's training windows (`emg_hand.classical`), window accuracy, no voter:
-")
+        out.append("### Beside classical models on the same windows\n")
+        out.append("Fitted by `emg_hand.train --baselines` on 30,000 of the CNN's training windows (`emg_hand.classical`), window accuracy, no voter:\n")
         out.append("| model | " + " | ".join(SPLITS[k] for k in cols) + " |")
         out.append("|---" * (len(cols) + 1) + "|")
         out.append("| Table I (this file) | " + " | ".join(f"{100 * r[k]['accuracy']:.1f} %" for k in cols) + " |")
@@ -89,10 +87,8 @@ def main():
         here = os.path.dirname(os.path.abspath(__file__))
         try:
             write_curve(os.path.join(here, "table1-sim.curve.png"), hist, r.get("cpu_minutes_before", 0.0))
-            out.append("### Accuracy against CPU time
-")
-            out.append("Per epoch, through the engine, on fixed subsets of the splits (`history` in the report):
-")
+            out.append("### Accuracy against CPU time\n")
+            out.append("Per epoch, through the engine, on fixed subsets of the splits (`history` in the report):\n")
             out.append("![accuracy against CPU minutes](table1-sim.curve.png)\n")
         except ImportError:
             pass
