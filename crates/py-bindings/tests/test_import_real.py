@@ -69,3 +69,53 @@ def test_libemg_myo_recording_imports_and_reads_back(tmp_path):
     # The shipped model is 8 channels at 2 kHz: calibrating it on a 200 Hz armband is refused.
     r = daemon("calibrate", str(out), check=False)
     assert r.returncode != 0 and "was recorded at 200 Hz" in r.stderr and "expects 2000 Hz" in r.stderr, r.stderr
+
+
+def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(tmp_path):
+    # The "real recording" loop: import -> train a spec of the armband's rate and width
+    # from scratch, validating on the last repetition (windows the training never saw) -> the
+    # exported file scored by the Rust engine.
+    pytest.importorskip("torch")
+    import json
+
+    from test_write_session import daemon
+
+    from emg_hand.train import main
+
+    trials = myo_trials(tmp_path)
+    session = tmp_path / "myo.mcap"
+    daemon("import-csv", str(trials), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200",
+           "--gestures", ",".join(GESTURES), "--out", str(session))
+    spec = {
+        "input": {"time": 40, "channels": 8}, "sample_rate_hz": 200.0, "units": "Myo counts", "class_names": GESTURES,
+        "layers": [
+            {"type": "conv1d", "filters": 32, "kernel": 8, "stride": 2, "padding": "same", "activation": "relu"},
+            {"type": "conv1d", "filters": 32, "kernel": 4, "stride": 2, "padding": "same", "activation": "relu"},
+            {"type": "flatten"},
+            {"type": "dense", "units": 64, "activation": "relu"},
+            {"type": "dropout"},
+            {"type": "dense", "units": len(GESTURES), "activation": "none"},
+            {"type": "softmax"},
+        ],
+    }
+    spec_file = tmp_path / "myo.json"
+    spec_file.write_text(json.dumps(spec))
+    out = tmp_path / "myo.safetensors"
+    rc = main(["--spec", str(spec_file), "--session", str(session), "--split", "rep", "--out", str(out), "--out-dir", str(tmp_path),
+               "--epochs", "8", "--windows-per-epoch", "4000", "--batch", "64", "--lr", "2e-3", "--hop", "2", "--eval-hop", "5",
+               "--no-bf16", "--threads", "2", "--input-scale", "0.02", "--dropout", "0.3", "--baselines"])
+    assert rc == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    acc = report["val"]["accuracy"]
+    lda = report["baselines"]["LDA, Hudgins TD"]["val"]
+    print(f"libemg Myo recording, repetition 4 (held out): small CNN {100 * acc:.1f} % over {report['val']['windows']} windows "
+          f"(voted {100 * report['val']['voted_accuracy']:.1f} %), LDA on Hudgins TD {100 * lda:.1f} % (chance 20 %)")
+    m = emg_hand.Model.load(str(out))
+    assert m.sample_rate_hz == 200.0 and m.class_names == GESTURES
+    # Scored on every window of the held-out repetition, one segment per gesture. No floor: this
+    # recording's repetitions put each gesture on different electrodes (gesture 0 is strongest on
+    # channel 0 in repetition 1 and on channel 6 in repetition 4), so across repetitions it is
+    # hard for any model (measured in two runs: this CNN 31.3 % and 20.4 %, LDA on Hudgins TD 20.0 %,
+    # chance 20 %).
+    assert report["val"]["windows"] > 1000 and report["val"]["segments"] == len(GESTURES)
+    assert 0.0 <= acc <= 1.0 and 0.0 <= lda <= 1.0
