@@ -101,21 +101,27 @@ def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(t
     spec_file = tmp_path / "myo.json"
     spec_file.write_text(json.dumps(spec))
     out = tmp_path / "myo.safetensors"
-    rc = main(["--spec", str(spec_file), "--session", str(session), "--split", "rep", "--out", str(out), "--out-dir", str(tmp_path),
+    rc = main(["--spec", str(spec_file), "--session", str(session), "--split", "tail", "--out", str(out), "--out-dir", str(tmp_path),
                "--epochs", "8", "--windows-per-epoch", "4000", "--batch", "64", "--lr", "2e-3", "--hop", "2", "--eval-hop", "5",
                "--no-bf16", "--threads", "2", "--input-scale", "0.02", "--dropout", "0.3", "--baselines"])
     assert rc == 0
     report = json.loads((tmp_path / "report.json").read_text())
     acc = report["val"]["accuracy"]
     lda = report["baselines"]["LDA, Hudgins TD"]["val"]
-    print(f"libemg Myo recording, repetition 4 (held out): small CNN {100 * acc:.1f} % over {report['val']['windows']} windows "
+    print(f"libemg Myo recording, last third of every trial (held out): small CNN {100 * acc:.1f} % over {report['val']['windows']} windows "
           f"(voted {100 * report['val']['voted_accuracy']:.1f} %), LDA on Hudgins TD {100 * lda:.1f} % (chance 20 %)")
     m = emg_hand.Model.load(str(out))
     assert m.sample_rate_hz == 200.0 and m.class_names == GESTURES
-    # Scored on every window of the held-out repetition, one segment per gesture. No floor: this
-    # recording's repetitions put each gesture on different electrodes (gesture 0 is strongest on
-    # channel 0 in repetition 1 and on channel 6 in repetition 4), so across repetitions it is
-    # hard for any model (measured in two runs: this CNN 31.3 % and 20.4 %, LDA on Hudgins TD 20.0 %,
-    # chance 20 %).
-    assert report["val"]["windows"] > 1000 and report["val"]["segments"] == len(GESTURES)
-    assert 0.0 <= acc <= 1.0 and 0.0 <= lda <= 1.0
+    # Every trial's last third, windows the training never overlapped (measured: 99.6 %, LDA
+    # 99.6 %). Split by repetition instead (--split rep) this recording scores near chance for
+    # both (CNN 20-31 %, LDA 20 %): its repetitions put each gesture on different electrodes
+    # (gesture 0 strongest on channel 0 in repetition 1, on channel 6 in repetition 4).
+    assert report["val"]["segments"] == 20 and report["val"]["windows"] > 1000
+    assert acc >= 0.8, report["val"]
+    from emg_hand.train import session_windows, tail_splits
+
+    sp = tail_splits(session_windows(str(session), 40, 5))
+    used = np.zeros(12000 + 40, dtype=bool)
+    for st in sp["train"].starts:
+        used[st : st + 40] = True
+    assert not any(used[st : st + 40].any() for st in sp["val"].starts), "a validation window overlaps a training window"

@@ -10,8 +10,9 @@ Any architecture the engine runs trains: ``--spec FILE.json`` is an engine spec 
 ``emg_hand.table1_spec()``: input time and channels, sample_rate_hz, class_names, layers); a
 session must have the spec's rate and channels, and is refused naming both when it does not.
 Sessions are split by gesture hold (``--split hold``: every third hold of each gesture
-validates), by repetition (``rep``: each session's last repetition validates, as the paper's
-third) or by session (``session``: the last session given validates).
+validates), inside every hold (``tail``: the last third of each hold validates), by repetition
+(``rep``: each session's last repetition validates, as the paper's third) or by session
+(``session``: the last session given validates).
 
 Splits follow the paper: of each training subject's three repetitions, two train and the third
 validates; held-out subjects test. The optimiser is Adam (lr 1e-4, betas 0.9/0.999, eps 1e-8 by
@@ -529,6 +530,24 @@ def session_splits(w: Windows) -> Dict[str, Windows]:
     return {"train": pick(~val), "val": pick(val)}
 
 
+def tail_splits(w: Windows, fraction: float = 1 / 3) -> Dict[str, Windows]:
+    """Split inside every hold: windows in the last `fraction` of each hold validate, windows that
+    end before that part train, windows that straddle the cut are left out (nothing overlaps).
+    For a recording with one hold per gesture and repetition whose repetitions differ too much
+    to validate on one: it scores the session within itself, as the paper's per-person figure."""
+    seg = segments(w)
+    train = np.zeros(len(w), dtype=bool)
+    val = np.zeros(len(w), dtype=bool)
+    for sid in np.unique(seg):
+        idx = np.flatnonzero(seg == sid)
+        first, end = int(w.starts[idx[0]]), int(w.starts[idx[-1]]) + w.window
+        cut = end - int(round(fraction * (end - first)))
+        val[idx[w.starts[idx] >= cut]] = True
+        train[idx[w.starts[idx] + w.window <= cut]] = True
+    pick = lambda m: Windows(w.data, w.starts[m], w.labels[m], w.window)
+    return {"train": pick(train), "val": pick(val)}
+
+
 def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: Mapping[str, Any]) -> Dict[str, Windows]:
     """The train / val split of recorded sessions: by ``hold`` (see ``session_splits``), by
     ``rep`` (each session's last repetition validates) or by ``session`` (the last validates)."""
@@ -537,6 +556,8 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
     pick = lambda w, m: Windows(w.data, w.starts[m], w.labels[m], w.window)
     if how == "hold":
         return session_splits(concat(ws))
+    if how == "tail":
+        return tail_splits(concat(ws))
     if how == "session":
         if len(ws) < 2:
             raise ValueError("--split session needs two sessions or more (the last one validates)")
@@ -551,7 +572,7 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
             train.append(pick(w, ~last))
             val.append(pick(w, last))
         return {"train": concat(train), "val": concat(val)}
-    raise ValueError(f"--split: hold, rep or session, found {how!r}")
+    raise ValueError(f"--split: hold, tail, rep or session, found {how!r}")
 
 
 #: The splits scored at the end, in the report's order.
@@ -585,7 +606,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
     ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (e.g. a later session of the same person) before and after fine-tuning")
-    ap.add_argument("--split", default="hold", choices=["hold", "rep", "session"], help="with --session: validate on every third hold of each gesture, each session's last repetition, or the last session")
+    ap.add_argument("--split", default="hold", choices=["hold", "tail", "rep", "session"], help="with --session: validate on every third hold of each gesture, the last third of every hold, each session's last repetition, or the last session")
     ap.add_argument("--spec", help="engine spec (JSON, the layout of emg_hand.table1_spec()) to train instead of Table I; with --finetune the file's own spec is used")
     ap.add_argument("--sessions-per-subject", type=int, default=1, help="simulated sittings per training subject (the paper's, and more whose every repetition trains)")
     ap.add_argument("--session-hold-s", type=float, default=6.0, help="hold length of the extra sittings, s")
