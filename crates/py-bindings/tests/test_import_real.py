@@ -86,18 +86,12 @@ def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(t
     session = tmp_path / "myo.mcap"
     daemon("import-csv", str(trials), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200",
            "--gestures", ",".join(GESTURES), "--out", str(session))
-    spec = {
-        "input": {"time": 40, "channels": 8}, "sample_rate_hz": 200.0, "units": "Myo counts", "class_names": GESTURES,
-        "layers": [
-            {"type": "conv1d", "filters": 32, "kernel": 8, "stride": 2, "padding": "same", "activation": "relu"},
-            {"type": "conv1d", "filters": 32, "kernel": 4, "stride": 2, "padding": "same", "activation": "relu"},
-            {"type": "flatten"},
-            {"type": "dense", "units": 64, "activation": "relu"},
-            {"type": "dropout"},
-            {"type": "dense", "units": len(GESTURES), "activation": "none"},
-            {"type": "softmax"},
-        ],
-    }
+    from test_train_spec import armband_spec
+
+    # The armband spec of the spec-training test, for this recording's units and gestures.
+    spec = armband_spec()
+    spec.update(units="Myo counts", class_names=GESTURES)
+    spec["layers"][-2]["units"] = len(GESTURES)
     spec_file = tmp_path / "myo.json"
     spec_file.write_text(json.dumps(spec))
     out = tmp_path / "myo.safetensors"

@@ -367,11 +367,16 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         if name in splits and len(splits[name]):
             v = splits[name]
             monitor[name] = v.subset(np.sort(np.random.default_rng(1).permutation(len(v))[: cfg.val_windows]))
+    def score_monitor() -> Dict[str, float]:
+        if not monitor:
+            return {}
+        engine = net.to_engine(threads=cfg.threads)
+        return {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
+
     if monitor and cfg.epochs:
         # Where the run starts from (the curve's first point).
         net.eval()
-        engine = net.to_engine(threads=cfg.threads)
-        scores = {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
+        scores = score_monitor()
         rec0 = {"epoch": first_epoch, "loss": None, "train_accuracy": None, "val_accuracy": scores.get("val"), "new_session_accuracy": scores.get("new_session"), "cpu_minutes": 0.0}
         history.append(rec0)
         log(json.dumps(rec0), flush=True)
@@ -405,8 +410,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             correct += int((logits.argmax(1) == y).sum())
             seen += len(y)
         net.eval()
-        engine = net.to_engine(threads=cfg.threads) if monitor else None
-        scores = {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
+        scores = score_monitor()
         rec = {
             "epoch": first_epoch + epoch + 1,
             "loss": total_loss / max(1, seen),
@@ -526,8 +530,7 @@ def session_splits(w: Windows) -> Dict[str, Windows]:
         for k, sid in enumerate(segs):
             if k % 3 == 2:
                 val |= seg == sid
-    pick = lambda m: Windows(w.data, w.starts[m], w.labels[m], w.window)
-    return {"train": pick(~val), "val": pick(val)}
+    return {"train": w.subset(~val), "val": w.subset(val)}
 
 
 def tail_splits(w: Windows, fraction: float = 1 / 3) -> Dict[str, Windows]:
@@ -544,8 +547,7 @@ def tail_splits(w: Windows, fraction: float = 1 / 3) -> Dict[str, Windows]:
         cut = end - int(round(fraction * (end - first)))
         val[idx[w.starts[idx] >= cut]] = True
         train[idx[w.starts[idx] + w.window <= cut]] = True
-    pick = lambda m: Windows(w.data, w.starts[m], w.labels[m], w.window)
-    return {"train": pick(train), "val": pick(val)}
+    return {"train": w.subset(train), "val": w.subset(val)}
 
 
 def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: Mapping[str, Any]) -> Dict[str, Windows]:
@@ -553,7 +555,6 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
     ``rep`` (each session's last repetition validates) or by ``session`` (the last validates)."""
     reps: list = []
     ws = [session_windows(p, window, hop, spec, reps) for p in paths]
-    pick = lambda w, m: Windows(w.data, w.starts[m], w.labels[m], w.window)
     if how == "hold":
         return session_splits(concat(ws))
     if how == "tail":
@@ -569,8 +570,8 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
             if len(known) < 2:
                 raise ValueError(f"{p}: --split rep needs two repetitions or more (trial events), found {len(known)}")
             last = r == known[-1]
-            train.append(pick(w, ~last))
-            val.append(pick(w, last))
+            train.append(w.subset(~last))
+            val.append(w.subset(last))
         return {"train": concat(train), "val": concat(val)}
     raise ValueError(f"--split: hold, tail, rep or session, found {how!r}")
 
