@@ -256,6 +256,7 @@ pub fn observe<S: Service>(
     let mut rate_channels = 0usize;
     // The deadline totals as last seen (a separate process: from the inference stage's health).
     let mut last_totals = Totals::default();
+    let mut recorded_reloads = (0u64, 0u64);
     loop {
         if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
             break;
@@ -377,6 +378,17 @@ pub fn observe<S: Service>(
                 rep.late_commands = h.late_commands;
                 rep.rejected = rep.rejected.max(h.rejected);
                 last_totals = Totals { windows: h.windows, dropped: h.dropped_windows, late: h.late_commands };
+            }
+            if stage == Stage::Inference && (h.reloads, h.reload_failures) != recorded_reloads {
+                // The recording says where the model changed (or a reload was refused).
+                if let Some(rec) = rec.as_mut() {
+                    let detail = format!("model reloads: {} swapped in, {} refused (since the daemon started)", h.reloads, h.reload_failures);
+                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "reload".into(), detail, label: None })?;
+                }
+                recorded_reloads = (h.reloads, h.reload_failures);
+                if counters.is_none() {
+                    rep.reloads = recorded_reloads;
+                }
             }
             if stage == Stage::Inference && h.minute != u32::MAX && rep.minutes.last().is_none_or(|m| h.minute > m.index) {
                 let m = Minute { index: h.minute, counts: Totals { windows: h.minute_windows, dropped: h.minute_dropped, late: h.minute_late } };

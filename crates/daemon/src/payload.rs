@@ -337,6 +337,11 @@ pub struct Health {
     pub minute_dropped: u64,
     /// Late commands in [`Health::minute`].
     pub minute_late: u64,
+    /// Model reloads swapped in since start (SIGHUP, `daemon control reload`): a tool that asked
+    /// for a reload sees it done here.
+    pub reloads: u64,
+    /// Model reloads refused since start (the file failed its checks; the running model stayed).
+    pub reload_failures: u64,
 }
 
 impl Health {
@@ -361,6 +366,8 @@ impl Health {
             minute_windows: 0,
             minute_dropped: 0,
             minute_late: 0,
+            reloads: 0,
+            reload_failures: 0,
         }
     }
 }

@@ -131,12 +131,26 @@ fn sighup_reloads_sigstop_sigcont_resumes_sigterm_stops_cleanly_with_the_hand_sa
     let inst = instance("signals");
     let d = daemon(&inst, &[]);
     wait_until_up(&inst, Duration::from_secs(20));
-    std::thread::sleep(Duration::from_millis(500));
-    // Ten reloads, each given time to finish (requests that arrive during a reload merge).
+    // Ten reloads, each seen done in the health service before the next is asked for (requests
+    // that arrive while one is loading merge into one, so a busy machine would count fewer).
+    let node = ipc::node::<Ipc>().unwrap();
+    let health = ipc::subscriber(&ipc::open::<Ipc, Health>(&node, &inst, "health", 16, Open::Existing).unwrap(), 16).unwrap();
+    let mut reloads = 0;
     for i in 0..10 {
         signal(&d, libc::SIGHUP);
-        std::thread::sleep(Duration::from_millis(1000));
-        assert!(signal_alive(&d), "the daemon ended after SIGHUP number {}", i + 1);
+        let t0 = Instant::now();
+        while reloads < i + 1 {
+            assert!(signal_alive(&d), "the daemon ended after SIGHUP number {}", i + 1);
+            assert!(t0.elapsed() < Duration::from_secs(60), "reload {} not done within 60 s (health says {reloads})", i + 1);
+            while let Some(h) = health.receive().unwrap() {
+                if h.stage == Stage::Inference as u32 {
+                    assert_eq!(h.reload_failures, 0, "a reload of the same file was refused");
+                    reloads = reloads.max(h.reloads);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert_eq!(reloads, i + 1, "one SIGHUP, one reload");
     }
     signal(&d, libc::SIGSTOP);
     std::thread::sleep(Duration::from_secs(3));

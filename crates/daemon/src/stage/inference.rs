@@ -54,6 +54,8 @@ pub fn inference_stage<S: Service>(
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
         h.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
         h.late_commands = counters.late_commands.load(Ordering::Relaxed);
+        h.reloads = counters.reloads.load(Ordering::Relaxed);
+        h.reload_failures = counters.reload_failures.load(Ordering::Relaxed);
         h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
         h.rejected = trust.rejected();
         h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);
