@@ -382,20 +382,63 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
     Ok(())
 }
 
-/// Sends a control command to a running daemon's instance; fails, naming the instance, when no
-/// daemon with `ipc.control = true` listens there.
-pub fn send_control<S: Service>(instance: &str, kind: u32) -> anyhow::Result<()> {
+/// What `daemon control reload` came to, as the daemon's health service reported it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReloadOutcome {
+    /// The new file passed its checks and the inference stage runs it.
+    SwappedIn,
+    /// The file failed its checks (the daemon's log says why); the running model stays.
+    Refused,
+}
+
+/// Asks the daemon on `instance` to reload its model file and waits, at most `limit`, for its
+/// health service to report the reload swapped in or refused. Fails, naming the instance, when no
+/// daemon with `ipc.control = true` listens there or the daemon does not report within `limit`.
+pub fn reload_model<S: Service>(instance: &str, limit: Duration) -> anyhow::Result<ReloadOutcome> {
     let node = ipc::node::<S>()?;
     let f = ipc::open::<S, payload::Control>(&node, instance, "control", 4, Open::Existing)
         .map_err(|_| anyhow::anyhow!("no daemon listens for control commands on instance {instance:?} (is one running?)"))?;
+    let health = ipc::subscriber(&ipc::open::<S, payload::Health>(&node, instance, "health", 16, Open::Existing)?, 16)?;
+    let t0 = std::time::Instant::now();
+    // The inference stage reports its reload counts once a second: the counts before the request.
+    let latest = || -> anyhow::Result<Option<(u64, u64)>> {
+        let mut last = None;
+        while let Some(h) = health.receive().map_err(|e| anyhow::anyhow!("health of instance {instance:?}: {e:?}"))? {
+            if h.stage == payload::Stage::Inference as u32 {
+                last = Some((h.reloads, h.reload_failures));
+            }
+        }
+        Ok(last)
+    };
+    let before = loop {
+        if let Some(c) = latest()? {
+            break c;
+        }
+        if t0.elapsed() > limit {
+            anyhow::bail!("the daemon on instance {instance:?} published no health report within {limit:?}: no reload was asked");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("control publisher: {e:?}"))?;
     let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-    let delivered = s.write_payload(payload::Control { sent_ns: now_ns(), kind, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    let delivered = s.write_payload(payload::Control { sent_ns: now_ns(), kind: payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
     if delivered == 0 {
         anyhow::bail!("no daemon listens for control commands on instance {instance:?} (start it with ipc.control = true)");
     }
-    // The sample lives in this publisher's memory: a subscriber that has not taken it yet loses
-    // it when the publisher goes. The daemon looks every 20 ms.
-    std::thread::sleep(Duration::from_millis(200));
-    Ok(())
+    // The sample lives in this publisher's memory until the daemon takes it: the publisher stays
+    // until the outcome is reported.
+    loop {
+        if let Some((ok, refused)) = latest()? {
+            if refused > before.1 {
+                return Ok(ReloadOutcome::Refused);
+            }
+            if ok > before.0 {
+                return Ok(ReloadOutcome::SwappedIn);
+            }
+        }
+        if t0.elapsed() > limit {
+            anyhow::bail!("the daemon on instance {instance:?} took the reload request but reported no outcome within {limit:?} (a daemon with ipc.control = false ignores it)");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }

@@ -211,9 +211,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Some(Cmd::Control { what: ControlCmd::Reload }) => {
             let cfg = config(&cli)?;
-            emg_daemon::send_control::<ipc::Service>(&cfg.ipc.instance, emg_daemon::payload::Control::RELOAD_MODEL)?;
-            println!("reload requested on instance {}", cfg.ipc.instance);
-            Ok(())
+            match emg_daemon::reload_model::<ipc::Service>(&cfg.ipc.instance, Duration::from_secs(30))? {
+                emg_daemon::ReloadOutcome::SwappedIn => {
+                    println!("model reloaded on instance {}", cfg.ipc.instance);
+                    Ok(())
+                }
+                emg_daemon::ReloadOutcome::Refused => anyhow::bail!("the daemon on instance {} refused the model file (its log says why); the running model stays", cfg.ipc.instance),
+            }
         }
         Some(Cmd::Calibrate { file, max_n, write_config }) => {
             let cfg = config(&cli)?;
