@@ -192,10 +192,11 @@ def main():
     rows = []
     for th in args.threads:
         ort_row = run_json(pinned(th) + [sys.executable, __file__, "--worker", "ort", "--model", str(onnx_path), "--batch", str(args.batch)] + common + [str(th)])
-        # Every emg-cnn path this machine runs: f32 on faer and AVX-512, bf16 on AMX (and
-        # emulated on faer / AVX-512). A path the CPU lacks is refused by the example: skipped.
+        # Every emg-cnn path this machine runs: f32 on faer and AVX-512, bf16 on AMX, on
+        # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs). A path the CPU lacks is refused
+        # by the example: skipped.
         group = []
-        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16")]:
+        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16")]:
             cmd = pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch), "--kernel", kernel, "--precision", precision]
             try:
                 row = run_json(cmd + common + [str(th)])

@@ -18,7 +18,7 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 fn paths() -> Vec<(Kernel, Precision)> {
     let mut p = Vec::new();
     for k in Kernel::available() {
-        if k != Kernel::AmxBf16 {
+        if k.computes(Precision::F32) {
             p.push((k, Precision::F32));
         }
     }

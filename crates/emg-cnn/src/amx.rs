@@ -89,6 +89,18 @@ impl PackedAmx {
     pub(crate) fn bytes(&self) -> usize {
         self.data.len() * 64
     }
+
+    /// 32-deep K tiles per block (K padded to 32).
+    pub(crate) fn k_tiles(&self) -> usize {
+        self.kb
+    }
+
+    /// Start of 16-filter block `blk`: its `k_tiles()` B tiles, one after the other, i.e.
+    /// `k_tiles() * 16` rows of 64 bytes, one per K pair.
+    pub(crate) fn block(&self, blk: usize) -> *const u8 {
+        debug_assert!(blk < self.blocks());
+        self.data[blk * self.kb * ROWS..].as_ptr() as *const u8
+    }
 }
 
 /// Where a convolution's outputs go.

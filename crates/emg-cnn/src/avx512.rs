@@ -3,6 +3,14 @@
 //! emulated bf16 precision, rounding to bf16) fused into the last K block; K blocks outermost,
 //! each micro-tile's A rows copied into an L1 block, the next K block prefetched into L2.
 //!
+//! At the bf16 precision the weights are stored as bf16 (half the bytes to stream, which is
+//! what bounds this kernel), in pairs along K: `[panel][k / 2][32][k % 2]`, two cache lines
+//! per K pair. A bf16 is the top half of the f32 it stands for, so the even weight of a pair
+//! is the 32-bit lane shifted left by 16 and the odd one the lane with its low half cleared:
+//! two integer instructions per 16 weights, then the same f32 FMAs in the same K order. The
+//! results are bit for bit those of f32 weights rounded to bf16 (13 rows per micro-tile here:
+//! four weight registers instead of two).
+//!
 //! The product is `out [M, N] = patches [M, K] * W [K, N]`, with `M` the output time steps,
 //! `K = kernel * in_channels` and `N` the filters. Patch row `m` is the strided view of the
 //! padded channels-last input starting at `m * stride * C` (no im2col copy); it is read by
@@ -22,6 +30,10 @@ pub(crate) const MR_MAX: usize = 14;
 /// stays in the 48 KiB L1).
 pub(crate) const KC: usize = 128;
 
+/// Most output rows per micro-tile with bf16 weights: 2 x 13 accumulators + 4 weight registers
+/// + 1 broadcast.
+pub(crate) const MR_MAX_BF16: usize = 13;
+
 /// K steps ahead at which the micro-kernel prefetches its weights into L1.
 const PF_AHEAD: usize = 16;
 
@@ -30,11 +42,14 @@ const PF_AHEAD: usize = 16;
 #[derive(Clone, Copy)]
 pub(crate) struct Line(pub(crate) [f32; 16]);
 
-/// A conv layer's weights as `ceil(N / 32)` panels of `[K, 32]` floats (columns past `N` zero).
+/// A conv layer's weights as `ceil(N / 32)` panels of `[K, 32]` floats (columns past `N` zero),
+/// or, rounded to bf16, of `[ceil(K / 2), 32, 2]` bf16 (a missing last K zero).
 #[derive(Clone)]
 pub(crate) struct PackedF32 {
     pub(crate) k: usize,
     pub(crate) n: usize,
+    /// bf16 pairs instead of floats.
+    bf16: bool,
     data: Vec<Line>,
 }
 
@@ -48,12 +63,14 @@ impl std::fmt::Debug for PackedF32 {
 }
 
 impl PackedF32 {
-    /// Packs `[k, n]` row-major weights; `round` rounds every weight to bf16 first (the emulated
-    /// bf16 precision). `None` if the allocation is refused.
+    /// Packs `[k, n]` row-major weights; `round` stores them rounded to bf16 (the bf16
+    /// precision), in K pairs. `None` if the allocation is refused.
     pub(crate) fn pack(weight: &[f32], k: usize, n: usize, round: bool) -> Option<PackedF32> {
         debug_assert_eq!(weight.len(), k * n);
         let panels = n.div_ceil(NR);
-        let lines = panels.checked_mul(k)?.checked_mul(NR / 16)?;
+        // Per panel and K step two lines of floats; per K pair two lines of bf16 pairs.
+        let steps = if round { k.div_ceil(2) } else { k };
+        let lines = panels.checked_mul(steps)?.checked_mul(NR / 16)?;
         let mut data = Vec::new();
         data.try_reserve_exact(lines).ok()?;
         data.resize(lines, Line([0.0; 16]));
@@ -62,12 +79,30 @@ impl PackedF32 {
                 let row = &weight[kk * n..(kk + 1) * n];
                 for j in 0..NR.min(n - p * NR) {
                     let v = row[p * NR + j];
-                    data[(p * k + kk) * 2 + j / 16].0[j % 16] =
-                        if round { crate::cpu::round_bf16(v) } else { v };
+                    if round {
+                        let line = &mut data[(p * steps + kk / 2) * 2 + j / 16];
+                        // Lane j % 16 holds the pair (k even, k odd): low half, high half.
+                        let lane = line.0[j % 16].to_bits();
+                        let b = u32::from(crate::cpu::bf16_bits(v));
+                        let lane = if kk % 2 == 0 { (lane & 0xFFFF_0000) | b } else { (lane & 0xFFFF) | (b << 16) };
+                        line.0[j % 16] = f32::from_bits(lane);
+                    } else {
+                        data[(p * k + kk) * 2 + j / 16].0[j % 16] = v;
+                    }
                 }
             }
         }
-        Some(PackedF32 { k, n, data })
+        Some(PackedF32 { k, n, bf16: round, data })
+    }
+
+    /// Bytes of one panel's weights per K step (two steps share a pair's lines when bf16).
+    fn step_bytes(&self) -> usize {
+        if self.bf16 { NR * 2 } else { NR * 4 }
+    }
+
+    /// Bytes of one panel.
+    fn panel_bytes(&self) -> usize {
+        if self.bf16 { self.k.div_ceil(2) * NR * 4 } else { self.k * NR * 4 }
     }
 
     pub(crate) fn panels(&self) -> usize {
@@ -93,7 +128,7 @@ pub(crate) struct ConvArgs {
     pub(crate) dst_row: usize,
     pub(crate) bias: *const f32,
     pub(crate) relu: bool,
-    /// Round the outputs to bf16 (emulated bf16 precision, next layer a convolution).
+    /// Round the outputs to bf16 (bf16 precision, next layer a convolution).
     pub(crate) round: bool,
 }
 
@@ -116,8 +151,9 @@ const LDA: usize = KC + 16;
 #[target_feature(enable = "avx512f")]
 pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
     let (k, n, m) = (w.k, w.n, a.m);
-    let tiles = m.div_ceil(MR_MAX);
-    let base = w.data.as_ptr() as *const f32;
+    let tiles = m.div_ceil(if w.bf16 { MR_MAX_BF16 } else { MR_MAX });
+    let base = w.data.as_ptr() as *const u8;
+    let (step, panel_bytes) = (w.step_bytes(), w.panel_bytes());
     let mut apack = [Line([0.0; 16]); MR_MAX * LDA / 16];
     let ap = apack.as_mut_ptr() as *mut f32;
     let masks = |p: usize| {
@@ -138,7 +174,7 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
         let first = kc0 == 0;
         let last = kc0 + kc == k;
         // Lines of the next K block of one panel, shared out among the micro-tiles.
-        let next_lines = if last { 0 } else { KC.min(k - kc0 - kc) * NR / 16 };
+        let next_lines = if last { 0 } else { (KC.min(k - kc0 - kc) * step).div_ceil(64) };
         let mut row = 0;
         for t in 0..tiles {
             let mr = m / tiles + usize::from(t < m % tiles);
@@ -154,11 +190,11 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
             for p in p0..p1 {
                 let (mask0, mask1) = masks(p);
                 let col0 = p * NR;
-                let panel = unsafe { base.add(p * k * NR) };
+                let panel = unsafe { base.add(p * panel_bytes) };
                 let tile = Tile {
                     a: ap,
                     lda: LDA,
-                    b: unsafe { panel.add(kc0 * NR) },
+                    b: unsafe { panel.add(kc0 * step) },
                     kc,
                     c: unsafe { a.dst.add(row * a.dst_row + col0) },
                     ldc: a.dst_row,
@@ -168,10 +204,16 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
                     epilogue: last.then(|| unsafe { a.bias.add(col0) }),
                     relu: a.relu,
                     round: a.round,
-                    pf: panel.wrapping_add((kc0 + kc) * NR + pf0 * 16),
+                    pf: panel.wrapping_add((kc0 + kc) * step + pf0 * 64),
                     pf_lines: pf1 - pf0,
                 };
-                unsafe { dispatch(mr, &tile) };
+                unsafe {
+                    if w.bf16 {
+                        dispatch_bf16(mr, &tile)
+                    } else {
+                        dispatch(mr, &tile)
+                    }
+                };
             }
             row += mr;
         }
@@ -182,7 +224,8 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
 struct Tile {
     a: *const f32,
     lda: usize,
-    b: *const f32,
+    /// This panel's weights at the K block's first step.
+    b: *const u8,
     kc: usize,
     c: *mut f32,
     ldc: usize,
@@ -194,7 +237,7 @@ struct Tile {
     relu: bool,
     round: bool,
     /// First cache line to prefetch into L2 (part of this panel's next K block).
-    pf: *const f32,
+    pf: *const u8,
     /// Lines to prefetch, spread over the `kc` steps.
     pf_lines: usize,
 }
@@ -238,7 +281,7 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
             }
         }
         let mut a = t.a;
-        let mut b = t.b;
+        let mut b = t.b as *const f32;
         let mut pf = t.pf as *const i8;
         // Bresenham: `pf_lines` prefetches evenly over `kc` steps.
         let mut acc = 0usize;
@@ -262,6 +305,98 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
             }
             a = a.add(1);
             b = b.add(NR);
+        }
+        if let Some(bias) = t.epilogue {
+            let bias0 = _mm512_maskz_loadu_ps(t.mask0, bias);
+            let bias1 = _mm512_maskz_loadu_ps(t.mask1, bias.add(16));
+            for i in 0..MR {
+                c0[i] = finish(_mm512_add_ps(c0[i], bias0), t.relu, t.round);
+                c1[i] = finish(_mm512_add_ps(c1[i], bias1), t.relu, t.round);
+            }
+        }
+        for i in 0..MR {
+            _mm512_mask_storeu_ps(t.c.add(i * t.ldc), t.mask0, c0[i]);
+            _mm512_mask_storeu_ps(t.c.add(i * t.ldc + 16), t.mask1, c1[i]);
+        }
+    }
+}
+
+#[target_feature(enable = "avx512f")]
+unsafe fn dispatch_bf16(mr: usize, t: &Tile) {
+    // SAFETY: forwarded from `conv`.
+    unsafe {
+        match mr {
+            1 => micro_bf16::<1>(t),
+            2 => micro_bf16::<2>(t),
+            3 => micro_bf16::<3>(t),
+            4 => micro_bf16::<4>(t),
+            5 => micro_bf16::<5>(t),
+            6 => micro_bf16::<6>(t),
+            7 => micro_bf16::<7>(t),
+            8 => micro_bf16::<8>(t),
+            9 => micro_bf16::<9>(t),
+            10 => micro_bf16::<10>(t),
+            11 => micro_bf16::<11>(t),
+            12 => micro_bf16::<12>(t),
+            13 => micro_bf16::<13>(t),
+            _ => unreachable!("bf16 micro-tile of {mr} rows"),
+        }
+    }
+}
+
+/// [`micro`] on bf16 weight pairs: `MR` rows x 32 columns, `kc` deep (an odd `kc` only on a
+/// layer's last K block, whose missing odd weight is zero).
+#[target_feature(enable = "avx512f")]
+unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
+    let mut c0 = [_mm512_setzero_ps(); MR];
+    let mut c1 = [_mm512_setzero_ps(); MR];
+    // SAFETY: as in `micro`; a pair's two lines lie inside the panel (packed to ceil(K / 2)
+    // pairs), and the odd K past a row's end is never used (the loop stops at `kc`).
+    unsafe {
+        if t.load_c {
+            for i in 0..MR {
+                c0[i] = _mm512_maskz_loadu_ps(t.mask0, t.c.add(i * t.ldc));
+                c1[i] = _mm512_maskz_loadu_ps(t.mask1, t.c.add(i * t.ldc + 16));
+            }
+        }
+        let high = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
+        let mut a = t.a;
+        let mut b = t.b as *const __m512i;
+        let mut pf = t.pf as *const i8;
+        // `pf_lines` prefetches evenly over the block's pairs.
+        let pairs = t.kc.div_ceil(2);
+        let mut acc = 0usize;
+        for q in 0..pairs {
+            acc += t.pf_lines;
+            while acc >= pairs {
+                _mm_prefetch::<_MM_HINT_T1>(pf);
+                pf = pf.wrapping_add(64);
+                acc -= pairs;
+            }
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD + 1) as *const i8);
+            let x0 = _mm512_load_si512(b);
+            let x1 = _mm512_load_si512(b.add(1));
+            // K even: the low halves, moved up.
+            let w0 = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(x0));
+            let w1 = _mm512_castsi512_ps(_mm512_slli_epi32::<16>(x1));
+            for i in 0..MR {
+                let x = _mm512_set1_ps(*a.add(i * t.lda));
+                c0[i] = _mm512_fmadd_ps(x, w0, c0[i]);
+                c1[i] = _mm512_fmadd_ps(x, w1, c1[i]);
+            }
+            if 2 * q + 1 < t.kc {
+                // K odd: the high halves.
+                let w0 = _mm512_castsi512_ps(_mm512_and_si512(x0, high));
+                let w1 = _mm512_castsi512_ps(_mm512_and_si512(x1, high));
+                for i in 0..MR {
+                    let x = _mm512_set1_ps(*a.add(i * t.lda + 1));
+                    c0[i] = _mm512_fmadd_ps(x, w0, c0[i]);
+                    c1[i] = _mm512_fmadd_ps(x, w1, c1[i]);
+                }
+            }
+            a = a.add(2);
+            b = b.add(2);
         }
         if let Some(bias) = t.epilogue {
             let bias0 = _mm512_maskz_loadu_ps(t.mask0, bias);

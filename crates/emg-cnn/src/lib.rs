@@ -90,13 +90,14 @@
 //! | kernel | precision | needs | what |
 //! |---|---|---|---|
 //! | [`Kernel::Faer`] | f32, bf16 (emulated) | nothing | faer products on the canonical weights (the portable reference) |
-//! | [`Kernel::Avx512F32`] | f32, bf16 (emulated) | AVX-512F | packed 32-filter weight panels, 14 x 32 register-tiled micro-kernel |
+//! | [`Kernel::Avx512F32`] | f32, bf16 (emulated) | AVX-512F | packed 32-filter weight panels (bf16 pairs at bf16, widened in registers), 14 x 32 (13 x 32) register-tiled FMA micro-kernel |
+//! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
 //!
-//! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 where present, else faer;
-//! `EMG_CNN_KERNEL=faer|avx512|amx|auto` ([`KERNEL_ENV`]) steers `Auto` to another kernel that
-//! runs here at the session's precision. [`Precision::Auto`] is bf16 where AMX runs, f32
-//! otherwise. Packed weights are made once per layout, by the first session that needs it
+//! [`Kernel::Auto`] (the default) takes AMX for bf16, else AVX512_BF16, AVX-512 for f32 where
+//! present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`]) steers
+//! `Auto` to another kernel that runs here at the session's precision. [`Precision::Auto`] is
+//! bf16 where AMX or AVX512_BF16 runs, f32 otherwise. Packed weights are made once per layout, by the first session that needs it
 //! (the load-time probe makes the default one), and shared by every session of the model;
 //! [`Model::packed_bytes`] tells how much memory they take beside the canonical weights. Every
 //! kernel splits filters across threads without changing any sum: 1 and 2 threads give the
@@ -131,6 +132,8 @@
 mod amx;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
+#[cfg(target_arch = "x86_64")]
+mod avx512bf16;
 mod cpu;
 mod error;
 mod limits;

@@ -23,7 +23,7 @@ pub enum Precision {
     F32,
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
-    /// `Bf16` when this CPU has a bf16 kernel (AMX), `F32` otherwise.
+    /// `Bf16` when this CPU has a bf16 kernel (AMX or AVX512_BF16), `F32` otherwise.
     Auto,
 }
 
@@ -44,7 +44,7 @@ impl std::str::FromStr for Precision {
 /// Which implementation computes the convolutions.
 ///
 /// `Auto` picks the fastest one this CPU runs for the precision, unless the environment
-/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|amx|auto`) names another one that runs
+/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto`) names another one that runs
 /// here at that precision. An explicit kernel is used as is ([`Session::try_new`] refuses one
 /// the CPU cannot run; [`Session::new`] falls back to `Auto`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -55,14 +55,18 @@ pub enum Kernel {
     /// Portable: faer matrix products on the canonical weights. At `Bf16` precision the
     /// weights and conv inputs are rounded to bf16 and computed in f32 (emulated bf16).
     Faer,
-    /// AVX-512F micro-kernel on packed f32 weights (x86_64 with AVX-512F). At `Bf16` precision,
-    /// emulated bf16 like `Faer`.
+    /// AVX-512F micro-kernel on packed f32 weights (x86_64 with AVX-512F). At `Bf16` precision
+    /// the packed weights are bf16 (half the bytes to stream), widened to f32 in registers:
+    /// emulated bf16 like `Faer`, any AVX-512F CPU.
     Avx512F32,
+    /// AVX512_BF16 `vdpbf16ps` on the AMX layout (bf16 weights, bf16 conv inputs), bf16 only:
+    /// for CPUs with AVX512_BF16 and no AMX (Cooper Lake, AMD Zen 4 and 5).
+    Avx512Bf16,
     /// AMX tiles, bf16 only (x86_64 with AMX-BF16 and the OS's permission).
     AmxBf16,
 }
 
-/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `amx` or `auto`.
+/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `avx512bf16`, `amx` or `auto`.
 pub const KERNEL_ENV: &str = "EMG_CNN_KERNEL";
 
 impl std::str::FromStr for Kernel {
@@ -72,9 +76,10 @@ impl std::str::FromStr for Kernel {
             "auto" | "" => Ok(Kernel::Auto),
             "faer" => Ok(Kernel::Faer),
             "avx512" | "avx512f32" | "avx512-f32" => Ok(Kernel::Avx512F32),
+            "avx512bf16" | "avx512-bf16" => Ok(Kernel::Avx512Bf16),
             "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
             _ => Err(format!(
-                "unknown kernel {s:?}: expected faer, avx512, amx or auto"
+                "unknown kernel {s:?}: expected faer, avx512, avx512bf16, amx or auto"
             )),
         }
     }
@@ -86,6 +91,7 @@ impl std::fmt::Display for Kernel {
             Kernel::Auto => "auto",
             Kernel::Faer => "faer",
             Kernel::Avx512F32 => "avx512",
+            Kernel::Avx512Bf16 => "avx512bf16",
             Kernel::AmxBf16 => "amx",
         })
     }
@@ -97,27 +103,31 @@ impl Kernel {
         match self {
             Kernel::Auto | Kernel::Faer => true,
             Kernel::Avx512F32 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512f(),
+            Kernel::Avx512Bf16 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512bf16(),
             Kernel::AmxBf16 => cfg!(target_arch = "x86_64") && crate::cpu::amx_usable(),
         }
     }
 
     /// The kernels this machine runs (not `Auto`), portable first.
     pub fn available() -> Vec<Kernel> {
-        [Kernel::Faer, Kernel::Avx512F32, Kernel::AmxBf16]
+        [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16]
             .into_iter()
             .filter(|k| k.is_supported())
             .collect()
     }
 
-    /// Whether the kernel computes at `precision` (`Auto` resolved).
-    fn computes(self, precision: Precision) -> bool {
-        !(self == Kernel::AmxBf16 && precision == Precision::F32)
+    /// Whether the kernel computes at `precision` (`Auto` resolved): the AMX and AVX512_BF16
+    /// kernels compute bf16 only, the others both.
+    pub fn computes(self, precision: Precision) -> bool {
+        !(matches!(self, Kernel::AmxBf16 | Kernel::Avx512Bf16) && precision == Precision::F32)
     }
 
     /// The fastest kernel here for a resolved precision.
     fn fastest(precision: Precision) -> Kernel {
         if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
             Kernel::AmxBf16
+        } else if precision == Precision::Bf16 && Kernel::Avx512Bf16.is_supported() {
+            Kernel::Avx512Bf16
         } else if Kernel::Avx512F32.is_supported() {
             Kernel::Avx512F32
         } else {
@@ -163,7 +173,7 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    Precision::Auto if Kernel::AmxBf16.is_supported() => Precision::Bf16,
+                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
@@ -171,7 +181,7 @@ impl SessionConfig {
                     Ok(v) => v.parse::<Kernel>().map_err(|_| SessionError::Kernel {
                         kernel: self.kernel,
                         precision: self.precision,
-                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, amx, auto",
+                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, avx512bf16, amx, auto",
                     })?,
                     Err(_) => Kernel::Auto,
                 };
@@ -190,12 +200,12 @@ impl SessionConfig {
                     return Err(err("this CPU (or OS) does not run it"));
                 }
                 let precision = match self.precision {
-                    Precision::Auto if k == Kernel::AmxBf16 => Precision::Bf16,
+                    Precision::Auto if !k.computes(Precision::F32) => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
                 if !k.computes(precision) {
-                    return Err(err("the AMX kernel computes bf16 only"));
+                    return Err(err("this kernel computes bf16 only"));
                 }
                 Ok((k, precision))
             }
@@ -293,6 +303,9 @@ enum Exec {
     Avx512,
     #[cfg(target_arch = "x86_64")]
     Amx,
+    /// The AMX layout (bf16 conv inputs, B tiles) computed with `vdpbf16ps`.
+    #[cfg(target_arch = "x86_64")]
+    Avx512Bf16,
 }
 
 /// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
@@ -477,6 +490,11 @@ impl Session {
                 model.packed_amx().ok_or_else(packing)?;
                 Exec::Amx
             }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512Bf16 => {
+                model.packed_amx().ok_or_else(packing)?;
+                Exec::Avx512Bf16
+            }
             _ => {
                 if bf16 {
                     model.rounded_weights().ok_or_else(packing)?;
@@ -485,11 +503,11 @@ impl Session {
             }
         };
         let (steps, slots, softmax) = layout(model.spec(), model.plan());
-        // Under AMX the inputs of convolutions are bf16 only.
+        // Under AMX (and AVX512_BF16, on the same layout) the inputs of convolutions are bf16 only.
         let in_bf16 = |i: usize| {
             #[cfg(target_arch = "x86_64")]
             {
-                exec == Exec::Amx && matches!(steps.get(i), Some(Step::Conv { .. }))
+                matches!(exec, Exec::Amx | Exec::Avx512Bf16) && matches!(steps.get(i), Some(Step::Conv { .. }))
             }
             #[cfg(not(target_arch = "x86_64"))]
             {
@@ -582,7 +600,7 @@ impl Session {
         let first_conv = matches!(self.steps.first(), Some(Step::Conv { .. }));
         for (b, window) in input.chunks_exact(s0.len).enumerate() {
             #[cfg(target_arch = "x86_64")]
-            if self.exec == Exec::Amx && first_conv {
+            if matches!(self.exec, Exec::Amx | Exec::Avx512Bf16) && first_conv {
                 let at = b * stride16(&s0) + s0.offset;
                 for (d, &v) in self.bufs16[0][at..at + s0.len].iter_mut().zip(window) {
                     *d = crate::cpu::bf16_bits(v);
@@ -708,7 +726,7 @@ impl Session {
                             run_parts(&self.pool, w.panels(), &|u0, u1| job.run(u0, u1));
                         }
                         #[cfg(target_arch = "x86_64")]
-                        Exec::Amx => {
+                        Exec::Amx | Exec::Avx512Bf16 => {
                             let Some(Some(w)) = model.packed_amx().map(|v| &v[layer]) else {
                                 unreachable!()
                             };
@@ -728,7 +746,8 @@ impl Session {
                                     dst_slot.window_stride,
                                 )
                             };
-                            let job = AmxJob {
+                            let job = Bf16Job {
+                                tiles: self.exec == Exec::Amx,
                                 conv: c,
                                 weight: w,
                                 bias: &p.bias,
@@ -854,9 +873,12 @@ impl AvxJob<'_> {
     }
 }
 
-/// One convolution over a batch on AMX, splittable by 16-filter block.
+/// One convolution over a batch on the bf16 layout (AMX tiles, or AVX512_BF16), splittable by
+/// 16-filter block.
 #[cfg(target_arch = "x86_64")]
-struct AmxJob<'a> {
+struct Bf16Job<'a> {
+    /// AMX tiles; `false`: `vdpbf16ps`.
+    tiles: bool,
     conv: ConvPlan,
     weight: &'a crate::amx::PackedAmx,
     bias: &'a [f32],
@@ -871,10 +893,10 @@ struct AmxJob<'a> {
 
 // SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
 #[cfg(target_arch = "x86_64")]
-unsafe impl Sync for AmxJob<'_> {}
+unsafe impl Sync for Bf16Job<'_> {}
 
 #[cfg(target_arch = "x86_64")]
-impl AmxJob<'_> {
+impl Bf16Job<'_> {
     /// Computes blocks `[b0, b1)` of every window.
     fn run(&self, b0: usize, b1: usize) {
         use crate::amx::{Dst, KT};
@@ -914,10 +936,17 @@ impl AmxJob<'_> {
                 bias: self.bias.as_ptr(),
                 relu: c.activation == Activation::Relu,
             };
-            // SAFETY: the session picks this kernel only when AMX is usable (AVX-512F
-            // included); the buffers were checked above (the bf16 buffers carry the K-padding
-            // slack); parts write disjoint blocks, and the caller waits for all.
-            unsafe { crate::amx::conv(&args, self.weight, b0, b1) };
+            // SAFETY: the session picks these kernels only when AMX is usable (AVX-512F
+            // included) or AVX512_BF16 is present (AVX-512F included); the buffers were checked
+            // above (the bf16 buffers carry the K-padding slack); parts write disjoint blocks,
+            // and the caller waits for all.
+            unsafe {
+                if self.tiles {
+                    crate::amx::conv(&args, self.weight, b0, b1)
+                } else {
+                    crate::avx512bf16::conv(&args, self.weight, b0, b1)
+                }
+            };
         }
     }
 }

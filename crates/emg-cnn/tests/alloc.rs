@@ -25,7 +25,7 @@ fn steady_state_runs_allocate_nothing() {
     // emulated on faer / AVX-512).
     let mut paths = Vec::new();
     for kernel in Kernel::available() {
-        if kernel != Kernel::AmxBf16 {
+        if kernel.computes(Precision::F32) {
             paths.push((kernel, Precision::F32));
         }
         paths.push((kernel, Precision::Bf16));

@@ -14,7 +14,15 @@ use proptest::prelude::*;
 fn f32_kernels() -> Vec<Kernel> {
     Kernel::available()
         .into_iter()
-        .filter(|k| *k != Kernel::AmxBf16)
+        .filter(|k| k.computes(Precision::F32))
+        .collect()
+}
+
+/// The kernels here that compute bf16 only (AVX512_BF16, AMX).
+fn bf16_only_kernels() -> Vec<Kernel> {
+    Kernel::available()
+        .into_iter()
+        .filter(|k| !k.computes(Precision::F32))
         .collect()
 }
 
@@ -222,14 +230,11 @@ fn table1_every_f32_kernel_within_reference_bounds_1_and_2_threads() {
 fn table1_f32_kernels_give_the_same_bits_on_1_and_2_threads() {
     let model = Arc::new(he_table1(3));
     let input = reference::input(model.window_len(), 21);
-    for kernel in f32_kernels()
-        .into_iter()
-        .chain([Kernel::AmxBf16].into_iter().filter(|k| k.is_supported()))
-    {
-        let precision = if kernel == Kernel::AmxBf16 {
-            Precision::Bf16
-        } else {
+    for kernel in f32_kernels().into_iter().chain(bf16_only_kernels()) {
+        let precision = if kernel.computes(Precision::F32) {
             Precision::F32
+        } else {
+            Precision::Bf16
         };
         let mut outs = Vec::new();
         for threads in [1, 2] {
@@ -260,42 +265,40 @@ fn table1_bf16_within_derived_bound_every_kernel() {
 }
 
 #[test]
-fn amx_matches_emulated_bf16_closely() {
-    if !Kernel::AmxBf16.is_supported() {
-        return;
-    }
-    // Same rounded operands, only the f32 summation order differs; a sum on either side of a
-    // bf16 rounding boundary then differs by one bf16 ulp (2^-8 relative) in the next layer's
-    // input, so the outputs agree to about a percent, far inside the derived bound.
+fn bf16_kernels_match_emulated_bf16_closely() {
+    // Same rounded operands, only the f32 summation order differs (AMX tiles, vdpbf16ps pairs,
+    // the emulation's FMA chain); a sum on either side of a bf16 rounding boundary then differs
+    // by one bf16 ulp (2^-8 relative) in the next layer's input, so the outputs agree to about a
+    // percent, far inside the derived bound.
     let model = Arc::new(he_table1(5));
     let input = reference::input(model.window_len(), 3);
-    let mut outs = Vec::new();
-    for kernel in [Kernel::AmxBf16, Kernel::Faer] {
+    let run = |kernel| {
         let mut out = [0.0f32; 15];
         Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::Bf16))
             .unwrap()
             .run_one(&input, &mut out)
             .unwrap();
-        outs.push(out);
-    }
-    for (a, b) in outs[0].iter().zip(&outs[1]) {
-        assert!(
-            (a - b).abs() <= 1e-2 * a.abs().max(b.abs()).max(1e-3),
-            "amx {a} vs emulated {b}"
-        );
+        out
+    };
+    let emulated = run(Kernel::Faer);
+    for kernel in bf16_only_kernels() {
+        for (a, b) in run(kernel).iter().zip(&emulated) {
+            assert!(
+                (a - b).abs() <= 1e-2 * a.abs().max(b.abs()).max(1e-3),
+                "{kernel} {a} vs emulated {b}"
+            );
+        }
     }
 }
 
 #[test]
 fn kernels_resolve_and_refuse() {
     let model = Arc::new(Model::random(ModelSpec::table1(), 1).unwrap());
-    // AMX computes bf16 only.
-    let e = Session::try_new(
-        Arc::clone(&model),
-        config(1, 1, Kernel::AmxBf16, Precision::F32),
-    )
-    .unwrap_err();
-    assert!(matches!(e, emg_cnn::SessionError::Kernel { .. }), "{e}");
+    // AMX and AVX512_BF16 compute bf16 only.
+    for kernel in [Kernel::AmxBf16, Kernel::Avx512Bf16] {
+        let e = Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::F32)).unwrap_err();
+        assert!(matches!(e, emg_cnn::SessionError::Kernel { .. }), "{e}");
+    }
     // Session::new falls back to a kernel that runs.
     let s = Session::new(
         Arc::clone(&model),
@@ -307,20 +310,26 @@ fn kernels_resolve_and_refuse() {
     let s = Session::new(Arc::clone(&model), SessionConfig::default());
     assert_eq!(s.config().precision, Precision::F32);
     assert_ne!(s.config().kernel, Kernel::Auto);
-    // Precision::Auto is bf16 exactly where AMX runs.
+    // Precision::Auto is bf16 exactly where a bf16 kernel runs, on the fastest one.
     let s = Session::new(
         Arc::clone(&model),
         config(1, 1, Kernel::Auto, Precision::Auto),
     );
     let amx = Kernel::AmxBf16.is_supported();
+    let bf16 = amx || Kernel::Avx512Bf16.is_supported();
     assert_eq!(
         s.config().precision,
-        if amx { Precision::Bf16 } else { Precision::F32 }
+        if bf16 { Precision::Bf16 } else { Precision::F32 }
     );
+    if bf16 {
+        assert_eq!(s.config().kernel, if amx { Kernel::AmxBf16 } else { Kernel::Avx512Bf16 });
+    }
     if !amx {
         assert!(Session::try_new(model, config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
     }
     assert_eq!("avx512".parse::<Kernel>(), Ok(Kernel::Avx512F32));
+    assert_eq!("avx512bf16".parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
+    assert_eq!(Kernel::Avx512Bf16.to_string().parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
 }
 
