@@ -3,6 +3,11 @@
 //! one run; where the time goes per layer at batch 1; and a cold-cache figure (a 256 MiB buffer
 //! swept between windows). A plain binary printing medians (machines here are shared and
 //! noisy: compare rows of one run, not runs). `EMG_BENCH_ITERS` sets the batch-1 iterations.
+//!
+//! Last, a roofline per layer: this core's measured peaks (f32 FMA, `vdpbf16ps`, AMX
+//! `tdpbf16ps`, all from registers; memory read bandwidth over 256 MiB), the bound each layer
+//! can reach on each path (the compute peak, or its weights' bytes at the measured bandwidth,
+//! whichever is lower), and the fraction of that bound the layer reached.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -91,8 +96,10 @@ fn main() {
         }
     }
     let plan: Vec<_> = model.plan().iter().filter(|p| p.param_count() > 0).cloned().collect();
+    let peaks = roofline::Peaks::measure();
+    println!("{}", peaks.describe());
     for threads in [1usize, 2] {
-        println!("per layer, batch 1, {threads} thread(s): median ms (GFLOP/s)");
+        println!("per layer, batch 1, {threads} thread(s): median ms (GFLOP/s{})", if threads == 1 { ", % of the roofline bound: compute or weight stream" } else { "" });
         let mut rows: Vec<String> = plan.iter().enumerate().map(|(i, _)| format!("  step {i}:")).collect();
         for (kernel, precision) in paths() {
             let cfg = SessionConfig { threads, max_batch: 1, kernel, precision };
@@ -115,15 +122,174 @@ fn main() {
                     _ => 0.0,
                 };
                 let m = pct(acc, 0.5);
+                let gflops = f / (m * 1e-3) / 1e9;
+                let bound = if threads == 1 { peaks.bound(kernel, precision, f, p.param_count()) } else { None };
                 row.push_str(&format!(
-                    "  {kernel}/{}: {m:.3} ({:.0})",
+                    "  {kernel}/{}: {m:.3} ({gflops:.0}{})",
                     format!("{precision:?}").to_lowercase(),
-                    f / (m * 1e-3) / 1e9
+                    bound.map_or(String::new(), |(b, what)| format!(", {:.0} % of {b:.0} {what}", 100.0 * gflops / b))
                 ));
             }
         }
         for r in rows {
             println!("{r}");
+        }
+    }
+}
+
+/// This core's measured peaks, for the per-layer roofline.
+mod roofline {
+    use std::hint::black_box;
+    use std::time::Instant;
+
+    use emg_cnn::{Kernel, Precision};
+
+    pub struct Peaks {
+        /// f32 FMA, GFLOP/s (AVX-512F), if present.
+        fma: Option<f64>,
+        /// `vdpbf16ps`, GFLOP/s, if present.
+        dpbf16: Option<f64>,
+        /// AMX `tdpbf16ps`, GFLOP/s, if usable.
+        amx: Option<f64>,
+        /// Single-core read bandwidth from memory, GB/s.
+        read_gbs: f64,
+    }
+
+    impl Peaks {
+        pub fn measure() -> Peaks {
+            #[cfg(target_arch = "x86_64")]
+            {
+                let fma = std::is_x86_feature_detected!("avx512f").then(|| best(|| unsafe { x86::fma() }));
+                let dpbf16 = Kernel::Avx512Bf16.is_supported().then(|| best(|| unsafe { x86::dpbf16() }));
+                // The engine asked Linux for the tile state when its AMX session was built.
+                let amx = Kernel::AmxBf16.is_supported().then(|| best(|| unsafe { x86::amx() }));
+                Peaks { fma, dpbf16, amx, read_gbs: read_bandwidth() }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            {
+                Peaks { fma: None, dpbf16: None, amx: None, read_gbs: read_bandwidth() }
+            }
+        }
+
+        pub fn describe(&self) -> String {
+            let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
+            format!(
+                "measured peaks on one core: f32 FMA {} GFLOP/s, vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s (from registers); read from memory {:.1} GB/s",
+                f(self.fma),
+                f(self.dpbf16),
+                f(self.amx),
+                self.read_gbs
+            )
+        }
+
+        /// The roofline bound (GFLOP/s) of a layer of `flops` and `params` weights on a path,
+        /// and what bounds it; `None` where no peak applies (faer, or an unmeasured unit).
+        pub fn bound(&self, kernel: Kernel, precision: Precision, flops: f64, params: usize) -> Option<(f64, &'static str)> {
+            let compute = match (kernel, precision) {
+                (Kernel::AmxBf16, _) => self.amx?,
+                (Kernel::Avx512Bf16, _) => self.dpbf16?,
+                (Kernel::Avx512F32, _) => self.fma?,
+                _ => return None,
+            };
+            let bytes = params as f64 * if precision == Precision::Bf16 { 2.0 } else { 4.0 };
+            let stream = flops / (bytes / (self.read_gbs * 1e9)) / 1e9;
+            Some(if stream < compute { (stream, "weights") } else { (compute, "compute") })
+        }
+    }
+
+    /// Best of five runs of `f` (GFLOP/s): a noisy machine only ever slows a run down.
+    fn best(f: impl Fn() -> f64) -> f64 {
+        (0..5).map(|_| f()).fold(0.0, f64::max)
+    }
+
+    fn read_bandwidth() -> f64 {
+        let buf = vec![1u64; 32 << 20]; // 256 MiB
+        let mut best = 0.0f64;
+        for _ in 0..3 {
+            let t = Instant::now();
+            let s: u64 = buf.chunks_exact(8).map(|c| c[0] ^ c[7]).fold(0, u64::wrapping_add);
+            black_box(s);
+            best = best.max((buf.len() * 8) as f64 / t.elapsed().as_secs_f64() / 1e9);
+        }
+        best
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    mod x86 {
+        use core::arch::asm;
+        use core::arch::x86_64::*;
+        use std::time::Instant;
+
+        const N: usize = 200_000;
+
+        #[target_feature(enable = "avx512f")]
+        pub unsafe fn fma() -> f64 {
+            let mut c = [_mm512_setzero_ps(); 24];
+            let (a, b) = (_mm512_set1_ps(1.0001), _mm512_set1_ps(0.9999));
+            let t = Instant::now();
+            for _ in 0..N {
+                for v in c.iter_mut() {
+                    *v = _mm512_fmadd_ps(*v, a, b);
+                }
+            }
+            let s = c.iter().fold(_mm512_setzero_ps(), |s, v| _mm512_add_ps(s, *v));
+            std::hint::black_box(_mm512_reduce_add_ps(s));
+            (N * 24 * 32) as f64 / t.elapsed().as_secs_f64() / 1e9
+        }
+
+        #[target_feature(enable = "avx512f,avx512bf16")]
+        pub unsafe fn dpbf16() -> f64 {
+            let mut c = [_mm512_setzero_ps(); 24];
+            // SAFETY: same-size bit casts.
+            let (a, b): (__m512bh, __m512bh) = unsafe { (core::mem::transmute(_mm512_set1_epi32(0x3f80_3f80)), core::mem::transmute(_mm512_set1_epi32(0x3f80_3f80))) };
+            let t = Instant::now();
+            for _ in 0..N / 4 {
+                for v in c.iter_mut() {
+                    *v = _mm512_dpbf16_ps(*v, a, b);
+                }
+            }
+            let s = c.iter().fold(_mm512_setzero_ps(), |s, v| _mm512_add_ps(s, *v));
+            std::hint::black_box(_mm512_reduce_add_ps(s));
+            (N / 4 * 24 * 64) as f64 / t.elapsed().as_secs_f64() / 1e9
+        }
+
+        #[repr(C, align(64))]
+        struct Cfg([u8; 64]);
+
+        /// Four independent 16 x 16 accumulators, each `tdpbf16ps` 16 x 16 x 32 products.
+        ///
+        /// # Safety
+        /// AMX usable, tile state permitted (see the engine's `cpu` module).
+        pub unsafe fn amx() -> f64 {
+            let mut cfg = Cfg([0; 64]);
+            cfg.0[0] = 1; // palette 1
+            for t in 0..8 {
+                cfg.0[16 + 2 * t] = 64; // 64 bytes per row
+                cfg.0[48 + t] = 16; // 16 rows
+            }
+            let iters = N / 4;
+            let t = Instant::now();
+            // SAFETY: the caller's contract; tiles hold whatever they hold (the products are
+            // only timed), the configuration is valid for palette 1.
+            unsafe {
+                asm!(
+                    "ldtilecfg [{cfg}]",
+                    "tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3",
+                    "tilezero tmm4", "tilezero tmm5", "tilezero tmm6",
+                    "2:",
+                    "tdpbf16ps tmm0, tmm4, tmm6",
+                    "tdpbf16ps tmm1, tmm5, tmm6",
+                    "tdpbf16ps tmm2, tmm4, tmm5",
+                    "tdpbf16ps tmm3, tmm5, tmm4",
+                    "dec {n}",
+                    "jnz 2b",
+                    "tilerelease",
+                    cfg = in(reg) &cfg as *const Cfg,
+                    n = inout(reg) iters => _,
+                    options(nostack),
+                );
+            }
+            (iters * 4 * 16 * 16 * 32 * 2) as f64 / t.elapsed().as_secs_f64() / 1e9
         }
     }
 }
