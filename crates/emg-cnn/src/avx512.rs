@@ -245,25 +245,7 @@ struct Tile {
 #[target_feature(enable = "avx512f")]
 unsafe fn dispatch(mr: usize, t: &Tile) {
     // SAFETY: forwarded from `conv`.
-    unsafe {
-        match mr {
-            1 => micro::<1>(t),
-            2 => micro::<2>(t),
-            3 => micro::<3>(t),
-            4 => micro::<4>(t),
-            5 => micro::<5>(t),
-            6 => micro::<6>(t),
-            7 => micro::<7>(t),
-            8 => micro::<8>(t),
-            9 => micro::<9>(t),
-            10 => micro::<10>(t),
-            11 => micro::<11>(t),
-            12 => micro::<12>(t),
-            13 => micro::<13>(t),
-            14 => micro::<14>(t),
-            _ => unreachable!("micro-tile of {mr} rows"),
-        }
-    }
+    unsafe { crate::by_rows!(mr, R => micro::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
 }
 
 /// `MR` rows x 32 columns, `kc` deep.
@@ -274,12 +256,7 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
     // SAFETY: every address is inside the buffers `conv` was given (masked at the N edge);
     // prefetches do not fault.
     unsafe {
-        if t.load_c {
-            for i in 0..MR {
-                c0[i] = _mm512_maskz_loadu_ps(t.mask0, t.c.add(i * t.ldc));
-                c1[i] = _mm512_maskz_loadu_ps(t.mask1, t.c.add(i * t.ldc + 16));
-            }
-        }
+        load_partial(t, &mut c0, &mut c1);
         let mut a = t.a;
         let mut b = t.b as *const f32;
         let mut pf = t.pf as *const i8;
@@ -306,42 +283,14 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
             a = a.add(1);
             b = b.add(NR);
         }
-        if let Some(bias) = t.epilogue {
-            let bias0 = _mm512_maskz_loadu_ps(t.mask0, bias);
-            let bias1 = _mm512_maskz_loadu_ps(t.mask1, bias.add(16));
-            for i in 0..MR {
-                c0[i] = finish(_mm512_add_ps(c0[i], bias0), t.relu, t.round);
-                c1[i] = finish(_mm512_add_ps(c1[i], bias1), t.relu, t.round);
-            }
-        }
-        for i in 0..MR {
-            _mm512_mask_storeu_ps(t.c.add(i * t.ldc), t.mask0, c0[i]);
-            _mm512_mask_storeu_ps(t.c.add(i * t.ldc + 16), t.mask1, c1[i]);
-        }
+        store(t, &mut c0, &mut c1);
     }
 }
 
 #[target_feature(enable = "avx512f")]
 unsafe fn dispatch_bf16(mr: usize, t: &Tile) {
     // SAFETY: forwarded from `conv`.
-    unsafe {
-        match mr {
-            1 => micro_bf16::<1>(t),
-            2 => micro_bf16::<2>(t),
-            3 => micro_bf16::<3>(t),
-            4 => micro_bf16::<4>(t),
-            5 => micro_bf16::<5>(t),
-            6 => micro_bf16::<6>(t),
-            7 => micro_bf16::<7>(t),
-            8 => micro_bf16::<8>(t),
-            9 => micro_bf16::<9>(t),
-            10 => micro_bf16::<10>(t),
-            11 => micro_bf16::<11>(t),
-            12 => micro_bf16::<12>(t),
-            13 => micro_bf16::<13>(t),
-            _ => unreachable!("bf16 micro-tile of {mr} rows"),
-        }
-    }
+    unsafe { crate::by_rows!(mr, R => micro_bf16::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13) }
 }
 
 /// [`micro`] on bf16 weight pairs: `MR` rows x 32 columns, `kc` deep (an odd `kc` only on a
@@ -353,12 +302,7 @@ unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
     // SAFETY: as in `micro`; a pair's two lines lie inside the panel (packed to ceil(K / 2)
     // pairs), and the odd K past a row's end is never used (the loop stops at `kc`).
     unsafe {
-        if t.load_c {
-            for i in 0..MR {
-                c0[i] = _mm512_maskz_loadu_ps(t.mask0, t.c.add(i * t.ldc));
-                c1[i] = _mm512_maskz_loadu_ps(t.mask1, t.c.add(i * t.ldc + 16));
-            }
-        }
+        load_partial(t, &mut c0, &mut c1);
         let high = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
         let mut a = t.a;
         let mut b = t.b as *const __m512i;
@@ -398,6 +342,31 @@ unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
             a = a.add(2);
             b = b.add(2);
         }
+        store(t, &mut c0, &mut c1);
+    }
+}
+
+/// The partial sums of the K blocks before this one (none on the first).
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn load_partial<const MR: usize>(t: &Tile, c0: &mut [__m512; MR], c1: &mut [__m512; MR]) {
+    if t.load_c {
+        for i in 0..MR {
+            // SAFETY: rows of the micro-tile inside `dst`, masked at the N edge.
+            unsafe {
+                c0[i] = _mm512_maskz_loadu_ps(t.mask0, t.c.add(i * t.ldc));
+                c1[i] = _mm512_maskz_loadu_ps(t.mask1, t.c.add(i * t.ldc + 16));
+            }
+        }
+    }
+}
+
+/// Stores the sums: partial, or on the last K block with bias, activation and rounding.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn store<const MR: usize>(t: &Tile, c0: &mut [__m512; MR], c1: &mut [__m512; MR]) {
+    // SAFETY: as in `load_partial`; the bias holds `n` floats, masked.
+    unsafe {
         if let Some(bias) = t.epilogue {
             let bias0 = _mm512_maskz_loadu_ps(t.mask0, bias);
             let bias1 = _mm512_maskz_loadu_ps(t.mask1, bias.add(16));

@@ -66,25 +66,7 @@ struct Tile<'a> {
 #[target_feature(enable = "avx512f,avx512bf16")]
 unsafe fn dispatch<const TWO: bool>(mr: usize, t: &Tile) {
     // SAFETY: forwarded from `conv`.
-    unsafe {
-        match mr {
-            1 => micro::<1, TWO>(t),
-            2 => micro::<2, TWO>(t),
-            3 => micro::<3, TWO>(t),
-            4 => micro::<4, TWO>(t),
-            5 => micro::<5, TWO>(t),
-            6 => micro::<6, TWO>(t),
-            7 => micro::<7, TWO>(t),
-            8 => micro::<8, TWO>(t),
-            9 => micro::<9, TWO>(t),
-            10 => micro::<10, TWO>(t),
-            11 => micro::<11, TWO>(t),
-            12 => micro::<12, TWO>(t),
-            13 => micro::<13, TWO>(t),
-            14 => micro::<14, TWO>(t),
-            _ => unreachable!("micro-tile of {mr} rows"),
-        }
-    }
+    unsafe { crate::by_rows!(mr, R => micro::<R, TWO>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
 }
 
 /// `MR` rows x 16 (or, `TWO`, 32) filters over the whole (padded) K.

@@ -128,6 +128,23 @@
 
 #![warn(missing_docs)]
 
+/// `match` on a micro-tile's row count: `by_rows!(mr, R => f::<R>(t); 1 2 3)` calls the
+/// kernel monomorphised for that many rows (`R` a const in each arm).
+#[cfg(target_arch = "x86_64")]
+macro_rules! by_rows {
+    ($mr:expr, $r:ident => $call:expr; $($n:literal)*) => {
+        match $mr {
+            $($n => {
+                const $r: usize = $n;
+                $call
+            })*
+            other => unreachable!("micro-tile of {other} rows"),
+        }
+    };
+}
+#[cfg(target_arch = "x86_64")]
+pub(crate) use by_rows;
+
 #[cfg(target_arch = "x86_64")]
 mod amx;
 #[cfg(target_arch = "x86_64")]
