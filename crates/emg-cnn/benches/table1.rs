@@ -99,7 +99,10 @@ fn main() {
     let peaks = roofline::Peaks::measure();
     println!("{}", peaks.describe());
     for threads in [1usize, 2] {
-        println!("per layer, batch 1, {threads} thread(s): median ms (GFLOP/s{})", if threads == 1 { ", % of the roofline bound: compute or weight stream" } else { "" });
+        println!(
+            "per layer, batch 1, {threads} thread(s): median ms (GFLOP/s{})",
+            if threads == 1 { ", % of the roofline bound: the compute peak, or the weights read from memory at the measured bandwidth; above 100 %: they came from the cache" } else { "" }
+        );
         let mut rows: Vec<String> = plan.iter().enumerate().map(|(i, _)| format!("  step {i}:")).collect();
         for (kernel, precision) in paths() {
             let cfg = SessionConfig { threads, max_batch: 1, kernel, precision };

@@ -94,10 +94,17 @@
 //! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
 //!
-//! [`Kernel::Auto`] (the default) takes AMX for bf16, else AVX512_BF16, AVX-512 for f32 where
-//! present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`]) steers
-//! `Auto` to another kernel that runs here at the session's precision. [`Precision::Auto`] is
-//! bf16 where AMX or AVX512_BF16 runs, f32 otherwise. Packed weights are made once per layout, by the first session that needs it
+//! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
+//! where present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`])
+//! steers `Auto` to another kernel that runs here at the session's precision.
+//! [`Precision::Auto`] is bf16 where AMX runs, f32 otherwise.
+//!
+//! Why `Auto` never picks [`Kernel::Avx512Bf16`]: measured on one core of this project's
+//! machine (`cargo bench -p emg-cnn`, Table I, batch 1), `vdpbf16ps` peaks at 109 GFLOP/s from
+//! registers against 216 for f32 FMA, and the window takes 14.5 ms on it, 8.1 ms on the AVX-512F
+//! kernel with bf16 weights, 9.3 ms in f32 and 2.8 ms on AMX. A CPU where `vdpbf16ps` runs at
+//! the FMA rate (AMD documents that for Zen 4) may find it faster: name it to compare. The
+//! choice is fixed, not timed at start-up, so that a recording replays bit for bit. Packed weights are made once per layout, by the first session that needs it
 //! (the load-time probe makes the default one), and shared by every session of the model;
 //! [`Model::packed_bytes`] tells how much memory they take beside the canonical weights. Every
 //! kernel splits filters across threads without changing any sum: 1 and 2 threads give the

@@ -23,7 +23,8 @@ pub enum Precision {
     F32,
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
-    /// `Bf16` when this CPU has a bf16 kernel (AMX or AVX512_BF16), `F32` otherwise.
+    /// `Bf16` where AMX runs (four times faster than f32 there), `F32` otherwise (bf16 on the
+    /// other kernels is at most 15 % faster than f32: not worth its rounding by default).
     Auto,
 }
 
@@ -59,8 +60,10 @@ pub enum Kernel {
     /// the packed weights are bf16 (half the bytes to stream), widened to f32 in registers:
     /// emulated bf16 like `Faer`, any AVX-512F CPU.
     Avx512F32,
-    /// AVX512_BF16 `vdpbf16ps` on the AMX layout (bf16 weights, bf16 conv inputs), bf16 only:
-    /// for CPUs with AVX512_BF16 and no AMX (Cooper Lake, AMD Zen 4 and 5).
+    /// AVX512_BF16 `vdpbf16ps` on the AMX layout (bf16 weights, bf16 conv inputs), bf16 only,
+    /// for CPUs with AVX512_BF16 and no AMX (Cooper Lake, AMD Zen 4 and 5). Chosen only when
+    /// named: where it was measured (a Sapphire-Rapids-class core) `vdpbf16ps` ran at half the
+    /// f32 FMA rate and `Avx512F32` with bf16 weights was faster (see the crate docs).
     Avx512Bf16,
     /// AMX tiles, bf16 only (x86_64 with AMX-BF16 and the OS's permission).
     AmxBf16,
@@ -126,8 +129,6 @@ impl Kernel {
     fn fastest(precision: Precision) -> Kernel {
         if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
             Kernel::AmxBf16
-        } else if precision == Precision::Bf16 && Kernel::Avx512Bf16.is_supported() {
-            Kernel::Avx512Bf16
         } else if Kernel::Avx512F32.is_supported() {
             Kernel::Avx512F32
         } else {
@@ -173,7 +174,7 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() => Precision::Bf16,
+                    Precision::Auto if Kernel::AmxBf16.is_supported() => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };

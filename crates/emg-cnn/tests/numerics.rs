@@ -310,19 +310,24 @@ fn kernels_resolve_and_refuse() {
     let s = Session::new(Arc::clone(&model), SessionConfig::default());
     assert_eq!(s.config().precision, Precision::F32);
     assert_ne!(s.config().kernel, Kernel::Auto);
-    // Precision::Auto is bf16 exactly where a bf16 kernel runs, on the fastest one.
+    // Precision::Auto is bf16 exactly where AMX runs, on AMX.
     let s = Session::new(
         Arc::clone(&model),
         config(1, 1, Kernel::Auto, Precision::Auto),
     );
     let amx = Kernel::AmxBf16.is_supported();
-    let bf16 = amx || Kernel::Avx512Bf16.is_supported();
     assert_eq!(
         s.config().precision,
-        if bf16 { Precision::Bf16 } else { Precision::F32 }
+        if amx { Precision::Bf16 } else { Precision::F32 }
     );
-    if bf16 {
-        assert_eq!(s.config().kernel, if amx { Kernel::AmxBf16 } else { Kernel::Avx512Bf16 });
+    if amx {
+        assert_eq!(s.config().kernel, Kernel::AmxBf16);
+    }
+    // bf16 without AMX runs on the AVX-512F kernel (bf16 weights) where present; AVX512_BF16
+    // only when named.
+    if Kernel::Avx512F32.is_supported() && !amx {
+        let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Bf16));
+        assert_eq!(s.config().kernel, Kernel::Avx512F32);
     }
     if !amx {
         assert!(Session::try_new(model, config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
