@@ -201,7 +201,7 @@ pub struct ModelConfig {
     pub path: PathBuf,
     /// Engine threads (1 = no pool, the default: one core for the engine, see DESIGN.md).
     pub threads: usize,
-    /// `auto` (bf16 where the CPU has AMX, else f32), `f32` or `bf16` (see DESIGN.md).
+    /// `auto` (bf16 where the CPU has AMX or AVX512_BF16, else f32), `f32` or `bf16` (see DESIGN.md).
     pub precision: Precision,
     /// `auto`, `faer`, `avx512`, `avx512bf16` or `amx`; the environment variable `EMG_CNN_KERNEL` steers
     /// `auto` (to compare paths without editing the configuration).

@@ -47,7 +47,7 @@ struct Cli {
     /// Engine threads.
     #[arg(long)]
     threads: Option<usize>,
-    /// Engine precision: auto (bf16 where the CPU has AMX), f32 or bf16.
+    /// Engine precision: auto (bf16 where the CPU has AMX or AVX512_BF16), f32 or bf16.
     #[arg(long, global = true)]
     precision: Option<String>,
     /// Stop after this many seconds.

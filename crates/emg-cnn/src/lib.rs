@@ -97,12 +97,13 @@
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
 //! where present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`])
 //! steers `Auto` to another kernel that runs here at the session's precision.
-//! [`Precision::Auto`] is bf16 where AMX runs, f32 otherwise.
+//! [`Precision::Auto`] is bf16 where AMX or AVX512_BF16 runs, f32 otherwise.
 //!
 //! Why `Auto` never picks [`Kernel::Avx512Bf16`]: measured on one core of this project's
 //! machine (`cargo bench -p emg-cnn`, Table I, batch 1), `vdpbf16ps` peaks at 109 GFLOP/s from
 //! registers against 216 for f32 FMA, and the window takes 14.5 ms on it, 8.1 ms on the AVX-512F
-//! kernel with bf16 weights, 9.3 ms in f32 and 2.8 ms on AMX. A CPU where `vdpbf16ps` runs at
+//! kernel with bf16 weights, 9.3 ms in f32 and 2.8 ms on AMX: a bf16 session without AMX runs
+//! on the AVX-512F kernel (bf16 weights, f32 FMAs). A CPU where `vdpbf16ps` runs at
 //! the FMA rate (AMD documents that for Zen 4) may find it faster: name it to compare. The
 //! choice is fixed, not timed at start-up, so that a recording replays bit for bit. Packed weights are made once per layout, by the first session that needs it
 //! (the load-time probe makes the default one), and shared by every session of the model;

@@ -23,8 +23,7 @@ pub enum Precision {
     F32,
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
-    /// `Bf16` where AMX runs (four times faster than f32 there), `F32` otherwise (bf16 on the
-    /// other kernels is at most 15 % faster than f32: not worth its rounding by default).
+    /// `Bf16` where the CPU has AMX or AVX512_BF16 (a bf16 CPU), `F32` otherwise.
     Auto,
 }
 
@@ -174,7 +173,7 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    Precision::Auto if Kernel::AmxBf16.is_supported() => Precision::Bf16,
+                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };

@@ -310,15 +310,16 @@ fn kernels_resolve_and_refuse() {
     let s = Session::new(Arc::clone(&model), SessionConfig::default());
     assert_eq!(s.config().precision, Precision::F32);
     assert_ne!(s.config().kernel, Kernel::Auto);
-    // Precision::Auto is bf16 exactly where AMX runs, on AMX.
+    // Precision::Auto is bf16 exactly where AMX or AVX512_BF16 runs; on AMX where it runs.
     let s = Session::new(
         Arc::clone(&model),
         config(1, 1, Kernel::Auto, Precision::Auto),
     );
     let amx = Kernel::AmxBf16.is_supported();
+    let bf16_cpu = amx || Kernel::Avx512Bf16.is_supported();
     assert_eq!(
         s.config().precision,
-        if amx { Precision::Bf16 } else { Precision::F32 }
+        if bf16_cpu { Precision::Bf16 } else { Precision::F32 }
     );
     if amx {
         assert_eq!(s.config().kernel, Kernel::AmxBf16);
