@@ -348,9 +348,13 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
     };
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));
+        // The latest control request taken now: the reload below (which reads the file after
+        // it was taken) is its answer.
+        let mut asked: Option<u64> = None;
         if let Some((_, sub)) = &control {
             while let Some(c) = sub.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
                 if c.kind == payload::Control::RELOAD_MODEL {
+                    asked = Some(asked.map_or(c.sent_ns, |a| a.max(c.sent_ns)));
                     request_reload();
                 } else {
                     eprintln!("control: unknown command {} ignored", c.kind);
@@ -367,16 +371,23 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             }
             Ok(emg_cnn::Session::try_new(Arc::new(m), cfg.model.session_config())?)
         });
-        match loaded {
+        let refused = match loaded {
             Ok(session) => {
-                if reload_tx.send(session).is_ok() {
+                let sent = reload_tx.send(session).is_ok();
+                if sent {
                     counters.reloads.fetch_add(1, Ordering::Relaxed);
                 }
+                !sent
             }
             Err(e) => {
                 counters.reload_failures.fetch_add(1, Ordering::Relaxed);
                 eprintln!("model reload refused, the running model stays: {e:#}");
+                true
             }
+        };
+        if let Some(ns) = asked {
+            counters.control_refused.store(refused, Ordering::Relaxed);
+            counters.control_answered_ns.store(ns, Ordering::Release);
         }
     }
     Ok(())
@@ -392,52 +403,41 @@ pub enum ReloadOutcome {
 }
 
 /// Asks the daemon on `instance` to reload its model file and waits, at most `limit`, for its
-/// health service to report the reload swapped in or refused. Fails, naming the instance, when no
-/// daemon with `ipc.control = true` listens there or the daemon does not report within `limit`.
+/// health service to answer this request (the daemon echoes the request's time with the outcome
+/// of the reload that read the file after taking it). Fails, naming the instance, when no daemon
+/// with `ipc.control = true` listens there, when the daemon stops reporting, or after `limit`.
 pub fn reload_model<S: Service>(instance: &str, limit: Duration) -> anyhow::Result<ReloadOutcome> {
     let node = ipc::node::<S>()?;
     let f = ipc::open::<S, payload::Control>(&node, instance, "control", 4, Open::Existing)
         .map_err(|_| anyhow::anyhow!("no daemon listens for control commands on instance {instance:?} (is one running?)"))?;
+    // Subscribed before the request goes out: the answer cannot be missed.
     let health = ipc::subscriber(&ipc::open::<S, payload::Health>(&node, instance, "health", 16, Open::Existing)?, 16)?;
-    let t0 = std::time::Instant::now();
-    // The inference stage reports its reload counts once a second: the counts before the request.
-    let latest = || -> anyhow::Result<Option<(u64, u64)>> {
-        let mut last = None;
-        while let Some(h) = health.receive().map_err(|e| anyhow::anyhow!("health of instance {instance:?}: {e:?}"))? {
-            if h.stage == payload::Stage::Inference as u32 {
-                last = Some((h.reloads, h.reload_failures));
-            }
-        }
-        Ok(last)
-    };
-    let before = loop {
-        if let Some(c) = latest()? {
-            break c;
-        }
-        if t0.elapsed() > limit {
-            anyhow::bail!("the daemon on instance {instance:?} published no health report within {limit:?}: no reload was asked");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
     let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("control publisher: {e:?}"))?;
     let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-    let delivered = s.write_payload(payload::Control { sent_ns: now_ns(), kind: payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+    let sent_ns = now_ns();
+    let delivered = s.write_payload(payload::Control { sent_ns, kind: payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
     if delivered == 0 {
         anyhow::bail!("no daemon listens for control commands on instance {instance:?} (start it with ipc.control = true)");
     }
     // The sample lives in this publisher's memory until the daemon takes it: the publisher stays
-    // until the outcome is reported.
+    // until the answer comes. The inference stage reports once a second.
+    let t0 = std::time::Instant::now();
+    let mut last_report = t0;
     loop {
-        if let Some((ok, refused)) = latest()? {
-            if refused > before.1 {
-                return Ok(ReloadOutcome::Refused);
+        while let Some(h) = health.receive().map_err(|e| anyhow::anyhow!("health of instance {instance:?}: {e:?}"))? {
+            if h.stage != payload::Stage::Inference as u32 {
+                continue;
             }
-            if ok > before.0 {
-                return Ok(ReloadOutcome::SwappedIn);
+            last_report = std::time::Instant::now();
+            if h.control_answered_ns >= sent_ns {
+                return Ok(if h.control_refused != 0 { ReloadOutcome::Refused } else { ReloadOutcome::SwappedIn });
             }
         }
+        if last_report.elapsed() > Duration::from_secs(5) {
+            anyhow::bail!("the daemon on instance {instance:?} stopped reporting its health (is it stopping?); the reload's outcome is unknown");
+        }
         if t0.elapsed() > limit {
-            anyhow::bail!("the daemon on instance {instance:?} took the reload request but reported no outcome within {limit:?} (a daemon with ipc.control = false ignores it)");
+            anyhow::bail!("the daemon on instance {instance:?} took the reload request but did not answer it within {limit:?}");
         }
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -256,7 +256,9 @@ pub fn observe<S: Service>(
     let mut rate_channels = 0usize;
     // The deadline totals as last seen (a separate process: from the inference stage's health).
     let mut last_totals = Totals::default();
-    let mut recorded_reloads = (0u64, 0u64);
+    // The reload counts as last seen; the first report only sets them (a recorder that joins
+    // late records changes, not the daemon's history).
+    let mut recorded_reloads: Option<(u64, u64)> = None;
     loop {
         if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
             break;
@@ -379,15 +381,15 @@ pub fn observe<S: Service>(
                 rep.rejected = rep.rejected.max(h.rejected);
                 last_totals = Totals { windows: h.windows, dropped: h.dropped_windows, late: h.late_commands };
             }
-            if stage == Stage::Inference && (h.reloads, h.reload_failures) != recorded_reloads {
+            if stage == Stage::Inference && Some((h.reloads, h.reload_failures)) != recorded_reloads {
                 // The recording says where the model changed (or a reload was refused).
-                if let Some(rec) = rec.as_mut() {
+                if let (Some(rec), Some(_)) = (rec.as_mut(), recorded_reloads) {
                     let detail = format!("model reloads: {} swapped in, {} refused (since the daemon started)", h.reloads, h.reload_failures);
                     rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "reload".into(), detail, label: None })?;
                 }
-                recorded_reloads = (h.reloads, h.reload_failures);
+                recorded_reloads = Some((h.reloads, h.reload_failures));
                 if counters.is_none() {
-                    rep.reloads = recorded_reloads;
+                    rep.reloads = (h.reloads, h.reload_failures);
                 }
             }
             if stage == Stage::Inference && h.minute != u32::MAX && rep.minutes.last().is_none_or(|m| h.minute > m.index) {

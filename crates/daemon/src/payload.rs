@@ -342,6 +342,13 @@ pub struct Health {
     pub reloads: u64,
     /// Model reloads refused since start (the file failed its checks; the running model stayed).
     pub reload_failures: u64,
+    /// `sent_ns` of the latest [`Control`] reload request whose reload has finished, 0 if none:
+    /// the answer to that request (and to every earlier one taken in the same reload).
+    pub control_answered_ns: u64,
+    /// 1 if that reload was refused, 0 if it swapped the model in.
+    pub control_refused: u32,
+    /// Padding.
+    pub _pad3: u32,
 }
 
 impl Health {
@@ -368,6 +375,9 @@ impl Health {
             minute_late: 0,
             reloads: 0,
             reload_failures: 0,
+            control_answered_ns: 0,
+            control_refused: 0,
+            _pad3: 0,
         }
     }
 }

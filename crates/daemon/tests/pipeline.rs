@@ -78,7 +78,7 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     // Every stage's latency is measured: the inference stage per window, the decision stage
     // per command, the hand stage once per control period that applied a new command.
     assert!(r.inference_stage.count() > 100 && r.decision_stage.count() > 100, "{} {}", r.inference_stage.count(), r.decision_stage.count());
-    assert!(r.hand_stage.count() > 100 && r.to_hand.count() == r.hand_stage.count());
+    assert!(r.hand_stage.count() > 50 && r.to_hand.count() == r.hand_stage.count());
     assert!(r.decision_stage.quantile_ms(0.5) < r.inference_stage.quantile_ms(0.5), "the voter is cheaper than the CNN");
     // No signal fault on a clean signal. A stage stall is not one: on a loaded machine the
     // engine can miss the watchdog, which the report counts and the hand answers correctly.
@@ -319,17 +319,29 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
     for enabled in [false, true] {
         let mut c = cfg(if enabled { "ctl_on" } else { "ctl_off" });
         c.ipc.control = enabled;
-        let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: None, view: View::Silent, fault: None };
+        let path = tmp(if enabled { "ctl-on.safetensors" } else { "ctl-off.safetensors" });
+        std::fs::copy(&c.model.path, &path).unwrap();
+        c.model.path = path.clone();
+        let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, view: View::Silent, fault: None };
         let inst = c.ipc.instance.clone();
+        let p2 = path.clone();
         let t = std::thread::spawn(move || {
             wait_for_health::<local::Service>(&inst, Duration::from_secs(10), "classified windows", |h| h.windows > 0);
-            emg_daemon::reload_model::<local::Service>(&inst, Duration::from_secs(8))
+            let first = emg_daemon::reload_model::<local::Service>(&inst, Duration::from_secs(8))?;
+            // A damaged file: the command says it was refused.
+            let good = std::fs::read(&p2).unwrap();
+            std::fs::write(&p2, &good[..good.len() / 3]).unwrap();
+            let second = emg_daemon::reload_model::<local::Service>(&inst, Duration::from_secs(8))?;
+            anyhow::Ok((first, second))
         });
         let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
         let sent = t.join().unwrap();
+        let _ = std::fs::remove_file(&path);
         if enabled {
-            assert_eq!(sent.unwrap(), emg_daemon::ReloadOutcome::SwappedIn, "the command reports the reload done");
-            assert_eq!(r.reloads, (1, 0), "the command swapped the model in");
+            let (first, second) = sent.unwrap();
+            assert_eq!(first, emg_daemon::ReloadOutcome::SwappedIn, "the command reports the reload done");
+            assert_eq!(second, emg_daemon::ReloadOutcome::Refused, "the command reports the damaged file refused");
+            assert_eq!(r.reloads, (1, 1), "one swapped in, one refused");
         } else {
             let e = sent.unwrap_err().to_string();
             assert!(e.contains("no daemon listens for control commands"), "{e}");

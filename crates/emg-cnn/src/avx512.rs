@@ -30,8 +30,8 @@ pub(crate) const MR_MAX: usize = 14;
 /// stays in the 48 KiB L1).
 pub(crate) const KC: usize = 128;
 
-/// Most output rows per micro-tile with bf16 weights: 2 x 13 accumulators + 4 weight registers
-/// + 1 broadcast.
+/// Most output rows per micro-tile with bf16 weights: 2 x 13 accumulators + 2 packed pairs + 2
+/// widened weights + the high-half mask + 1 broadcast: all 32 registers.
 pub(crate) const MR_MAX_BF16: usize = 13;
 
 /// K steps ahead at which the micro-kernel prefetches its weights into L1.

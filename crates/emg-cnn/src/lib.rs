@@ -114,7 +114,7 @@
 //! At [`Precision::Bf16`] the conv weights and every activation entering a convolution (the
 //! input window included) are rounded to bfloat16 (nearest, ties to even), products are exact
 //! in f32, sums are f32, bias and activation are applied to the f32 sums; dense layers stay
-//! f32. AMX flushes bf16 subnormals (below 1.2e-38) to zero.
+//! f32. AMX and `vdpbf16ps` flush bf16 subnormals (below 1.2e-38) to zero.
 //!
 //! ### bf16 error bound
 //!

@@ -23,7 +23,8 @@ pub enum Precision {
     F32,
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
-    /// `Bf16` where the CPU has AMX or AVX512_BF16 (a bf16 CPU), `F32` otherwise.
+    /// With [`Kernel::Auto`]: `Bf16` where the CPU has AMX or AVX512_BF16 (a bf16 CPU), `F32`
+    /// otherwise. With a kernel named explicitly: `Bf16` on the bf16-only kernels, else `F32`.
     Auto,
 }
 

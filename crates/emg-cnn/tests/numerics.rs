@@ -436,3 +436,40 @@ proptest! {
         }
     }
 }
+
+/// Shapes the random stacks and Table I never reach, where the packed kernels have their edge
+/// cases: an odd K spanning several 128-deep K blocks (259 = 7 channels x 37), patch rows an odd
+/// number of values apart (stride 1 x 7 channels), filters that fill neither a 32-filter panel nor
+/// a 16-filter block (50: panels 32 + 18, blocks 16 + 16 + 16 + 2; 40: three blocks, an odd
+/// count, so the two-block micro-kernel ends on a single block), and a strided second layer. Every
+/// kernel, f32 and bf16, 1 and 2 threads, batch 1 and 3.
+#[test]
+fn wide_odd_shapes_match_reference_on_every_kernel() {
+    let conv = |filters, kernel, stride, padding| Layer::Conv1d { filters, kernel, stride, padding, activation: Activation::Relu };
+    for (filters1, filters2) in [(50, 40), (40, 50)] {
+        let spec = ModelSpec {
+            input: InputShape { time: 64, channels: 7 },
+            sample_rate_hz: 200.0,
+            units: "mV".into(),
+            class_names: (0..5).map(|i| format!("c{i}")).collect(),
+            layers: vec![
+                conv(filters1, 37, 1, Padding::Same),
+                conv(filters2, 7, 3, Padding::Valid),
+                Layer::Flatten,
+                Layer::Dense { units: 5, activation: Activation::None },
+                Layer::Softmax,
+            ],
+        };
+        let model = Arc::new(Model::random(spec, 9).unwrap());
+        for threads in [1, 2] {
+            for batch in [1, 3] {
+                for kernel in f32_kernels() {
+                    check_kernel(&model, batch, config(threads, batch, kernel, Precision::F32), 17).unwrap();
+                }
+                for kernel in bf16_kernels() {
+                    check_bf16(&model, batch, config(threads, batch, kernel, Precision::Bf16), 17).unwrap();
+                }
+            }
+        }
+    }
+}

@@ -56,6 +56,8 @@ pub fn inference_stage<S: Service>(
         h.late_commands = counters.late_commands.load(Ordering::Relaxed);
         h.reloads = counters.reloads.load(Ordering::Relaxed);
         h.reload_failures = counters.reload_failures.load(Ordering::Relaxed);
+        h.control_answered_ns = counters.control_answered_ns.load(Ordering::Acquire);
+        h.control_refused = u32::from(counters.control_refused.load(Ordering::Relaxed));
         h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
         h.rejected = trust.rejected();
         h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);

@@ -43,6 +43,11 @@ pub struct Counters {
     pub reloads: AtomicU64,
     /// Model reloads refused (bad file).
     pub reload_failures: AtomicU64,
+    /// `sent_ns` of the latest `control` reload request whose reload has finished (0: none);
+    /// written after [`Counters::control_refused`].
+    pub control_answered_ns: AtomicU64,
+    /// Whether that reload was refused.
+    pub control_refused: AtomicBool,
     /// When the source stage last published samples (monotonic ns), for stall detection.
     pub source_ns: AtomicU64,
     /// When the inference stage last finished a window.
