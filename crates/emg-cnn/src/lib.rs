@@ -101,8 +101,10 @@
 //!
 //! Why `Auto` never picks [`Kernel::Avx512Bf16`]: measured on one core of this project's
 //! machine (`cargo bench -p emg-cnn`, Table I, batch 1), `vdpbf16ps` peaks at 109 GFLOP/s from
-//! registers against 216 for f32 FMA, and the window takes 14.5 ms on it, 8.1 ms on the AVX-512F
-//! kernel with bf16 weights, 9.3 ms in f32 and 2.8 ms on AMX: a bf16 session without AMX runs
+//! registers against 216 for f32 FMA, and with the weights coming from memory (a 256 MiB sweep
+//! between windows) the window takes 14.0 ms on it, 8.0 ms on the AVX-512F kernel with bf16
+//! weights, 9.1 ms in f32 and 3.7 ms on AMX (back to back: 11.2, 7.6, 7.7, 2.4 ms): a bf16
+//! session without AMX runs
 //! on the AVX-512F kernel (bf16 weights, f32 FMAs). A CPU where `vdpbf16ps` runs at
 //! the FMA rate (AMD documents that for Zen 4) may find it faster: name it to compare. The
 //! choice is fixed, not timed at start-up, so that a recording replays bit for bit. Packed weights are made once per layout, by the first session that needs it
