@@ -321,12 +321,15 @@ fn kernels_resolve_and_refuse() {
         s.config().precision,
         if bf16_cpu { Precision::Bf16 } else { Precision::F32 }
     );
-    if amx {
+    // Which kernel `Auto` takes (unless EMG_CNN_KERNEL steers it, as when the suite is run
+    // with a forced path).
+    let steered = std::env::var(emg_cnn::KERNEL_ENV).is_ok();
+    if amx && !steered {
         assert_eq!(s.config().kernel, Kernel::AmxBf16);
     }
     // bf16 without AMX runs on the AVX-512F kernel (bf16 weights) where present; AVX512_BF16
     // only when named.
-    if Kernel::Avx512F32.is_supported() && !amx {
+    if Kernel::Avx512F32.is_supported() && !amx && !steered {
         let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Bf16));
         assert_eq!(s.config().kernel, Kernel::Avx512F32);
     }
