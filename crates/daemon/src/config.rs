@@ -41,7 +41,8 @@ pub struct Config {
 #[serde(deny_unknown_fields, default)]
 pub struct RealtimeConfig {
     /// Run the stages under SCHED_FIFO: hand at `priority + 3`, source `+ 2`, decision `+ 1`,
-    /// inference at `priority` (the observer and the model loader stay at normal priority).
+    /// inference and the engine's second thread (if any, on the other CPUs) at `priority` (the
+    /// observer and the model loader stay at normal priority).
     pub sched_fifo: bool,
     /// The base SCHED_FIFO priority (1..=96).
     pub priority: i32,
@@ -199,9 +200,10 @@ impl Default for WindowConfig {
 pub struct ModelConfig {
     /// Weights file.
     pub path: PathBuf,
-    /// Engine threads (1 = no pool, the default: one core for the engine, see DESIGN.md).
-    pub threads: usize,
-    /// `auto` (bf16 where the CPU has AMX or AVX512_BF16, else f32), `f32` or `bf16` (see DESIGN.md).
+    /// Engine threads: `auto` (the default: one on AMX, two elsewhere, see [`Threads`] and
+    /// DESIGN.md "Real time on two cores") or a count (1 = no pool).
+    pub threads: Threads,
+    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32` or `bf16` (see DESIGN.md).
     pub precision: Precision,
     /// `auto`, `faer`, `avx512`, `avx512bf16` or `amx`; the environment variable `EMG_CNN_KERNEL` steers
     /// `auto` (to compare paths without editing the configuration).
@@ -210,14 +212,107 @@ pub struct ModelConfig {
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        ModelConfig { path: default_model_path(), threads: 1, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
+        ModelConfig { path: default_model_path(), threads: Threads::Auto, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
     }
 }
 
 impl ModelConfig {
-    /// The engine session the daemon runs: one window at a time.
+    /// The engine session the daemon runs: one window at a time, `threads = "auto"` resolved
+    /// for the kernel this CPU runs and the CPUs the calling thread may use.
     pub fn session_config(&self) -> emg_cnn::SessionConfig {
-        emg_cnn::SessionConfig { threads: self.threads, max_batch: 1, precision: self.precision.0, kernel: self.kernel.0 }
+        let one = emg_cnn::SessionConfig { threads: 1, max_batch: 1, precision: self.precision.0, kernel: self.kernel.0 };
+        // A configuration that cannot run keeps one thread; the session refuses it, naming why.
+        let kernel = one.resolve().map_or(emg_cnn::Kernel::Auto, |(k, _)| k);
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        emg_cnn::SessionConfig { threads: self.threads.resolve(kernel, cpus), ..one }
+    }
+
+    /// Fixes `threads = "auto"` to its count here, from a thread not yet pinned (a pinned
+    /// thread sees only its own CPUs): the pipeline does this before it lays its threads out.
+    pub fn fix_threads(&mut self) {
+        self.threads = Threads::Count(self.session_config().threads);
+    }
+}
+
+/// How many threads run the engine, as written in the configuration: `"auto"` or a count.
+///
+/// `Auto` is one thread where the kernel is AMX (a Table I window in 2-6 ms on one core: the
+/// engine keeps a core to itself and nothing shares it) and two elsewhere, where one core needs
+/// about 9-11 ms a window on AVX-512F, more than the 10 ms hop: the second thread runs on the
+/// other core at the lowest real-time priority, below the source, decision and hand stages
+/// (DESIGN.md "Real time on two cores"). One thread where the process may use one CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threads {
+    /// Chosen from the kernel and the CPUs (the default).
+    Auto,
+    /// This many (1..=64).
+    Count(usize),
+}
+
+impl Threads {
+    /// The thread count for a session on `kernel` (resolved, not `Auto`) with `cpus` usable CPUs.
+    pub fn resolve(self, kernel: emg_cnn::Kernel, cpus: usize) -> usize {
+        match self {
+            Threads::Count(n) => n,
+            Threads::Auto if kernel == emg_cnn::Kernel::AmxBf16 => 1,
+            Threads::Auto => cpus.clamp(1, 2),
+        }
+    }
+}
+
+impl From<usize> for Threads {
+    fn from(n: usize) -> Threads {
+        Threads::Count(n)
+    }
+}
+
+impl std::str::FromStr for Threads {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Threads, String> {
+        if s.eq_ignore_ascii_case("auto") {
+            return Ok(Threads::Auto);
+        }
+        s.parse().map(Threads::Count).map_err(|_| format!("expected a thread count or \"auto\", found {s:?}"))
+    }
+}
+
+impl std::fmt::Display for Threads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Threads::Auto => f.write_str("auto"),
+            Threads::Count(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+impl Serialize for Threads {
+    fn serialize<Z: serde::Serializer>(&self, z: Z) -> Result<Z::Ok, Z::Error> {
+        match self {
+            Threads::Auto => z.serialize_str("auto"),
+            Threads::Count(n) => z.serialize_u64(*n as u64),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Threads {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Threads, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Threads;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a thread count or \"auto\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<Threads, E> {
+                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(n), &self))
+            }
+            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<Threads, E> {
+                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(n), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Threads, E> {
+                if s.eq_ignore_ascii_case("auto") { Ok(Threads::Auto) } else { Err(E::invalid_value(serde::de::Unexpected::Str(s), &self)) }
+            }
+        }
+        d.deserialize_any(V)
     }
 }
 
@@ -954,8 +1049,8 @@ impl Config {
         if self.window.hop == 0 || self.window.hop > 2000 {
             return bad("window.hop", format!("must be in 1..=2000 samples, found {}", self.window.hop));
         }
-        if self.model.threads == 0 || self.model.threads > 64 {
-            return bad("model.threads", format!("must be in 1..=64, found {}", self.model.threads));
+        if let Threads::Count(n @ (0 | 65..)) = self.model.threads {
+            return bad("model.threads", format!("must be in 1..=64 or \"auto\", found {n}"));
         }
         if aggregator::FifoSize::new(self.voter.fifo).is_err() {
             return bad("voter.fifo", format!("must be an odd number >= 1, found {}", self.voter.fifo));
@@ -1137,6 +1232,31 @@ mod tests {
     }
 
     #[test]
+    fn engine_threads_are_a_count_or_auto() {
+        let threads = |t: &str| Config::parse(&format!("[model]\nthreads = {t}\n"), "c.toml").map(|c| c.model.threads);
+        assert_eq!(Config::default().model.threads, Threads::Auto);
+        assert_eq!(threads("\"auto\"").unwrap(), Threads::Auto);
+        assert_eq!(threads("2").unwrap(), Threads::Count(2));
+        assert_eq!(err("[model]\nthreads = \"two\"\n"), "c.toml:2: field `model.threads`: invalid value: string \"two\", expected a thread count or \"auto\"");
+        assert_eq!(err("[model]\nthreads = -1\n"), "c.toml:2: field `model.threads`: invalid value: integer `-1`, expected a thread count or \"auto\"");
+        assert_eq!(err("[model]\nthreads = 0\n"), "c.toml: field `model.threads`: must be in 1..=64 or \"auto\", found 0");
+        // Written back as read (the recording's metadata holds the configuration).
+        for t in [Threads::Auto, Threads::Count(3)] {
+            let mut c = Config::default();
+            c.model.threads = t;
+            assert_eq!(Config::parse(&toml::to_string(&c).unwrap(), "c.toml").unwrap().model.threads, t);
+        }
+        // One thread on AMX, two elsewhere, never more than the CPUs; a count is kept.
+        assert_eq!(Threads::Auto.resolve(emg_cnn::Kernel::AmxBf16, 2), 1);
+        assert_eq!(Threads::Auto.resolve(emg_cnn::Kernel::Avx512F32, 2), 2);
+        assert_eq!(Threads::Auto.resolve(emg_cnn::Kernel::Avx512F32, 16), 2);
+        assert_eq!(Threads::Auto.resolve(emg_cnn::Kernel::Faer, 1), 1);
+        assert_eq!(Threads::Count(3).resolve(emg_cnn::Kernel::AmxBf16, 2), 3);
+        assert_eq!("auto".parse::<Threads>(), Ok(Threads::Auto));
+        assert!("2x".parse::<Threads>().unwrap_err().contains("\"2x\""));
+    }
+
+    #[test]
     fn sizes_and_durations_are_bounded() {
         // This one was accepted and made the decision stage panic ("capacity overflow").
         assert_eq!(err("[voter]\nfifo = 9223372036854775807\n"), "c.toml: field `voter.fifo`: must be at most 1001, found 9223372036854775807");
@@ -1145,7 +1265,7 @@ mod tests {
         assert!(aggregator::Voter::new(aggregator::FifoSize::new(MAX_FIFO).unwrap(), 15).is_ok());
         assert_eq!(err("[voter]\nfifo = -1\n"), "c.toml:2: field `voter.fifo`: invalid value: integer `-1`, expected usize");
         assert_eq!(err("[window]\nhop = 2001\n"), "c.toml: field `window.hop`: must be in 1..=2000 samples, found 2001");
-        assert_eq!(err("[model]\nthreads = 65\n"), "c.toml: field `model.threads`: must be in 1..=64, found 65");
+        assert_eq!(err("[model]\nthreads = 65\n"), "c.toml: field `model.threads`: must be in 1..=64 or \"auto\", found 65");
         for p in ["0.5", "0", "-5.0", "100.5", "1e300"] {
             assert!(err(&format!("[hal]\nperiod_ms = {p}\n")).starts_with("c.toml: field `hal.period_ms`: must be in [1, 100] ms"), "{p}");
         }
@@ -1197,7 +1317,7 @@ mod tests {
 
     #[test]
     fn type_errors_name_the_field() {
-        assert_eq!(err("[model]\nthreads = 2.5\n"), "c.toml:2: field `model.threads`: invalid type: floating point `2.5`, expected usize");
+        assert_eq!(err("[model]\nthreads = 2.5\n"), "c.toml:2: field `model.threads`: invalid type: floating point `2.5`, expected a thread count or \"auto\"");
         assert_eq!(err("[hal]\ndac = { address = 300 }\n"), "c.toml:2: field `hal.dac.address`: invalid value: integer `300`, expected u8");
         assert_eq!(err("hal.flex.tolerance = \"x\"\n"), "c.toml:1: field `hal.flex.tolerance`: invalid type: string \"x\", expected f32");
         assert_eq!(err("window = 5\n"), "c.toml:1: field `window`: invalid type: integer `5`, expected struct WindowConfig");

@@ -276,7 +276,7 @@ mod tests {
     #[test]
     fn feed_refuses_a_chunk_from_the_past_and_resets_on_a_gap() {
         let mut cfg = Config::default();
-        cfg.model.threads = 1;
+        cfg.model.threads = 1.into();
         let model = Arc::new(Model::load(&cfg.model.path).unwrap());
         let mut clf = Classifier::new(&cfg, model).unwrap();
         let c = clf.channels();

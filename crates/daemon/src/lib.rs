@@ -186,12 +186,23 @@ fn spawn_stage(name: &'static str, sup: &Arc<Supervision>, body: impl FnOnce(&At
 pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOptions) -> anyhow::Result<monitor::Report> {
     os::install_signal_handlers();
     cfg.validate("<configuration>")?;
+    let cfg = &{
+        let mut c = cfg.clone();
+        c.model.fix_threads();
+        c
+    };
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).context("loading the model (set model.path or --model)")?);
     if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
         anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", model.spec().input.channels, model.num_classes(), payload::MAX_CHANNELS, payload::MAX_CLASSES);
     }
     let classes = model.num_classes();
-    let classifier = decide::Classifier::new(cfg, Arc::clone(&model)).context("the classifier (model and [window])")?;
+    // Threads, cores and priorities (DESIGN.md, "Real time on two cores"); the engine's worker
+    // threads start where the layout puts them.
+    let layout = Arc::new(os::Layout::plan(&cfg.realtime));
+    let classifier = layout
+        .build_for_engine(|| decide::Classifier::new(cfg, Arc::clone(&model)))
+        .context("starting the engine's threads")?
+        .context("the classifier (model and [window])")?;
     let decision = decide::Decision::new(cfg, classes).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
     let node = ipc::node::<S>()?;
@@ -203,8 +214,6 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());
     os::clear_reload();
-    // Threads, cores and priorities (DESIGN.md, "Real time on two cores").
-    let layout = Arc::new(os::Layout::plan(&cfg.realtime));
     layout.lock_memory();
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
@@ -267,7 +276,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         let expected = (model.spec().input, model.num_classes());
         handles.push(spawn_stage("reload", &sup, move |stop| {
             layout.apply(os::Role::Observer);
-            reload_loop::<S>(&cfg, stop, &counters, expected, &reload_tx)
+            reload_loop::<S>(&cfg, stop, &counters, &layout, expected, &reload_tx)
         })?);
     }
     if let Some(outlets) = outlets {
@@ -336,7 +345,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
 
 /// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
 /// checked against the running model's shapes and turned into a session here.
-fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
+fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, layout: &os::Layout, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
     // Control commands, when enabled, arrive here.
     let control = if cfg.ipc.control {
         let node = ipc::node::<S>()?;
@@ -369,7 +378,8 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             if (m.spec().input, m.num_classes()) != expected {
                 anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
             }
-            Ok(emg_cnn::Session::try_new(Arc::new(m), cfg.model.session_config())?)
+            let model = Arc::new(m);
+            Ok(layout.build_for_engine(|| emg_cnn::Session::try_new(model, cfg.model.session_config())).context("starting the engine's threads")??)
         });
         let refused = match loaded {
             Ok(session) => {

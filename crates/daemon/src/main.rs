@@ -44,10 +44,10 @@ struct Cli {
     /// Window hop in samples (20 = 10 ms, 200 = 100 ms).
     #[arg(long, global = true)]
     hop: Option<usize>,
-    /// Engine threads.
+    /// Engine threads: auto (one on AMX, two elsewhere) or a count.
     #[arg(long)]
-    threads: Option<usize>,
-    /// Engine precision: auto (bf16 where the CPU has AMX or AVX512_BF16), f32 or bf16.
+    threads: Option<emg_daemon::config::Threads>,
+    /// Engine precision: auto (bf16 where the CPU has AVX-512: AMX, AVX512_BF16 or bf16 weights on AVX-512F), f32 or bf16.
     #[arg(long, global = true)]
     precision: Option<String>,
     /// Stop after this many seconds.

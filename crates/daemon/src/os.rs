@@ -142,6 +142,10 @@ pub fn check_shared_memory() -> anyhow::Result<()> {
 pub enum Role {
     /// The engine: its own CPUs, the lowest real-time priority (nothing else runs there).
     Inference,
+    /// The engine's second thread (`model.threads` > 1): the other CPUs, at the engine's
+    /// priority, below every stage there (they preempt it) and above anything at normal
+    /// priority (a busy process does not take its share of the window).
+    EngineWorker,
     /// Voter and look-up table.
     Decision,
     /// The sample source.
@@ -155,7 +159,7 @@ pub enum Role {
 impl Role {
     fn priority_offset(self) -> Option<i32> {
         match self {
-            Role::Inference => Some(0),
+            Role::Inference | Role::EngineWorker => Some(0),
             Role::Decision => Some(1),
             Role::Source => Some(2),
             Role::Hand => Some(3),
@@ -281,6 +285,21 @@ impl Layout {
         ok
     }
 
+    /// Runs `make` on a short-lived thread laid out as [`Role::EngineWorker`] and returns what it
+    /// made: an engine session built there starts its worker threads there, and a thread
+    /// inherits its creator's CPUs and scheduling, so the workers land where the layout puts
+    /// them (the session's own thread, the inference stage, applies [`Role::Inference`]).
+    /// Fails only when no thread can be started.
+    pub fn build_for_engine<T: Send>(&self, make: impl FnOnce() -> T + Send) -> std::io::Result<T> {
+        std::thread::scope(|s| {
+            let h = std::thread::Builder::new().name("emg-engine-setup".into()).spawn_scoped(s, || {
+                self.apply(Role::EngineWorker);
+                make()
+            })?;
+            Ok(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+        })
+    }
+
     /// Locks the process's memory when `realtime.mlockall` asks for it; says once when refused.
     pub fn lock_memory(&self) {
         if !self.rt.mlockall {
@@ -325,4 +344,27 @@ pub fn now_ns() -> u64 {
     // SAFETY: clock_gettime writes the struct we pass; CLOCK_MONOTONIC always exists on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The engine's worker threads start on the CPUs the layout gives them (the others'), not
+    /// on the engine's own core nor wherever the caller runs.
+    #[test]
+    fn threads_started_for_the_engine_land_on_the_other_cpus() {
+        let rt = config::RealtimeConfig { sched_fifo: false, mlockall: false, ..Default::default() };
+        let layout = Layout::plan(&rt);
+        let Some((engine, others)) = layout.cpus() else {
+            eprintln!("one CPU here: no pinning to check");
+            return;
+        };
+        let (engine, others) = (engine.to_vec(), others.to_vec());
+        let started = layout.build_for_engine(|| std::thread::spawn(|| thread_affinity().map(|s| cpus_of(&s))).join().unwrap()).unwrap();
+        assert_eq!(started.as_deref(), Some(&others[..]));
+        assert!(!others.iter().any(|c| engine.contains(c)), "{others:?} / {engine:?}");
+        // The caller keeps its own CPUs.
+        assert!(thread_affinity().map(|s| cpus_of(&s)).unwrap().len() >= engine.len() + others.len());
+    }
 }

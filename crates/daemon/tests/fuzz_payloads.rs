@@ -47,7 +47,7 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
     let n = cases();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed);
     let mut cfg = Config::default();
-    cfg.model.threads = 1;
+    cfg.model.threads = 1.into();
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).unwrap());
     let channels = model.spec().input.channels;
     let classes = model.num_classes();

@@ -180,7 +180,7 @@ fn a_stage_that_fails_stops_the_daemon_naming_it_with_the_hand_safe() {
     let _g = serial();
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     c.ipc.instance = instance("stagefail");
     // A bus error injected into a source that has no bus makes the source stage fail 2 s in.
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
@@ -245,7 +245,7 @@ fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
     let _g = serial();
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     c.ipc.instance = instance("damaged");
     let rec = std::env::temp_dir().join(format!("emg-hostile-damaged-{}.mcap", std::process::id()));
     run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), view: View::Silent, fault: None }).unwrap();

@@ -29,7 +29,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 fn cfg(instance: &str) -> Config {
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     c.ipc.instance = format!("{instance}_{}", std::process::id());
     c.source.subject_seed = 1; // a training subject
     c.source.session_seed = 11; // a session the model has not seen
@@ -210,7 +210,7 @@ fn ten_ms_hop_runs() {
     let _g = serial();
     let mut c = cfg("hop10");
     c.window.hop = 20;
-    c.model.threads = 2;
+    c.model.threads = 2.into();
     let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     // Skipped windows are counted, never hidden: every due window (about 390 in 4 s) is
@@ -273,7 +273,7 @@ fn daemon_and_a_separate_recorder_process() {
     // The recorder joined a running daemon: its session still replays decision for decision.
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     let rep = replay::replay(&c, &out).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
     assert!(rep.predictions > 15 && rep.votes > 10, "{rep:?}");

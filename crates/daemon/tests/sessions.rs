@@ -64,7 +64,7 @@ fn session(name: &str, count: u32) -> (PathBuf, usize) {
 fn cfg(instance: &str, file: &Path) -> Config {
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     c.ipc.instance = format!("{instance}_{}", std::process::id());
     c.source.kind = SourceKind::File;
     c.source.file.path = file.to_path_buf();
@@ -147,7 +147,7 @@ fn calibrate_prints_a_table_and_recommends_an_odd_n() {
     let (p, _) = session("calibrate.mcap", 6);
     let mut c = Config::default();
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     let r = calibrate::calibrate(&c, &p, 11).unwrap();
     let table = r.table();
     eprintln!("{table}");

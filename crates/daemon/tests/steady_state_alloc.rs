@@ -23,7 +23,7 @@ fn stages_allocate_nothing_per_window() {
     let mut c = Config::default();
     c.ipc.instance = format!("alloc_{}", std::process::id());
     c.window.hop = 200;
-    c.model.threads = 1;
+    c.model.threads = 1.into();
     let t = std::thread::spawn(|| {
         std::thread::sleep(Duration::from_secs(2));
         count_allocations_on_threads(|| {

@@ -97,7 +97,8 @@
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
 //! where present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`])
 //! steers `Auto` to another kernel that runs here at the session's precision.
-//! [`Precision::Auto`] is bf16 where AMX or AVX512_BF16 runs, f32 otherwise.
+//! [`Precision::Auto`] is bf16 where an AVX-512 kernel runs (AMX, AVX512_BF16, or the AVX-512F
+//! kernel with bf16 weights: 18 % faster than f32 on an AVX-512F Xeon without either), f32 on faer.
 //!
 //! Why `Auto` never picks [`Kernel::Avx512Bf16`]: measured on one core of this project's
 //! machine (`cargo bench -p emg-cnn`, Table I, batch 1), `vdpbf16ps` peaks at 109 GFLOP/s from

@@ -23,8 +23,8 @@ pub enum Precision {
     F32,
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
-    /// With [`Kernel::Auto`]: `Bf16` where the CPU has AMX or AVX512_BF16 (a bf16 CPU), `F32`
-    /// otherwise. With a kernel named explicitly: `Bf16` on the bf16-only kernels, else `F32`.
+    /// With [`Kernel::Auto`]: `Bf16` where an AVX-512 kernel runs (AMX, AVX512_BF16, or AVX-512F
+    /// with bf16 weights), `F32` on faer. With a kernel named explicitly: `Bf16` on the bf16-only kernels, else `F32`.
     Auto,
 }
 
@@ -174,7 +174,9 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() => Precision::Bf16,
+                    // bf16 wherever an AVX-512 kernel runs it faster than f32: AMX, AVX512_BF16, or
+                    // the AVX-512F kernel's bf16 weights (half the bytes to stream; lib.rs).
+                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() || Kernel::Avx512F32.is_supported() => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };

@@ -310,13 +310,14 @@ fn kernels_resolve_and_refuse() {
     let s = Session::new(Arc::clone(&model), SessionConfig::default());
     assert_eq!(s.config().precision, Precision::F32);
     assert_ne!(s.config().kernel, Kernel::Auto);
-    // Precision::Auto is bf16 exactly where AMX or AVX512_BF16 runs; on AMX where it runs.
+    // Precision::Auto is bf16 exactly where an AVX-512 kernel runs (AMX, AVX512_BF16, or
+    // AVX-512F with bf16 weights); f32 on faer; on AMX where it runs.
     let s = Session::new(
         Arc::clone(&model),
         config(1, 1, Kernel::Auto, Precision::Auto),
     );
     let amx = Kernel::AmxBf16.is_supported();
-    let bf16_cpu = amx || Kernel::Avx512Bf16.is_supported();
+    let bf16_cpu = amx || Kernel::Avx512Bf16.is_supported() || Kernel::Avx512F32.is_supported();
     assert_eq!(
         s.config().precision,
         if bf16_cpu { Precision::Bf16 } else { Precision::F32 }

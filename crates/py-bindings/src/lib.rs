@@ -99,7 +99,7 @@ impl PyModel {
 impl PyModel {
     /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
     /// A `max_batch` whose session would exceed the memory limit raises `ValueError`.
-    /// `precision` is `"f32"` (default), `"bf16"` or `"auto"` (bf16 where the CPU has AMX or AVX512_BF16);
+    /// `precision` is `"f32"` (default), `"bf16"` or `"auto"` (bf16 where the CPU has AVX-512);
     /// `kernel` is `"auto"` (default), `"faer"`, `"avx512"`, `"avx512bf16"` or
     /// `"amx"`; a kernel this CPU cannot run (or AMX / AVX512_BF16 at f32) raises `ValueError`.
     #[staticmethod]

@@ -117,3 +117,20 @@ def test_a_session_of_another_rate_or_width_is_refused_naming_both(trained, tmp_
     with pytest.raises(SystemExit):
         main(["--spec", str(tmp_path / "broken.json"), "--out", str(tmp_path / "x.safetensors"), "--epochs", "0"])
     assert "broken.json: field `sample_rate_hz` is missing" in capsys.readouterr().err
+
+
+def test_autocast_follows_the_cpu(tmp_path, capsys):
+    """bf16 autocast only where the CPU multiplies bf16 in hardware (emulated bf16 trains about
+    3x slower than float32); `--bf16 on|off` overrides, and contradicting switches are refused."""
+    from emg_hand.train import cpu_has_native_bf16
+
+    flags = set()
+    cpuinfo = pathlib.Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("flags"):
+                flags.update(line.split(":", 1)[1].split())
+        assert cpu_has_native_bf16() == bool({"amx_tile", "avx512_bf16"} & flags)
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "m.safetensors"), "--bf16", "on", "--no-bf16", "--epochs", "0"])
+    assert "contradict" in capsys.readouterr().err

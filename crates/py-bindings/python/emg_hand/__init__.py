@@ -137,7 +137,7 @@ class Model:
     def load(cls, path: str, threads: int = 1, max_batch: int = 64, precision: str = "f32", kernel: str = "auto") -> "Model":
         """Loads a weights file written by ``save`` (or by the Rust side). ``precision`` is
         ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
-        it, emulated otherwise) or ``"auto"`` (bf16 where AMX or AVX512_BF16 runs); ``kernel`` is ``"auto"``,
+        it, emulated otherwise) or ``"auto"`` (bf16 where an AVX-512 kernel runs); ``kernel`` is ``"auto"``,
         ``"faer"``, ``"avx512"``, ``"avx512bf16"`` or ``"amx"`` (a kernel this CPU cannot run raises ValueError)."""
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
 

@@ -39,6 +39,22 @@ from .augment import SessionAugment
 from .export import canonical_to_torch, from_torch_state_dict
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bf16 in hardware (AMX tiles or AVX512_BF16), where PyTorch's
+    bf16 autocast is the faster way to train. Without it oneDNN emulates bf16 and a Table I step
+    takes about 3x as long as in float32 (measured on an AVX-512F Xeon without either: 15 against
+    42 windows/s on 2 cores). Asked of PyTorch's CPU probe; False where this PyTorch has none."""
+    probe = getattr(torch, "cpu", None)
+    for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        f = getattr(probe, name, None)
+        try:
+            if f is not None and f():
+                return True
+        except RuntimeError:
+            pass
+    return False
+
+
 def same_pads(n: int, k: int, s: int) -> Tuple[int, int, int]:
     out = math.ceil(n / s)
     total = max((out - 1) * s + k - n, 0)
@@ -593,7 +609,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--beta1", type=float, default=0.9)
     ap.add_argument("--beta2", type=float, default=0.999)
     ap.add_argument("--eps", type=float, default=1e-8)
-    ap.add_argument("--no-bf16", action="store_true", help="train in float32 (slower on CPU)")
+    ap.add_argument("--bf16", default="auto", choices=["auto", "on", "off"], help="bf16 autocast for training: auto = on where the CPU multiplies bf16 in hardware (AMX or AVX512_BF16), float32 elsewhere (emulated bf16 is about 3x slower)")
+    ap.add_argument("--no-bf16", action="store_true", help="the same as --bf16 off")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dropout", type=float, default=0.5, help="rate of the two dropout layers of Table I")
@@ -632,6 +649,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not 0.0 <= args.warmup < 1.0:
         ap.error(f"--warmup must be in [0, 1), found {args.warmup}")
 
+    if args.no_bf16 and args.bf16 == "on":
+        ap.error("--no-bf16 and --bf16 on contradict each other")
+    bf16 = {"on": True, "off": False, "auto": cpu_has_native_bf16()}[args.bf16] and not args.no_bf16
+    print(json.dumps({"autocast": "bf16" if bf16 else "float32", "cpu_native_bf16": cpu_has_native_bf16()}), file=sys.stderr)
     t_start = time.time()
     try:
         spec = Model.load(args.finetune).spec if args.finetune else (load_spec(args.spec) if args.spec else table1_spec())
@@ -647,7 +668,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         opt_state, first_epoch = ckpt.get("optimizer"), int(ckpt.get("epoch") or 0)
         print(json.dumps({"resumed_from": args.from_checkpoint, "epoch": ckpt.get("epoch")}), file=sys.stderr)
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
-                      beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=not args.no_bf16, threads=args.threads,
+                      beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir,
                       schedule=args.schedule, warmup=args.warmup, label_smoothing=args.label_smoothing, augment=args.augment,
                       cpu_minutes=args.cpu_minutes)
