@@ -276,15 +276,6 @@ impl std::str::FromStr for Threads {
     }
 }
 
-impl std::fmt::Display for Threads {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Threads::Auto => f.write_str("auto"),
-            Threads::Count(n) => write!(f, "{n}"),
-        }
-    }
-}
-
 impl Serialize for Threads {
     fn serialize<Z: serde::Serializer>(&self, z: Z) -> Result<Z::Ok, Z::Error> {
         match self {

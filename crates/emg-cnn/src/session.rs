@@ -174,9 +174,10 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    // bf16 wherever an AVX-512 kernel runs it faster than f32: AMX, AVX512_BF16, or
-                    // the AVX-512F kernel's bf16 weights (half the bytes to stream; lib.rs).
-                    Precision::Auto if Kernel::AmxBf16.is_supported() || Kernel::Avx512Bf16.is_supported() || Kernel::Avx512F32.is_supported() => Precision::Bf16,
+                    // bf16 wherever the kernel that would run it is not faer (where bf16 is
+                    // emulated at f32's speed): AMX, or the AVX-512F kernel's bf16 weights (half
+                    // the bytes to stream; lib.rs).
+                    Precision::Auto if Kernel::fastest(Precision::Bf16) != Kernel::Faer => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
