@@ -307,7 +307,7 @@ impl<'de> Deserialize<'de> for Threads {
     }
 }
 
-/// The engine's precision, as written in the configuration (`auto`, `f32`, `bf16`).
+/// The engine's precision, as written in the configuration (`auto`, `f32`, `bf16`, `int8`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Precision(pub emg_cnn::Precision);
@@ -325,12 +325,13 @@ impl From<Precision> for String {
             emg_cnn::Precision::F32 => "f32",
             emg_cnn::Precision::Bf16 => "bf16",
             emg_cnn::Precision::Auto => "auto",
+            emg_cnn::Precision::Int8 => "int8",
         }
         .into()
     }
 }
 
-/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx512`, `avx512bf16`, `amx`).
+/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx512`, `avx512bf16`, `amx`, `avx512vnni`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Kernel(pub emg_cnn::Kernel);

@@ -27,6 +27,18 @@ pub(crate) fn has_avx512bf16() -> bool {
     }
 }
 
+/// AVX512_VNNI (`vpdpbusd`) beside AVX-512F: the int8 kernel.
+pub(crate) fn has_avx512vnni() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512vnni")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// AMX-TILE and AMX-BF16 in CPUID, enabled by the OS in XCR0, and (Linux) the permission to
 /// use tile data granted to this process. Asked once; the answer is cached.
 pub(crate) fn amx_usable() -> bool {

@@ -164,6 +164,8 @@ mod avx512;
 mod avx512bf16;
 mod cpu;
 mod error;
+#[cfg(target_arch = "x86_64")]
+mod vnni;
 mod limits;
 mod model;
 mod pool;

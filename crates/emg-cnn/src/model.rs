@@ -77,6 +77,9 @@ pub(crate) struct PackCache {
     amx: OnceLock<Vec<Option<crate::amx::PackedAmx>>>,
     /// Canonical conv weights rounded to bf16 (the faer kernel at bf16 precision).
     rounded: OnceLock<Vec<Option<Vec<f32>>>>,
+    /// Int8 weights of the layers `Precision::Int8` quantizes (`None` for every other layer).
+    #[cfg(target_arch = "x86_64")]
+    int8: OnceLock<Vec<Option<crate::vnni::PackedI8>>>,
 }
 
 /// Fills `cell` with `make()` unless it is full; `None` if `make` fails (a refused allocation).
@@ -519,6 +522,38 @@ impl Model {
         .map(Vec::as_slice)
     }
 
+    /// The int8 weights of the layers `Precision::Int8` quantizes ([`crate::vnni::int8_layer`]:
+    /// the input is a ReLU convolution's output, ...), `None` for the others; packed on first use.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn packed_i8(&self) -> Option<&[Option<crate::vnni::PackedI8>]> {
+        fill(&self.packed.int8, || {
+            let mut out = Vec::new();
+            out.try_reserve_exact(self.plan.len()).ok()?;
+            // The input of a layer comes from the previous compute layer (flatten and dropout
+            // change nothing at inference).
+            let mut relu_conv_before = false;
+            for (i, p) in self.plan.iter().enumerate() {
+                match (p, self.params(i)) {
+                    (LayerPlan::Conv(c), Some(w)) => {
+                        out.push(if crate::vnni::int8_layer(c, relu_conv_before) {
+                            Some(crate::vnni::PackedI8::pack(c.kernel * c.in_channels, c.filters, &w.weight)?)
+                        } else {
+                            None
+                        });
+                        relu_conv_before = c.activation == crate::spec::Activation::Relu;
+                    }
+                    (LayerPlan::Dense(_), _) => {
+                        out.push(None);
+                        relu_conv_before = false;
+                    }
+                    _ => out.push(None),
+                }
+            }
+            Some(out)
+        })
+        .map(Vec::as_slice)
+    }
+
     /// The canonical conv weights rounded to bf16, made on first use.
     pub(crate) fn rounded_weights(&self) -> Option<&[Option<Vec<f32>>]> {
         fill(&self.packed.rounded, || {
@@ -544,6 +579,9 @@ impl Model {
                 }
             }
             if let Some(v) = self.packed.amx.get() {
+                total += v.iter().flatten().map(|p| p.bytes() as u64).sum::<u64>();
+            }
+            if let Some(v) = self.packed.int8.get() {
                 total += v.iter().flatten().map(|p| p.bytes() as u64).sum::<u64>();
             }
         }

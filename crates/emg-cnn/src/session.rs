@@ -26,6 +26,11 @@ pub enum Precision {
     /// With [`Kernel::Auto`]: `Bf16` where an AVX-512 kernel runs (AMX, AVX512_BF16, or AVX-512F
     /// with bf16 weights), `F32` on faer. With a kernel named explicitly: `Bf16` on the bf16-only kernels, else `F32`.
     Auto,
+    /// u8 activations x int8 weights summed exactly in i32 on the convolutions where the f32
+    /// FMA rate bounds the layer (ReLU input, at least 32 output rows: Table I's conv2), `Bf16`
+    /// on the others; the [`Kernel::Avx512Vnni`] kernel only (AVX512_VNNI). Never chosen by
+    /// `Auto`: opt in where a CPU without AMX needs the speed (the crate docs give the error).
+    Int8,
 }
 
 impl std::str::FromStr for Precision {
@@ -35,8 +40,9 @@ impl std::str::FromStr for Precision {
             "f32" => Ok(Precision::F32),
             "bf16" => Ok(Precision::Bf16),
             "auto" => Ok(Precision::Auto),
+            "int8" => Ok(Precision::Int8),
             _ => Err(format!(
-                "unknown precision {s:?}: expected f32, bf16 or auto"
+                "unknown precision {s:?}: expected f32, bf16, int8 or auto"
             )),
         }
     }
@@ -67,6 +73,9 @@ pub enum Kernel {
     Avx512Bf16,
     /// AMX tiles, bf16 only (x86_64 with AMX-BF16 and the OS's permission).
     AmxBf16,
+    /// AVX512_VNNI `vpdpbusd` on the layers [`Precision::Int8`] quantizes, the AVX-512F kernel
+    /// with bf16 weights on the others; int8 only.
+    Avx512Vnni,
 }
 
 /// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `avx512bf16`, `amx` or `auto`.
@@ -81,8 +90,9 @@ impl std::str::FromStr for Kernel {
             "avx512" | "avx512f32" | "avx512-f32" => Ok(Kernel::Avx512F32),
             "avx512bf16" | "avx512-bf16" => Ok(Kernel::Avx512Bf16),
             "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
+            "avx512vnni" | "avx512-vnni" | "vnni" => Ok(Kernel::Avx512Vnni),
             _ => Err(format!(
-                "unknown kernel {s:?}: expected faer, avx512, avx512bf16, amx or auto"
+                "unknown kernel {s:?}: expected faer, avx512, avx512bf16, amx, avx512vnni or auto"
             )),
         }
     }
@@ -96,6 +106,7 @@ impl std::fmt::Display for Kernel {
             Kernel::Avx512F32 => "avx512",
             Kernel::Avx512Bf16 => "avx512bf16",
             Kernel::AmxBf16 => "amx",
+            Kernel::Avx512Vnni => "avx512vnni",
         })
     }
 }
@@ -108,26 +119,35 @@ impl Kernel {
             Kernel::Avx512F32 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512f(),
             Kernel::Avx512Bf16 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512bf16(),
             Kernel::AmxBf16 => cfg!(target_arch = "x86_64") && crate::cpu::amx_usable(),
+            Kernel::Avx512Vnni => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512vnni(),
         }
     }
 
     /// The kernels this machine runs (not `Auto`), portable first.
     pub fn available() -> Vec<Kernel> {
-        [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16]
+        [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni]
             .into_iter()
             .filter(|k| k.is_supported())
             .collect()
     }
 
     /// Whether the kernel computes at `precision` (`Auto` resolved): the AMX and AVX512_BF16
-    /// kernels compute bf16 only, the others both.
+    /// kernels compute bf16 only, `Avx512Vnni` int8 only, faer and the AVX-512F kernel f32 and bf16.
     pub fn computes(self, precision: Precision) -> bool {
-        !(matches!(self, Kernel::AmxBf16 | Kernel::Avx512Bf16) && precision == Precision::F32)
+        match self {
+            Kernel::Avx512Vnni => precision == Precision::Int8,
+            _ if precision == Precision::Int8 => false,
+            Kernel::AmxBf16 | Kernel::Avx512Bf16 => precision != Precision::F32,
+            _ => true,
+        }
     }
 
     /// The fastest kernel here for a resolved precision.
     fn fastest(precision: Precision) -> Kernel {
-        if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
+        if precision == Precision::Int8 {
+            // The one int8 kernel (`resolve` refuses int8 where it does not run).
+            Kernel::Avx512Vnni
+        } else if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
             Kernel::AmxBf16
         } else if Kernel::Avx512F32.is_supported() {
             Kernel::Avx512F32
@@ -181,11 +201,14 @@ impl SessionConfig {
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
+                if precision == Precision::Int8 && !Kernel::Avx512Vnni.is_supported() {
+                    return Err(err("int8 needs AVX512_VNNI (the avx512vnni kernel), which this CPU lacks"));
+                }
                 let wanted = match std::env::var(KERNEL_ENV) {
                     Ok(v) => v.parse::<Kernel>().map_err(|_| SessionError::Kernel {
                         kernel: self.kernel,
                         precision: self.precision,
-                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, avx512bf16, amx, auto",
+                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, avx512bf16, amx, avx512vnni, auto",
                     })?,
                     Err(_) => Kernel::Auto,
                 };
@@ -204,12 +227,17 @@ impl SessionConfig {
                     return Err(err("this CPU (or OS) does not run it"));
                 }
                 let precision = match self.precision {
+                    Precision::Auto if k == Kernel::Avx512Vnni => Precision::Int8,
                     Precision::Auto if !k.computes(Precision::F32) => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
                 if !k.computes(precision) {
-                    return Err(err("this kernel computes bf16 only"));
+                    return Err(err(match k {
+                        Kernel::Avx512Vnni => "this kernel computes int8 only",
+                        _ if precision == Precision::Int8 => "int8 runs on the avx512vnni kernel only",
+                        _ => "this kernel computes bf16 only",
+                    }));
                 }
                 Ok((k, precision))
             }
@@ -310,6 +338,9 @@ enum Exec {
     /// The AMX layout (bf16 conv inputs, B tiles) computed with `vdpbf16ps`.
     #[cfg(target_arch = "x86_64")]
     Avx512Bf16,
+    /// `vpdpbusd` on the int8 layers, `Avx512` with bf16 weights on the others.
+    #[cfg(target_arch = "x86_64")]
+    Vnni,
 }
 
 /// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
@@ -334,6 +365,11 @@ pub struct Session {
     /// AMX: the bf16 inputs of every convolution (window stride `window_stride + SLACK`);
     /// empty otherwise.
     bufs16: Vec<Vec<u16>>,
+    /// Int8: the u8 inputs of the int8 layers (window stride `window_stride + vnni::SLACK`),
+    /// beside their f32 inputs; empty for every other slot, and for every other precision.
+    bufs8: Vec<Vec<u8>>,
+    /// Int8: the activation scale of each window of the layer being computed.
+    scales: Vec<f32>,
     softmax: bool,
 }
 
@@ -410,7 +446,7 @@ impl Session {
         let (kernel, precision) = config
             .resolve()
             .or_else(|_| {
-                let p = if config.precision == Precision::Bf16 {
+                let p = if matches!(config.precision, Precision::Bf16 | Precision::Int8) {
                     Precision::Bf16
                 } else {
                     Precision::F32
@@ -456,6 +492,8 @@ impl Session {
             slots,
             bufs,
             bufs16: Vec::new(),
+            bufs8: Vec::new(),
+            scales: Vec::new(),
             softmax,
         };
         session.forward(1, None);
@@ -478,7 +516,8 @@ impl Session {
             precision,
             ..config
         };
-        let bf16 = precision == Precision::Bf16;
+        // Int8 computes its other layers as bf16 does.
+        let bf16 = matches!(precision, Precision::Bf16 | Precision::Int8);
         let packing = || SessionError::Alloc {
             max_batch: config.max_batch,
             bytes: model.footprint().param_bytes,
@@ -498,6 +537,12 @@ impl Session {
             Kernel::Avx512Bf16 => {
                 model.packed_amx().ok_or_else(packing)?;
                 Exec::Avx512Bf16
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512Vnni => {
+                model.packed_f32(true).ok_or_else(packing)?;
+                model.packed_i8().ok_or_else(packing)?;
+                Exec::Vnni
             }
             _ => {
                 if bf16 {
@@ -541,6 +586,26 @@ impl Session {
                 }
             }
         }
+        let mut bufs8 = Vec::new();
+        let mut scales = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        if exec == Exec::Vnni {
+            let int8 = model.packed_i8().ok_or_else(packing)?;
+            for (i, s) in slots.iter().enumerate() {
+                let quantized = matches!(steps.get(i), Some(Step::Conv { layer }) if int8[*layer].is_some());
+                if quantized {
+                    let n = (s.window_stride + crate::vnni::SLACK).checked_mul(config.max_batch);
+                    let mut v = Vec::new();
+                    n.and_then(|n| v.try_reserve_exact(n).ok().map(|_| v.resize(n, 0u8)))
+                        .ok_or_else(|| alloc_err(n, 1))?;
+                    bufs8.push(v);
+                } else {
+                    bufs8.push(Vec::new());
+                }
+            }
+            scales.try_reserve_exact(config.max_batch).map_err(|_| alloc_err(Some(config.max_batch), 4))?;
+            scales.resize(config.max_batch, 0.0f32);
+        }
         let pool = (config.threads > 1).then(|| Pool::new(config.threads));
         let mut session = Session {
             model,
@@ -552,6 +617,8 @@ impl Session {
             slots,
             bufs,
             bufs16,
+            bufs8,
+            scales,
             softmax,
         };
         if warm {
@@ -709,7 +776,50 @@ impl Session {
                             }
                         }
                         #[cfg(target_arch = "x86_64")]
-                        Exec::Avx512 => {
+                        Exec::Avx512 | Exec::Vnni => {
+                            let int8 = |l: usize| {
+                                if self.exec == Exec::Vnni {
+                                    model.packed_i8().and_then(|v| v[l].as_ref())
+                                } else {
+                                    None
+                                }
+                            };
+                            let next_int8 = match self.steps.get(si + 1) {
+                                Some(Step::Conv { layer: l }) => int8(*l).is_some(),
+                                _ => false,
+                            };
+                            // Outputs that the next layer quantizes are not rounded to bf16 first.
+                            let round = self.bf16 && next_conv && !next_int8;
+                            if let Some(w) = int8(layer) {
+                                let ws = src_slot.window_stride;
+                                let ws8 = ws + crate::vnni::SLACK;
+                                let q = &mut self.bufs8[si];
+                                for b in 0..batch {
+                                    // SAFETY: this kernel runs only where AVX512_VNNI (and so
+                                    // AVX-512F) is present.
+                                    self.scales[b] = unsafe {
+                                        crate::vnni::quantize(&src[b * ws..(b + 1) * ws], &mut q[b * ws8..b * ws8 + ws])
+                                    };
+                                }
+                                let job = VnniJob {
+                                    conv: c,
+                                    weight: w,
+                                    bias: &p.bias,
+                                    src: &self.bufs8[si],
+                                    src_stride: ws8,
+                                    scales: &self.scales[..batch],
+                                    dst: dst.as_mut_ptr(),
+                                    dst_len: dst.len(),
+                                    dst_stride: dst_slot.window_stride,
+                                    dst_offset: dst_slot.offset,
+                                    round,
+                                };
+                                run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
+                                if let (Some(t), Some(t0)) = (times.as_deref_mut(), t0) {
+                                    t[si] = t0.elapsed();
+                                }
+                                continue;
+                            }
                             let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer])
                             else {
                                 unreachable!()
@@ -725,7 +835,7 @@ impl Session {
                                 dst_stride: dst_slot.window_stride,
                                 dst_offset: dst_slot.offset,
                                 batch,
-                                round: self.bf16 && next_conv,
+                                round,
                             };
                             run_parts(&self.pool, w.panels(), &|u0, u1| job.run(u0, u1));
                         }
@@ -951,6 +1061,63 @@ impl Bf16Job<'_> {
                     crate::avx512bf16::conv(&args, self.weight, b0, b1)
                 }
             };
+        }
+    }
+}
+
+/// One int8 convolution over a batch (`vpdpbusd`), splittable by 16-filter block.
+#[cfg(target_arch = "x86_64")]
+struct VnniJob<'a> {
+    conv: ConvPlan,
+    weight: &'a crate::vnni::PackedI8,
+    bias: &'a [f32],
+    /// The quantized inputs, `src_stride` bytes per window (the K-padding slack included).
+    src: &'a [u8],
+    src_stride: usize,
+    /// One activation scale per window.
+    scales: &'a [f32],
+    dst: *mut f32,
+    dst_len: usize,
+    dst_stride: usize,
+    dst_offset: usize,
+    round: bool,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for VnniJob<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl VnniJob<'_> {
+    /// Computes blocks `[b0, b1)` of every window.
+    fn run(&self, b0: usize, b1: usize) {
+        let c = &self.conv;
+        if b0 >= b1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        assert!((c.out_time - 1) * src_row + k.div_ceil(4) * 4 <= self.src_stride && self.bias.len() == c.filters);
+        for (b, &scale) in self.scales.iter().enumerate() {
+            let out_at = b * self.dst_stride + self.dst_offset;
+            assert!(out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len, "conv output out of bounds");
+            assert!((b + 1) * self.src_stride <= self.src.len(), "conv input out of bounds");
+            let args = crate::vnni::ConvArgs {
+                // SAFETY: in bounds (checked above).
+                src: unsafe { self.src.as_ptr().add(b * self.src_stride) },
+                src_row,
+                scale,
+                m: c.out_time,
+                dst: unsafe { self.dst.add(out_at) },
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+                round: self.round,
+            };
+            // SAFETY: the session picks this kernel only where AVX512_VNNI and AVX-512F are
+            // present; the buffers were checked above (the u8 buffers carry the K-padding
+            // slack); parts write disjoint blocks, and the caller waits for all.
+            unsafe { crate::vnni::conv(&args, self.weight, b0, b1) };
         }
     }
 }

@@ -21,14 +21,15 @@ static GLOBAL: CountingAlloc = CountingAlloc::new();
 fn steady_state_runs_allocate_nothing() {
     let model = Arc::new(Model::random(ModelSpec::table1(), 5).unwrap());
     let n = model.window_len();
-    // Every path this machine runs: each f32 kernel, and each kernel at bf16 (AMX, or
-    // emulated on faer / AVX-512).
+    // Every path this machine runs: each kernel at each precision it computes (f32; bf16 on
+    // AMX, AVX512_BF16, or emulated on faer / AVX-512; int8 on AVX512_VNNI).
     let mut paths = Vec::new();
     for kernel in Kernel::available() {
-        if kernel.computes(Precision::F32) {
-            paths.push((kernel, Precision::F32));
+        for precision in [Precision::F32, Precision::Bf16, Precision::Int8] {
+            if kernel.computes(precision) {
+                paths.push((kernel, precision));
+            }
         }
-        paths.push((kernel, Precision::Bf16));
     }
     for (kernel, precision) in paths {
         for (threads, batch) in [(1usize, 1usize), (1, 4), (2, 1), (2, 4)] {

@@ -22,13 +22,18 @@ fn f32_kernels() -> Vec<Kernel> {
 fn bf16_only_kernels() -> Vec<Kernel> {
     Kernel::available()
         .into_iter()
-        .filter(|k| !k.computes(Precision::F32))
+        .filter(|k| k.computes(Precision::Bf16) && !k.computes(Precision::F32))
         .collect()
 }
 
 /// Every kernel this machine runs at bf16 precision (faer and AVX-512 emulate it).
 fn bf16_kernels() -> Vec<Kernel> {
-    Kernel::available()
+    Kernel::available().into_iter().filter(|k| k.computes(Precision::Bf16)).collect()
+}
+
+/// The int8 kernel, where this machine runs it (AVX512_VNNI).
+fn int8_kernels() -> Vec<Kernel> {
+    Kernel::available().into_iter().filter(|k| k.computes(Precision::Int8)).collect()
 }
 
 fn config(threads: usize, max_batch: usize, kernel: Kernel, precision: Precision) -> SessionConfig {
@@ -115,10 +120,11 @@ fn table1_matches_reference_batch1_and_batch2_two_threads() {
     check(model, 2, 2, 2).unwrap();
 }
 
-/// The bf16 precision against the float64 reference of the exact model, within the derived
-/// bounds of `reference::forward_bf16_bound`: the rigorous worst case (probabilities and logit
-/// differences), and logit differences within 6 of the propagated standard deviations. Returns
-/// the largest error / (6 sigma) ratio seen.
+/// The bf16 precision (or, `cfg.precision` Int8, the int8 one) against the float64 reference of
+/// the exact model, within the derived bounds of `reference::forward_bf16_bound` (or
+/// `forward_int8_bound`): the rigorous worst case (probabilities and logit differences), and
+/// logit differences within 6 of the propagated standard deviations. Returns the largest error
+/// / (6 sigma) ratio seen.
 fn check_bf16(
     model: &Arc<Model>,
     batch: usize,
@@ -131,15 +137,20 @@ fn check_bf16(
     let input = reference::input(n * batch, seed);
     let mut out = vec![0.0f32; k * batch];
     let mut session = Session::try_new(Arc::clone(model), cfg).unwrap();
+    let int8 = cfg.precision == Precision::Int8;
     assert_eq!(
         (session.config().kernel, session.config().precision),
-        (cfg.kernel, Precision::Bf16)
+        (cfg.kernel, if int8 { Precision::Int8 } else { Precision::Bf16 })
     );
     session.run(&input, batch, &mut out).unwrap();
     let mut worst = 0.0f64;
     for b in 0..batch {
-        let (logits, probs, logit_err, prob_err, sigma) =
-            reference::forward_bf16_bound(model, &input[b * n..(b + 1) * n]);
+        let window = &input[b * n..(b + 1) * n];
+        let (logits, probs, logit_err, prob_err, sigma) = if int8 {
+            reference::forward_int8_bound(model, window)
+        } else {
+            reference::forward_bf16_bound(model, window)
+        };
         let got = &out[b * k..(b + 1) * k];
         for ((g, p), e) in got.iter().zip(&probs).zip(&prob_err) {
             // f32 output rounding and softmax arithmetic on top of the bound.
@@ -230,11 +241,13 @@ fn table1_every_f32_kernel_within_reference_bounds_1_and_2_threads() {
 fn table1_f32_kernels_give_the_same_bits_on_1_and_2_threads() {
     let model = Arc::new(he_table1(3));
     let input = reference::input(model.window_len(), 21);
-    for kernel in f32_kernels().into_iter().chain(bf16_only_kernels()) {
+    for kernel in f32_kernels().into_iter().chain(bf16_only_kernels()).chain(int8_kernels()) {
         let precision = if kernel.computes(Precision::F32) {
             Precision::F32
-        } else {
+        } else if kernel.computes(Precision::Bf16) {
             Precision::Bf16
+        } else {
+            Precision::Int8
         };
         let mut outs = Vec::new();
         for threads in [1, 2] {
@@ -259,6 +272,57 @@ fn table1_bf16_within_derived_bound_every_kernel() {
                 let worst =
                     check_bf16(m, 2, config(threads, 2, kernel, Precision::Bf16), 13).unwrap();
                 println!("bf16 {kernel} {threads} thread(s) {name}: largest logit error / (6 sigma) {worst:.3}");
+            }
+        }
+    }
+}
+
+#[test]
+fn table1_int8_within_derived_bound() {
+    let he = Arc::new(he_table1(7));
+    let glorot = Arc::new(Model::random(ModelSpec::table1(), 42).unwrap());
+    // Table I quantizes conv2 only (the rule in the crate docs).
+    let quantized: Vec<usize> = (0..he.plan().len()).filter(|&i| reference::int8_layers(&he)[i]).collect();
+    assert_eq!(quantized, [1]);
+    for kernel in int8_kernels() {
+        for threads in [1, 2] {
+            for (name, m) in [("he", &he), ("glorot", &glorot)] {
+                let worst = check_bf16(m, 2, config(threads, 2, kernel, Precision::Int8), 13).unwrap();
+                println!("int8 {kernel} {threads} thread(s) {name}: largest logit error / (6 sigma) {worst:.3}");
+            }
+        }
+    }
+}
+
+/// The int8 kernel's edge cases: K not a multiple of 4 (350 = 7 x 50) and a multiple (280),
+/// patch rows an even number of bytes apart that is not a multiple of 4 (stride 2 x 50), filters
+/// that fill no whole 16-filter block (50: 16 + 16 + 16 + 2) and an odd block count (40), batch 1
+/// and 3, 1 and 2 threads; a window of zeros after the first ReLU (scale 0) gives the biases.
+#[test]
+fn int8_odd_shapes_within_derived_bound() {
+    let conv = |filters, kernel, stride, padding| Layer::Conv1d { filters, kernel, stride, padding, activation: Activation::Relu };
+    for (filters1, filters2) in [(50, 40), (40, 50)] {
+        let spec = ModelSpec {
+            input: InputShape { time: 96, channels: 7 },
+            sample_rate_hz: 200.0,
+            units: "mV".into(),
+            class_names: (0..5).map(|i| format!("c{i}")).collect(),
+            layers: vec![
+                conv(filters1, 37, 1, Padding::Same),
+                conv(filters2, 7, 2, Padding::Valid),
+                conv(24, 5, 2, Padding::Same),
+                Layer::Flatten,
+                Layer::Dense { units: 5, activation: Activation::None },
+                Layer::Softmax,
+            ],
+        };
+        let model = Arc::new(Model::random(spec, 9).unwrap());
+        assert_eq!(reference::int8_layers(&model), [false, true, false, false, false, false]);
+        for kernel in int8_kernels() {
+            for threads in [1, 2] {
+                for batch in [1, 3] {
+                    check_bf16(&model, batch, config(threads, batch, kernel, Precision::Int8), 17).unwrap();
+                }
             }
         }
     }
@@ -335,12 +399,38 @@ fn kernels_resolve_and_refuse() {
         assert_eq!(s.config().kernel, Kernel::Avx512F32);
     }
     if !amx {
-        assert!(Session::try_new(model, config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
+        assert!(Session::try_new(Arc::clone(&model), config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
     }
     assert_eq!("avx512".parse::<Kernel>(), Ok(Kernel::Avx512F32));
     assert_eq!("avx512bf16".parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!(Kernel::Avx512Bf16.to_string().parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
+    // Int8 runs on the avx512vnni kernel only, chosen by name or by Auto, and never by
+    // Precision::Auto; where AVX512_VNNI is missing it is refused, naming why.
+    assert_eq!("int8".parse::<Precision>(), Ok(Precision::Int8));
+    assert_eq!("avx512vnni".parse::<Kernel>(), Ok(Kernel::Avx512Vnni));
+    assert_eq!(Kernel::Avx512Vnni.to_string(), "avx512vnni");
+    for kernel in [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16] {
+        assert!(!kernel.computes(Precision::Int8), "{kernel}");
+    }
+    assert!(!Kernel::Avx512Vnni.computes(Precision::F32) && !Kernel::Avx512Vnni.computes(Precision::Bf16));
+    let e = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Faer, Precision::Int8)).unwrap_err();
+    assert!(e.to_string().contains("avx512vnni"), "{e}");
+    let auto_int8 = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Int8));
+    if Kernel::Avx512Vnni.is_supported() {
+        let s = auto_int8.unwrap();
+        assert_eq!((s.config().kernel, s.config().precision), (Kernel::Avx512Vnni, Precision::Int8));
+        let s = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Avx512Vnni, Precision::Auto)).unwrap();
+        assert_eq!(s.config().precision, Precision::Int8);
+        let e = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Avx512Vnni, Precision::F32)).unwrap_err();
+        assert!(e.to_string().contains("int8 only"), "{e}");
+    } else {
+        let e = auto_int8.unwrap_err();
+        assert!(e.to_string().contains("AVX512_VNNI"), "{e}");
+        // The infallible constructor falls back to bf16 (the nearest precision).
+        let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Int8));
+        assert_eq!(s.config().precision, Precision::Bf16);
+    }
 }
 
 #[test]

@@ -132,6 +132,49 @@ pub fn forward_bf16_bound(
     model: &Model,
     window: &[f32],
 ) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+    forward_bound(model, window, &vec![false; model.plan().len()])
+}
+
+/// The layers `Precision::Int8` quantizes, by the rule of the crate docs: a convolution whose
+/// input is a ReLU convolution's output, whose K sums fit i32 (K * 255 * 127 <= i32::MAX) and
+/// which has at least 32 output rows.
+pub fn int8_layers(model: &Model) -> Vec<bool> {
+    let mut relu_conv_before = false;
+    model
+        .plan()
+        .iter()
+        .map(|p| match p {
+            LayerPlan::Conv(c) => {
+                let q = relu_conv_before && c.kernel * c.in_channels <= i32::MAX as usize / (255 * 127) && c.out_time >= 32;
+                relu_conv_before = c.activation == Activation::Relu;
+                q
+            }
+            LayerPlan::Dense(_) => {
+                relu_conv_before = false;
+                false
+            }
+            _ => false,
+        })
+        .collect()
+}
+
+/// [`forward_bf16_bound`] for `Precision::Int8`: the layers of [`int8_layers`] take their input
+/// quantized to u8 with one scale per window, `a = max x / 255` (|error| <= a / 2, variance
+/// a^2 / 12), and their weights to int8 with one scale per filter, `s = max |w| / 127` (|error|
+/// <= s / 2, variance s^2 / 12); the i32 sums are exact, the scaling back a few f32 roundings.
+/// Every other convolution is bf16, as above.
+pub fn forward_int8_bound(
+    model: &Model,
+    window: &[f32],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+    forward_bound(model, window, &int8_layers(model))
+}
+
+fn forward_bound(
+    model: &Model,
+    window: &[f32],
+    int8: &[bool],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let u3 = U_BF16 * U_BF16 / 3.0;
     let f3 = (1.0f64 / 16_777_216.0).powi(2) / 3.0;
     let u = U_BF16;
@@ -145,6 +188,67 @@ pub fn forward_bf16_bound(
     let mut logit_var = Vec::new();
     for (i, p) in model.plan().iter().enumerate() {
         match p {
+            LayerPlan::Conv(cv) if int8[i] => {
+                let w = model.tensor(&weight_name(i)).unwrap();
+                let b = model.tensor(&bias_name(i)).unwrap();
+                // The engine's scale comes from its own activations, within `e` of these.
+                let top = x.iter().zip(&e).map(|(xv, ev)| xv + ev).fold(0.0f64, f64::max);
+                let qa = 0.5001 * top / 255.0;
+                let va = (top / 255.0).powi(2) / 12.0;
+                let mut sw = vec![0.0f64; cv.filters];
+                for row in w.chunks_exact(cv.filters) {
+                    for (f, wv) in row.iter().enumerate() {
+                        sw[f] = sw[f].max((*wv as f64).abs() / 127.0);
+                    }
+                }
+                // f32 roundings of the scaling back: the i32 sum to f32, times the scale, plus
+                // the bias (a fused multiply-add), and the scale's own product.
+                let g = 4.0 / 16_777_216.0;
+                let mut y = vec![0.0f64; cv.out_time * cv.filters];
+                let mut ey = vec![0.0f64; cv.out_time * cv.filters];
+                let mut vy = vec![0.0f64; cv.out_time * cv.filters];
+                let mut mag = vec![0.0f64; cv.filters];
+                for o in 0..cv.out_time {
+                    let yo = &mut y[o * cv.filters..(o + 1) * cv.filters];
+                    let eo = &mut ey[o * cv.filters..(o + 1) * cv.filters];
+                    let vo = &mut vy[o * cv.filters..(o + 1) * cv.filters];
+                    for (f, v) in yo.iter_mut().enumerate() {
+                        *v = b[f] as f64;
+                        mag[f] = (b[f] as f64).abs();
+                    }
+                    for k in 0..cv.kernel {
+                        let pos = (o * cv.stride + k) as isize - cv.pad_left as isize;
+                        if pos < 0 || pos >= t as isize {
+                            continue;
+                        }
+                        for ci in 0..c {
+                            let at = pos as usize * c + ci;
+                            let (xv, ev) = (x[at], e[at] + qa);
+                            let row = &w[(k * cv.in_channels + ci) * cv.filters..][..cv.filters];
+                            for (f, wv) in row.iter().enumerate() {
+                                let wv = *wv as f64;
+                                let qw = 0.5001 * sw[f];
+                                yo[f] += xv * wv;
+                                eo[f] += wv.abs() * ev + qw * (xv.abs() + ev);
+                                vo[f] += wv * wv * (var[at] + va) + (xv * xv + var[at]) * sw[f] * sw[f] / 12.0;
+                                mag[f] += ((wv.abs() + qw) * (xv.abs() + ev)).abs();
+                            }
+                        }
+                    }
+                    for f in 0..cv.filters {
+                        eo[f] += g * mag[f];
+                        vo[f] += f3 * mag[f] * mag[f];
+                    }
+                    for v in yo.iter_mut() {
+                        *v = act(*v, cv.activation);
+                    }
+                }
+                x = y;
+                e = ey;
+                var = vy;
+                t = cv.out_time;
+                c = cv.filters;
+            }
             LayerPlan::Conv(cv) => {
                 let w = model.tensor(&weight_name(i)).unwrap();
                 let b = model.tensor(&bias_name(i)).unwrap();

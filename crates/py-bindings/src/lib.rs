@@ -99,9 +99,10 @@ impl PyModel {
 impl PyModel {
     /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
     /// A `max_batch` whose session would exceed the memory limit raises `ValueError`.
-    /// `precision` is `"f32"` (default), `"bf16"` or `"auto"` (bf16 where the CPU has AVX-512);
-    /// `kernel` is `"auto"` (default), `"faer"`, `"avx512"`, `"avx512bf16"` or
-    /// `"amx"`; a kernel this CPU cannot run (or AMX / AVX512_BF16 at f32) raises `ValueError`.
+    /// `precision` is `"f32"` (default), `"bf16"`, `"int8"` (AVX512_VNNI) or `"auto"` (bf16
+    /// where the CPU has AVX-512); `kernel` is `"auto"` (default), `"faer"`, `"avx512"`,
+    /// `"avx512bf16"`, `"amx"` or `"avx512vnni"`; a kernel this CPU cannot run (or one that does
+    /// not compute the precision) raises `ValueError`.
     #[staticmethod]
     #[pyo3(signature = (path, threads = 1, max_batch = 64, precision = "f32", kernel = "auto"))]
     fn load(path: &str, threads: usize, max_batch: usize, precision: &str, kernel: &str) -> PyResult<Self> {

@@ -137,8 +137,10 @@ class Model:
     def load(cls, path: str, threads: int = 1, max_batch: int = 64, precision: str = "f32", kernel: str = "auto") -> "Model":
         """Loads a weights file written by ``save`` (or by the Rust side). ``precision`` is
         ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
-        it, emulated otherwise) or ``"auto"`` (bf16 where an AVX-512 kernel runs); ``kernel`` is ``"auto"``,
-        ``"faer"``, ``"avx512"``, ``"avx512bf16"`` or ``"amx"`` (a kernel this CPU cannot run raises ValueError)."""
+        it, emulated otherwise), ``"int8"`` (u8 x int8 products on the layers the engine quantizes,
+        bf16 on the others; CPUs with AVX512_VNNI) or ``"auto"`` (bf16 where an AVX-512 kernel runs);
+        ``kernel`` is ``"auto"``, ``"faer"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
+        ``"avx512vnni"`` (a kernel this CPU cannot run raises ValueError)."""
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
 
     @classmethod

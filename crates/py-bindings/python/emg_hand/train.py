@@ -636,7 +636,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
-    ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
+    ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "int8", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
     ap.add_argument("--baselines", action="store_true", help="also fit classical models (LDA on Hudgins TD, LDA / QDA on log-TD + covariance, per subject) on the training windows and score them on every split")
     args = ap.parse_args(argv)
     for name in ("sessions_per_subject", "epochs", "windows_per_epoch", "batch", "val_windows"):
