@@ -20,7 +20,28 @@ mod agreement;
 use std::time::Instant;
 
 fn plan(subjects: Vec<u64>, windows_per_subject: usize, break_bf16: bool) -> agreement::Plan {
-    agreement::Plan { subjects, session_offset: 1000, windows_per_subject, hop: 100, fifo: 5, batch: 1, break_bf16 }
+    agreement::Plan { subjects, session_offset: 1000, windows_per_subject, hop: 100, fifo: 5, batch: 1, break_bf16, precision: emg_cnn::Precision::Bf16 }
+}
+
+/// The opt-in int8 precision (AVX512_VNNI, where this CPU has it) on the same windows. Over
+/// 24,000 windows it agreed on 99.60 % (bf16: 99.78 %), so 600 windows expect 2-3
+/// disagreements; the floors allow 6 (arg-max) and 9 (voted).
+#[test]
+fn int8_agrees_with_f32_on_simulated_subjects() {
+    if !emg_cnn::Kernel::Avx512Vnni.is_supported() {
+        println!("skipped: this CPU has no AVX512_VNNI");
+        return;
+    }
+    let model = agreement::shipped_model();
+    let report = agreement::run(&model, &agreement::Plan { precision: emg_cnn::Precision::Int8, ..plan(vec![1, 2, 101, 102], 150, false) });
+    report.print();
+    assert_eq!(report.windows, 600);
+    assert!(report.argmax_pct() >= 99.0, "arg-max agreement {:.2} % < 99 %", report.argmax_pct());
+    assert!(report.voted_pct() >= 98.5, "voted agreement {:.2} % < 98.5 %", report.voted_pct());
+    let (a32, a8) = report.accuracy_pct();
+    assert!((a32 - a8).abs() <= 1.0, "window accuracy f32 {a32:.1} % vs int8 {a8:.1} %");
+    let broken = agreement::run(&model, &agreement::Plan { precision: emg_cnn::Precision::Int8, ..plan(vec![101], 60, true) });
+    assert!(broken.argmax_pct() < 50.0, "a zeroed int8 input still agreed {:.1} %", broken.argmax_pct());
 }
 
 #[test]

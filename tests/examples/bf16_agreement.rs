@@ -9,7 +9,8 @@
 //! holds out 101, 102), `--windows N` per subject, `--hop S` samples (20 = 10 ms), `--fifo n`,
 //! `--batch B` windows per engine call (1 = as the daemon runs), `--session-offset K`
 //! (session seed = K + subject), `--model PATH`, `--break-bf16` (zero the bf16 session's
-//! windows: a negative control). EMG_CNN_KERNEL steers the f32 session's kernel.
+//! windows: a negative control), `--precision int8` (compare int8 with f32 instead of bf16).
+//! EMG_CNN_KERNEL steers the f32 session's kernel.
 
 #[path = "../support/agreement.rs"]
 mod agreement;
@@ -26,6 +27,7 @@ fn main() {
         fifo: 5,
         batch: 1,
         break_bf16: false,
+        precision: emg_cnn::Precision::Bf16,
     };
     let mut model_path = None;
     let mut args = std::env::args().skip(1);
@@ -40,6 +42,7 @@ fn main() {
             "--session-offset" => plan.session_offset = num(&val()) as u64,
             "--model" => model_path = Some(val()),
             "--break-bf16" => plan.break_bf16 = true,
+            "--precision" => plan.precision = val().parse().unwrap_or_else(|e: String| die(&e)),
             _ => die(&format!("unknown argument {a}")),
         }
     }

@@ -31,6 +31,9 @@ pub struct Plan {
     pub batch: usize,
     /// Zero every window the bf16 session sees (a negative control: a broken bf16 path).
     pub break_bf16: bool,
+    /// The reduced precision compared with f32 (`Bf16`, or `Int8`); the fields and lines
+    /// named bf16 below are this precision's.
+    pub precision: Precision,
 }
 
 /// Counts for one precision.
@@ -66,6 +69,8 @@ pub struct Report {
     pub scores: (Scores, Scores),
     /// Per subject: (subject, windows, argmax agreements, voted agreements).
     pub per_subject: Vec<(u64, u64, u64, u64)>,
+    /// The reduced precision's name, for the printout.
+    pub reduced: String,
 }
 
 fn pct(a: u64, b: u64) -> f64 {
@@ -92,7 +97,8 @@ impl Report {
 
     /// A few lines for humans.
     pub fn print(&self) {
-        println!("kernels: f32 = {}, bf16 = {}", self.kernels.0, self.kernels.1);
+        let r = &self.reduced;
+        println!("kernels: f32 = {}, {r} = {}", self.kernels.0, self.kernels.1);
         for &(s, n, a, v) in &self.per_subject {
             println!("  subject {s:>3}: {n} windows, argmax agreement {:.3} %, voted agreement {:.3} %", pct(a, n), pct(v, n));
         }
@@ -101,9 +107,9 @@ impl Report {
         println!("voted (n = 5) agreement: {} / {} = {:.4} %", self.voted_agree, self.windows, self.voted_pct());
         let (a32, a16) = self.accuracy_pct();
         let (v32, v16) = self.voted_accuracy_pct();
-        println!("window accuracy: f32 {a32:.2} %, bf16 {a16:.2} %");
-        println!("voted accuracy:  f32 {v32:.2} %, bf16 {v16:.2} %");
-        println!("max |p_f32 - p_bf16|: {:.3e}", self.max_prob_diff);
+        println!("window accuracy: f32 {a32:.2} %, {r} {a16:.2} %");
+        println!("voted accuracy:  f32 {v32:.2} %, {r} {v16:.2} %");
+        println!("max |p_f32 - p_{r}|: {:.3e}", self.max_prob_diff);
         println!(
             "largest f32 top-2 margin where the arg-maxes differ: {:.3e} (windows with a margin below 0.05: {})",
             self.max_disagree_margin, self.near_ties
@@ -149,9 +155,10 @@ pub fn sim_config(subject: u64, session: u64) -> SimConfig {
 pub fn run(model: &Arc<Model>, plan: &Plan) -> Report {
     let cfg = |precision| SessionConfig { threads: 1, max_batch: plan.batch, precision, kernel: Kernel::Auto };
     let mut f32s = Session::try_new(Arc::clone(model), cfg(Precision::F32)).expect("f32 session");
-    let mut bf16 = Session::try_new(Arc::clone(model), cfg(Precision::Bf16)).expect("bf16 session");
+    let mut bf16 = Session::try_new(Arc::clone(model), cfg(plan.precision)).expect("reduced-precision session");
     let resolved = |s: &Session| format!("{:?}", s.config().resolve().expect("resolved"));
-    let mut report = Report { kernels: (resolved(&f32s), resolved(&bf16)), ..Report::default() };
+    let name = format!("{:?}", plan.precision).to_lowercase();
+    let mut report = Report { kernels: (resolved(&f32s), resolved(&bf16)), reduced: name, ..Report::default() };
 
     let spec = model.spec();
     let (time, channels, classes) = (spec.input.time, spec.input.channels, model.num_classes());

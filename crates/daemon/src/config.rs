@@ -203,9 +203,9 @@ pub struct ModelConfig {
     /// Engine threads: `auto` (the default: one on AMX, two elsewhere, see [`Threads`] and
     /// DESIGN.md "Real time on two cores") or a count (1 = no pool).
     pub threads: Threads,
-    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32` or `bf16` (see DESIGN.md).
+    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32`, `bf16` or `int8` (AVX512_VNNI; see DESIGN.md).
     pub precision: Precision,
-    /// `auto`, `faer`, `avx512`, `avx512bf16` or `amx`; the environment variable `EMG_CNN_KERNEL` steers
+    /// `auto`, `faer`, `avx512`, `avx512bf16`, `amx` or `avx512vnni`; the environment variable `EMG_CNN_KERNEL` steers
     /// `auto` (to compare paths without editing the configuration).
     pub kernel: Kernel,
 }

@@ -93,9 +93,10 @@
 //! | [`Kernel::Avx512F32`] | f32, bf16 (emulated) | AVX-512F | packed 32-filter weight panels (bf16 pairs at bf16, widened in registers), 14 x 32 (13 x 32) register-tiled FMA micro-kernel |
 //! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
+//! | [`Kernel::Avx512Vnni`] | int8 | AVX-512F + AVX512_VNNI | int8 weights in 4-deep K quads, `vpdpbusd` into 14 x 32 i32 register tiles on the quantized layers; the AVX-512F kernel with bf16 weights on the others |
 //!
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
-//! where present, else faer; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto` ([`KERNEL_ENV`])
+//! where present, else faer, and `avx512vnni` for int8; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|avx512vnni|auto` ([`KERNEL_ENV`])
 //! steers `Auto` to another kernel that runs here at the session's precision.
 //! [`Precision::Auto`] is bf16 where an AVX-512 kernel runs (AMX, AVX512_BF16, or the AVX-512F
 //! kernel with bf16 weights: 18 % faster than f32 on an AVX-512F Xeon without either), f32 on faer.
@@ -118,6 +119,22 @@
 //! input window included) are rounded to bfloat16 (nearest, ties to even), products are exact
 //! in f32, sums are f32, bias and activation are applied to the f32 sums; dense layers stay
 //! f32. AMX and `vdpbf16ps` flush bf16 subnormals (below 1.2e-38) to zero.
+//!
+//! At [`Precision::Int8`] (opt-in; `Auto` never picks it) the convolutions whose input is a
+//! ReLU convolution's output and that have at least 32 output rows (Table I: conv2, 71 % of the
+//! operations) compute u8 activations times int8 weights, summed exactly in i32: each
+//! window's input to such a layer is quantized with one scale (`max / 255`, nearest, so nothing
+//! is clamped), each filter's weights with one (`max |w| / 127`, packed once), and the sum is
+//! scaled back in f32 before bias and activation. Every other convolution runs as at
+//! `Precision::Bf16`. Why only those layers: the rule keeps int8 where the FMA rate bounds the
+//! layer (one `vpdpbusd` does 64 multiply-adds to an FMA's 16: 2.6 times the rate measured on
+//! an AVX-512 Xeon without AMX) and bf16's finer rounding where the weight stream does; every
+//! quantized layer adds error (on the shipped model, quantizing conv2 alone agreed with f32
+//! about as often as bf16 does, all five ReLU-input layers clearly less often). The error bound
+//! is the bf16 one below with, on a quantized layer, an input error of `a / 2` (variance
+//! `a^2 / 12`, `a` the window's scale) in place of bf16 rounding and a weight error of `s / 2`
+//! (variance `s^2 / 12`, `s` the filter's scale); `tests/numerics.rs` checks it on Table I and on
+//! odd shapes, and `src/vnni.rs` checks the kernel against the exact integer product.
 //!
 //! ### bf16 error bound
 //!
