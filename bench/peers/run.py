@@ -193,10 +193,10 @@ def main():
     for th in args.threads:
         ort_row = run_json(pinned(th) + [sys.executable, __file__, "--worker", "ort", "--model", str(onnx_path), "--batch", str(args.batch)] + common + [str(th)])
         # Every emg-cnn path this machine runs: f32 on faer and AVX-512, bf16 on AMX, on
-        # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs). A path the CPU lacks is refused
-        # by the example: skipped.
+        # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs), int8 on AVX512_VNNI. A path the
+        # CPU lacks is refused by the example: skipped.
         group = []
-        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16")]:
+        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16"), ("avx512vnni", "int8")]:
             cmd = pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch), "--kernel", kernel, "--precision", precision]
             try:
                 row = run_json(cmd + common + [str(th)])
@@ -210,13 +210,13 @@ def main():
         for r in group:
             r["threads"] = th
             r["ratio"] = ort_row["median_ms_per_window"] / r["median_ms_per_window"]
-            # bf16 rounds weights and activations: its outputs differ at the percent level.
-            tol = 5e-2 if r.get("precision") == "bf16" else 1e-5
+            # bf16 and int8 round weights and activations: their outputs differ at the percent level.
+            tol = 5e-2 if r.get("precision") in ("bf16", "int8") else 1e-5
             if abs(r["out0"] - ort_row["out0"]) > tol * max(1.0, abs(ort_row["out0"])):
                 raise SystemExit(f"{r['engine']} gives p[0] = {r['out0']}, ONNX Runtime {ort_row['out0']}: models differ")
         rows += group
 
-    print(f"Table I, f32 (emg-cnn also bf16), batch {args.batch}, {args.iters} timed runs each, pinned with taskset; "
+    print(f"Table I, f32 (emg-cnn also bf16 and int8), batch {args.batch}, {args.iters} timed runs each, pinned with taskset; "
           f"ratio = ONNX Runtime median / engine median (higher is faster)")
     print(f"{'engine':<28} {'threads':>7} {'median ms':>10} {'p99 ms':>8} {'ratio':>6}")
     for r in rows:

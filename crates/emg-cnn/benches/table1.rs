@@ -4,7 +4,7 @@
 //! swept between windows). A plain binary printing medians (machines here are shared and
 //! noisy: compare rows of one run, not runs). `EMG_BENCH_ITERS` sets the batch-1 iterations.
 //!
-//! Last, a roofline per layer: this core's measured peaks (f32 FMA, `vdpbf16ps`, AMX
+//! Last, a roofline per layer: this core's measured peaks (f32 FMA, `vdpbf16ps`, `vpdpbusd`, AMX
 //! `tdpbf16ps`, all from registers; memory read bandwidth over 256 MiB), the bound each layer
 //! can reach on each path (the compute peak, or its weights' bytes at the measured bandwidth,
 //! whichever is lower), and the fraction of that bound the layer reached.
@@ -27,8 +27,12 @@ fn paths() -> Vec<(Kernel, Precision)> {
             p.push((k, Precision::F32));
         }
     }
-    for k in Kernel::available() {
-        p.push((k, Precision::Bf16));
+    for precision in [Precision::Bf16, Precision::Int8] {
+        for k in Kernel::available() {
+            if k.computes(precision) {
+                p.push((k, precision));
+            }
+        }
     }
     p
 }
@@ -96,6 +100,18 @@ fn main() {
         }
     }
     let plan: Vec<_> = model.plan().iter().filter(|p| p.param_count() > 0).cloned().collect();
+    // The layers int8 quantizes (the crate docs' rule: a ReLU convolution's output as input,
+    // at least 32 output rows, K * 255 * 127 within i32).
+    let int8: Vec<bool> = plan
+        .iter()
+        .enumerate()
+        .map(|(i, p)| match (p, i.checked_sub(1).map(|j| &plan[j])) {
+            (emg_cnn::LayerPlan::Conv(c), Some(emg_cnn::LayerPlan::Conv(prev))) => {
+                prev.activation == emg_cnn::Activation::Relu && c.out_time >= 32 && c.kernel * c.in_channels <= i32::MAX as usize / (255 * 127)
+            }
+            _ => false,
+        })
+        .collect();
     let peaks = roofline::Peaks::measure();
     println!("{}", peaks.describe());
     for threads in [1usize, 2] {
@@ -118,7 +134,7 @@ fn main() {
                     acc.push(d.as_secs_f64() * 1e3);
                 }
             }
-            for ((row, acc), p) in rows.iter_mut().zip(per_step.iter_mut()).zip(&plan) {
+            for (((row, acc), p), &q) in rows.iter_mut().zip(per_step.iter_mut()).zip(&plan).zip(&int8) {
                 let f = match p {
                     emg_cnn::LayerPlan::Conv(c) => 2.0 * (c.out_time * c.kernel * c.in_channels * c.filters) as f64,
                     emg_cnn::LayerPlan::Dense(d) => 2.0 * (d.inputs * d.units) as f64,
@@ -126,7 +142,7 @@ fn main() {
                 };
                 let m = pct(acc, 0.5);
                 let gflops = f / (m * 1e-3) / 1e9;
-                let bound = if threads == 1 { peaks.bound(kernel, precision, f, p.param_count()) } else { None };
+                let bound = if threads == 1 { peaks.bound(kernel, precision, q, f, p.param_count()) } else { None };
                 row.push_str(&format!(
                     "  {kernel}/{}: {m:.3} ({gflops:.0}{})",
                     format!("{precision:?}").to_lowercase(),
@@ -154,6 +170,8 @@ mod roofline {
         dpbf16: Option<f64>,
         /// AMX `tdpbf16ps`, GFLOP/s, if usable.
         amx: Option<f64>,
+        /// AVX512_VNNI `vpdpbusd`, G int8 operations/s (two per multiply-add), if present.
+        dpbusd: Option<f64>,
         /// Single-core read bandwidth from memory, GB/s.
         read_gbs: f64,
     }
@@ -166,35 +184,41 @@ mod roofline {
                 let dpbf16 = Kernel::Avx512Bf16.is_supported().then(|| best(|| unsafe { x86::dpbf16() }));
                 // The engine asked Linux for the tile state when its AMX session was built.
                 let amx = Kernel::AmxBf16.is_supported().then(|| best(|| unsafe { x86::amx() }));
-                Peaks { fma, dpbf16, amx, read_gbs: read_bandwidth() }
+                let dpbusd = Kernel::Avx512Vnni.is_supported().then(|| best(|| unsafe { x86::dpbusd() }));
+                Peaks { fma, dpbf16, amx, dpbusd, read_gbs: read_bandwidth() }
             }
             #[cfg(not(target_arch = "x86_64"))]
             {
-                Peaks { fma: None, dpbf16: None, amx: None, read_gbs: read_bandwidth() }
+                Peaks { fma: None, dpbf16: None, amx: None, dpbusd: None, read_gbs: read_bandwidth() }
             }
         }
 
         pub fn describe(&self) -> String {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
             format!(
-                "measured peaks on one core: f32 FMA {} GFLOP/s, vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s (from registers); read from memory {:.1} GB/s",
+                "measured peaks on one core: f32 FMA {} GFLOP/s, vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s, vpdpbusd {} GOP/s (from registers); read from memory {:.1} GB/s",
                 f(self.fma),
                 f(self.dpbf16),
                 f(self.amx),
+                f(self.dpbusd),
                 self.read_gbs
             )
         }
 
-        /// The roofline bound (GFLOP/s) of a layer of `flops` and `params` weights on a path,
-        /// and what bounds it; `None` where no peak applies (faer, or an unmeasured unit).
-        pub fn bound(&self, kernel: Kernel, precision: Precision, flops: f64, params: usize) -> Option<(f64, &'static str)> {
-            let compute = match (kernel, precision) {
-                (Kernel::AmxBf16, _) => self.amx?,
-                (Kernel::Avx512Bf16, _) => self.dpbf16?,
-                (Kernel::Avx512F32, _) => self.fma?,
+        /// The roofline bound (GFLOP/s) of a layer of `flops` and `params` weights on a path
+        /// (`int8`: the layer is one the int8 precision quantizes), and what bounds it; `None`
+        /// where no peak applies (faer, or an unmeasured unit).
+        pub fn bound(&self, kernel: Kernel, precision: Precision, int8: bool, flops: f64, params: usize) -> Option<(f64, &'static str)> {
+            let (compute, bytes_per) = match (kernel, precision) {
+                (Kernel::AmxBf16, _) => (self.amx?, 2.0),
+                (Kernel::Avx512Bf16, _) => (self.dpbf16?, 2.0),
+                (Kernel::Avx512Vnni, _) if int8 => (self.dpbusd?, 1.0),
+                // The int8 precision's other layers: the AVX-512F kernel with bf16 weights.
+                (Kernel::Avx512Vnni, _) => (self.fma?, 2.0),
+                (Kernel::Avx512F32, p) => (self.fma?, if p == Precision::F32 { 4.0 } else { 2.0 }),
                 _ => return None,
             };
-            let bytes = params as f64 * if precision == Precision::Bf16 { 2.0 } else { 4.0 };
+            let bytes = params as f64 * bytes_per;
             let stream = flops / (bytes / (self.read_gbs * 1e9)) / 1e9;
             Some(if stream < compute { (stream, "weights") } else { (compute, "compute") })
         }
@@ -254,6 +278,22 @@ mod roofline {
             let s = c.iter().fold(_mm512_setzero_ps(), |s, v| _mm512_add_ps(s, *v));
             std::hint::black_box(_mm512_reduce_add_ps(s));
             (N / 4 * 24 * 64) as f64 / t.elapsed().as_secs_f64() / 1e9
+        }
+
+        /// G int8 operations/s of `vpdpbusd` (64 multiply-adds each), from registers.
+        #[target_feature(enable = "avx512f,avx512vnni")]
+        pub unsafe fn dpbusd() -> f64 {
+            let mut c = [_mm512_setzero_si512(); 24];
+            let (a, b) = (_mm512_set1_epi32(0x0102_0304), _mm512_set1_epi32(0x0506_0708));
+            let t = Instant::now();
+            for _ in 0..N / 4 {
+                for v in c.iter_mut() {
+                    *v = _mm512_dpbusd_epi32(*v, a, b);
+                }
+            }
+            let s = c.iter().fold(_mm512_setzero_si512(), |s, v| _mm512_add_epi32(s, *v));
+            std::hint::black_box(_mm512_reduce_add_epi32(s));
+            (N / 4 * 24 * 128) as f64 / t.elapsed().as_secs_f64() / 1e9
         }
 
         #[repr(C, align(64))]

@@ -31,27 +31,17 @@ const MR_MAX: usize = 14;
 /// written), `bias` readable for `n` floats.
 #[target_feature(enable = "avx512f,avx512bf16")]
 pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedAmx, b0: usize, b1: usize) {
-    let tiles = a.m.div_ceil(MR_MAX);
-    let mut blk = b0;
-    while blk < b1 {
-        let two = blk + 1 < b1;
-        let mut row = 0;
-        for t in 0..tiles {
-            // Rows shared out evenly: 50 rows are 13 + 13 + 12 + 12, not 14 + 14 + 14 + 8.
-            let mr = a.m / tiles + usize::from(t < a.m % tiles);
-            let tile = Tile { a, w, row, blk };
-            // SAFETY: forwarded from the caller; `blk + 1` is a block of `w` when `two`.
-            unsafe {
-                if two {
-                    dispatch::<true>(mr, &tile)
-                } else {
-                    dispatch::<false>(mr, &tile)
-                }
+    crate::block_pairs_by_row_tiles(a.m, MR_MAX, b0, b1, |row, mr, blk, two| {
+        let tile = Tile { a, w, row, blk };
+        // SAFETY: forwarded from the caller; `blk + 1` is a block of `w` when `two`.
+        unsafe {
+            if two {
+                dispatch::<true>(mr, &tile)
+            } else {
+                dispatch::<false>(mr, &tile)
             }
-            row += mr;
         }
-        blk += if two { 2 } else { 1 };
-    }
+    });
 }
 
 struct Tile<'a> {
