@@ -4,6 +4,7 @@
 #
 #   bench/daemon_latency.sh [SECONDS]        (default 60; the issue's soak is 600)
 #   CONDITIONS="quiet load" bench/daemon_latency.sh 600
+#   DAEMON_ARGS="--precision int8" bench/daemon_latency.sh 120   (extra daemon options, every run)
 #
 # Conditions, one after the other (CONDITIONS picks some; default all):
 #   quiet     the daemon alone, SECONDS
@@ -36,11 +37,12 @@ kind = "i2c"
 bus = "sim"
 EOF
 
+read -r -a daemon_args <<< "${DAEMON_ARGS:-}"
 run() { # name seconds extra-args...
   local name=$1 s=$2
   shift 2
-  echo "== $name: $s s, $*"
-  "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
+  echo "== $name: $s s, $* ${daemon_args[*]}"
+  "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" "${daemon_args[@]}" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
   grep -E "^(stopped|engine|per stage|deadlines)" "$out/$name.log"
   grep -E "^real time" "$out/$name.err" || true
 }
