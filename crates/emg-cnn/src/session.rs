@@ -24,12 +24,15 @@ pub enum Precision {
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
     /// With [`Kernel::Auto`]: `Bf16` where an AVX-512 kernel runs (AMX, AVX512_BF16, or AVX-512F
-    /// with bf16 weights), `F32` on faer. With a kernel named explicitly: `Bf16` on the bf16-only kernels, else `F32`.
+    /// with bf16 weights), `F32` on faer. With a kernel named explicitly: `Bf16` on the bf16-only
+    /// kernels, `Int8` on [`Kernel::Avx512Vnni`], else `F32`.
     Auto,
     /// u8 activations x int8 weights summed exactly in i32 on the convolutions where the f32
     /// FMA rate bounds the layer (ReLU input, at least 32 output rows: Table I's conv2), `Bf16`
     /// on the others; the [`Kernel::Avx512Vnni`] kernel only (AVX512_VNNI). Never chosen by
     /// `Auto`: opt in where a CPU without AMX needs the speed (the crate docs give the error).
+    /// A session also holds a u8 copy of each quantized layer's input (one byte per value, Table
+    /// I: about 67 KB per window), which [`crate::Footprint`] does not count.
     Int8,
 }
 
@@ -51,7 +54,7 @@ impl std::str::FromStr for Precision {
 /// Which implementation computes the convolutions.
 ///
 /// `Auto` picks the fastest one this CPU runs for the precision, unless the environment
-/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|auto`) names another one that runs
+/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|avx512vnni|auto`) names another one that runs
 /// here at that precision. An explicit kernel is used as is ([`Session::try_new`] refuses one
 /// the CPU cannot run; [`Session::new`] falls back to `Auto`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -78,7 +81,7 @@ pub enum Kernel {
     Avx512Vnni,
 }
 
-/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `avx512bf16`, `amx` or `auto`.
+/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `avx512bf16`, `amx`, `avx512vnni` or `auto`.
 pub const KERNEL_ENV: &str = "EMG_CNN_KERNEL";
 
 impl std::str::FromStr for Kernel {
@@ -586,7 +589,9 @@ impl Session {
                 }
             }
         }
+        #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut bufs8 = Vec::new();
+        #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut scales = Vec::new();
         #[cfg(target_arch = "x86_64")]
         if exec == Exec::Vnni {
@@ -635,6 +640,18 @@ impl Session {
     /// The configuration in force.
     pub fn config(&self) -> SessionConfig {
         self.config
+    }
+
+    /// The layers (indices into the model's plan) this session computes in int8: the ones
+    /// [`Precision::Int8`] quantizes (Table I: `[1]`, conv2), empty at every other precision.
+    pub fn int8_layers(&self) -> Vec<usize> {
+        #[cfg(target_arch = "x86_64")]
+        if self.exec == Exec::Vnni {
+            if let Some(packed) = self.model.packed_i8() {
+                return packed.iter().enumerate().filter(|(_, p)| p.is_some()).map(|(i, _)| i).collect();
+            }
+        }
+        Vec::new()
     }
 
     /// Classifies `batch` windows. `input` is `[batch, time, channels]` row-major f32

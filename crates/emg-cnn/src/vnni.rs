@@ -99,10 +99,11 @@ impl PackedI8 {
         }
         for kk in 0..k {
             for col in 0..n {
-                let s = scale[col];
-                let q = if s > 0.0 { (weight[kk * n + col] / s).round_ties_even() } else { 0.0 };
-                // |w| <= max, so |w / s| <= 127 up to one rounding of the division.
-                debug_assert!(q.abs() <= 127.0);
+                let s = scale[col] as f64;
+                // In f64, so that a subnormal scale loses nothing; |w| <= max, so |w / s| <= 127
+                // up to the rounding of `s` itself, which the clamp absorbs (it never moves a
+                // value by more than that rounding).
+                let q = if s > 0.0 { (weight[kk * n + col] as f64 / s).round_ties_even().clamp(-127.0, 127.0) } else { 0.0 };
                 data[(col / NT) * quads + kk / KQ].0[(col % NT) * KQ + kk % KQ] = q as i8;
             }
         }
@@ -126,8 +127,9 @@ impl PackedI8 {
 
 /// Quantizes one window's activations (`src`, never negative: a ReLU's output, zero padding
 /// included) to u8 in `dst` (same length) and returns the scale `a` (`x ~ q * a`): `max / 255`,
-/// 0 when every value is 0, NaN when a value is not finite (the window's outputs are then NaN,
-/// as they would be in f32).
+/// 0 when every value is 0, NaN when a value is not finite. With a NaN scale the layer's sums
+/// are NaN before the activation, which a ReLU turns into 0 (`max(NaN, 0)` is 0 on every
+/// AVX-512 path, f32 included); nothing non-finite is quantized as if it were a number.
 ///
 /// # Safety
 /// AVX-512F must be present.
@@ -301,6 +303,7 @@ mod tests {
     #[test]
     fn quantize_rounds_to_the_nearest_step_of_max_over_255() {
         if !crate::cpu::has_avx512f() {
+            println!("skipped: this CPU has no AVX-512F");
             return;
         }
         let mut seed = 1;
@@ -330,6 +333,7 @@ mod tests {
     #[test]
     fn conv_computes_the_exact_int8_product() {
         if !crate::cpu::has_avx512vnni() {
+            println!("skipped: this CPU has no AVX512_VNNI");
             return;
         }
         let mut seed = 7;

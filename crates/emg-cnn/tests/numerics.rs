@@ -131,10 +131,14 @@ fn check_bf16(
     cfg: SessionConfig,
     seed: u64,
 ) -> Result<f64, TestCaseError> {
+    check_bf16_on(model, &reference::input(model.window_len() * batch, seed), batch, cfg)
+}
+
+/// [`check_bf16`] on the given windows.
+fn check_bf16_on(model: &Arc<Model>, input: &[f32], batch: usize, cfg: SessionConfig) -> Result<f64, TestCaseError> {
     let n = model.window_len();
     let k = model.num_classes();
     let has_softmax = matches!(model.spec().layers.last(), Some(Layer::Softmax));
-    let input = reference::input(n * batch, seed);
     let mut out = vec![0.0f32; k * batch];
     let mut session = Session::try_new(Arc::clone(model), cfg).unwrap();
     let int8 = cfg.precision == Precision::Int8;
@@ -142,7 +146,15 @@ fn check_bf16(
         (session.config().kernel, session.config().precision),
         (cfg.kernel, if int8 { Precision::Int8 } else { Precision::Bf16 })
     );
-    session.run(&input, batch, &mut out).unwrap();
+    // The layers the engine quantizes are the ones the reference quantizes (and some are).
+    let expected: Vec<usize> = if int8 {
+        reference::int8_layers(model).iter().enumerate().filter(|(_, q)| **q).map(|(i, _)| i).collect()
+    } else {
+        Vec::new()
+    };
+    prop_assert_eq!(session.int8_layers(), expected.clone());
+    prop_assert!(!int8 || !expected.is_empty(), "{cfg:?}: no layer of this model is int8");
+    session.run(input, batch, &mut out).unwrap();
     let mut worst = 0.0f64;
     for b in 0..batch {
         let window = &input[b * n..(b + 1) * n];
@@ -284,6 +296,9 @@ fn table1_int8_within_derived_bound() {
     // Table I quantizes conv2 only (the rule in the crate docs).
     let quantized: Vec<usize> = (0..he.plan().len()).filter(|&i| reference::int8_layers(&he)[i]).collect();
     assert_eq!(quantized, [1]);
+    if int8_kernels().is_empty() {
+        println!("skipped: this CPU has no AVX512_VNNI");
+    }
     for kernel in int8_kernels() {
         for threads in [1, 2] {
             for (name, m) in [("he", &he), ("glorot", &glorot)] {
@@ -294,14 +309,19 @@ fn table1_int8_within_derived_bound() {
     }
 }
 
-/// The int8 kernel's edge cases: K not a multiple of 4 (350 = 7 x 50) and a multiple (280),
-/// patch rows an even number of bytes apart that is not a multiple of 4 (stride 2 x 50), filters
-/// that fill no whole 16-filter block (50: 16 + 16 + 16 + 2) and an odd block count (40), batch 1
-/// and 3, 1 and 2 threads; a window of zeros after the first ReLU (scale 0) gives the biases.
+/// The int8 kernel's edge cases: K not a multiple of 4 (315 = 7 x 45) and a multiple (350 =
+/// 7 x 50), patch rows an odd number of bytes apart (stride 1 x 45 channels) and a multiple of 4
+/// (stride 2 x 50), a last patch row that ends at the end of its window's buffer (valid padding,
+/// stride 1: the K-padding reads land in the slack), filters that fill no whole 16-filter block
+/// (50: 16 + 16 + 16 + 2) and an odd block count (40), two int8 layers in a row; batch 1 and 3 on 1 and 2 threads, the
+/// batch of 3 holding a window of zeros and one 100 times larger than the first (one scale
+/// per window).
 #[test]
 fn int8_odd_shapes_within_derived_bound() {
     let conv = |filters, kernel, stride, padding| Layer::Conv1d { filters, kernel, stride, padding, activation: Activation::Relu };
-    for (filters1, filters2) in [(50, 40), (40, 50)] {
+    // With stride 1 the third layer has 45 output rows and is quantized too: two int8 layers in
+    // a row (the first one's output goes to the second unrounded).
+    for (filters1, filters2, stride2, quantized) in [(50, 40, 2, vec![1]), (45, 50, 1, vec![1, 2])] {
         let spec = ModelSpec {
             input: InputShape { time: 96, channels: 7 },
             sample_rate_hz: 200.0,
@@ -309,7 +329,7 @@ fn int8_odd_shapes_within_derived_bound() {
             class_names: (0..5).map(|i| format!("c{i}")).collect(),
             layers: vec![
                 conv(filters1, 37, 1, Padding::Same),
-                conv(filters2, 7, 2, Padding::Valid),
+                conv(filters2, 7, stride2, Padding::Valid),
                 conv(24, 5, 2, Padding::Same),
                 Layer::Flatten,
                 Layer::Dense { units: 5, activation: Activation::None },
@@ -317,12 +337,18 @@ fn int8_odd_shapes_within_derived_bound() {
             ],
         };
         let model = Arc::new(Model::random(spec, 9).unwrap());
-        assert_eq!(reference::int8_layers(&model), [false, true, false, false, false, false]);
+        let q: Vec<usize> = (0..model.plan().len()).filter(|&i| reference::int8_layers(&model)[i]).collect();
+        assert_eq!(q, quantized);
+        let n = model.window_len();
+        let one = reference::input(n, 17);
+        let three: Vec<f32> = one.iter().copied().chain(std::iter::repeat_n(0.0, n)).chain(one.iter().map(|v| v * 100.0)).collect();
+        if int8_kernels().is_empty() {
+            println!("skipped: this CPU has no AVX512_VNNI");
+        }
         for kernel in int8_kernels() {
             for threads in [1, 2] {
-                for batch in [1, 3] {
-                    check_bf16(&model, batch, config(threads, batch, kernel, Precision::Int8), 17).unwrap();
-                }
+                check_bf16_on(&model, &one, 1, config(threads, 1, kernel, Precision::Int8)).unwrap();
+                check_bf16_on(&model, &three, 3, config(threads, 3, kernel, Precision::Int8)).unwrap();
             }
         }
     }
