@@ -196,7 +196,7 @@ def main():
         # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs), int8 on AVX512_VNNI. A path the
         # CPU lacks is refused by the example: skipped.
         group = []
-        for kernel, precision in [("faer", "f32"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16"), ("avx512vnni", "int8")]:
+        for kernel, precision in [("faer", "f32"), ("avx2", "f32"), ("avx2", "bf16"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16"), ("avx512vnni", "int8")]:
             cmd = pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch), "--kernel", kernel, "--precision", precision]
             try:
                 row = run_json(cmd + common + [str(th)])

@@ -166,6 +166,8 @@ mod roofline {
     pub struct Peaks {
         /// f32 FMA, GFLOP/s (AVX-512F), if present.
         fma: Option<f64>,
+        /// f32 FMA on 256-bit registers, GFLOP/s (AVX2 + FMA), if present.
+        fma256: Option<f64>,
         /// `vdpbf16ps`, GFLOP/s, if present.
         dpbf16: Option<f64>,
         /// AMX `tdpbf16ps`, GFLOP/s, if usable.
@@ -181,23 +183,25 @@ mod roofline {
             #[cfg(target_arch = "x86_64")]
             {
                 let fma = std::is_x86_feature_detected!("avx512f").then(|| best(|| unsafe { x86::fma() }));
+                let fma256 = Kernel::Avx2F32.is_supported().then(|| best(|| unsafe { x86::fma256() }));
                 let dpbf16 = Kernel::Avx512Bf16.is_supported().then(|| best(|| unsafe { x86::dpbf16() }));
                 // The engine asked Linux for the tile state when its AMX session was built.
                 let amx = Kernel::AmxBf16.is_supported().then(|| best(|| unsafe { x86::amx() }));
                 let dpbusd = Kernel::Avx512Vnni.is_supported().then(|| best(|| unsafe { x86::dpbusd() }));
-                Peaks { fma, dpbf16, amx, dpbusd, read_gbs: read_bandwidth() }
+                Peaks { fma, fma256, dpbf16, amx, dpbusd, read_gbs: read_bandwidth() }
             }
             #[cfg(not(target_arch = "x86_64"))]
             {
-                Peaks { fma: None, dpbf16: None, amx: None, dpbusd: None, read_gbs: read_bandwidth() }
+                Peaks { fma: None, fma256: None, dpbf16: None, amx: None, dpbusd: None, read_gbs: read_bandwidth() }
             }
         }
 
         pub fn describe(&self) -> String {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
             format!(
-                "measured peaks on one core: f32 FMA {} GFLOP/s, vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s, vpdpbusd {} GOP/s (from registers); read from memory {:.1} GB/s",
+                "measured peaks on one core: f32 FMA {} GFLOP/s (AVX-512), {} GFLOP/s (AVX2), vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s, vpdpbusd {} GOP/s (from registers); read from memory {:.1} GB/s",
                 f(self.fma),
+                f(self.fma256),
                 f(self.dpbf16),
                 f(self.amx),
                 f(self.dpbusd),
@@ -216,6 +220,7 @@ mod roofline {
                 // The int8 precision's other layers: the AVX-512F kernel with bf16 weights.
                 (Kernel::Avx512Vnni, _) => (self.fma?, 2.0),
                 (Kernel::Avx512F32, p) => (self.fma?, if p == Precision::F32 { 4.0 } else { 2.0 }),
+                (Kernel::Avx2F32, p) => (self.fma256?, if p == Precision::F32 { 4.0 } else { 2.0 }),
                 _ => return None,
             };
             let bytes = params as f64 * bytes_per;
@@ -262,6 +267,26 @@ mod roofline {
             let s = c.iter().fold(_mm512_setzero_ps(), |s, v| _mm512_add_ps(s, *v));
             std::hint::black_box(_mm512_reduce_add_ps(s));
             (N * 24 * 32) as f64 / t.elapsed().as_secs_f64() / 1e9
+        }
+
+        /// GFLOP/s of 256-bit FMAs from registers (12 independent chains: enough to cover the
+        /// latency on two FMA pipes).
+        #[target_feature(enable = "avx2,fma")]
+        pub unsafe fn fma256() -> f64 {
+            let mut c = [_mm256_setzero_ps(); 12];
+            let (a, b) = (_mm256_set1_ps(1.0001), _mm256_set1_ps(0.9999));
+            let t = Instant::now();
+            for _ in 0..N {
+                for v in c.iter_mut() {
+                    *v = _mm256_fmadd_ps(*v, a, b);
+                }
+            }
+            let s = c.iter().fold(_mm256_setzero_ps(), |s, v| _mm256_add_ps(s, *v));
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: eight floats.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), s) };
+            std::hint::black_box(lanes);
+            (N * 12 * 16) as f64 / t.elapsed().as_secs_f64() / 1e9
         }
 
         #[target_feature(enable = "avx512f,avx512bf16")]

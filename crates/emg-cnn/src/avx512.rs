@@ -95,13 +95,23 @@ impl PackedF32 {
         Some(PackedF32 { k, n, bf16: round, data })
     }
 
+    /// Whether the panels hold bf16 pairs (the bf16 precision) rather than floats.
+    pub(crate) fn is_bf16(&self) -> bool {
+        self.bf16
+    }
+
+    /// The first panel's first line.
+    pub(crate) fn as_ptr(&self) -> *const u8 {
+        self.data.as_ptr() as *const u8
+    }
+
     /// Bytes of one panel's weights per K step (two steps share a pair's lines when bf16).
-    fn step_bytes(&self) -> usize {
+    pub(crate) fn step_bytes(&self) -> usize {
         if self.bf16 { NR * 2 } else { NR * 4 }
     }
 
     /// Bytes of one panel.
-    fn panel_bytes(&self) -> usize {
+    pub(crate) fn panel_bytes(&self) -> usize {
         if self.bf16 { self.k.div_ceil(2) * NR * 4 } else { self.k * NR * 4 }
     }
 

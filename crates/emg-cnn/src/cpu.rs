@@ -15,6 +15,18 @@ pub(crate) fn has_avx512f() -> bool {
     }
 }
 
+/// AVX2 and FMA (the f32 micro-kernel of CPUs without AVX-512).
+pub(crate) fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// AVX512_BF16 (`vdpbf16ps`) beside AVX-512F: the bf16 kernel of CPUs without AMX.
 pub(crate) fn has_avx512bf16() -> bool {
     #[cfg(target_arch = "x86_64")]

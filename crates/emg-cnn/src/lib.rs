@@ -91,15 +91,18 @@
 //! |---|---|---|---|
 //! | [`Kernel::Faer`] | f32, bf16 (emulated) | nothing | faer products on the canonical weights (the portable reference) |
 //! | [`Kernel::Avx512F32`] | f32, bf16 (emulated) | AVX-512F | packed 32-filter weight panels (bf16 pairs at bf16, widened in registers), 14 x 32 (13 x 32) register-tiled FMA micro-kernel |
+//! | [`Kernel::Avx2F32`] | f32, bf16 (emulated) | AVX2 + FMA | the same panels, half a panel at a time: 6 x 16 (5 x 16) register-tiled FMA micro-kernel, the AVX-512F kernel's sums in the same order (CPUs without AVX-512: AMD Zen 1-3, Intel Haswell onwards) |
 //! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
 //! | [`Kernel::Avx512Vnni`] | int8 | AVX-512F + AVX512_VNNI | int8 weights in 4-deep K quads, `vpdpbusd` into 14 x 32 i32 register tiles on the quantized layers; the AVX-512F kernel with bf16 weights on the others |
 //!
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
-//! where present, else faer, and `avx512vnni` for int8; `EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|avx512vnni|auto` ([`KERNEL_ENV`])
+//! where present, else AVX2 + FMA, else faer, and `avx512vnni` for int8;
+//! `EMG_CNN_KERNEL=faer|avx2|avx512|avx512bf16|amx|avx512vnni|auto` ([`KERNEL_ENV`])
 //! steers `Auto` to another kernel that runs here at the session's precision.
 //! [`Precision::Auto`] is bf16 where an AVX-512 kernel runs (AMX, AVX512_BF16, or the AVX-512F
-//! kernel with bf16 weights: 18 % faster than f32 on an AVX-512F Xeon without either), f32 on faer.
+//! kernel with bf16 weights: 18 % faster than f32 on an AVX-512F Xeon without either), f32 on
+//! AVX2 and faer.
 //!
 //! Why `Auto` never picks [`Kernel::Avx512Bf16`]: measured on one core of this project's
 //! machine (`cargo bench -p emg-cnn`, Table I, batch 1), `vdpbf16ps` peaks at 109 GFLOP/s from
@@ -195,6 +198,8 @@ pub(crate) fn block_pairs_by_row_tiles(m: usize, mr_max: usize, b0: usize, b1: u
 
 #[cfg(target_arch = "x86_64")]
 mod amx;
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 #[cfg(target_arch = "x86_64")]

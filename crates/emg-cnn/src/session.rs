@@ -24,7 +24,7 @@ pub enum Precision {
     /// bf16 weights and conv inputs, f32 accumulation.
     Bf16,
     /// With [`Kernel::Auto`]: `Bf16` where an AVX-512 kernel runs (AMX, AVX512_BF16, or AVX-512F
-    /// with bf16 weights), `F32` on faer. With a kernel named explicitly: `Bf16` on the bf16-only
+    /// with bf16 weights), `F32` on AVX2 and faer. With a kernel named explicitly: `Bf16` on the bf16-only
     /// kernels, `Int8` on [`Kernel::Avx512Vnni`], else `F32`.
     Auto,
     /// u8 activations x int8 weights summed exactly in i32 on the convolutions where the f32
@@ -69,6 +69,9 @@ pub enum Kernel {
     /// the packed weights are bf16 (half the bytes to stream), widened to f32 in registers:
     /// emulated bf16 like `Faer`, any AVX-512F CPU.
     Avx512F32,
+    /// AVX2 + FMA micro-kernel on the same packed panels as `Avx512F32` (f32, or bf16 weights
+    /// widened in registers), for x86_64 CPUs without AVX-512: the same sums in the same order.
+    Avx2F32,
     /// AVX512_BF16 `vdpbf16ps` on the AMX layout (bf16 weights, bf16 conv inputs), bf16 only,
     /// for CPUs with AVX512_BF16 and no AMX (Cooper Lake, AMD Zen 4 and 5). Chosen only when
     /// named: where it was measured (a Sapphire-Rapids-class core) `vdpbf16ps` ran at half the
@@ -81,7 +84,7 @@ pub enum Kernel {
     Avx512Vnni,
 }
 
-/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx512`, `avx512bf16`, `amx`, `avx512vnni` or `auto`.
+/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni` or `auto`.
 pub const KERNEL_ENV: &str = "EMG_CNN_KERNEL";
 
 impl std::str::FromStr for Kernel {
@@ -90,12 +93,13 @@ impl std::str::FromStr for Kernel {
         match s.to_ascii_lowercase().as_str() {
             "auto" | "" => Ok(Kernel::Auto),
             "faer" => Ok(Kernel::Faer),
+            "avx2" | "avx2f32" | "avx2-f32" => Ok(Kernel::Avx2F32),
             "avx512" | "avx512f32" | "avx512-f32" => Ok(Kernel::Avx512F32),
             "avx512bf16" | "avx512-bf16" => Ok(Kernel::Avx512Bf16),
             "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
             "avx512vnni" | "avx512-vnni" | "vnni" => Ok(Kernel::Avx512Vnni),
             _ => Err(format!(
-                "unknown kernel {s:?}: expected faer, avx512, avx512bf16, amx, avx512vnni or auto"
+                "unknown kernel {s:?}: expected faer, avx2, avx512, avx512bf16, amx, avx512vnni or auto"
             )),
         }
     }
@@ -106,6 +110,7 @@ impl std::fmt::Display for Kernel {
         f.write_str(match self {
             Kernel::Auto => "auto",
             Kernel::Faer => "faer",
+            Kernel::Avx2F32 => "avx2",
             Kernel::Avx512F32 => "avx512",
             Kernel::Avx512Bf16 => "avx512bf16",
             Kernel::AmxBf16 => "amx",
@@ -120,6 +125,7 @@ impl Kernel {
         match self {
             Kernel::Auto | Kernel::Faer => true,
             Kernel::Avx512F32 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512f(),
+            Kernel::Avx2F32 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx2_fma(),
             Kernel::Avx512Bf16 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512bf16(),
             Kernel::AmxBf16 => cfg!(target_arch = "x86_64") && crate::cpu::amx_usable(),
             Kernel::Avx512Vnni => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512vnni(),
@@ -128,7 +134,7 @@ impl Kernel {
 
     /// The kernels this machine runs (not `Auto`), portable first.
     pub fn available() -> Vec<Kernel> {
-        [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni]
+        [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni]
             .into_iter()
             .filter(|k| k.is_supported())
             .collect()
@@ -154,6 +160,8 @@ impl Kernel {
             Kernel::AmxBf16
         } else if Kernel::Avx512F32.is_supported() {
             Kernel::Avx512F32
+        } else if Kernel::Avx2F32.is_supported() {
+            Kernel::Avx2F32
         } else {
             Kernel::Faer
         }
@@ -197,10 +205,11 @@ impl SessionConfig {
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
-                    // bf16 wherever the kernel that would run it is not faer (where bf16 is
-                    // emulated at f32's speed): AMX, or the AVX-512F kernel's bf16 weights (half
-                    // the bytes to stream; lib.rs).
-                    Precision::Auto if Kernel::fastest(Precision::Bf16) != Kernel::Faer => Precision::Bf16,
+                    // bf16 wherever the kernel that would run it is an AVX-512 one: AMX, or the
+                    // AVX-512F kernel's bf16 weights (half the bytes to stream; lib.rs). On faer
+                    // bf16 is emulated at f32's speed, and on AVX2 the FMA rate bounds the
+                    // window, not the weight stream.
+                    Precision::Auto if !matches!(Kernel::fastest(Precision::Bf16), Kernel::Faer | Kernel::Avx2F32) => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
@@ -211,7 +220,7 @@ impl SessionConfig {
                     Ok(v) => v.parse::<Kernel>().map_err(|_| SessionError::Kernel {
                         kernel: self.kernel,
                         precision: self.precision,
-                        reason: "EMG_CNN_KERNEL is not one of faer, avx512, avx512bf16, amx, avx512vnni, auto",
+                        reason: "EMG_CNN_KERNEL is not one of faer, avx2, avx512, avx512bf16, amx, avx512vnni, auto",
                     })?,
                     Err(_) => Kernel::Auto,
                 };
@@ -336,6 +345,9 @@ enum Exec {
     Faer,
     #[cfg(target_arch = "x86_64")]
     Avx512,
+    /// The AVX-512F kernel's panels on AVX2 + FMA.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
     #[cfg(target_arch = "x86_64")]
     Amx,
     /// The AMX layout (bf16 conv inputs, B tiles) computed with `vdpbf16ps`.
@@ -530,6 +542,11 @@ impl Session {
             Kernel::Avx512F32 => {
                 model.packed_f32(bf16).ok_or_else(packing)?;
                 Exec::Avx512
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2F32 => {
+                model.packed_f32(bf16).ok_or_else(packing)?;
+                Exec::Avx2
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::AmxBf16 => {
@@ -793,7 +810,7 @@ impl Session {
                             }
                         }
                         #[cfg(target_arch = "x86_64")]
-                        Exec::Avx512 | Exec::Vnni => {
+                        Exec::Avx512 | Exec::Avx2 | Exec::Vnni => {
                             let int8 = |l: usize| {
                                 if self.exec == Exec::Vnni {
                                     model.packed_i8().and_then(|v| v[l].as_ref())
@@ -853,6 +870,7 @@ impl Session {
                                 dst_offset: dst_slot.offset,
                                 batch,
                                 round,
+                                avx2: self.exec == Exec::Avx2,
                             };
                             run_parts(&self.pool, w.panels(), &|u0, u1| job.run(u0, u1));
                         }
@@ -959,6 +977,8 @@ struct AvxJob<'a> {
     dst_offset: usize,
     batch: usize,
     round: bool,
+    /// The AVX2 + FMA micro-kernel on the same panels.
+    avx2: bool,
 }
 
 // SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
@@ -997,9 +1017,16 @@ impl AvxJob<'_> {
                 relu: c.activation == Activation::Relu,
                 round: self.round,
             };
-            // SAFETY: the session picks this kernel only when AVX-512F is present; the buffers
-            // were checked above; parts write disjoint panels, and the caller waits for all.
-            unsafe { crate::avx512::conv(&args, self.weight, p0, p1) };
+            // SAFETY: the session picks these kernels only when AVX-512F (AVX2 + FMA) is
+            // present; the buffers were checked above; parts write disjoint panels, and the
+            // caller waits for all.
+            unsafe {
+                if self.avx2 {
+                    crate::avx2::conv(&args, self.weight, p0, p1)
+                } else {
+                    crate::avx512::conv(&args, self.weight, p0, p1)
+                }
+            };
         }
     }
 }

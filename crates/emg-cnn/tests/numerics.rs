@@ -274,6 +274,28 @@ fn table1_f32_kernels_give_the_same_bits_on_1_and_2_threads() {
     }
 }
 
+/// The AVX2 kernel computes the AVX-512F kernel's FMA chains in the same order on the same
+/// panels: the same bits, f32 and bf16 (where a CPU runs both).
+#[test]
+fn avx2_and_avx512_kernels_give_the_same_bits() {
+    if !(Kernel::Avx2F32.is_supported() && Kernel::Avx512F32.is_supported()) {
+        return;
+    }
+    let model = Arc::new(he_table1(4));
+    let input = reference::input(model.window_len() * 2, 8);
+    for precision in [Precision::F32, Precision::Bf16] {
+        let run = |kernel| {
+            let mut out = [0.0f32; 30];
+            Session::try_new(Arc::clone(&model), config(2, 2, kernel, precision))
+                .unwrap()
+                .run(&input, 2, &mut out)
+                .unwrap();
+            out
+        };
+        assert_eq!(run(Kernel::Avx2F32), run(Kernel::Avx512F32), "{precision:?}");
+    }
+}
+
 #[test]
 fn table1_bf16_within_derived_bound_every_kernel() {
     let he = Arc::new(he_table1(7));
@@ -427,6 +449,21 @@ fn kernels_resolve_and_refuse() {
     if !amx {
         assert!(Session::try_new(Arc::clone(&model), config(1, 1, Kernel::AmxBf16, Precision::Bf16)).is_err());
     }
+    // Without AVX-512, AVX2 + FMA runs both f32 and bf16 (bf16 weights widened in registers),
+    // and Precision::Auto stays f32 there (bf16 weights are not faster on it: DESIGN.md).
+    if Kernel::Avx2F32.is_supported() && !Kernel::Avx512F32.is_supported() && !steered {
+        for precision in [Precision::F32, Precision::Bf16, Precision::Auto] {
+            let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, precision));
+            assert_eq!(s.config().kernel, Kernel::Avx2F32, "{precision:?}");
+        }
+    }
+    if !Kernel::Avx2F32.is_supported() {
+        let e = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Avx2F32, Precision::F32)).unwrap_err();
+        assert!(matches!(e, emg_cnn::SessionError::Kernel { .. }), "{e}");
+    }
+    assert_eq!("avx2".parse::<Kernel>(), Ok(Kernel::Avx2F32));
+    assert_eq!(Kernel::Avx2F32.to_string(), "avx2");
+    assert!(Kernel::Avx2F32.computes(Precision::F32) && Kernel::Avx2F32.computes(Precision::Bf16));
     assert_eq!("avx512".parse::<Kernel>(), Ok(Kernel::Avx512F32));
     assert_eq!("avx512bf16".parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!(Kernel::Avx512Bf16.to_string().parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
@@ -436,7 +473,7 @@ fn kernels_resolve_and_refuse() {
     assert_eq!("int8".parse::<Precision>(), Ok(Precision::Int8));
     assert_eq!("avx512vnni".parse::<Kernel>(), Ok(Kernel::Avx512Vnni));
     assert_eq!(Kernel::Avx512Vnni.to_string(), "avx512vnni");
-    for kernel in [Kernel::Faer, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16] {
+    for kernel in [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16] {
         assert!(!kernel.computes(Precision::Int8), "{kernel}");
     }
     assert!(!Kernel::Avx512Vnni.computes(Precision::F32) && !Kernel::Avx512Vnni.computes(Precision::Bf16));

@@ -139,7 +139,7 @@ class Model:
         ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
         it, emulated otherwise), ``"int8"`` (u8 x int8 products on the layers the engine quantizes,
         bf16 on the others; CPUs with AVX512_VNNI) or ``"auto"`` (bf16 where an AVX-512 kernel runs);
-        ``kernel`` is ``"auto"``, ``"faer"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
+        ``kernel`` is ``"auto"``, ``"faer"``, ``"avx2"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
         ``"avx512vnni"`` (a kernel this CPU cannot run raises ValueError)."""
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
 
