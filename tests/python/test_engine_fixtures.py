@@ -24,9 +24,15 @@ def test_make_tiny_reproduces_committed_fixtures(tmp_path):
             assert a.metadata() == b.metadata()
             spec = json.loads(a.metadata()["emg_cnn.spec"])
             assert spec["input"] == {"time": 9, "channels": 3}
-        assert json.loads((FIXTURES / f"{name}.expected.json").read_text()) == json.loads(
-            (tmp_path / f"{name}.expected.json").read_text()
-        )
+        want = json.loads((FIXTURES / f"{name}.expected.json").read_text())
+        got = json.loads((tmp_path / f"{name}.expected.json").read_text())
+        assert want.keys() == got.keys() == {"inputs", "probabilities"}
+        # The inputs are drawn from a seeded generator: the same bits on every machine.
+        assert want["inputs"] == got["inputs"]
+        # The float64 reference's last bits depend on which SIMD path numpy takes on this CPU
+        # (seen: AVX-512 against AVX2 machines differ by 1-2 ulp), far below what the Rust tests
+        # compare against (1e-5).
+        np.testing.assert_allclose(got["probabilities"], want["probabilities"], rtol=1e-12, atol=0)
 
 
 def test_expected_probabilities_are_distributions():
