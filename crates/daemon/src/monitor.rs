@@ -59,6 +59,19 @@ impl KeepUp {
     }
 }
 
+/// The hop (samples) to suggest when the machine is not keeping up: the engine's p99 per window
+/// plus a quarter for the other stages and the tail, in whole 10-sample steps, never below the
+/// hop in force plus one step (a slower CPU needs a larger hop, not the same one again).
+fn hop_that_fits(engine_p99_ms: f64, sample_ms: f64, hop: usize) -> usize {
+    const STEP: usize = 10;
+    let needed = if engine_p99_ms.is_finite() && sample_ms > 0.0 { engine_p99_ms * 1.25 / sample_ms } else { 0.0 };
+    let at_least = (hop / STEP + 1) * STEP;
+    let steps = (needed / STEP as f64).ceil();
+    // Within the configuration's range (window.hop is at most 2000 samples).
+    let fits = if steps >= (2000 / STEP) as f64 { 2000 } else { steps as usize * STEP };
+    fits.max(at_least).min(2000)
+}
+
 /// What a run saw.
 #[derive(Debug, Clone, Default)]
 pub struct Report {
@@ -435,9 +448,15 @@ pub fn observe<S: Service>(
         }
         let behind = keep_up.update(t, rep.predictions, rep.dropped_windows, rep.late_commands);
         let behind_line = behind.map(|share| {
+            let sample_ms = frame_ns / 1e6;
+            let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, cfg.window.hop);
             format!(
-                "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms for a {:.1} ms hop). Try a release build (cargo run --release ...), a larger hop (--hop 200), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
-                100.0 * share, rep.engine.quantile_ms(0.5), cfg.window.hop as f64 * frame_ns / 1e6
+                "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms, p99 {:.1} ms for a {:.1} ms hop). Try a release build (cargo run --release ...), a larger hop (--hop {hop}: {:.0} ms), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
+                100.0 * share,
+                rep.engine.quantile_ms(0.5),
+                rep.engine.quantile_ms(0.99),
+                cfg.window.hop as f64 * sample_ms,
+                hop as f64 * sample_ms
             )
         });
         if view == View::Log && keep_up.changed() {
@@ -523,5 +542,23 @@ mod tests {
         assert!(k.changed());
         // Exactly 2 % is still keeping up.
         assert_eq!(k.update(20 * s, 1890, 110, 5), None);
+    }
+
+    #[test]
+    fn the_suggested_hop_fits_the_engine_with_room_and_is_larger_than_the_one_in_force() {
+        // 2000 samples/s: 0.5 ms a sample. An engine at p99 25 ms needs 31.25 ms: 70 samples.
+        assert_eq!(hop_that_fits(25.0, 0.5, 20), 70);
+        // Exactly on a step: 24 ms * 1.25 = 30 ms = 60 samples.
+        assert_eq!(hop_that_fits(24.0, 0.5, 20), 60);
+        // An engine that fits the hop while something else is late: one step more, not the same.
+        assert_eq!(hop_that_fits(2.0, 0.5, 20), 30);
+        assert_eq!(hop_that_fits(2.0, 0.5, 25), 30);
+        // Never past the configuration's limit, and no nonsense from an empty histogram.
+        assert_eq!(hop_that_fits(5000.0, 0.5, 20), 2000);
+        assert_eq!(hop_that_fits(f64::NAN, 0.5, 20), 30);
+        assert_eq!(hop_that_fits(f64::INFINITY, 0.5, 20), 30);
+        assert_eq!(hop_that_fits(10.0, 0.5, 2000), 2000);
+        // An armband at 200 Hz (5 ms a sample): 25 ms * 1.25 = 6.25 samples -> 10.
+        assert_eq!(hop_that_fits(25.0, 5.0, 2), 10);
     }
 }

@@ -136,11 +136,13 @@ const ROW_BYTES: usize = 128;
 /// `MR` rows x 16 columns, `kc` deep.
 #[target_feature(enable = "avx2,fma")]
 unsafe fn micro<const MR: usize>(t: &Tile) {
-    let mut c = [[_mm256_setzero_ps(); 2]; MR];
     // SAFETY: every address is inside the buffers `conv` was given (masked at the N edge);
     // prefetches do not fault.
     unsafe {
-        load_partial(t, &mut c);
+        // The accumulators are a local array whose address never escapes (partial sums come in
+        // and go out by value), so they live in registers: passed by reference to `store`,
+        // LLVM kept a copy on the stack and wrote it after every FMA, half the speed here.
+        let mut c = load_partial::<MR>(t);
         let mut a = t.a;
         let mut b = t.b;
         let mut pf = t.pf as *const i8;
@@ -165,7 +167,7 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
             a = a.add(1);
             b = b.add(ROW_BYTES);
         }
-        store(t, &mut c);
+        store(t, c);
     }
 }
 
@@ -173,11 +175,10 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
 /// layer's last K block, whose missing odd weight is zero).
 #[target_feature(enable = "avx2,fma")]
 unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
-    let mut c = [[_mm256_setzero_ps(); 2]; MR];
     // SAFETY: as in `micro`; a pair's line lies inside the panel (packed to ceil(K / 2)
     // pairs), and the odd K past a row's end is never used (the loop stops at `kc`).
     unsafe {
-        load_partial(t, &mut c);
+        let mut c = load_partial::<MR>(t);
         let high = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
         let mut a = t.a;
         let mut b = t.b;
@@ -215,7 +216,7 @@ unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
             a = a.add(2);
             b = b.add(ROW_BYTES);
         }
-        store(t, &mut c);
+        store(t, c);
     }
 }
 
@@ -229,12 +230,13 @@ fn masks(valid: usize) -> [__m256i; 2] {
     [_mm256_cmpgt_epi32(v, lo), _mm256_cmpgt_epi32(v, hi)]
 }
 
-/// The partial sums of the K blocks before this one (none on the first).
+/// The partial sums of the K blocks before this one (zeros on the first).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn load_partial<const MR: usize>(t: &Tile, c: &mut [[__m256; 2]; MR]) {
+unsafe fn load_partial<const MR: usize>(t: &Tile) -> [[__m256; 2]; MR] {
+    let mut c = [[_mm256_setzero_ps(); 2]; MR];
     if !t.load_c {
-        return;
+        return c;
     }
     // SAFETY: rows of the micro-tile inside `dst`, masked at the N edge.
     unsafe {
@@ -251,12 +253,13 @@ unsafe fn load_partial<const MR: usize>(t: &Tile, c: &mut [[__m256; 2]; MR]) {
             }
         }
     }
+    c
 }
 
 /// Stores the sums: partial, or on the last K block with bias, activation and rounding.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn store<const MR: usize>(t: &Tile, c: &mut [[__m256; 2]; MR]) {
+unsafe fn store<const MR: usize>(t: &Tile, mut c: [[__m256; 2]; MR]) {
     let m = masks(t.valid);
     // SAFETY: as in `load_partial`; the bias holds `n` floats, masked.
     unsafe {
