@@ -66,9 +66,8 @@ fn hop_that_fits(engine_p99_ms: f64, sample_ms: f64, hop: usize) -> usize {
     const STEP: usize = 10;
     let needed = if engine_p99_ms.is_finite() && sample_ms > 0.0 { engine_p99_ms * 1.25 / sample_ms } else { 0.0 };
     let at_least = (hop / STEP + 1) * STEP;
-    let steps = (needed / STEP as f64).ceil();
     // Within the configuration's range (window.hop is at most 2000 samples).
-    let fits = if steps >= (2000 / STEP) as f64 { 2000 } else { steps as usize * STEP };
+    let fits = (needed / STEP as f64).ceil().min((2000 / STEP) as f64) as usize * STEP;
     fits.max(at_least).min(2000)
 }
 
