@@ -57,11 +57,13 @@ def test_finetune_cli_writes_a_loadable_model_and_reports_before_and_after(sessi
     # The person's own classical models, fitted on the same training holds, scored on the same
     # held-out holds as the fine-tuned network.
     assert set(rep["baselines"]) == {"LDA, Hudgins TD", "LDA, log-TD + covariance", "QDA, log-TD + covariance"}
-    assert all(set(v) == {"val", "test"} and all(0 <= a <= 1 for a in v.values()) for v in rep["baselines"].values())
+    assert all(set(v) == {"val", "new_session"} and all(0 <= a <= 1 for a in v.values()) for v in rep["baselines"].values())
     assert rep["data"]["sessions"] == [str(session)]
-    assert set(rep["before"]) == {"val", "test"} and set(rep) >= {"val", "test", "history"}
+    # The later session is the person's new session: scored before, after, and on every epoch.
+    assert set(rep["before"]) == {"val", "new_session"} and set(rep) >= {"val", "new_session", "history"}
     first = rep["history"][1]  # [0] is the starting point, scored before any step
     assert rep["history"][0]["loss"] is None and first["loss"] > 0 and np.isfinite(first["loss"])
+    assert all(0 <= h["new_session_accuracy"] <= 1 for h in rep["history"])
     m = Model.load(str(out))
     start = Model.load(str(SHIPPED))
     # The weights moved, and the model still gives distributions.

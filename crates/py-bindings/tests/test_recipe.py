@@ -185,3 +185,32 @@ def test_cli_refuses_nonsense_settings(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main(["--out", str(tmp_path / "x.safetensors")] + bad)
         assert what in capsys.readouterr().err
+
+
+def test_freeze_keeps_the_first_layers_bit_identical_and_trains_the_rest(tmp_path):
+    # A fine-tune with --freeze 3 moves only the layers after the third weight layer: the first
+    # three come out of the exported file exactly as they went in.
+    out = tmp_path / "frozen.safetensors"
+    rc = main(["--finetune", str(SHIPPED), "--freeze", "3", "--out", str(out), "--out-dir", str(tmp_path),
+               "--epochs", "1", "--windows-per-epoch", "64", "--batch", "32", "--lr", "1e-3", "--no-final-eval",
+               "--val-windows", "32", "--train-subjects", "1", "--test-subjects", "101", "--hold-s", "0.5",
+               "--new-session-seed", "0", "--eval-hop", "400"])
+    assert rc == 0
+    a, b = Model.load(str(SHIPPED)), Model.load(str(out))
+    weighted = [f"layers.{i}" for i, layer in enumerate(a.spec["layers"]) if layer["type"] in ("conv1d", "dense")]
+    assert len(weighted) > 3
+    for name in weighted[:3]:
+        for part in ("weight", "bias"):
+            assert np.array_equal(a.tensor(f"{name}.{part}"), b.tensor(f"{name}.{part}")), f"{name}.{part} moved while frozen"
+    moved = [n for n in weighted[3:] if not np.array_equal(a.tensor(f"{n}.weight"), b.tensor(f"{n}.weight"))]
+    assert moved == weighted[3:], f"only {moved} of the trained layers {weighted[3:]} moved"
+
+
+def test_cli_refuses_freeze_without_a_file_or_past_the_last_layer(tmp_path, capsys):
+    for bad, what in ((["--freeze", "2"], "needs --finetune"),
+                      (["--finetune", str(SHIPPED), "--freeze", "99"], "weight layers"),
+                      (["--finetune", str(SHIPPED), "--freeze", "-1"], "--freeze")):
+        with pytest.raises(SystemExit):
+            main(["--out", str(tmp_path / "x.safetensors"), "--epochs", "0"] + bad)
+        assert what in capsys.readouterr().err
+    assert not (tmp_path / "x.safetensors").exists()

@@ -320,6 +320,10 @@ class TrainConfig:
     #: A CPU budget in minutes of this process (0: none): the run stops when it is spent, and the
     #: cosine schedule runs over the budget instead of over the steps.
     cpu_minutes: float = 0.0
+    #: Weight layers (convolutions and dense, in order) kept as loaded: their weights and biases
+    #: take no step, and no gradient is computed below the first trained layer, so a fine-tune
+    #: that freezes the first convolutions costs about a forward pass per window.
+    freeze: int = 0
 
 
 def lr_at(cfg: TrainConfig, progress: float) -> float:
@@ -364,7 +368,11 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     rng = np.random.default_rng(cfg.seed + first_epoch)
     gen = torch.Generator().manual_seed(cfg.seed + first_epoch)
     aug = SessionAugment(sample_rate_hz=float(net.spec.get("sample_rate_hz", 2000.0))) if cfg.augment else None
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
+    if not 0 <= cfg.freeze < len(net.blocks):
+        raise ValueError(f"freeze: the network has {len(net.blocks)} weight layers and the last must train, found {cfg.freeze}")
+    for i, b in enumerate(net.blocks):
+        b.requires_grad_(i >= cfg.freeze)
+    opt = torch.optim.Adam([q for q in net.parameters() if q.requires_grad], lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
     if opt_state is not None:
         opt.load_state_dict(opt_state)
         for g in opt.param_groups:
@@ -623,7 +631,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--finetune", help="start from this engine weights file")
     ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
-    ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (e.g. a later session of the same person) before and after fine-tuning")
+    ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (a later session of the same person: the report's new_session) before, after and every epoch of fine-tuning")
     ap.add_argument("--split", default="hold", choices=["hold", "tail", "rep", "session"], help="with --session: validate on every third hold of each gesture, the last third of every hold, each session's last repetition, or the last session")
     ap.add_argument("--spec", help="engine spec (JSON, the layout of emg_hand.table1_spec()) to train instead of Table I; with --finetune the file's own spec is used")
     ap.add_argument("--sessions-per-subject", type=int, default=1, help="simulated sittings per training subject (the paper's, and more whose every repetition trains)")
@@ -637,6 +645,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
     ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "int8", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
+    ap.add_argument("--freeze", type=int, default=0, help="keep the first N weight layers (convolutions, then dense) as loaded; only the rest train (with --finetune)")
     ap.add_argument("--baselines", action="store_true", help="also fit classical models (LDA on Hudgins TD, LDA / QDA on log-TD + covariance, per subject) on the training windows and score them on every split")
     args = ap.parse_args(argv)
     for name in ("sessions_per_subject", "epochs", "windows_per_epoch", "batch", "val_windows"):
@@ -659,6 +668,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (ValueError, OSError, RuntimeError) as e:
         ap.error(str(e))
     net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
+    if args.freeze and not args.finetune:
+        ap.error(f"--freeze {args.freeze} keeps layers as loaded: it needs --finetune (a file to start from)")
+    if args.freeze and args.from_checkpoint:
+        ap.error("--freeze and --from-checkpoint: the checkpoint's Adam state covers every layer; resume without --freeze")
+    if not 0 <= args.freeze < len(net.blocks):
+        ap.error(f"--freeze: {args.finetune} has {len(net.blocks)} weight layers and the last must train, found {args.freeze}")
     if args.finetune:
         net.load_engine(Model.load(args.finetune))
     opt_state, first_epoch = None, 0
@@ -671,7 +686,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir,
                       schedule=args.schedule, warmup=args.warmup, label_smoothing=args.label_smoothing, augment=args.augment,
-                      cpu_minutes=args.cpu_minutes)
+                      cpu_minutes=args.cpu_minutes, freeze=args.freeze)
     if args.eval_session and not args.session:
         ap.error("--eval-session needs --session")
     before: Dict[str, Any] = {}
@@ -680,7 +695,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         try:
             splits = split_sessions(args.session, args.split, T, args.hop, spec)
             if args.eval_session:
-                splits["test"] = concat([session_windows(p, T, args.eval_hop, spec) for p in args.eval_session])
+                # A later sitting of the same person: what the simulated path calls a new
+                # session, scored per epoch (the curve) as well as before and after.
+                splits["new_session"] = concat([session_windows(p, T, args.eval_hop, spec) for p in args.eval_session])
         except ValueError as e:
             ap.error(str(e))
         data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "split": args.split, "hop": args.hop, "eval_hop": args.eval_hop}
