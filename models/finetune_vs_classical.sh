@@ -1,17 +1,26 @@
 #!/usr/bin/env bash
 # Issue 17 item 3: fine-tuning the shipped model for a person against per-person classical
-# models fitted on the same recording, scored on the same held-out holds and a later session.
+# models fitted on the same recording, scored on the same held-out holds and on a later session.
+# The recording is the target's budget: 15 gestures x REPS (2) holds of HOLD (2) s = 60 s held.
+# RECIPE overrides the fine-tune settings (default: the README's command); PEOPLE the persons.
+# Needs `cargo build --release --bin daemon`; writes under OUT (/tmp/ft).
 set -euo pipefail
-cd "$(dirname "$0")/.."; mkdir -p "${OUT:-/tmp/ft}"
+cd "$(dirname "$0")/.."
+OUT=${OUT:-/tmp/ft}; mkdir -p "$OUT"
 D=./target/release/daemon
 MODEL=${MODEL:-models/table1-sim.safetensors}
-for P in 101 102; do
-  printf '[source]\nsubject_seed = %s\nsession_seed = 5\nrealtime = false\n' $P > ${OUT:-/tmp/ft}/c$P.toml
-  printf '[source]\nsubject_seed = %s\nsession_seed = 9\nrealtime = false\n' $P > ${OUT:-/tmp/ft}/l$P.toml
-  $D collect --config ${OUT:-/tmp/ft}/c$P.toml --out ${OUT:-/tmp/ft}/me-$P.mcap --reps 3 --hold 3 --rest 0.5 --ready 0.5 --quiet | tail -1
-  $D collect --config ${OUT:-/tmp/ft}/l$P.toml --out ${OUT:-/tmp/ft}/later-$P.mcap --reps 2 --hold 3 --rest 0.5 --ready 0.5 --quiet | tail -1
-  .venv/bin/python -m emg_hand.train --finetune $MODEL --session ${OUT:-/tmp/ft}/me-$P.mcap --eval-session ${OUT:-/tmp/ft}/later-$P.mcap \
-    --out ${OUT:-/tmp/ft}/ft-$P.safetensors --out-dir ${OUT:-/tmp/ft}/out-$P --epochs 3 --windows-per-epoch 2000 --dropout 0.3 \
-    --baselines --eval-precision auto --threads 2 > ${OUT:-/tmp/ft}/train-$P.log 2>&1
-  echo "person $P done"
+REPS=${REPS:-2}; HOLD=${HOLD:-2}
+RECIPE=${RECIPE:---epochs 8 --windows-per-epoch 2000 --augment --schedule cosine --lr 3e-4 --dropout 0.3}
+TAG=${TAG:-readme}
+for P in ${PEOPLE:-101 102}; do
+  printf '[source]\nsubject_seed = %s\nsession_seed = 5\nrealtime = false\n' "$P" > "$OUT/c$P.toml"
+  printf '[source]\nsubject_seed = %s\nsession_seed = 9\nrealtime = false\n' "$P" > "$OUT/l$P.toml"
+  [ -s "$OUT/me-$P.mcap" ] || $D collect --config "$OUT/c$P.toml" --out "$OUT/me-$P.mcap" --reps "$REPS" --hold "$HOLD" --rest 0.5 --ready 0.5 --quiet | tail -1
+  [ -s "$OUT/later-$P.mcap" ] || $D collect --config "$OUT/l$P.toml" --out "$OUT/later-$P.mcap" --reps 2 --hold 3 --rest 0.5 --ready 0.5 --quiet | tail -1
+  # shellcheck disable=SC2086  # RECIPE is a list of flags
+  /usr/bin/time -f "%e s wall, %U s user" .venv/bin/python -m emg_hand.train --finetune "$MODEL" \
+    --session "$OUT/me-$P.mcap" --eval-session "$OUT/later-$P.mcap" --split tail \
+    --out "$OUT/ft-$TAG-$P.safetensors" --out-dir "$OUT/out-$TAG-$P" $RECIPE \
+    --baselines --eval-precision auto --threads 2 > "$OUT/train-$TAG-$P.log" 2>&1
+  echo "person $P ($TAG): $(tail -1 "$OUT/train-$TAG-$P.log")"
 done
