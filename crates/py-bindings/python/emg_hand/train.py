@@ -322,7 +322,8 @@ class TrainConfig:
     cpu_minutes: float = 0.0
     #: Weight layers (convolutions and dense, in order) kept as loaded: their weights and biases
     #: take no step, and no gradient is computed below the first trained layer, so a fine-tune
-    #: that freezes the first convolutions costs about a forward pass per window.
+    #: that freezes the first convolutions skips their backward pass (Table I, freeze 2: conv1
+    #: and conv2, 76 % of the forward FLOPs; an epoch 1.8x cheaper on 2 cores).
     freeze: int = 0
 
 
