@@ -859,13 +859,31 @@ pub enum ConfigError {
 }
 
 impl Config {
+    /// How many times its tight-loop time the engine is taken to need per window in the
+    /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]).
+    pub const ENGINE_GAP_FACTOR: f64 = 3.0;
+
     /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
     /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
     /// `sample_rate_hz` is the stream's (and the model's): the automatic timeout is two hops
     /// plus 5 ms.
     pub fn watchdog(&self, sample_rate_hz: f64) -> std::time::Duration {
+        self.watchdog_for(sample_rate_hz, std::time::Duration::ZERO)
+    }
+
+    /// The watchdog timeout in force on a CPU where the engine takes `engine` per window (its
+    /// median in a tight loop, measured at start-up). Where the engine keeps up, the automatic
+    /// timeout is two hops plus 5 ms. Where it does not, a command reaches the hand only every
+    /// few hops (the stage classifies the newest window and drops the rest), and two hops
+    /// would trip the watchdog between two healthy commands: the hand would flap between its
+    /// safe state and the gesture. The automatic timeout then counts two of the commands'
+    /// real gaps, taken as three times the tight-loop time (the daemon's engine time measured
+    /// 1.2-3x the tight loop: other threads evict the weights between windows), plus 5 ms,
+    /// at most 1 s (the largest `safety.watchdog_ms`). A set `safety.watchdog_ms` always wins.
+    pub fn watchdog_for(&self, sample_rate_hz: f64, engine: std::time::Duration) -> std::time::Duration {
         let hop_ms = self.window.hop as f64 * 1000.0 / sample_rate_hz;
-        let auto = 2.0 * hop_ms + 5.0;
+        let cadence_ms = hop_ms.max(Self::ENGINE_GAP_FACTOR * engine.as_secs_f64() * 1000.0);
+        let auto = if cadence_ms > hop_ms { (2.0 * cadence_ms + 5.0).min(1000.0).max(2.0 * hop_ms + 5.0) } else { 2.0 * hop_ms + 5.0 };
         let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
         std::time::Duration::try_from_secs_f64(ms / 1000.0)
             .or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0))
@@ -1275,6 +1293,23 @@ mod tests {
         let c = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
         assert_eq!(c.watchdog(2000.0), std::time::Duration::from_millis(2005));
         assert_eq!(c.watchdog(200.0), std::time::Duration::from_millis(20_005), "an armband at 200 Hz: a hop of 2000 samples is 10 s");
+    }
+
+    #[test]
+    fn the_automatic_watchdog_follows_an_engine_that_cannot_keep_up_and_a_set_one_wins() {
+        let ms = std::time::Duration::from_millis;
+        let near = |d: std::time::Duration, want_ms: f64| (d.as_secs_f64() * 1e3 - want_ms).abs() < 1e-6;
+        let c = Config::default(); // a 10 ms hop at 2000 samples/s
+        assert!(near(c.watchdog_for(2000.0, ms(2)), 25.0), "an engine that keeps up: two hops + 5 ms");
+        assert_eq!(c.watchdog_for(2000.0, std::time::Duration::ZERO), c.watchdog(2000.0));
+        // 12 ms a window in a tight loop: commands about every 36 ms in the daemon; two of those + 5.
+        let w = c.watchdog_for(2000.0, ms(12));
+        assert!(near(w, 77.0), "{w:?}");
+        assert!(near(c.watchdog_for(2000.0, ms(400)), 1000.0), "at most the largest settable watchdog");
+        let slow = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
+        assert!(near(slow.watchdog_for(2000.0, ms(900)), 2005.0), "never below two hops + 5 ms");
+        let set = Config::parse("[safety]\nwatchdog_ms = 30.0\n", "c.toml").unwrap();
+        assert!(near(set.watchdog_for(2000.0, ms(12)), 30.0), "a configured watchdog is kept");
     }
 
     #[test]

@@ -213,6 +213,22 @@ impl Classifier {
         Classified::Ok { class: best }
     }
 
+    /// The engine's median time per window over `runs` runs (after one to warm up) on the
+    /// window buffer as it stands, for start-up decisions such as the automatic watchdog
+    /// ([`Config::watchdog_for`]). Not for the hot path: it allocates the list of times.
+    pub fn time_per_window(&mut self, runs: usize) -> std::time::Duration {
+        let _ = self.session.run_one(&self.window, &mut self.probs);
+        let mut times: Vec<std::time::Duration> = (0..runs.max(1))
+            .map(|_| {
+                let t = std::time::Instant::now();
+                let _ = self.session.run_one(&self.window, &mut self.probs);
+                t.elapsed()
+            })
+            .collect();
+        times.sort_unstable();
+        times[times.len() / 2]
+    }
+
     /// Probabilities of the last classified window.
     pub fn probabilities(&self) -> &[f32] {
         &self.probs

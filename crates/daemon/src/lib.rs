@@ -199,7 +199,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // Threads, cores and priorities (DESIGN.md, "Real time on two cores"); the engine's worker
     // threads start where the layout puts them.
     let layout = Arc::new(os::Layout::plan(&cfg.realtime));
-    let classifier = layout
+    let mut classifier = layout
         .build_for_engine(|| decide::Classifier::new(cfg, Arc::clone(&model)))
         .context("starting the engine's threads")?
         .context("the classifier (model and [window])")?;
@@ -239,8 +239,21 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         Some(stage::lsl_out::Outlets::open(cfg, lsl, &model.spec().class_names, model.spec().sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
     };
     let outlet_counts = outlets.as_ref().map(|o| (Arc::clone(&o.pushed), Arc::clone(&o.refused)));
-    let watchdog = cfg.watchdog(model.spec().sample_rate_hz);
     let hop = cfg.hop(model.spec().sample_rate_hz);
+    // Where the engine cannot keep up with the hop, the automatic watchdog follows the gaps
+    // between commands that this CPU gives, instead of flapping the hand (Config::watchdog_for).
+    let engine_time = classifier.time_per_window(9);
+    let watchdog = cfg.watchdog_for(model.spec().sample_rate_hz, engine_time);
+    if watchdog != cfg.watchdog(model.spec().sample_rate_hz) {
+        eprintln!(
+            "engine: a window takes {:.1} ms here in a tight loop ({engine}), and up to {}x that in the running daemon: more than the {:.1} ms hop allows for, so commands reach the hand only every few hops; the automatic watchdog is {:.0} ms instead of {:.0} ([safety] watchdog_ms sets it; the live view names a hop that fits)",
+            engine_time.as_secs_f64() * 1e3,
+            config::Config::ENGINE_GAP_FACTOR,
+            hop.as_secs_f64() * 1e3,
+            watchdog.as_secs_f64() * 1e3,
+            cfg.watchdog(model.spec().sample_rate_hz).as_secs_f64() * 1e3,
+        );
+    }
     let mut handles = Vec::new();
     {
         let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
@@ -297,6 +310,8 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("engine".to_string(), engine.clone()),
         ("source".to_string(), source_name.to_string()),
         ("realtime".to_string(), layout.describe()),
+        ("watchdog_ms".to_string(), format!("{:.3}", watchdog.as_secs_f64() * 1e3)),
+        ("engine_ms_at_start".to_string(), format!("{:.3}", engine_time.as_secs_f64() * 1e3)),
     ]);
     {
         let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));

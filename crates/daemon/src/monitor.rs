@@ -450,11 +450,13 @@ pub fn observe<S: Service>(
             let sample_ms = frame_ns / 1e6;
             let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, cfg.window.hop);
             format!(
-                "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms, p99 {:.1} ms for a {:.1} ms hop). Try a release build (cargo run --release ...), a larger hop (--hop {hop}: {:.0} ms), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
+                "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms, p99 {:.1} ms for a {:.1} ms hop). Try {}a larger hop (--hop {hop}: {:.0} ms), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
                 100.0 * share,
                 rep.engine.quantile_ms(0.5),
                 rep.engine.quantile_ms(0.99),
                 cfg.window.hop as f64 * sample_ms,
+                // The dev profile builds the hot path optimised; the rest of a debug build still helps.
+                if cfg!(debug_assertions) { "a release build (cargo run --release ...), " } else { "" },
                 hop as f64 * sample_ms
             )
         });
