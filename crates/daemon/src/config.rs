@@ -863,6 +863,13 @@ impl Config {
     /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]).
     pub const ENGINE_GAP_FACTOR: f64 = 3.0;
 
+    /// The longest automatic watchdog that a slow engine may ask for, ms. The start-up
+    /// measurement is taken on whatever else the machine is doing then (a build, a test
+    /// suite): a busy start must not leave a stalled pipeline driving the hand for a second.
+    /// A CPU that needs more than this between commands flaps the hand, and the live view
+    /// says that it cannot keep up.
+    pub const AUTO_WATCHDOG_MAX_MS: f64 = 250.0;
+
     /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
     /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
     /// `sample_rate_hz` is the stream's (and the model's): the automatic timeout is two hops
@@ -878,12 +885,13 @@ impl Config {
     /// would trip the watchdog between two healthy commands: the hand would flap between its
     /// safe state and the gesture. The automatic timeout then counts two of the commands'
     /// real gaps, taken as three times the tight-loop time (the daemon's engine time measured
-    /// 1.2-3x the tight loop: other threads evict the weights between windows), plus 5 ms,
-    /// at most 1 s (the largest `safety.watchdog_ms`). A set `safety.watchdog_ms` always wins.
+    /// 1.2-3x the tight loop: other threads evict the weights between windows), plus 5 ms, at
+    /// most [`Config::AUTO_WATCHDOG_MAX_MS`] (or two hops + 5 ms where that is longer). A set
+    /// `safety.watchdog_ms` always wins.
     pub fn watchdog_for(&self, sample_rate_hz: f64, engine: std::time::Duration) -> std::time::Duration {
         let hop_ms = self.window.hop as f64 * 1000.0 / sample_rate_hz;
         let cadence_ms = hop_ms.max(Self::ENGINE_GAP_FACTOR * engine.as_secs_f64() * 1000.0);
-        let auto = if cadence_ms > hop_ms { (2.0 * cadence_ms + 5.0).min(1000.0).max(2.0 * hop_ms + 5.0) } else { 2.0 * hop_ms + 5.0 };
+        let auto = if cadence_ms > hop_ms { (2.0 * cadence_ms + 5.0).min(Self::AUTO_WATCHDOG_MAX_MS).max(2.0 * hop_ms + 5.0) } else { 2.0 * hop_ms + 5.0 };
         let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
         std::time::Duration::try_from_secs_f64(ms / 1000.0)
             .or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0))
@@ -1305,7 +1313,7 @@ mod tests {
         // 12 ms a window in a tight loop: commands about every 36 ms in the daemon; two of those + 5.
         let w = c.watchdog_for(2000.0, ms(12));
         assert!(near(w, 77.0), "{w:?}");
-        assert!(near(c.watchdog_for(2000.0, ms(400)), 1000.0), "at most the largest settable watchdog");
+        assert!(near(c.watchdog_for(2000.0, ms(400)), 250.0), "a busy start-up does not stretch it past 250 ms");
         let slow = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
         assert!(near(slow.watchdog_for(2000.0, ms(900)), 2005.0), "never below two hops + 5 ms");
         let set = Config::parse("[safety]\nwatchdog_ms = 30.0\n", "c.toml").unwrap();

@@ -270,6 +270,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.summary(), rep.late_commands,
                 rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.summary(), rep.reloads.0, rep.reloads.1
             );
+            // The observer runs at normal priority beside the real-time stages; on a starved core
+            // its subscriber buffer overflows and it sees fewer predictions than were made.
+            let classified: u64 = rep.minutes.iter().map(|m| m.counts.windows).sum();
+            if classified > rep.predictions {
+                println!("the observer received {} of the {classified} predictions the inference stage made (its core was busy): the accuracy above counts those it received", rep.predictions);
+            }
             println!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
             println!(
                 "per stage: inference wake-up (chunk published -> taken) {}; engine {}; inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",

@@ -445,7 +445,11 @@ pub fn observe<S: Service>(
             last_ping = t;
             crate::sd_notify("WATCHDOG=1"); // the observer loop is alive and so are its inputs
         }
-        let behind = keep_up.update(t, rep.predictions, rep.dropped_windows, rep.late_commands);
+        // Windows classified as the inference stage counts them, like the dropped and late ones
+        // beside them: the predictions this observer received can be fewer (on a starved core
+        // its subscriber buffer overflows), which put the share above 100 %.
+        let classified = counters.map_or(last_totals.windows, |(c, _)| c.windows.load(Ordering::Relaxed));
+        let behind = keep_up.update(t, classified, rep.dropped_windows, rep.late_commands);
         let behind_line = behind.map(|share| {
             let sample_ms = frame_ns / 1e6;
             let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, cfg.window.hop);
