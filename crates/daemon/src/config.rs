@@ -860,7 +860,8 @@ pub enum ConfigError {
 
 impl Config {
     /// How many times its tight-loop time the engine is taken to need per window in the
-    /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]).
+    /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]; measured p99 1.5-2.2x
+    /// on an AVX2 EPYC, 3x on an AMX Xeon).
     pub const ENGINE_GAP_FACTOR: f64 = 3.0;
 
     /// The longest automatic watchdog that a slow engine may ask for, ms. The start-up
@@ -884,8 +885,8 @@ impl Config {
     /// few hops (the stage classifies the newest window and drops the rest), and two hops
     /// would trip the watchdog between two healthy commands: the hand would flap between its
     /// safe state and the gesture. The automatic timeout then counts two of the commands'
-    /// real gaps, taken as three times the tight-loop time (the daemon's engine time measured
-    /// 1.2-3x the tight loop: other threads evict the weights between windows), plus 5 ms, at
+    /// real gaps, taken as three times the tight-loop time (the running daemon's engine is
+    /// slower: other threads evict the weights between windows; DESIGN.md), plus 5 ms, at
     /// most [`Config::AUTO_WATCHDOG_MAX_MS`] (or two hops + 5 ms where that is longer). A set
     /// `safety.watchdog_ms` always wins.
     pub fn watchdog_for(&self, sample_rate_hz: f64, engine: std::time::Duration) -> std::time::Duration {

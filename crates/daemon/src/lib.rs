@@ -246,7 +246,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let watchdog = cfg.watchdog_for(model.spec().sample_rate_hz, engine_time);
     if watchdog != cfg.watchdog(model.spec().sample_rate_hz) {
         eprintln!(
-            "engine: a window takes {:.1} ms here in a tight loop ({engine}), and up to {}x that in the running daemon: more than the {:.1} ms hop allows for, so commands reach the hand only every few hops; the automatic watchdog is {:.0} ms instead of {:.0} ([safety] watchdog_ms sets it; the live view names a hop that fits)",
+            "engine: a window takes {:.1} ms here in a tight loop ({engine}), taken as {}x that in the running daemon: more than the {:.1} ms hop allows for, so commands reach the hand only every few hops; the automatic watchdog is {:.0} ms instead of {:.0} ([safety] watchdog_ms sets it; the live view names a hop that fits)",
             engine_time.as_secs_f64() * 1e3,
             config::Config::ENGINE_GAP_FACTOR,
             hop.as_secs_f64() * 1e3,
