@@ -137,8 +137,18 @@ pub fn listener<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Listener<S>> 
 /// Blocks until the paired publisher notifies or `timeout` passes. A signal that interrupts
 /// the wait (SIGHUP for a reload, SIGCONT after SIGSTOP, ...) is a spurious wake-up, not an
 /// error: the caller looks at its inputs and its stop flag and waits again.
+///
+/// A timeout under 1 us returns at once. iceoryx2's socket-based listeners hand the timeout to
+/// the kernel as a `timeval` of whole microseconds (`SO_RCVTIMEO`), where zero means no timeout
+/// at all: a 0.3 us wait blocked until the next notification, and forever when none came. The
+/// hand stage waits for its next control tick this way; when the tick was less than a
+/// microsecond away and upstream had stalled, it never ran its watchdog again (a clean-clone CI
+/// run hung in it at shutdown, and one saw no watchdog trip during a 1 s inference stall).
 pub fn wait<S: Service>(l: &Listener<S>, timeout: Duration) -> anyhow::Result<()> {
     use iceoryx2::port::listener::ListenerWaitError;
+    if timeout < Duration::from_micros(1) {
+        return Ok(());
+    }
     match l.timed_wait(|_| {}, timeout) {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(anyhow::anyhow!("wait: {e:?}")),
@@ -261,6 +271,33 @@ mod tests {
 
     fn command(fingers: [f32; 5]) -> Command {
         Command { window_seq: 1, ingest_ns: 0, published_ns: 0, stream_ns: 0, fingers, fault: 0 }
+    }
+
+    /// Waits of every length up to a few ms return by themselves with nobody notifying, on both
+    /// kinds of service (a sub-microsecond one used to block forever).
+    fn short_waits_return<S: Service>(kind: &str) {
+        let node = NodeBuilder::new().create::<S>().unwrap();
+        let inst = format!("wait_test_{kind}_{}", std::process::id());
+        let f = open_event::<S>(&node, &inst, "raw", Open::Create).unwrap();
+        let l = listener(&f).unwrap();
+        for ns in [0u64, 1, 300, 999, 1_000, 1_500, 2_000_000] {
+            let t = std::time::Instant::now();
+            wait(&l, Duration::from_nanos(ns)).unwrap();
+            assert!(t.elapsed() < Duration::from_secs(2), "{kind}: a {ns} ns wait took {:?}", t.elapsed());
+        }
+    }
+
+    #[test]
+    fn a_wait_shorter_than_a_microsecond_does_not_block() {
+        // On a thread: the failure mode is a wait that never returns, which must fail the test
+        // rather than hang the suite.
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            short_waits_return::<local::Service>("local");
+            short_waits_return::<iceoryx2::service::ipc::Service>("ipc");
+            let _ = tx.send(());
+        });
+        assert!(rx.recv_timeout(Duration::from_secs(30)).is_ok(), "a short wait on a listener did not return (or panicked)");
     }
 
     #[test]
