@@ -892,7 +892,8 @@ impl Config {
     pub fn watchdog_for(&self, sample_rate_hz: f64, engine: std::time::Duration) -> std::time::Duration {
         let hop_ms = self.window.hop as f64 * 1000.0 / sample_rate_hz;
         let cadence_ms = hop_ms.max(Self::ENGINE_GAP_FACTOR * engine.as_secs_f64() * 1000.0);
-        let auto = if cadence_ms > hop_ms { (2.0 * cadence_ms + 5.0).min(Self::AUTO_WATCHDOG_MAX_MS).max(2.0 * hop_ms + 5.0) } else { 2.0 * hop_ms + 5.0 };
+        // At cadence == hop this is two hops + 5 ms: the keeping-up case needs no branch.
+        let auto = (2.0 * cadence_ms + 5.0).min(Self::AUTO_WATCHDOG_MAX_MS).max(2.0 * hop_ms + 5.0);
         let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
         std::time::Duration::try_from_secs_f64(ms / 1000.0)
             .or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0))
