@@ -108,10 +108,23 @@ pub fn file_fingerprint(path: &std::path::Path) -> String {
     }
 }
 
-/// The data services of one instance with their buffer sizes and publisher counts: every
-/// internal edge has exactly one publisher (its stage), `health` one per publishing stage,
-/// `control` room for a few `daemon control` senders.
-const SERVICES: [(&str, usize, usize); 7] = [("raw", 64, 1), ("prediction", 16, 1), ("vote", 16, 1), ("command", 16, 1), ("hand", 16, 1), ("health", 16, 3), ("control", 4, 4)];
+/// The data services of one instance with their largest subscriber buffers and publisher
+/// counts: every internal edge has exactly one publisher (its stage), `health` one per
+/// publishing stage, `control` room for a few `daemon control` senders.
+///
+/// The stages subscribe with small buffers of their own (they want the newest message). The
+/// buffers here are the observer's (live view, in-process or separate recorder): at normal
+/// priority, beside real-time stages that fill the cores of a machine that cannot keep up, it
+/// was measured waiting 640 ms, the whole of a 64-chunk raw buffer, in every run on a 2-core
+/// AVX2 EPYC, and the recording lost chunks and a third of the predictions. So each holds about
+/// 2.5 s at the default rates (raw chunks and predictions every 10 ms, hand states every 5 ms);
+/// a wait longer than that still loses the oldest, and the closing line says how many.
+const SERVICES: [(&str, usize, usize); 7] = [("raw", 256, 1), ("prediction", 256, 1), ("vote", 256, 1), ("command", 256, 1), ("hand", 512, 1), ("health", 64, 3), ("control", 4, 4)];
+
+/// The observer's buffer for `leaf` (one of `SERVICES`).
+pub(crate) fn observer_buffer(leaf: &str) -> usize {
+    SERVICES.iter().find(|s| s.0 == leaf).map_or(16, |s| s.1)
+}
 
 /// Everything the daemon created for its instance, held for as long as it runs: while it
 /// exists no other daemon can start on the same instance.
@@ -346,15 +359,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         anyhow::bail!("{f}; the hand was put in its safe state and the pipeline stopped");
     }
     let mut report = report?;
-    // The counters' final values, after every stage has stopped.
-    report.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
+    // The counters' final values, after every stage has stopped: the last minute and the
+    // totals take what was classified, dropped and late while the observer finished.
+    report.close_minutes(counters.totals());
     report.dropped_chunks = counters.dropped_chunks.load(Ordering::Relaxed);
     report.reloads = (counters.reloads.load(Ordering::Relaxed), counters.reload_failures.load(Ordering::Relaxed));
     report.rejected += trust.rejected();
     report.stopped_safe = counters.stopped_safe.load(Ordering::SeqCst);
     report.lsl = lsl_source.map(|(_, stats)| stats);
     report.lsl_outlets = outlet_counts.map(|(p, r)| (p.load(Ordering::Relaxed), r.load(Ordering::Relaxed)));
-    report.late_commands = counters.late_commands.load(Ordering::Relaxed);
     Ok(report)
 }
 

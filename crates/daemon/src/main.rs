@@ -271,10 +271,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.summary(), rep.reloads.0, rep.reloads.1
             );
             // The observer runs at normal priority beside the real-time stages; on a starved core
-            // its subscriber buffer overflows and it sees fewer predictions than were made.
-            let classified: u64 = rep.minutes.iter().map(|m| m.counts.windows).sum();
-            if classified > rep.predictions {
-                println!("the observer received {} of the {classified} predictions the inference stage made (its core was busy): the accuracy above counts those it received", rep.predictions);
+            // it can wait longer than its buffers hold and see fewer predictions than were made.
+            // One can be in flight as it stops reading, which is not a loss.
+            let (made, after) = (rep.windows_observed, rep.totals.windows.saturating_sub(rep.windows_observed));
+            if made > rep.predictions + 1 {
+                println!(
+                    "the observer received {} of the {made} predictions the inference stage made while it ran (its core was busy; {after} more were made as the stages stopped): the accuracy above and a recording hold those it received",
+                    rep.predictions
+                );
             }
             println!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
             println!(

@@ -109,6 +109,14 @@ pub struct Report {
     /// Deadlines per minute of the run, as the inference stage's health messages reported them
     /// (the run's last, incomplete minute is added when the daemon stops).
     pub minutes: Vec<Minute>,
+    /// The run's totals as `close_minutes` last read them: in the daemon, after every stage has
+    /// stopped, so that `minutes` add up to them and to the late and dropped counts.
+    pub totals: Totals,
+    /// Whether the last of `minutes` is the incomplete one `close_minutes` added.
+    open_minute: bool,
+    /// Windows the inference stage had classified when the observer stopped reading (`totals`
+    /// goes on to count those classified while the stages stopped).
+    pub windows_observed: u64,
     /// Windows the inference stage skipped.
     pub dropped_windows: u64,
     /// Raw chunks lost.
@@ -157,14 +165,23 @@ impl Report {
     pub fn worst_minute(&self) -> Option<Minute> {
         self.minutes.iter().copied().filter(|m| m.counts.dropped + m.counts.late > 0).max_by_key(|m| m.counts.dropped + m.counts.late)
     }
-    /// Adds the run's last, incomplete minute: what the totals hold beyond the minutes seen.
+    /// Adds the run's last, incomplete minute: what the totals hold beyond the complete minutes.
+    /// Called again with later totals (the daemon does, once its stages have stopped, after the
+    /// observer closed with what it had read), it replaces that minute, so the windows classified
+    /// and the commands made late while the recording was being finished are not left out.
     pub fn close_minutes(&mut self, totals: Totals) {
+        if std::mem::take(&mut self.open_minute) {
+            self.minutes.pop();
+        }
         let seen = self.minutes.iter().fold(Totals::default(), |a, m| Totals { windows: a.windows + m.counts.windows, dropped: a.dropped + m.counts.dropped, late: a.late + m.counts.late });
         let index = self.minutes.last().map_or(0, |m| m.index + 1);
         let rest = Totals { windows: totals.windows.saturating_sub(seen.windows), dropped: totals.dropped.saturating_sub(seen.dropped), late: totals.late.saturating_sub(seen.late) };
         if rest != Totals::default() {
             self.minutes.push(Minute { index, counts: rest });
+            self.open_minute = true;
         }
+        self.totals = totals;
+        (self.dropped_windows, self.late_commands) = (totals.dropped, totals.late);
     }
 }
 
@@ -195,7 +212,8 @@ struct Subs<S: Service> {
     health: Subscriber<S, Health, ()>,
 }
 
-fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str, n: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
+fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str) -> anyhow::Result<Subscriber<S, T, ()>> {
+    let n = crate::observer_buffer(leaf);
     open::<S, T>(node, inst, leaf, n, Open::Existing)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
 }
 
@@ -220,12 +238,12 @@ pub fn observe<S: Service>(
 ) -> anyhow::Result<Report> {
     let inst = &cfg.ipc.instance;
     let subs: Subs<S> = Subs {
-        raw: sub(node, inst, "raw", 64)?,
-        pred: sub(node, inst, "prediction", 16)?,
-        vote: sub(node, inst, "vote", 16)?,
-        cmd: sub(node, inst, "command", 16)?,
-        hand: sub(node, inst, "hand", 16)?,
-        health: sub(node, inst, "health", 16)?,
+        raw: sub(node, inst, "raw")?,
+        pred: sub(node, inst, "prediction")?,
+        vote: sub(node, inst, "vote")?,
+        cmd: sub(node, inst, "command")?,
+        hand: sub(node, inst, "hand")?,
+        health: sub(node, inst, "health")?,
     };
     let raw_ready = crate::ipc::open_event(node, inst, "raw", Open::Existing)?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
     let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
@@ -253,7 +271,10 @@ pub fn observe<S: Service>(
     let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
     let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, command_ns: 0, applied_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
     // Publish time of recent predictions by window (to pair them with their commands).
-    let mut pred_published = [(u64::MAX, 0u64); 64];
+    // As many as the prediction buffer holds: after a long wait the observer drains a backlog of
+    // predictions before it reads their commands.
+    const PAIRED: usize = 256;
+    let mut pred_published = [(u64::MAX, 0u64); PAIRED];
     // Faults are tracked per publishing stage (see `Health`).
     let mut fault_now = [0u32; 4];
     // Every timestamp in the recording is stream time (ns since the stream's first sample);
@@ -326,7 +347,7 @@ pub fn observe<S: Service>(
             rep.inference_stage.add(p.published_ns.saturating_sub(p.ingest_ns));
             rep.inference_wake.add(p.received_ns.saturating_sub(p.ingest_ns));
             rep.engine.add(p.compute_ns);
-            pred_published[(p.window_seq % 64) as usize] = (p.window_seq, p.published_ns);
+            pred_published[(p.window_seq % PAIRED as u64) as usize] = (p.window_seq, p.published_ns);
             last_pred = p.class as i64;
             last_truth = p.truth as i64;
             if p.truth >= 0 {
@@ -357,7 +378,7 @@ pub fn observe<S: Service>(
             if c.fault == 0 {
                 let lat = c.published_ns.saturating_sub(c.ingest_ns);
                 rep.latency.add(lat);
-                let (seq, published) = pred_published[(c.window_seq % 64) as usize];
+                let (seq, published) = pred_published[(c.window_seq % PAIRED as u64) as usize];
                 if seq == c.window_seq {
                     rep.decision_stage.add(c.published_ns.saturating_sub(published));
                 }
@@ -514,6 +535,7 @@ pub fn observe<S: Service>(
     }
     let minutes = rep.minutes.len();
     rep.close_minutes(last_totals);
+    rep.windows_observed = last_totals.windows;
     if let (Some(rec), Some(m)) = (rec.as_mut(), rep.minutes.get(minutes)) {
         let detail = format!("minute {} (the last, {:.0} s): {} windows classified, {} dropped, {} late commands", m.index + 1, ((now_ns() - start) as f64 / 1e9) % 60.0, m.counts.windows, m.counts.dropped, m.counts.late);
         rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, now_ns()), kind: "deadlines".into(), detail, label: None })?;
@@ -527,6 +549,31 @@ pub fn observe<S: Service>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn closing_again_with_later_totals_replaces_the_last_minute_so_the_minutes_add_up() {
+        let t = |windows, dropped, late| Totals { windows, dropped, late };
+        let mut rep = Report::default();
+        rep.minutes.push(Minute { index: 0, counts: t(6000, 2, 1) });
+        // The observer closes with what it read as it finished ...
+        rep.close_minutes(t(7364, 3, 1373 - 9));
+        assert_eq!(rep.minutes.len(), 2);
+        // ... and the daemon again once every stage has stopped: 9 windows and 9 late commands
+        // more, in the same last minute, not in a third one nor lost.
+        rep.close_minutes(t(7373, 3, 1373));
+        assert_eq!(rep.minutes.len(), 2, "{:?}", rep.minutes);
+        assert_eq!((rep.minutes[1].index, rep.minutes[1].counts), (1, t(1373, 1, 1372)));
+        let sum = rep.minutes.iter().fold(t(0, 0, 0), |a, m| t(a.windows + m.counts.windows, a.dropped + m.counts.dropped, a.late + m.counts.late));
+        assert_eq!((sum, rep.totals), (t(7373, 3, 1373), t(7373, 3, 1373)));
+        assert_eq!((rep.dropped_windows, rep.late_commands), (3, 1373));
+        // Nothing beyond the complete minutes: no empty last minute, and a later close that
+        // finds nothing new leaves none either.
+        let mut quiet = Report::default();
+        quiet.minutes.push(Minute { index: 0, counts: t(6000, 0, 0) });
+        quiet.close_minutes(t(6000, 0, 0));
+        quiet.close_minutes(t(6000, 0, 0));
+        assert_eq!(quiet.minutes.len(), 1);
+    }
 
     #[test]
     fn keep_up_judges_whole_five_second_spans_and_says_when_the_verdict_changes() {

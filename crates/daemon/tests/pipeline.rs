@@ -92,7 +92,9 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     // classified, and its line is in the recording.
     assert_eq!(r.minutes.len(), 1, "{:?}", r.minutes);
     assert!(r.minutes[0].counts.windows >= r.predictions, "{:?} against {} predictions", r.minutes, r.predictions);
-    assert_eq!(r.minutes[0].counts.dropped, r.dropped_windows, "{:?}", r.minutes);
+    assert_eq!(r.minutes[0].counts, r.totals, "the minute holds the run's final totals");
+    assert_eq!((r.totals.dropped, r.totals.late), (r.dropped_windows, r.late_commands));
+    assert!(r.late_commands <= r.totals.windows, "{} late commands of {} windows classified", r.late_commands, r.totals.windows);
     let session = emg_io::mcap_io::read_session(&rec).unwrap();
     let deadlines: Vec<String> = session
         .messages
@@ -232,7 +234,9 @@ fn late_commands_and_dropped_windows_are_counted() {
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions >= 10, "{} windows classified", r.predictions);
     assert!(r.dropped_windows >= 10 * r.predictions, "{} dropped, {} classified", r.dropped_windows, r.predictions);
-    assert!(r.late_commands >= r.predictions / 2 && r.late_commands <= r.predictions + 2, "{} late of {} classified", r.late_commands, r.predictions);
+    // Every late command is a classified window's (the observer may have missed predictions on a
+    // busy core, so the bound is the inference stage's own count).
+    assert!(r.late_commands >= r.predictions / 2 && r.late_commands <= r.totals.windows, "{} late of {} classified ({} seen)", r.late_commands, r.totals.windows, r.predictions);
     let m = r.worst_minute().expect("a minute with misses");
     assert_eq!((m.index, r.minutes.len()), (0, 1), "{:?}", r.minutes);
     assert!(m.counts.late > 0 && m.counts.dropped > 0, "{m:?}");
