@@ -284,6 +284,47 @@ fn daemon_and_a_separate_recorder_process() {
 }
 
 #[test]
+fn a_recorder_stopped_for_a_second_loses_no_frame() {
+    // The recorder runs at normal priority; on a machine whose real-time stages fill the cores it
+    // waits for long stretches. Stopped outright for 1.2 s (SIGSTOP), it must still record every
+    // raw chunk: the services buffer about 2.5 s for it (the first version's 640 ms lost some).
+    let _g = serial();
+    let inst = format!("stop_{}", std::process::id());
+    let out = tmp("stopped-recorder.mcap");
+    let _ = std::fs::remove_file(&out);
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let mut daemon = std::process::Command::new(exe)
+        .args(["--sim", "--quiet", "--duration", "12", "--hop", "200", "--threads", "1", "--instance", &inst])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_health::<ipc::Service>(&inst, Duration::from_secs(30), "classified windows", |h| h.windows > 0);
+    let mut rec = std::process::Command::new(exe)
+        .args(["record", "--out", out.to_str().unwrap(), "--duration", "5", "--instance", &inst])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The recorder subscribes before it creates its file.
+    let t0 = std::time::Instant::now();
+    while !out.exists() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(rec.try_wait().unwrap().is_none(), "the recorder ended before it could be stopped");
+    let pid = rec.id() as libc::pid_t;
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
+    std::thread::sleep(Duration::from_millis(1200));
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0);
+    assert!(rec.wait().unwrap().success());
+    assert!(daemon.wait().unwrap().success());
+    let s = emg_io::mcap_io::read_session(&out).unwrap();
+    let chunks: Vec<(u64, u64)> = s.raw().map(|r| (r.seq, r.frames as u64)).collect();
+    assert!(chunks.len() > 200, "{} raw chunks recorded", chunks.len());
+    let gaps: Vec<String> = chunks.windows(2).filter(|w| w[0].0 + w[0].1 != w[1].0).map(|w| format!("{} -> {}", w[0].0 + w[0].1, w[1].0)).collect();
+    assert!(gaps.is_empty(), "frames lost from the recording (expected seq -> recorded): {gaps:?}");
+}
+
+#[test]
 fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
     let _g = serial();
     let mut c = cfg("reload");
