@@ -140,16 +140,19 @@ pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &Atomi
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let classes = outlets.classes;
+    // The observer's buffers (about 2.5 s): this thread runs at normal priority beside the
+    // real-time stages and must not lose what the lab records while it waits for a core.
+    let n = crate::observer_buffer;
     let pred = match outlets.prediction {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?, 16)?, &trust.prediction, trust)),
+        Some(_) => Some(Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", n("prediction"), Open::Existing)?, n("prediction"))?, &trust.prediction, trust)),
         None => None,
     };
     let vote = match outlets.vote {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Vote>(&node, inst, "vote", 16, Open::Existing)?, 16)?, &trust.vote, trust)),
+        Some(_) => Some(Inbox::new(subscriber(&open::<S, Vote>(&node, inst, "vote", n("vote"), Open::Existing)?, n("vote"))?, &trust.vote, trust)),
         None => None,
     };
     let cmd = match outlets.command {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust)),
+        Some(_) => Some(Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", n("command"), Open::Existing)?, n("command"))?, &trust.command, trust)),
         None => None,
     };
     let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
