@@ -54,7 +54,7 @@ pub mod tui;
 pub use os::{now_ns, request_reload, request_shutdown, sd_notify, shutdown_requested};
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -299,10 +299,10 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     }
     {
         let (cfg, counters, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&layout));
-        let expected = (model.spec().input, model.num_classes());
+        let running = Running { spec: model.spec().clone(), engine: engine_time, watchdog };
         handles.push(spawn_stage("reload", &sup, move |stop| {
             layout.apply(os::Role::Observer);
-            reload_loop::<S>(&cfg, stop, &counters, &layout, expected, &reload_tx)
+            reload_loop::<S>(&cfg, stop, &counters, &layout, &running, &reload_tx)
         })?);
     }
     if let Some(outlets) = outlets {
@@ -371,9 +371,60 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     Ok(report)
 }
 
+/// The model the daemon started with, as a reload is judged against it.
+struct Running {
+    /// Its description: what the source, the voter, the look-up table and the monitor were set
+    /// up for.
+    spec: emg_cnn::ModelSpec,
+    /// The engine's start-up median per window.
+    engine: Duration,
+    /// The watchdog that was computed from it.
+    watchdog: Duration,
+}
+
+/// What a reloaded model must keep from the running one: the window it reads (shape, sample
+/// rate, units) and its classes, name for name in order, because the look-up table maps a class
+/// index to fingers; with other classes the fingers would follow other gestures. Only the
+/// weights and the hidden layers may change; anything else needs a restart with its table.
+fn check_reload(path: &Path, running: &emg_cnn::ModelSpec, new: &emg_cnn::ModelSpec) -> anyhow::Result<()> {
+    let f = path.display();
+    if new.input != running.input {
+        anyhow::bail!("{f}: input {:?} differs from the running model's {:?}", new.input, running.input);
+    }
+    if new.sample_rate_hz != running.sample_rate_hz {
+        anyhow::bail!("{f}: sample_rate_hz {} differs from the running model's {} (the stream's rate)", new.sample_rate_hz, running.sample_rate_hz);
+    }
+    if new.units != running.units {
+        anyhow::bail!("{f}: units {:?} differ from the running model's {:?}", new.units, running.units);
+    }
+    if new.class_names.len() != running.class_names.len() {
+        anyhow::bail!("{f}: {} classes, the running model has {}", new.class_names.len(), running.class_names.len());
+    }
+    if let Some((i, (a, b))) = new.class_names.iter().zip(&running.class_names).enumerate().find(|(_, (a, b))| a != b) {
+        anyhow::bail!(
+            "{f}: class {i} is {a:?} where the running model's is {b:?}; the look-up table maps classes by index, so the fingers would follow other gestures (restart the daemon with this model and its table instead)"
+        );
+    }
+    Ok(())
+}
+
+/// The engine's time per window for a reloaded model: the start-up median scaled by the forward
+/// pass's work (same kernel, precision and threads, so the time follows the FLOPs). Timing the
+/// new session on the loader thread instead would measure it against the running engine.
+fn engine_time_after_reload(running: &Running, new: &emg_cnn::ModelSpec) -> Duration {
+    match (running.spec.flops(), new.flops()) {
+        (Ok(a), Ok(b)) if a > 0 => Duration::try_from_secs_f64(running.engine.as_secs_f64() * (b as f64 / a as f64)).unwrap_or(Duration::MAX),
+        _ => running.engine,
+    }
+}
+
 /// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
-/// checked against the running model's shapes and turned into a session here.
-fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, layout: &os::Layout, expected: (emg_cnn::InputShape, usize), reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
+/// checked against the running model (`check_reload`) and turned into a session here. Where
+/// its work per window differs, the automatic watchdog follows it (`Config::watchdog_for`):
+/// lengthened before the slower model runs, shortened once the faster one is in.
+fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, layout: &os::Layout, running: &Running, reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
+    let rate = running.spec.sample_rate_hz;
+    let mut watchdog = running.watchdog;
     // Control commands, when enabled, arrive here.
     let control = if cfg.ipc.control {
         let node = ipc::node::<S>()?;
@@ -403,17 +454,31 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
         }
         // Loading checks the file's limits and probes its outputs (finite on a probe window).
         let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
-            if (m.spec().input, m.num_classes()) != expected {
-                anyhow::bail!("{}: input {:?} / {} classes differ from the running model's", cfg.model.path.display(), m.spec().input, m.num_classes());
-            }
+            check_reload(&cfg.model.path, &running.spec, m.spec())?;
+            let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.spec()));
             let model = Arc::new(m);
-            Ok(layout.build_for_engine(|| emg_cnn::Session::try_new(model, cfg.model.session_config())).context("starting the engine's threads")??)
+            Ok((layout.build_for_engine(|| emg_cnn::Session::try_new(model, cfg.model.session_config())).context("starting the engine's threads")??, next))
         });
         let refused = match loaded {
-            Ok(session) => {
+            Ok((session, next)) => {
+                let set = |w: Duration| counters.watchdog_ns.store(w.as_nanos() as u64, Ordering::Relaxed);
+                if next > watchdog {
+                    set(next);
+                }
                 let sent = reload_tx.send(session).is_ok();
                 if sent {
                     counters.reloads.fetch_add(1, Ordering::Relaxed);
+                    if next != watchdog {
+                        set(next);
+                        eprintln!(
+                            "model reload: the new model's work per window differs from the one the daemon started with; the automatic watchdog is now {:.0} ms (was {:.0})",
+                            next.as_secs_f64() * 1e3,
+                            watchdog.as_secs_f64() * 1e3
+                        );
+                        watchdog = next;
+                    }
+                } else if next > watchdog {
+                    set(watchdog);
                 }
                 !sent
             }
@@ -478,5 +543,75 @@ pub fn reload_model<S: Service>(instance: &str, limit: Duration) -> anyhow::Resu
             anyhow::bail!("the daemon on instance {instance:?} took the reload request but did not answer it within {limit:?}");
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn running(engine_ms: u64) -> Running {
+        let cfg = config::Config::default();
+        let engine = Duration::from_millis(engine_ms);
+        Running { spec: emg_cnn::ModelSpec::table1(), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
+    }
+
+    #[test]
+    fn a_reload_must_keep_the_window_and_the_classes_in_their_order() {
+        let r = running(5);
+        let p = Path::new("new.safetensors");
+        assert!(check_reload(p, &r.spec, &r.spec).is_ok());
+        // Other hidden layers are a model a person may fine-tune into: allowed.
+        let mut narrower = r.spec.clone();
+        for l in &mut narrower.layers {
+            if let emg_cnn::Layer::Conv1d { filters, .. } = l {
+                *filters = 256;
+            }
+        }
+        assert!(check_reload(p, &r.spec, &narrower).is_ok());
+        // Two gestures swapped: the table would drive the other one's fingers.
+        let mut swapped = r.spec.clone();
+        swapped.class_names.swap(3, 5);
+        let e = check_reload(p, &r.spec, &swapped).unwrap_err().to_string();
+        assert!(e.starts_with("new.safetensors: class 3 is \"Thumb-Index\" where the running model's is \"Ring\""), "{e}");
+        let mut rate = r.spec.clone();
+        rate.sample_rate_hz = 1000.0;
+        assert!(check_reload(p, &r.spec, &rate).unwrap_err().to_string().contains("sample_rate_hz 1000 differs from the running model's 2000"));
+        let mut units = r.spec.clone();
+        units.units = "uV".into();
+        assert!(check_reload(p, &r.spec, &units).unwrap_err().to_string().contains("units \"uV\""));
+        let mut fewer = r.spec.clone();
+        fewer.class_names.pop();
+        assert!(check_reload(p, &r.spec, &fewer).is_err());
+    }
+
+    #[test]
+    fn the_automatic_watchdog_follows_a_reloaded_model_s_work() {
+        let cfg = config::Config::default();
+        // An engine that cannot keep up (20 ms a window at a 10 ms hop): a long watchdog.
+        let slow = running(20);
+        assert!(slow.watchdog > cfg.watchdog(2000.0));
+        // The same architecture again (a fine-tuned file): the same watchdog.
+        assert_eq!(cfg.watchdog_for(2000.0, engine_time_after_reload(&slow, &slow.spec)), slow.watchdog);
+        // A narrower model (a quarter of the convolutions' work): its time per window falls
+        // with its FLOPs, and so does the watchdog, to the keeping-up two hops + 5 ms.
+        let mut narrower = slow.spec.clone();
+        for l in &mut narrower.layers {
+            if let emg_cnn::Layer::Conv1d { filters, .. } = l {
+                *filters = 128;
+            }
+        }
+        let t = engine_time_after_reload(&slow, &narrower);
+        assert!(t < Duration::from_millis(3), "{t:?}");
+        assert_eq!(cfg.watchdog_for(2000.0, t), cfg.watchdog(2000.0));
+        // A model on a fast engine that grows fourfold now needs the longer watchdog.
+        let fast = running(2);
+        let mut wider = fast.spec.clone();
+        for l in &mut wider.layers {
+            if let emg_cnn::Layer::Conv1d { filters, .. } = l {
+                *filters = 1024;
+            }
+        }
+        assert!(cfg.watchdog_for(2000.0, engine_time_after_reload(&fast, &wider)) > fast.watchdog);
     }
 }

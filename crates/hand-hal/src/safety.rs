@@ -140,6 +140,17 @@ impl Supervisor {
         Supervisor { limiter, safe_state, watchdog, last_command: None, safe: Some((SafeReason::Startup, Duration::ZERO)), last_tick: None }
     }
 
+    /// A new watchdog timeout, from the next tick on, for the command in force too (the daemon's
+    /// automatic timeout after a model reload changes the engine's time per window).
+    pub fn set_watchdog(&mut self, watchdog: Duration) {
+        self.watchdog = watchdog;
+    }
+
+    /// The watchdog timeout in force.
+    pub fn watchdog(&self) -> Duration {
+        self.watchdog
+    }
+
     /// The safe state in force, with its reason, if any.
     pub fn safe(&self) -> Option<SafeReason> {
         self.safe.map(|(r, _)| r)
@@ -210,6 +221,19 @@ mod tests {
         assert_eq!(out, [1.0, 0.5, 0.0, 1.0, 0.0]);
         assert!(l.step([f32::NAN; 5], MS).is_err());
         assert!(Limiter::new(LimiterConfig { max_rate: 0.0, max_accel: 1.0 }, [0.0; 5]).is_err());
+    }
+
+    #[test]
+    fn a_new_watchdog_applies_to_the_command_in_force() {
+        let ms = Duration::from_millis;
+        let mut s = Supervisor::new(Limiter::new(LimiterConfig::default(), [0.0; 5]).unwrap(), SafeState::Relax, ms(200));
+        s.command([1.0; 5], ms(0)).unwrap();
+        s.tick(ms(100));
+        assert_eq!(s.safe(), None, "within the 200 ms watchdog");
+        s.set_watchdog(ms(50));
+        assert_eq!(s.watchdog(), ms(50));
+        s.tick(ms(110));
+        assert_eq!(s.safe(), Some(SafeReason::Watchdog), "110 ms after the command, past the new 50 ms");
     }
 
     #[test]

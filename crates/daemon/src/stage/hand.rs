@@ -49,7 +49,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
     let safe_state = safe_state(cfg);
     let start = now_ns();
-    let watchdog_ns = watchdog.as_nanos() as u64;
+    let mut watchdog_ns = watchdog.as_nanos() as u64;
     let deadline_ns = deadline.as_nanos() as u64;
     let mut sup = Supervisor::new(limiter, safe_state, watchdog);
     let mut positions = [0.0f32; 5];
@@ -80,6 +80,12 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
             next_tick = (next_tick + period.as_nanos() as u64).max(t);
         }
         let now = Duration::from_nanos(t - start);
+        // A reload may have changed the automatic watchdog (one atomic read a period).
+        let w = counters.watchdog_ns.load(Ordering::Relaxed);
+        if w != 0 && w != watchdog_ns {
+            watchdog_ns = w;
+            sup.set_watchdog(Duration::from_nanos(w));
+        }
         while let Some(received) = cmd.receive(Command::check)? {
             match received {
                 Received::Valid(c) if c.fault == 0 && !stopping => {

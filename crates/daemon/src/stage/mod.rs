@@ -56,6 +56,10 @@ pub struct Counters {
     pub decision_ns: AtomicU64,
     /// Set by the hand stage once the hand is in its safe state after `stop`.
     pub stopped_safe: AtomicBool,
+    /// The watchdog timeout in force, ns (0: the one the hand stage started with). A model reload
+    /// that changes the engine's work per window changes the automatic one; the hand stage
+    /// takes it up on its next period.
+    pub watchdog_ns: AtomicU64,
 }
 
 impl Counters {
