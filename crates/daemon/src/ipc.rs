@@ -68,8 +68,8 @@ pub enum Open {
 }
 
 /// Creates a service for this daemon: it must not exist yet (another daemon holds the instance
-/// otherwise), with `publishers` publisher slots, 8 subscribers (recorders, monitors) and a small
-/// buffer per subscriber.
+/// otherwise), with `publishers` publisher slots, 8 subscribers (recorders, monitors) and room
+/// for `buffer` messages per subscriber (each subscriber asks for its own, up to that).
 pub fn create<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<S>,
     instance: &str,

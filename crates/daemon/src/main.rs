@@ -207,6 +207,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let names = emg_cnn::Model::load(&cfg.model.path).map(|m| m.spec().class_names.clone()).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
             let rep = observe::<ipc::Service>(&cfg, &names, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
             eprintln!("recorded {} predictions to {}", rep.predictions, out.display());
+            if rep.frames_missing > 0 {
+                eprintln!("{}", frames_missing_line(rep.frames_missing));
+            }
             Ok(())
         }
         Some(Cmd::Control { what: ControlCmd::Reload }) => {
@@ -312,6 +315,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(r) = &cli.record {
                 println!("recorded to {}", r.display());
             }
+            if rep.frames_missing > 0 {
+                println!("{}", frames_missing_line(rep.frames_missing));
+            }
             Ok(())
         }
     }
@@ -349,4 +355,11 @@ mod tests {
         assert_eq!(config(&c).unwrap().hal.kind, HandKind::I2c, "--hal overrides what --sim implies");
         assert!(Cli::try_parse_from(["daemon", "--hal", "can"]).is_err());
     }
+}
+
+/// The closing line for frames the observer (and its recording) did not receive.
+fn frames_missing_line(frames: u64) -> String {
+    format!(
+        "the observer did not receive {frames} frames of the stream (the recording has gaps there): the source's own gaps (lost chunks) and waits longer than its buffers hold (about 2.5 s; its core was busy)"
+    )
 }

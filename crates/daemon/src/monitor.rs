@@ -121,6 +121,9 @@ pub struct Report {
     pub dropped_windows: u64,
     /// Raw chunks lost.
     pub dropped_chunks: u64,
+    /// Frames of the stream that this observer (and its recording) did not receive: the
+    /// source's own gaps (`dropped_chunks`) and waits longer than its buffers hold.
+    pub frames_missing: u64,
     /// Model reloads swapped in / refused.
     pub reloads: (u64, u64),
     /// Fault events seen (health with a fault code), by kind name.
@@ -271,9 +274,10 @@ pub fn observe<S: Service>(
     let (mut last_pred, mut last_vote, mut last_truth) = (-1i64, -1i64, -1i64);
     let mut hand_state = HandState { time_ns: 0, ingest_ns: 0, command_ns: 0, applied_ns: 0, output: [0.0; 5], positions: [0.0; 5], safe: 3, hand_errors: 0 };
     // Publish time of recent predictions by window (to pair them with their commands).
-    // As many as the prediction buffer holds: after a long wait the observer drains a backlog of
-    // predictions before it reads their commands.
-    const PAIRED: usize = 256;
+    // After a long wait the observer drains a backlog of predictions (up to the 256 its buffer
+    // holds) before it reads their commands. A window's seq is a multiple of the hop minus one,
+    // so the ring's length is a prime above the largest hop (2000): every slot is used.
+    const PAIRED: usize = 2053;
     let mut pred_published = [(u64::MAX, 0u64); PAIRED];
     // Faults are tracked per publishing stage (see `Health`).
     let mut fault_now = [0u32; 4];
@@ -292,15 +296,23 @@ pub fn observe<S: Service>(
     // The reload counts as last seen; the first report only sets them (a recorder that joins
     // late records changes, not the daemon's history).
     let mut recorded_reloads: Option<(u64, u64)> = None;
+    // The stream's next frame after the last raw chunk received.
+    let mut next_seq: Option<u64> = None;
+    // Set when the run is to end: the inference stage's counters are read first and then one more
+    // pass takes what was published up to then (into the recording too), so that the predictions
+    // received are compared with the windows classified by the same moment.
+    let mut observed: Option<Totals> = None;
     loop {
-        if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
-            break;
-        }
-        // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time), at
-        // the latest every 20 ms.
-        crate::ipc::wait(&raw_ready, Duration::from_millis(20))?;
-        if crate::os::shutdown_requested() {
-            break; // SIGINT / SIGTERM
+        let ending = if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
+            true
+        } else {
+            // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time),
+            // at the latest every 20 ms.
+            crate::ipc::wait(&raw_ready, Duration::from_millis(20))?;
+            crate::os::shutdown_requested() // SIGINT / SIGTERM
+        };
+        if ending {
+            observed = counters.map(|(c, _)| c.totals());
         }
         // In the daemon's own process only the stages' publishers are believed; a separate
         // recorder checks what it can (shapes) and records what the services carried.
@@ -315,6 +327,10 @@ pub fn observe<S: Service>(
                 continue;
             }
             (rate_hz, frame_ns) = (r.sample_rate_hz, 1e9 / r.sample_rate_hz);
+            if let Some(next) = next_seq.filter(|&n| r.seq > n) {
+                rep.frames_missing += r.seq - next;
+            }
+            next_seq = Some(r.seq.saturating_add(u64::from(r.frames)));
             rep.ipc_hop.add(now_ns().saturating_sub(r.published_ns));
             wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + ((r.frames.max(1) - 1) as f64 * frame_ns) as u64));
             let c = r.channels as usize;
@@ -461,6 +477,9 @@ pub fn observe<S: Service>(
             rep.late_commands = c.late_commands.load(Ordering::Relaxed);
             rep.reloads = (c.reloads.load(Ordering::Relaxed), c.reload_failures.load(Ordering::Relaxed));
         }
+        if ending {
+            break;
+        }
         let t = now_ns();
         if t - last_ping >= 1_000_000_000 {
             last_ping = t;
@@ -529,9 +548,10 @@ pub fn observe<S: Service>(
         }
     }
     drop(screen.take()); // the terminal back before the closing lines
-    // The run's last, incomplete minute.
-    if let Some((c, _)) = &counters {
-        last_totals = c.totals();
+    // The run's last, incomplete minute, as the counters stood when the run was to end (the
+    // daemon closes it again once its stages have stopped; the recording keeps this one).
+    if let Some(t) = observed {
+        last_totals = t;
     }
     let minutes = rep.minutes.len();
     rep.close_minutes(last_totals);

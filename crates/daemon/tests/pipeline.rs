@@ -309,17 +309,23 @@ fn a_recorder_stopped_for_a_second_loses_no_frame() {
     while !out.exists() && t0.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    assert!(out.exists(), "the recorder did not start within 20 s");
     std::thread::sleep(Duration::from_millis(300));
     assert!(rec.try_wait().unwrap().is_none(), "the recorder ended before it could be stopped");
     let pid = rec.id() as libc::pid_t;
     assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
     std::thread::sleep(Duration::from_millis(1200));
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0);
+    let continued = unsafe { libc::kill(pid, libc::SIGCONT) };
+    let daemon_ran_through = daemon.try_wait().unwrap().is_none();
+    assert_eq!(continued, 0);
     assert!(rec.wait().unwrap().success());
     assert!(daemon.wait().unwrap().success());
+    assert!(daemon_ran_through, "the daemon ended while the recorder was stopped: nothing was tested");
     let s = emg_io::mcap_io::read_session(&out).unwrap();
     let chunks: Vec<(u64, u64)> = s.raw().map(|r| (r.seq, r.frames as u64)).collect();
-    assert!(chunks.len() > 200, "{} raw chunks recorded", chunks.len());
+    // The recording spans the stop: at least the 0.3 s before it, the 1.2 s and some after.
+    let span = chunks.last().map_or(0, |l| l.0 + l.1) - chunks.first().map_or(0, |f| f.0);
+    assert!(span > 2 * 2000, "the recording spans {span} frames, not the 1.2 s stop and around it");
     let gaps: Vec<String> = chunks.windows(2).filter(|w| w[0].0 + w[0].1 != w[1].0).map(|w| format!("{} -> {}", w[0].0 + w[0].1, w[1].0)).collect();
     assert!(gaps.is_empty(), "frames lost from the recording (expected seq -> recorded): {gaps:?}");
 }
