@@ -10,7 +10,7 @@ OUT=${OUT:-/tmp/ft}; mkdir -p "$OUT"
 D=./target/release/daemon
 MODEL=${MODEL:-models/table1-sim.safetensors}
 REPS=${REPS:-2}; HOLD=${HOLD:-2}
-RECIPE=${RECIPE:---epochs 8 --windows-per-epoch 2000 --augment --schedule cosine --lr 3e-4 --dropout 0.3}
+RECIPE=${RECIPE:---epochs 8 --windows-per-epoch 2000 --augment --schedule cosine --lr 1e-3 --dropout 0.1}
 TAG=${TAG:-readme}
 for P in ${PEOPLE:-101 102}; do
   printf '[source]\nsubject_seed = %s\nsession_seed = 5\nrealtime = false\n' "$P" > "$OUT/c$P.toml"
