@@ -242,19 +242,26 @@ fn late_commands_and_dropped_windows_are_counted() {
     assert!(m.counts.late > 0 && m.counts.dropped > 0, "{m:?}");
 }
 
+/// A `daemon --sim` process on `instance` for `seconds` at the paper's 100 ms hop, returned
+/// once its health service reports classified windows.
+fn sim_daemon_classifying(instance: &str, seconds: u32) -> std::process::Child {
+    let daemon = std::process::Command::new(env!("CARGO_BIN_EXE_daemon"))
+        .args(["--sim", "--quiet", "--duration", &seconds.to_string(), "--hop", "200", "--threads", "1", "--instance", instance])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_health::<ipc::Service>(instance, Duration::from_secs(30), "classified windows", |h| h.windows > 0);
+    daemon
+}
+
 #[test]
 fn daemon_and_a_separate_recorder_process() {
     let _g = serial();
     let inst = format!("mp_{}", std::process::id());
     let out = tmp("mp.mcap");
     let exe = env!("CARGO_BIN_EXE_daemon");
-    let mut daemon = std::process::Command::new(exe)
-        .args(["--sim", "--quiet", "--duration", "10", "--hop", "200", "--threads", "1", "--instance", &inst])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
     // Joins a running daemon once it has classified windows.
-    wait_for_health::<ipc::Service>(&inst, Duration::from_secs(30), "classified windows", |h| h.windows > 0);
+    let mut daemon = sim_daemon_classifying(&inst, 10);
     let rec = std::process::Command::new(exe)
         .args(["record", "--out", out.to_str().unwrap(), "--duration", "3", "--instance", &inst])
         .output()
@@ -293,12 +300,7 @@ fn a_recorder_stopped_for_a_second_loses_no_frame() {
     let out = tmp("stopped-recorder.mcap");
     let _ = std::fs::remove_file(&out);
     let exe = env!("CARGO_BIN_EXE_daemon");
-    let mut daemon = std::process::Command::new(exe)
-        .args(["--sim", "--quiet", "--duration", "12", "--hop", "200", "--threads", "1", "--instance", &inst])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    wait_for_health::<ipc::Service>(&inst, Duration::from_secs(30), "classified windows", |h| h.windows > 0);
+    let mut daemon = sim_daemon_classifying(&inst, 12);
     let mut rec = std::process::Command::new(exe)
         .args(["record", "--out", out.to_str().unwrap(), "--duration", "5", "--instance", &inst])
         .stdout(std::process::Stdio::null())
