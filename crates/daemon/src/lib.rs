@@ -464,15 +464,20 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
         });
         let refused = match loaded {
             Ok((session, next)) => {
+                // A longer watchdog is in force before the slower model runs, a shorter one only
+                // once the faster model is in.
                 let set = |w: Duration| counters.watchdog_ns.store(w.as_nanos() as u64, Ordering::Relaxed);
-                if next > watchdog {
+                let longer = next > watchdog;
+                if longer {
                     set(next);
                 }
                 let sent = reload_tx.send(session).is_ok();
                 if sent {
                     counters.reloads.fetch_add(1, Ordering::Relaxed);
                     if next != watchdog {
-                        set(next);
+                        if !longer {
+                            set(next);
+                        }
                         eprintln!(
                             "model reload: the new model's work per window differs from the one the daemon started with; the automatic watchdog is now {:.0} ms (was {:.0})",
                             next.as_secs_f64() * 1e3,
@@ -480,7 +485,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
                         );
                         watchdog = next;
                     }
-                } else if next > watchdog {
+                } else if longer {
                     set(watchdog);
                 }
                 !sent
