@@ -230,7 +230,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());
     os::clear_reload();
-    layout.lock_memory();
+    let memory_lock = layout.lock_memory();
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
@@ -317,6 +317,9 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     }
     // Give subscribers a moment to connect before samples flow.
     std::thread::sleep(Duration::from_millis(100));
+    // Under a finite memlock limit: what the model, the engine and the stages have mapped by now
+    // (the source's ports and buffers, made next, stay unlocked there; os::LockScope).
+    memory_lock.after_start();
     let meta = BTreeMap::from([
         ("software_version".to_string(), format!("emg-hand daemon {}", env!("CARGO_PKG_VERSION"))),
         ("config".to_string(), toml::to_string(cfg).unwrap_or_default()),

@@ -300,20 +300,25 @@ impl Layout {
         })
     }
 
-    /// Locks the process's memory when `realtime.mlockall` asks for it; says once when refused.
-    pub fn lock_memory(&self) {
+    /// Locks the process's memory when `realtime.mlockall` asks for it, as far as a later
+    /// allocation cannot fail because of it ([`LockScope`]); says once what it could not lock.
+    /// Call it before the stages start; call [`MemoryLock::after_start`] once they have.
+    pub fn lock_memory(&self) -> MemoryLock {
         if !self.rt.mlockall {
-            return;
+            return MemoryLock(None);
         }
-        // SAFETY: plain syscall.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-            eprintln!(
-                "real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (raise the memlock limit, or set realtime.mlockall = false to silence this)",
-                std::io::Error::last_os_error()
-            );
+        let scope = LockScope::for_limits(memlock_limit(), has_cap_ipc_lock());
+        if scope == LockScope::NowAndLater {
+            // SAFETY: plain syscall.
+            if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+                eprintln!(
+                    "real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (set realtime.mlockall = false to silence this)",
+                    std::io::Error::last_os_error()
+                );
+            }
         }
+        MemoryLock(Some(scope))
     }
-
     /// Pins the calling thread as [`Role::Observer`] until the guard is dropped, then gives it
     /// its CPUs back (the observer is the caller's thread, e.g. a test's).
     pub fn observe_here(&self) -> impl Drop {
@@ -329,6 +334,92 @@ impl Layout {
         self.apply(Role::Observer);
         Restore(before)
     }
+}
+
+/// What `mlockall` may lock without making a later allocation fail.
+///
+/// With `MCL_FUTURE` every later mapping (heap growth, a thread's stack, a model loaded by a
+/// reload) is locked as it is made, and under a finite `RLIMIT_MEMLOCK` a mapping past the limit
+/// then fails: `malloc` returns null and Rust aborts the process, with the hand wherever its
+/// last command left it. Without `CAP_IPC_LOCK` and with a finite limit the daemon therefore
+/// locks only what is mapped once the engine and the stages after the source have started (the
+/// model, the engine's buffers, their stacks and ports; the hot path allocates nothing later).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LockScope {
+    /// No limit applies (unlimited, or `CAP_IPC_LOCK`): what is mapped now and later.
+    NowAndLater,
+    /// A finite limit applies: what is mapped after start-up, not later.
+    AtStart {
+        /// The soft `RLIMIT_MEMLOCK`, bytes.
+        limit_bytes: u64,
+    },
+}
+
+impl LockScope {
+    /// `memlock` is the soft `RLIMIT_MEMLOCK` in bytes (`None`: unlimited).
+    pub fn for_limits(memlock: Option<u64>, cap_ipc_lock: bool) -> LockScope {
+        match memlock {
+            Some(limit_bytes) if !cap_ipc_lock => LockScope::AtStart { limit_bytes },
+            _ => LockScope::NowAndLater,
+        }
+    }
+}
+
+/// What [`Layout::lock_memory`] decided; [`MemoryLock::after_start`] completes it.
+#[derive(Debug)]
+#[must_use = "call after_start once the stages have started"]
+pub struct MemoryLock(Option<LockScope>);
+
+impl MemoryLock {
+    /// Under a finite limit, locks what the started stages have mapped and says what stays
+    /// unlocked, or why nothing could be locked.
+    pub fn after_start(self) {
+        let Some(LockScope::AtStart { limit_bytes }) = self.0 else { return };
+        let mb = |b: u64| b as f64 / (1024.0 * 1024.0);
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
+            eprintln!(
+                "real time: mlockall refused ({}): the daemon has {:.0} MB mapped and the memlock limit is {:.0} MB; memory is not locked and the hot path may page-fault (set the limit to unlimited, LimitMEMLOCK=infinity as in the systemd unit, or grant CAP_IPC_LOCK; realtime.mlockall = false silences this)",
+                std::io::Error::last_os_error(),
+                mb(status_kb("VmSize:").unwrap_or(0) * 1024),
+                mb(limit_bytes)
+            );
+        } else {
+            eprintln!(
+                "real time: memory locked as mapped at start ({:.0} MB) but not what is mapped later (a reloaded model): under the finite memlock limit of {:.0} MB a later allocation past it would fail and stop the daemon (set the limit to unlimited, LimitMEMLOCK=infinity as in the systemd unit, or grant CAP_IPC_LOCK, to lock it too)",
+                mb(status_kb("VmLck:").unwrap_or(0) * 1024),
+                mb(limit_bytes)
+            );
+        }
+    }
+}
+
+/// The soft `RLIMIT_MEMLOCK` in bytes; `None` when unlimited.
+fn memlock_limit() -> Option<u64> {
+    let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit writes the struct we pass.
+    if unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } != 0 {
+        return Some(0); // unknown: as if the smallest limit applied
+    }
+    (r.rlim_cur != libc::RLIM_INFINITY).then_some(r.rlim_cur as u64)
+}
+
+/// Whether the process may lock memory past its limit (`CAP_IPC_LOCK` in its effective set);
+/// `false` when /proc says nothing readable.
+fn has_cap_ipc_lock() -> bool {
+    const CAP_IPC_LOCK: u32 = 14;
+    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return false };
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("CapEff:"))
+        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
+        .is_some_and(|caps| caps >> CAP_IPC_LOCK & 1 == 1)
+}
+
+/// A `kB` field of /proc/self/status (`VmLck:`, `VmSize:`).
+fn status_kb(field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status.lines().find_map(|l| l.strip_prefix(field))?.trim().trim_end_matches("kB").trim().parse().ok()
 }
 
 /// Tells systemd (if it started us with `Type=notify`) something: `READY=1`, `WATCHDOG=1`.
@@ -349,6 +440,30 @@ pub fn now_ns() -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// MCL_FUTURE only where no limit can make a later allocation (a reload's model) fail:
+    /// with a finite limit and no CAP_IPC_LOCK, a malloc past the limit returns null and the
+    /// process aborts with the hand wherever it was.
+    #[test]
+    fn memory_locked_later_only_where_no_limit_applies() {
+        assert_eq!(LockScope::for_limits(None, false), LockScope::NowAndLater);
+        assert_eq!(LockScope::for_limits(None, true), LockScope::NowAndLater);
+        assert_eq!(LockScope::for_limits(Some(8 << 20), true), LockScope::NowAndLater);
+        assert_eq!(LockScope::for_limits(Some(8 << 20), false), LockScope::AtStart { limit_bytes: 8 << 20 });
+        assert_eq!(LockScope::for_limits(Some(u64::MAX - 1), false), LockScope::AtStart { limit_bytes: u64::MAX - 1 });
+    }
+
+    /// The facts the scope is decided from are read from this process, not guessed.
+    #[test]
+    fn the_memlock_facts_are_read_from_this_process() {
+        let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) }, 0);
+        assert_eq!(memlock_limit(), (r.rlim_cur != libc::RLIM_INFINITY).then_some(r.rlim_cur as u64));
+        let caps = std::fs::read_to_string("/proc/self/status").unwrap();
+        let eff = caps.lines().find(|l| l.starts_with("CapEff:")).unwrap();
+        assert_eq!(has_cap_ipc_lock(), u64::from_str_radix(eff[7..].trim(), 16).unwrap() & (1 << 14) != 0, "{eff}");
+        assert!(status_kb("VmSize:").is_some_and(|kb| kb > 0));
+    }
 
     /// The engine's worker threads start on the CPUs the layout gives them (the others'), not
     /// on the engine's own core nor wherever the caller runs.
