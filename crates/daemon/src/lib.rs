@@ -352,7 +352,12 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let observer_cpus = layout.observe_here();
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
     // then the stages stop (the hand stage last brings the hand to its safe state).
-    let report = monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)));
+    // A panic here must not end the process past the stages (the hand would stay where it was):
+    // it is the observer's failure, and the stages stop as for any other.
+    let report = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)))
+    }))
+    .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(&*p))));
     if let Err(e) = &report {
         sup.fail(format!("observer (monitor and recorder) failed: {e:#}"));
     }

@@ -24,6 +24,16 @@ use emg_daemon::monitor::{observe, View};
 use emg_daemon::{replay, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
 
+/// `println!` that loses the line when standard output is gone (`daemon | head`, a closed ssh
+/// session) instead of panicking: the closing lines come before the files written after them
+/// (`--latency-out`), and the exit code says how the run ended, not how the terminal did.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($t)*);
+    }};
+}
+
 #[derive(Debug, Parser)]
 #[command(name = "daemon", version, about = "emg-hand: raw EMG -> CNN -> voter -> look-up table -> hand, in real time")]
 struct Cli {
@@ -216,7 +226,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = config(&cli)?;
             match emg_daemon::reload_model::<ipc::Service>(&cfg.ipc.instance, Duration::from_secs(30))? {
                 emg_daemon::ReloadOutcome::SwappedIn => {
-                    println!("model reloaded on instance {}", cfg.ipc.instance);
+                    say!("model reloaded on instance {}", cfg.ipc.instance);
                     Ok(())
                 }
                 emg_daemon::ReloadOutcome::Refused => anyhow::bail!("the daemon on instance {} refused the model file (its log says why); the running model stays", cfg.ipc.instance),
@@ -225,11 +235,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Cmd::Calibrate { file, max_n, write_config }) => {
             let cfg = config(&cli)?;
             let r = emg_daemon::calibrate::calibrate(&cfg, file, *max_n)?;
-            println!("{}: model {}", file.display(), cfg.model.path.display());
+            say!("{}: model {}", file.display(), cfg.model.path.display());
             print!("{}", r.table());
             if let Some(p) = write_config {
                 emg_daemon::calibrate::write_fifo(p, r.recommended)?;
-                println!("wrote voter.fifo = {} to {}", r.recommended, p.display());
+                say!("wrote voter.fifo = {} to {}", r.recommended, p.display());
             }
             Ok(())
         }
@@ -240,7 +250,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Cmd::Collect(a)) => {
             let cfg = config(&cli)?;
             let r = emg_daemon::collect::collect(&cfg, a)?;
-            println!(
+            say!(
                 "{}: {} frames, {} labelled by the prompts, {} repetitions{}{}{}",
                 a.out.display(), r.written.frames, r.written.labelled, r.written.trials,
                 if r.complete { "" } else { " (stopped before the end of the protocol)" },
@@ -252,13 +262,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Cmd::Replay { file }) => {
             let cfg = config(&cli)?;
             let r = replay::replay(&cfg, file)?;
-            println!(
+            say!(
                 "{}: {} predictions and {} votes compared{}; {} windows not classified live",
                 file.display(), r.predictions, r.votes, if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" }, r.skipped_live
             );
             match r.first_mismatch {
                 None => {
-                    println!("every decision matches the recording bit for bit");
+                    say!("every decision matches the recording bit for bit");
                     Ok(())
                 }
                 Some(m) => anyhow::bail!("first difference: {m}"),
@@ -268,7 +278,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = config(&cli)?;
             let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
-            println!(
+            say!(
                 "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), window in -> command published {}, {} late commands, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) {}; model reloads {} (refused {})",
                 rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(), rep.latency.summary(), rep.late_commands,
                 rep.dropped_windows, rep.dropped_chunks, rep.rejected, rep.ipc_hop.summary(), rep.reloads.0, rep.reloads.1
@@ -278,19 +288,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // One can be in flight as it stops reading, which is not a loss.
             let (made, after) = (rep.windows_observed, rep.totals.windows.saturating_sub(rep.windows_observed));
             if made > rep.predictions + 1 {
-                println!(
+                say!(
                     "the observer received {} of the {made} predictions the inference stage made while it ran (its core was busy; {after} more were made as the stages stopped): the accuracy above and a recording hold those it received",
                     rep.predictions
                 );
             }
-            println!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
-            println!(
+            say!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
+            say!(
                 "per stage: inference wake-up (chunk published -> taken) {}; engine {}; inference (window in -> prediction) {}; decision (prediction -> command) {}; hand (command -> written to the hand) {}; window in -> hand {}",
                 rep.inference_wake.summary(), rep.engine.summary(), rep.inference_stage.summary(), rep.decision_stage.summary(), rep.hand_stage.summary(), rep.to_hand.summary()
             );
             match rep.worst_minute() {
-                None => println!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
-                Some(w) => println!(
+                None => say!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
+                Some(w) => say!(
                     "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {} windows classified, {} dropped, {} late commands",
                     rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(), rep.minutes.len(), w.index + 1, w.counts.windows, w.counts.dropped, w.counts.late
                 ),
@@ -302,21 +312,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 ])?;
             }
             if let Some(lsl) = &rep.lsl {
-                println!("{}", lsl.summary());
+                say!("{}", lsl.summary());
             }
             if let Some((pushed, refused)) = rep.lsl_outlets {
-                println!("LSL outlets: {pushed} samples pushed, {refused} refused");
+                say!("LSL outlets: {pushed} samples pushed, {refused} refused");
             }
             if rep.stopped_safe {
-                println!("hand left in its safe state ({})", cfg.safety.safe_state);
+                say!("hand left in its safe state ({})", cfg.safety.safe_state);
             } else {
-                println!("warning: the hand stage could not confirm the hand's safe state at stop");
+                say!("warning: the hand stage could not confirm the hand's safe state at stop");
             }
             if let Some(r) = &cli.record {
-                println!("recorded to {}", r.display());
+                say!("recorded to {}", r.display());
             }
             if rep.frames_missing > 0 {
-                println!("{}", frames_missing_line(rep.frames_missing));
+                say!("{}", frames_missing_line(rep.frames_missing));
             }
             Ok(())
         }

@@ -309,7 +309,7 @@ pub fn observe<S: Service>(
             // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time),
             // at the latest every 20 ms.
             crate::ipc::wait(&raw_ready, Duration::from_millis(20))?;
-            crate::os::shutdown_requested() // SIGINT / SIGTERM
+            crate::os::shutdown_requested() // SIGINT / SIGTERM / SIGQUIT
         };
         if ending {
             observed = counters.map(|(c, _)| c.totals());
@@ -506,8 +506,8 @@ pub fn observe<S: Service>(
         });
         if view == View::Log && keep_up.changed() {
             match &behind_line {
-                Some(l) => println!("warning: {l}"),
-                None => println!("the machine keeps up again: no window dropped or late in the last 5 s"),
+                Some(l) => log_line(format_args!("warning: {l}")),
+                None => log_line(format_args!("the machine keeps up again: no window dropped or late in the last 5 s")),
             }
         }
         let period = if view == View::Live { 200_000_000 } else { 1_000_000_000 };
@@ -538,12 +538,12 @@ pub fn observe<S: Service>(
                 };
                 screen.draw(|f| crate::tui::render_live(f, &v));
             } else {
-                println!(
+                log_line(format_args!(
                     "t={secs:.0}s windows={} acc={:.1}% voted={:.1}% p50={:.2}ms p99={:.2}ms max={:.2}ms late={} dropped={} lost_chunks={} rejected={} hand={safe} fault={fault} truth={} voted_class={}",
                     rep.predictions, 100.0 * rep.accuracy(), 100.0 * rep.voted_accuracy(),
                     rep.latency.quantile_ms(0.5), rep.latency.quantile_ms(0.99), rep.latency.max_ms(),
                     rep.late_commands, rep.dropped_windows, rep.dropped_chunks, rep.rejected + counters.map_or(0, |(_, t)| t.rejected()), name(class_names, last_truth), name(class_names, last_vote)
-                );
+                ));
             }
         }
     }
@@ -564,6 +564,14 @@ pub fn observe<S: Service>(
         r.finish()?;
     }
     Ok(rep)
+}
+
+/// One line of the log view on standard output. A failed write (a closed pipe, `daemon | head`;
+/// a terminal gone with its ssh session) loses the line and nothing else: `println!` panics
+/// there, which on the observer's thread ended the process with the hand wherever it was.
+fn log_line(line: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
 
 #[cfg(test)]

@@ -24,7 +24,7 @@ pub(crate) fn clear_reload() {
     RELOAD.store(false, Ordering::SeqCst);
 }
 
-/// Whether SIGINT or SIGTERM asked the process to stop (or [`request_shutdown`]).
+/// Whether SIGINT, SIGTERM or SIGQUIT asked the process to stop (or [`request_shutdown`]).
 pub fn shutdown_requested() -> bool {
     SHUTDOWN.load(Ordering::SeqCst)
 }
@@ -44,9 +44,11 @@ extern "C" fn on_signal(sig: libc::c_int) {
     }
 }
 
-/// SIGHUP reloads the model, SIGINT / SIGTERM stop the pipeline cleanly, job-control signals
-/// (SIGTSTP, SIGCONT, ...) do what a terminal user expects. Handlers use `SA_RESTART`, and every
-/// wait in the daemon treats an interruption as a spurious wake-up, so no signal ends a stage.
+/// SIGHUP reloads the model, SIGINT / SIGTERM / SIGQUIT stop the pipeline cleanly (SIGQUIT's
+/// default, a core dump, would leave the hand where it was: `Ctrl-\` in a terminal stops it
+/// like Ctrl-C), job-control signals (SIGTSTP, SIGCONT, ...) do what a terminal user expects.
+/// Handlers use `SA_RESTART`, and every wait in the daemon treats an interruption as a spurious
+/// wake-up, so no signal ends a stage.
 ///
 /// iceoryx2 installs its own handlers for SIGINT, SIGTERM, SIGCONT, SIGTSTP and others the first
 /// time it touches shared memory (without `SA_RESTART`, which made SIGHUP and SIGSTOP / SIGCONT end
@@ -60,13 +62,13 @@ pub fn install_signal_handlers() {
         sa.sa_sigaction = on_signal as *const () as libc::sighandler_t;
         sa.sa_flags = libc::SA_RESTART;
         libc::sigemptyset(&mut sa.sa_mask);
-        for s in [libc::SIGHUP, libc::SIGINT, libc::SIGTERM] {
+        for s in [libc::SIGHUP, libc::SIGINT, libc::SIGTERM, libc::SIGQUIT] {
             libc::sigaction(s, &sa, std::ptr::null_mut());
         }
         let mut dfl: libc::sigaction = std::mem::zeroed();
         dfl.sa_sigaction = libc::SIG_DFL;
         libc::sigemptyset(&mut dfl.sa_mask);
-        for s in [libc::SIGCONT, libc::SIGTSTP, libc::SIGTTIN, libc::SIGTTOU, libc::SIGQUIT] {
+        for s in [libc::SIGCONT, libc::SIGTSTP, libc::SIGTTIN, libc::SIGTTOU] {
             libc::sigaction(s, &dfl, std::ptr::null_mut());
         }
     }

@@ -264,3 +264,59 @@ fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
     assert!(!out.contains("matches"), "{out}");
     assert!(err.contains("damaged"), "{err}");
 }
+
+/// Ctrl-\ (SIGQUIT) in a terminal stops the daemon as Ctrl-C does: its default, a core dump,
+/// ended the process with the hand where its last command left it.
+#[test]
+fn sigquit_stops_the_daemon_with_the_hand_in_its_safe_state() {
+    let _g = serial();
+    let inst = instance("quit");
+    let d = daemon(&inst, &["--duration", "30"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&d, libc::SIGQUIT);
+    let (status, out, err) = finish(d);
+    assert!(status.success(), "SIGQUIT: {status:?}\n{out}\n{err}");
+    assert!(out.contains("stopped: ") && out.contains("hand left in its safe state (relax)"), "{out}\n{err}");
+}
+
+/// Standard output closed under the running daemon (`daemon | head`, a terminal gone with its
+/// ssh session): the log lines are lost, nothing else. The daemon runs its whole duration and the
+/// hand ends in its safe state. Before, the first log line after the close panicked on the
+/// observer's (main) thread and the process ended past the stages, the hand where it was.
+#[test]
+fn a_closed_standard_output_loses_log_lines_not_the_safe_state() {
+    let _g = serial();
+    let inst = instance("stdout_gone");
+    let t0 = Instant::now();
+    let mut d = daemon(&inst, &["--duration", "6"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    let node = ipc::node::<Ipc>().unwrap();
+    let hand = ipc::subscriber(&ipc::open::<Ipc, HandState>(&node, &inst, "hand", 16, Open::Existing).unwrap(), 64).unwrap();
+    drop(d.stdout.take()); // the reading end is gone: every later write fails with EPIPE
+    let up = t0.elapsed();
+    let (mut last, mut seen) = (None, 0u32);
+    let status = loop {
+        while let Ok(Some(s)) = hand.receive() {
+            last = Some(s.safe);
+            seen += 1;
+        }
+        if let Some(s) = d.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "the daemon did not stop");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    while let Ok(Some(s)) = hand.receive() {
+        last = Some(s.safe);
+        seen += 1;
+    }
+    let mut err = String::new();
+    d.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(status.success(), "{status:?}\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // It ran to its duration (6 s from its start; it was up after `up`), not one log line past the close.
+    assert!(t0.elapsed() >= Duration::from_secs(6) && t0.elapsed() > up + Duration::from_secs(2), "stopped after {:?} (up after {up:?})\n{err}", t0.elapsed());
+    assert!(seen > 100, "{seen} hand states received");
+    assert_eq!(last, Some(4), "the last hand state says stopped in the safe state");
+}

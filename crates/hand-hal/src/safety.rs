@@ -3,7 +3,8 @@
 //! [`Limiter`] clamps each finger command to [0, 1] and bounds its rate and acceleration.
 //! [`Supervisor`] puts the hand in its safe state (relax: all 0, or hold: stay where it is) on
 //! any reported fault or when no command arrived within the watchdog timeout, and leaves it only
-//! on a fresh valid command that arrives after the fault.
+//! on a fresh valid command that arrives after the fault. A failure of the hand itself holds the
+//! safe state until the hand answers again ([`Supervisor::hand_failed`]).
 
 use std::time::Duration;
 
@@ -45,6 +46,9 @@ pub enum LimitError {
     /// A non-positive time step.
     #[error("limiter time step must be positive, found {0:?}")]
     BadStep(Duration),
+    /// A command while the hand has not answered since it failed ([`Supervisor::hand_failed`]).
+    #[error("the hand has not answered since it failed: commands wait until it does")]
+    HandFailing,
 }
 
 /// Rate- and acceleration-limited command follower, one state per finger.
@@ -132,12 +136,14 @@ pub struct Supervisor {
     last_command: Option<(Duration, [f32; 5])>,
     safe: Option<(SafeReason, Duration)>,
     last_tick: Option<Duration>,
+    /// The hand failed and has not answered since: no command leaves the safe state.
+    hand_failing: bool,
 }
 
 impl Supervisor {
     /// Starts in the safe state (reason `Startup`) until the first valid command.
     pub fn new(limiter: Limiter, safe_state: SafeState, watchdog: Duration) -> Self {
-        Supervisor { limiter, safe_state, watchdog, last_command: None, safe: Some((SafeReason::Startup, Duration::ZERO)), last_tick: None }
+        Supervisor { limiter, safe_state, watchdog, last_command: None, safe: Some((SafeReason::Startup, Duration::ZERO)), last_tick: None, hand_failing: false }
     }
 
     /// A new watchdog timeout, from the next tick on, for the command in force too (the daemon's
@@ -157,11 +163,15 @@ impl Supervisor {
     }
 
     /// A fresh command at time `now`. Non-finite commands are refused and also put the hand in
-    /// the safe state. A valid command after the fault leaves the safe state.
+    /// the safe state. A valid command after the fault leaves the safe state; while the hand
+    /// has not answered since it failed, commands are refused ([`LimitError::HandFailing`]).
     pub fn command(&mut self, target: [f32; 5], now: Duration) -> Result<(), LimitError> {
         if let Some((finger, &value)) = target.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             self.fault(now);
             return Err(LimitError::NonFinite { finger, value });
+        }
+        if self.hand_failing {
+            return Err(LimitError::HandFailing);
         }
         self.last_command = Some((now, target));
         // A command leaves the safe state only if it is newer than the fault.
@@ -177,6 +187,29 @@ impl Supervisor {
     pub fn fault(&mut self, now: Duration) {
         self.safe = Some((SafeReason::Fault, now));
         self.last_command = None;
+    }
+
+    /// The hand itself failed at `now` (a write or a read-back: a bus error, a sensor outside
+    /// its calibration): the safe state, and no command leaves it until [`Supervisor::hand_answered`].
+    /// A fault that lasts is not cleared by the next command, which would step the output
+    /// toward it once a command between two failed reads.
+    pub fn hand_failed(&mut self, now: Duration) {
+        self.fault(now);
+        self.hand_failing = true;
+    }
+
+    /// The hand was written and read back at `now`: after a failure, commands newer than `now`
+    /// may leave the safe state again.
+    pub fn hand_answered(&mut self, now: Duration) {
+        if self.hand_failing {
+            self.hand_failing = false;
+            self.safe = Some((SafeReason::Fault, now));
+        }
+    }
+
+    /// Whether the hand has failed and not answered since.
+    pub fn hand_failing(&self) -> bool {
+        self.hand_failing
     }
 
     /// Advances the limiter to `now` and returns the output to send to the actuators.
@@ -266,6 +299,43 @@ mod tests {
         assert!(s.command([f32::NAN; 5], MS * 211).is_err());
         assert_eq!(s.safe(), Some(SafeReason::Fault));
         s.command([0.5; 5], MS * 212).unwrap();
+        assert_eq!(s.safe(), None);
+    }
+
+    /// A hand whose read-back fails on every period (while its DAC writes succeed) stays in the
+    /// safe state however many commands arrive; the first period it answers, the next command
+    /// moves it again.
+    #[test]
+    fn a_failing_hand_stays_safe_until_it_answers() {
+        let ms = Duration::from_millis;
+        let mut s = Supervisor::new(Limiter::new(LimiterConfig::default(), [0.0; 5]).unwrap(), SafeState::Relax, ms(200));
+        s.command([1.0; 5], ms(0)).unwrap();
+        let mut out = [0.0; 5];
+        for k in 1..=100 {
+            out = s.tick(ms(k));
+        }
+        assert!(out[0] > 0.1, "{out:?}");
+        // From 100 ms on the hand fails every 5 ms period; commands come every 10 ms.
+        s.hand_failed(ms(100));
+        for k in (105..=1000).step_by(5) {
+            if k % 10 == 0 {
+                assert_eq!(s.command([1.0; 5], ms(k)), Err(LimitError::HandFailing));
+            }
+            out = s.tick(ms(k));
+            assert_eq!(s.safe(), Some(SafeReason::Fault));
+            s.hand_failed(ms(k));
+        }
+        assert_eq!(out, [0.0; 5], "relaxed while the hand failed");
+        assert!(s.hand_failing());
+        // It answers at 1005 ms: a command from then on moves it.
+        s.hand_answered(ms(1005));
+        assert!(!s.hand_failing());
+        assert_eq!(s.safe(), Some(SafeReason::Fault), "still safe until a newer command");
+        s.command([1.0; 5], ms(1010)).unwrap();
+        assert_eq!(s.safe(), None);
+        assert!(s.tick(ms(1050))[0] > 0.0);
+        // An answer without a failure before it changes nothing.
+        s.hand_answered(ms(1055));
         assert_eq!(s.safe(), None);
     }
 

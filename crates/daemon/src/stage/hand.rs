@@ -65,7 +65,9 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
     let mut stop_at: Option<u64> = None;
     crate::mark_stage_thread();
     loop {
-        let stopping = stop.load(Ordering::Relaxed);
+        // SIGINT / SIGTERM / SIGQUIT directly as well: the observer passes them on to the other
+        // stages, and an observer blocked in a write (a paused pipe) must not keep the hand moving.
+        let stopping = stop.load(Ordering::Relaxed) || crate::os::shutdown_requested();
         if stopping && stop_at.is_none() {
             stop_at = Some(now_ns());
         }
@@ -110,6 +112,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
             send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
         if hand.set_command(&out).is_ok() && hand.read_positions(&mut positions).is_ok() {
+            sup.hand_answered(now);
             if let Some((ingest, published)) = pending.take() {
                 (last_ingest, command_ns, applied_ns) = (ingest, published, now_ns());
                 if applied_ns.saturating_sub(ingest) > deadline_ns {
@@ -122,7 +125,10 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
             }
         } else {
             errors = errors.saturating_add(1);
-            sup.fault(now);
+            // Held safe until the hand answers again (a command between two failed reads would
+            // otherwise step the output toward it).
+            sup.hand_failed(now);
+            pending = None; // not applied
             if !hand_fault {
                 hand_fault = true;
                 send(&health, Health::event(Stage::Hand, FaultKind::Hand, -1, None))?;
