@@ -251,8 +251,13 @@ pub struct Decision {
 }
 
 impl Decision {
-    /// From the configuration.
-    pub fn new(cfg: &Config, classes: usize) -> anyhow::Result<Self> {
+    /// From the configuration, for a model whose classes are `class_names` (in its output order).
+    /// The look-up table must have the same classes in the same order: it maps a class index to
+    /// fingers, so a model whose gestures come in another order (or other gestures) would move
+    /// the fingers of other gestures. Refused naming the table, the model and the first
+    /// difference; a table with rows no class reaches is another model's table and refused too.
+    pub fn new(cfg: &Config, class_names: &[String]) -> anyhow::Result<Self> {
+        let classes = class_names.len();
         let mut voter = Voter::new(FifoSize::new(cfg.voter.fifo)?, classes)?;
         if cfg.voter.reject_below > 0.0 {
             voter = voter.with_rejection(Rejection::new(cfg.voter.reject_below, cfg.voter.rest_class)?)?;
@@ -261,8 +266,16 @@ impl Decision {
             Some(p) => FingerTable::load(p)?,
             None => FingerTable::default(),
         };
-        if table.len() < classes {
-            anyhow::bail!("look-up table has {} classes, the model {classes}", table.len());
+        let which = cfg.table.path.as_ref().map_or_else(|| "the built-in look-up table (Table VI; [table] path sets another)".to_string(), |p| format!("look-up table {}", p.display()));
+        let model = cfg.model.path.display();
+        if table.len() != classes {
+            anyhow::bail!("{which} has {} classes, the model {model} has {classes}: the table needs one row per class of the model, in the model's order", table.len());
+        }
+        let rows = table.rows().iter().map(|g| g.name.as_str());
+        if let Some((i, (row, class))) = rows.zip(class_names).enumerate().find(|(_, (row, class))| *row != class.trim()) {
+            anyhow::bail!(
+                "{which}: class {i} is {row:?} where the model {model} has {class:?}; the table maps classes by index, so the fingers would follow other gestures (give the table the model's classes in the model's order)"
+            );
         }
         Ok(Decision { voter, table, classes })
     }
@@ -288,6 +301,35 @@ impl Decision {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The look-up table maps class indices to fingers: a model whose classes are other
+    /// gestures, or the same in another order, or fewer, is refused at start, naming the first
+    /// difference, as a reload of such a file is.
+    #[test]
+    fn the_table_must_have_the_model_s_classes_in_its_order() {
+        let cfg = Config::default();
+        let paper: Vec<String> = emg_cnn::PAPER_CLASSES.map(String::from).to_vec();
+        assert_eq!(Decision::new(&cfg, &paper).unwrap().classes(), 15);
+        let mut swapped = paper.clone();
+        swapped.swap(3, 4);
+        let e = Decision::new(&cfg, &swapped).unwrap_err().to_string();
+        assert!(e.starts_with("the built-in look-up table") && e.contains(r#"class 3 is "Ring" where the model "#) && e.contains(r#"has "Little""#), "{e}");
+        let e = Decision::new(&cfg, &paper[..5]).unwrap_err().to_string();
+        assert!(e.contains("has 15 classes, the model") && e.contains("has 5"), "{e}");
+        // A table file of the model's classes in its order is taken.
+        let path = std::env::temp_dir().join(format!("emg-decide-table-{}.toml", std::process::id()));
+        let mut t = String::new();
+        for (i, n) in swapped.iter().enumerate() {
+            t.push_str(&format!("[[class]]\nid = {i}\nname = {n:?}\nfingers = [0.0, 0.0, 0.0, 0.0, {}]\n", if i == 3 { 1.0 } else { 0.0 }));
+        }
+        std::fs::write(&path, t).unwrap();
+        let mut c = cfg.clone();
+        c.table.path = Some(path.clone());
+        assert!(Decision::new(&c, &swapped).is_ok());
+        let e = Decision::new(&c, &paper).unwrap_err().to_string();
+        assert!(e.starts_with(&format!("look-up table {}: class 3 is \"Little\"", path.display())), "{e}");
+        let _ = std::fs::remove_file(path);
+    }
 
     #[test]
     fn feed_refuses_a_chunk_from_the_past_and_resets_on_a_gap() {

@@ -211,7 +211,6 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
         anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", model.spec().input.channels, model.num_classes(), payload::MAX_CHANNELS, payload::MAX_CLASSES);
     }
-    let classes = model.num_classes();
     // Threads, cores and priorities (DESIGN.md, "Real time on two cores"); the engine's worker
     // threads start where the layout puts them.
     let layout = Arc::new(os::Layout::plan(&cfg.realtime));
@@ -219,7 +218,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         .build_for_engine(|| decide::Classifier::new(cfg, Arc::clone(&model)))
         .context("starting the engine's threads")?
         .context("the classifier (model and [window])")?;
-    let decision = decide::Decision::new(cfg, classes).context("the decision stage ([voter] and [table])")?;
+    let decision = decide::Decision::new(cfg, &model.spec().class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
     let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.

@@ -80,7 +80,7 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path)?);
     let classes = model.num_classes();
     let mut clf = Classifier::new(cfg, Arc::clone(&model))?;
-    let mut dec = Decision::new(cfg, classes)?;
+    let mut dec = Decision::new(cfg, &model.spec().class_names)?;
     let (c, fs) = (clf.channels(), clf.sample_rate_hz());
     check_fits(&session, path, c, fs, &cfg.model.path)?;
     let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session

@@ -63,7 +63,7 @@ fn mutated_configuration_files_are_refused_or_usable_never_a_panic() {
                 let _ = c.watchdog(2000.0);
                 let _ = c.hal.boards();
                 let _ = c.source.i2c.board();
-                let _ = Decision::new(&c, 15);
+                let _ = Decision::new(&c, &emg_cnn::PAPER_CLASSES.map(String::from));
             }
             Err(e) => {
                 refused += 1;
