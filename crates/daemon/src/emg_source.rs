@@ -91,7 +91,7 @@ impl LiveSource {
                 let (channels, sample_rate_hz) = model.unwrap_or((emg_cnn::ModelSpec::table1().input.channels, emg_cnn::ModelSpec::table1().sample_rate_hz));
                 let l = &cfg.source.lsl;
                 let lsl_cfg = LslSourceConfig {
-                    query: LslQuery { name: l.name.clone(), stream_type: l.stream_type.clone(), source_id: l.source_id.clone() },
+                    query: LslQuery { name: l.name.clone(), stream_type: l.stream_type.clone(), source_id: l.source_id.clone(), hostname: None },
                     resolve_timeout: std::time::Duration::from_secs_f64(l.resolve_timeout_s),
                     channels,
                     sample_rate_hz,

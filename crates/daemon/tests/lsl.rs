@@ -240,6 +240,45 @@ fn streams_of_the_wrong_shape_are_refused_naming_both_figures() {
     assert!(e.contains(&format!("no LSL stream with name \"{name}-nobody\" found within 1 s")), "{e}");
 }
 
+/// Two outlets answer the configured name: the daemon would read whichever answered first (an
+/// amplifier or any host on the network with a stream of that name), so the start is refused
+/// naming both; a source id that only one has picks it.
+#[test]
+fn two_streams_answering_the_query_are_refused_naming_both() {
+    let py = py();
+    let name = unique("twins");
+    let starts = [tmp("twin-a.start"), tmp("twin-b.start")];
+    let _a = peer(&py, "twin-a.log", &["outlet", "--name", &name, "--source-id", "amp-a", "--duration", "60", "--start-out", starts[0].to_str().unwrap()]);
+    let _b = peer(&py, "twin-b.log", &["outlet", "--name", &name, "--source-id", "amp-b", "--duration", "60", "--start-out", starts[1].to_str().unwrap()]);
+    let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
+    let cfg = |source_id: Option<&str>| LslSourceConfig {
+        query: LslQuery { name: Some(name.clone()), source_id: source_id.map(String::from), ..LslQuery::default() },
+        resolve_timeout: Duration::from_secs(30),
+        channels: 8,
+        sample_rate_hz: 2000.0,
+        gap_s: 0.02,
+        max_rate_error: 0.01,
+        scale: 1.0,
+    };
+    // Both outlets up: the one with source id amp-b is found by itself first.
+    let b = LslSource::open(lsl, cfg(Some("amp-b"))).unwrap();
+    assert!(b.stream().contains("amp-b"), "{}", b.stream());
+    drop(b);
+    let t0 = Instant::now();
+    let e = loop {
+        match LslSource::open(lsl, cfg(None)) {
+            Err(e) => break e.to_string(),
+            // Resolved before the second outlet answered; it is there by now.
+            Ok(s) => {
+                assert!(t0.elapsed() < Duration::from_secs(20), "two outlets named {name} and the start took {}", s.stream());
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        }
+    };
+    assert!(e.contains(&format!("LSL streams with name \"{name}\": 2 answer")), "{e}");
+    assert!(e.contains("(source id \"amp-a\") on host") && e.contains("(source id \"amp-b\") on host") && e.contains("source.lsl.source_id"), "{e}");
+}
+
 #[test]
 fn without_liblsl_the_start_fails_saying_where_it_looked() {
     let mut c = Config::default();

@@ -40,7 +40,7 @@ def outlet(a):
     else:  # 10 s of noise at EMG amplitudes (for latency runs, where the gesture does not matter)
         data = np.random.default_rng(0).normal(0.0, 0.05, (20000, a.channels)).astype(np.float32)
     rate = a.rate
-    out = pylsl.StreamOutlet(outlet_info(a.name, a.channels, rate))
+    out = pylsl.StreamOutlet(outlet_info(a.name, a.channels, rate, source_id=a.source_id))
     start = pylsl.local_clock() + 0.5
     with open(a.start_out, "w") as f:
         f.write(f"{start!r}\n")
@@ -55,7 +55,7 @@ def outlet(a):
             del out
             paused = True
             time.sleep(a.pause_for)
-            out = pylsl.StreamOutlet(outlet_info(a.name, a.channels, rate))
+            out = pylsl.StreamOutlet(outlet_info(a.name, a.channels, rate, source_id=a.source_id))
             # The amplifier kept sampling: what was not sent during the pause is lost.
             sent = int((pylsl.local_clock() - start) * rate)
             continue
@@ -174,6 +174,7 @@ def main():
     p.add_argument("--actual-rate", type=float, default=2030.0)
     p.add_argument("--name", required=True)
     p.add_argument("--data")
+    p.add_argument("--source-id", help="outlet: the source id (default NAME-id)")
     p.add_argument("--channels", type=int, default=8)
     p.add_argument("--rate", type=float, default=2000.0)
     p.add_argument("--duration", type=float, default=30.0)

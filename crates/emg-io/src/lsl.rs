@@ -94,6 +94,16 @@ pub enum LslError {
         /// Seconds waited.
         timeout_s: f64,
     },
+    /// More than one stream matched: which one is read would depend on which answered first.
+    #[error("LSL streams with {query}: {count} answer ({streams}); the daemon would read whichever answered first, so it reads none: name one by source.lsl.source_id (or a name or type only it has)")]
+    Ambiguous {
+        /// What was asked for.
+        query: String,
+        /// How many distinct streams answered.
+        count: usize,
+        /// Each, with its source id and host.
+        streams: String,
+    },
     /// The stream's channel count is not the model's.
     #[error("LSL stream {stream} has {found} channels, the model expects {expected}")]
     ChannelCount {
@@ -204,6 +214,8 @@ api! {
     destroy_streaminfo: "lsl_destroy_streaminfo" => fn(InfoPtr);
     get_name: "lsl_get_name" => fn(InfoPtr) -> *const c_char;
     get_source_id: "lsl_get_source_id" => fn(InfoPtr) -> *const c_char;
+    get_hostname: "lsl_get_hostname" => fn(InfoPtr) -> *const c_char;
+    get_uid: "lsl_get_uid" => fn(InfoPtr) -> *const c_char;
     get_channel_count: "lsl_get_channel_count" => fn(InfoPtr) -> i32;
     get_nominal_srate: "lsl_get_nominal_srate" => fn(InfoPtr) -> f64;
     get_channel_format: "lsl_get_channel_format" => fn(InfoPtr) -> i32;
@@ -305,6 +317,24 @@ fn text(p: *const c_char) -> String {
 }
 
 impl Info {
+    /// The host the outlet runs on, as it reports it.
+    fn hostname(&self) -> String {
+        // SAFETY: a valid info.
+        text(unsafe { (self.lsl.api.get_hostname)(self.ptr) })
+    }
+
+    /// The source id ("" for none).
+    fn source_id(&self) -> String {
+        // SAFETY: a valid info.
+        text(unsafe { (self.lsl.api.get_source_id)(self.ptr) })
+    }
+
+    /// The outlet's unique id (new each time an outlet is created).
+    fn uid(&self) -> String {
+        // SAFETY: a valid info.
+        text(unsafe { (self.lsl.api.get_uid)(self.ptr) })
+    }
+
     fn describe(&self) -> String {
         // SAFETY: a valid info.
         let (name, id) = unsafe { (text((self.lsl.api.get_name)(self.ptr)), text((self.lsl.api.get_source_id)(self.ptr))) };
@@ -349,11 +379,31 @@ pub struct LslQuery {
     pub stream_type: Option<String>,
     /// The stream's source id (unique per device).
     pub source_id: Option<String>,
+    /// The host the outlet runs on, as it reports it. Reconnections after a lost stream are
+    /// pinned to the first stream's host (and source id, where it has one).
+    pub hostname: Option<String>,
 }
 
 impl LslQuery {
     fn props(&self) -> Vec<(&'static str, &str)> {
-        [("name", &self.name), ("type", &self.stream_type), ("source_id", &self.source_id)].into_iter().filter_map(|(k, v)| v.as_deref().map(|v| (k, v))).collect()
+        [("name", &self.name), ("type", &self.stream_type), ("source_id", &self.source_id), ("hostname", &self.hostname)]
+            .into_iter()
+            .filter_map(|(k, v)| v.as_deref().map(|v| (k, v)))
+            .collect()
+    }
+
+    /// This query narrowed to `info`'s host, and its source id where it has one: a lost stream
+    /// is found again only where it was (another outlet of the same name elsewhere on the
+    /// network does not take over the hand).
+    fn pinned_to(&self, info: &Info) -> LslQuery {
+        // A value an XPath predicate cannot quote is not pinned (it would make every
+        // reconnection fail); nor is an empty one.
+        let usable = |v: String| (!v.is_empty() && !v.contains('\'')).then_some(v);
+        LslQuery {
+            source_id: self.source_id.clone().or_else(|| usable(info.source_id())),
+            hostname: self.hostname.clone().or_else(|| usable(info.hostname())),
+            ..self.clone()
+        }
     }
 }
 
@@ -368,9 +418,9 @@ impl std::fmt::Display for LslQuery {
     }
 }
 
-/// Resolves the first stream matching `q` (byprop for one property, an XPath predicate for
-/// several).
-fn resolve(lsl: Lsl, q: &LslQuery, timeout: Duration) -> Result<Option<Info>, LslError> {
+/// The streams matching `q` (byprop for one property, an XPath predicate for several), at
+/// most 8: returns once `minimum` have answered or `timeout` has passed.
+fn resolve_all(lsl: Lsl, q: &LslQuery, timeout: Duration, minimum: i32) -> Result<Vec<Info>, LslError> {
     let props = q.props();
     let mut buf: [InfoPtr; 8] = [std::ptr::null_mut(); 8];
     let t = timeout.as_secs_f64();
@@ -379,7 +429,7 @@ fn resolve(lsl: Lsl, q: &LslQuery, timeout: Duration) -> Result<Option<Info>, Ls
         [(k, v)] => {
             let (k, v) = (cstring("property", k)?, cstring("property value", v)?);
             // SAFETY: buffer of 8 entries, NUL-terminated strings that outlive the call.
-            unsafe { (lsl.api.resolve_byprop)(buf.as_mut_ptr(), buf.len() as u32, k.as_ptr(), v.as_ptr(), 1, t) }
+            unsafe { (lsl.api.resolve_byprop)(buf.as_mut_ptr(), buf.len() as u32, k.as_ptr(), v.as_ptr(), minimum, t) }
         }
         _ => {
             let mut pred = String::new();
@@ -394,12 +444,42 @@ fn resolve(lsl: Lsl, q: &LslQuery, timeout: Duration) -> Result<Option<Info>, Ls
             }
             let pred = cstring("predicate", &pred)?;
             // SAFETY: as above.
-            unsafe { (lsl.api.resolve_bypred)(buf.as_mut_ptr(), buf.len() as u32, pred.as_ptr(), 1, t) }
+            unsafe { (lsl.api.resolve_bypred)(buf.as_mut_ptr(), buf.len() as u32, pred.as_ptr(), minimum, t) }
         }
     };
     let n = usize::try_from(n).unwrap_or(0).min(buf.len());
-    let mut infos: Vec<Info> = buf[..n].iter().filter(|p| !p.is_null()).map(|&ptr| Info { lsl, ptr }).collect();
-    Ok(if infos.is_empty() { None } else { Some(infos.swap_remove(0)) })
+    Ok(buf[..n].iter().filter(|p| !p.is_null()).map(|&ptr| Info { lsl, ptr }).collect())
+}
+
+/// How long the start waits, after a first stream answered, for a second one matching the same
+/// query (LSL resolves in waves of about 0.1-0.5 s).
+const AMBIGUITY_WAIT: Duration = Duration::from_secs(1);
+
+/// The one stream matching `q`: none within `timeout` is `Ok(None)`; two or more distinct
+/// outlets answering within [`AMBIGUITY_WAIT`] of the first is [`LslError::Ambiguous`].
+fn resolve_one(lsl: Lsl, q: &LslQuery, timeout: Duration) -> Result<Option<Info>, LslError> {
+    let mut first = resolve_all(lsl, q, timeout, 1)?;
+    if first.is_empty() {
+        return Ok(None);
+    }
+    let mut all = resolve_all(lsl, q, AMBIGUITY_WAIT, 2)?;
+    all.append(&mut first);
+    let mut uids: Vec<String> = Vec::new();
+    let mut streams: Vec<String> = Vec::new();
+    let mut one = None;
+    for info in all {
+        let uid = info.uid();
+        if uids.contains(&uid) {
+            continue;
+        }
+        uids.push(uid);
+        streams.push(format!("{} on host {:?}", info.describe(), info.hostname()));
+        one.get_or_insert(info);
+    }
+    if streams.len() > 1 {
+        return Err(LslError::Ambiguous { query: q.to_string(), count: streams.len(), streams: streams.join(", ") });
+    }
+    Ok(one)
 }
 
 /// An inlet owned by us.
@@ -609,6 +689,9 @@ pub struct LslSource {
     last_correction: Instant,
     stats: Arc<LslStats>,
     clock: Arc<ClockMap>,
+    /// The query a lost stream is found again by: the configured one pinned to the first
+    /// stream's host and source id ([`LslQuery::hostname`]).
+    pinned: LslQuery,
 }
 
 impl std::fmt::Debug for LslSource {
@@ -654,7 +737,8 @@ impl LslSource {
     pub fn open(lsl: Lsl, cfg: LslSourceConfig) -> Result<LslSource, LslError> {
         let rate = cfg.sample_rate_hz;
         let channels = cfg.channels;
-        let (inlet, stream, stale) = connect(lsl, &cfg, cfg.resolve_timeout)?.ok_or_else(|| LslError::NotFound { query: cfg.query.to_string(), timeout_s: cfg.resolve_timeout.as_secs_f64() })?;
+        let (inlet, stream, stale, pinned) =
+            connect(lsl, &cfg, &cfg.query, cfg.resolve_timeout, true)?.ok_or_else(|| LslError::NotFound { query: cfg.query.to_string(), timeout_s: cfg.resolve_timeout.as_secs_f64() })?;
         let mut src = LslSource {
             lsl,
             info: StreamInfo { channels, sample_rate_hz: rate, units: "mV".into() },
@@ -680,6 +764,7 @@ impl LslSource {
             stats: Arc::new(LslStats::new()),
             clock: Arc::new(ClockMap::new(rate)),
             cfg,
+            pinned,
         };
         src.stats.flushed.fetch_add(stale, Ordering::Relaxed);
         src.update_correction(2.0);
@@ -802,8 +887,8 @@ impl LslSource {
 
     /// Finds the stream again after it was lost (briefly: the caller reads on).
     fn reconnect(&mut self) -> Result<bool, LslError> {
-        match connect(self.lsl, &self.cfg, Duration::from_millis(250))? {
-            Some((inlet, stream, stale)) => {
+        match connect(self.lsl, &self.cfg, &self.pinned, Duration::from_millis(250), false)? {
+            Some((inlet, stream, stale, _)) => {
                 self.stats.flushed.fetch_add(stale, Ordering::Relaxed);
                 self.inlet = Some(inlet);
                 self.stream_arc = Arc::from(stream.as_str());
@@ -886,9 +971,14 @@ impl LslSource {
     }
 }
 
-/// Resolves and opens the stream `cfg` asks for, checking its shape; `None` when not found.
-fn connect(lsl: Lsl, cfg: &LslSourceConfig, timeout: Duration) -> Result<Option<(Inlet, String, u64)>, LslError> {
-    let Some(info) = resolve(lsl, &cfg.query, timeout)? else { return Ok(None) };
+/// Resolves and opens the stream `query` names, checking its shape against `cfg`; `None` when
+/// not found. At the start (`first`) it must be the only one ([`resolve_one`]); on a
+/// reconnection (a pinned query, a short timeout) the first that answers. Returns the inlet, the
+/// stream's description, the samples flushed and the query pinned to it.
+fn connect(lsl: Lsl, cfg: &LslSourceConfig, query: &LslQuery, timeout: Duration, first: bool) -> Result<Option<(Inlet, String, u64, LslQuery)>, LslError> {
+    let found = if first { resolve_one(lsl, query, timeout)? } else { resolve_all(lsl, query, timeout, 1)?.into_iter().next() };
+    let Some(info) = found else { return Ok(None) };
+    let pinned = query.pinned_to(&info);
     let stream = info.describe();
     info.check(cfg.channels, cfg.sample_rate_hz)?;
     // SAFETY: a valid info; the inlet copies it. Buffer in seconds (the stream has a nominal
@@ -917,7 +1007,7 @@ fn connect(lsl: Lsl, cfg: &LslSourceConfig, timeout: Duration) -> Result<Option<
     // (the next sample's timestamp then starts the stream, or shows the gap after a reconnect).
     // SAFETY: a valid inlet.
     let stale = unsafe { (lsl.api.inlet_flush)(inlet.ptr) };
-    Ok(Some((inlet, stream, u64::from(stale))))
+    Ok(Some((inlet, stream, u64::from(stale), pinned)))
 }
 
 impl Source for LslSource {
@@ -1168,7 +1258,7 @@ mod tests {
 
     #[test]
     fn queries_describe_themselves() {
-        let q = LslQuery { name: Some("EMG".into()), stream_type: None, source_id: Some("dev1".into()) };
+        let q = LslQuery { name: Some("EMG".into()), stream_type: None, source_id: Some("dev1".into()), hostname: None };
         assert_eq!(q.to_string(), "name \"EMG\" and source_id \"dev1\"");
         assert_eq!(LslQuery::default().to_string(), "no property (name, type or source_id needed)");
     }
