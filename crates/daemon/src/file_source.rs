@@ -79,9 +79,13 @@ impl Source for FileSource {
         loop {
             let Some(c) = self.pass.read(frames, labels)? else {
                 let Some(end_seq) = self.end.filter(|_| self.looping) else { return Ok(None) };
+                // A file whose sequence numbers end at the top of u64 cannot be played again
+                // after itself: the stream ends there (the run stops with the hand safe) rather
+                // than wrapping to sequence numbers the pipeline refuses as the past forever.
+                let Some(next) = end_seq.checked_add(1) else { return Ok(None) };
                 // Again from the start, one frame after the end: a gap, so nothing is bridged.
                 self.pass = self.original.clone();
-                self.seq_offset = (end_seq + 1).saturating_sub(self.first_seq);
+                self.seq_offset = next.saturating_sub(self.first_seq);
                 self.passes += 1;
                 continue;
             };
@@ -153,6 +157,24 @@ mod tests {
         assert!(seqs.iter().all(|(_, c)| !matches!(c, Continuity::Backwards { .. } | Continuity::ClockJump { .. })), "{seqs:?}");
         assert_eq!(got[3].0.timestamp_ns, 51 * 500_000);
         assert_eq!(got[3].1, got[0].1, "the same samples again");
+    }
+
+    /// A (crafted) file whose sequence numbers end at the top of u64 plays once and ends when
+    /// looped: the next pass could not follow it (it wrapped, in a release build, to sequence
+    /// numbers every later stage refused as the past, forever; it panicked in a debug build).
+    #[test]
+    fn a_file_ending_at_the_last_sequence_number_ends_instead_of_looping() {
+        let p = tmp("top.mcap");
+        let info = StreamInfo { channels: 2, sample_rate_hz: 2000.0, units: "mV".into() };
+        let mut rec = emg_io::mcap_io::Recorder::create(&p, emg_io::mcap_io::Compression::Zstd).unwrap();
+        rec.raw(&info, &Chunk { frames: 20, first_seq: u64::MAX - 20, timestamp_ns: 0 }, &[0.5; 40], &[Some(2); 20]).unwrap();
+        rec.finish().unwrap();
+        let mut s = FileSource::open(&p, true).unwrap();
+        let got = drain(&mut s, 10);
+        assert_eq!(got.len(), 1, "played once");
+        assert_eq!(got[0].0.first_seq, u64::MAX - 20);
+        assert!(s.read(&mut [0.0; 40], &mut [None; 20]).unwrap().is_none(), "and ended");
+        let _ = std::fs::remove_file(p);
     }
 
     #[test]

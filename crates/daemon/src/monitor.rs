@@ -303,7 +303,7 @@ pub fn observe<S: Service>(
     // received are compared with the windows classified by the same moment.
     let mut observed: Option<Totals> = None;
     loop {
-        let ending = if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| now_ns() - start >= d.as_nanos() as u64) {
+        let ending = if stop.load(Ordering::Relaxed) || duration.is_some_and(|d| u128::from(now_ns() - start) >= d.as_nanos()) {
             true
         } else {
             // Woken by each raw chunk (so `ipc_hop` is the iceoryx2 delivery and wake-up time),
