@@ -119,7 +119,9 @@ pub fn open_event<S: Service>(node: &Node<S>, instance: &str, leaf: &str, how: O
     let name = service_name(instance, &format!("{leaf}_ready"))?;
     let b = node.service_builder(&name).event();
     match how {
-        Open::Create => b.max_notifiers(2).max_listeners(8).create().map_err(|e| anyhow::anyhow!("creating event service emg_hand/{instance}/{leaf}_ready (another daemon on instance {instance:?}?): {e:?}")),
+        // One notifier: the stage that publishes the paired data (a second one would let
+        // another process wake the stages behind it at will, the hand stage's loop included).
+        Open::Create => b.max_notifiers(1).max_listeners(8).create().map_err(|e| anyhow::anyhow!("creating event service emg_hand/{instance}/{leaf}_ready (another daemon on instance {instance:?}?): {e:?}")),
         Open::Existing => b.open().map_err(|e| anyhow::anyhow!("event service emg_hand/{instance}/{leaf}_ready (is a daemon running on instance {instance:?}?): {e:?}")),
     }
 }

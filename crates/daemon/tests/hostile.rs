@@ -96,6 +96,14 @@ fn no_other_process_can_publish_into_the_pipeline_and_a_second_daemon_is_refused
     forge::<emg_daemon::payload::Command>(&node, &inst, "command", 16).unwrap();
     forge::<HandState>(&node, &inst, "hand", 16).unwrap();
     forge::<Health>(&node, &inst, "health", 16).unwrap();
+    // Nor a notifier on the wake-up events: each has its one, the publishing stage's.
+    for leaf in ["raw", "prediction", "command"] {
+        let ev = ipc::open_event::<Ipc>(&node, &inst, leaf, Open::Existing).unwrap();
+        match ev.notifier_builder().create() {
+            Ok(_) => panic!("a foreign notifier on {leaf}_ready was created"),
+            Err(e) => assert!(format!("{e:?}").contains("ExceedsMaxSupportedNotifiers"), "{leaf}_ready: {e:?}"),
+        }
+    }
     // A second daemon on the same instance is refused, saying why.
     let second = Command::new(env!("CARGO_BIN_EXE_daemon")).args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--duration", "2", "--instance", &inst]).output().unwrap();
     assert!(!second.status.success());
