@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 /// Voted accuracy the shipped model must reach on a training subject's new session, over whole
 /// gesture holds including the switching delay after each change (chance is 1/15 = 0.067). The
 /// shipped model is under-trained (see models/README.md); measured: 0.719 on this run with the
-/// model of session 2 (0.49 with session 1's).
+/// model of session 2 (0.49 with session 1's); the I2C test below gives the later files' figures.
 const VOTED_ACCURACY_FLOOR: f64 = 0.6;
 
 /// The pipeline tests share two cores: one at a time, so that none starves another.
@@ -161,9 +161,14 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     c.source.i2c.bus = Bus::Sim;
     c.hal.kind = HandKind::I2c;
     c.hal.bus = Bus::Sim;
-    let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: None, view: View::Silent, fault: None };
+    // 24 s: about a dozen holds of 1.5-2.5 s. Over 12 s (five or six holds) one gesture more
+    // or less decided the figure: 0.597 with the default model of session 13 against 0.723
+    // with the one before; over 24 s 0.640 against 0.707 (over whole sessions 11-13 of
+    // subjects 1-4 the newer file scores 67.0 % of windows against 65.9 %, and 65.9 against
+    // 67.6 on this subject's session 11).
+    let opts = RunOptions { duration: Some(Duration::from_secs(24)), record: None, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
-    assert!(r.predictions > 80, "{} windows", r.predictions);
+    assert!(r.predictions > 160, "{} windows", r.predictions);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} through the converters", r.voted_accuracy());
     eprintln!("voted accuracy through the converters: {:.3}", r.voted_accuracy());
     assert!(r.faults.is_empty(), "{:?}", r.faults);
