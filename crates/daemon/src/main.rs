@@ -28,10 +28,9 @@ use iceoryx2::prelude::*;
 /// session) instead of panicking: the closing lines come before the files written after them
 /// (`--latency-out`), and the exit code says how the run ended, not how the terminal did.
 macro_rules! say {
-    ($($t:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout().lock(), $($t)*);
-    }};
+    ($($t:tt)*) => {
+        emg_daemon::monitor::log_line(format_args!($($t)*))
+    };
 }
 
 #[derive(Debug, Parser)]

@@ -569,7 +569,8 @@ pub fn observe<S: Service>(
 /// One line of the log view on standard output. A failed write (a closed pipe, `daemon | head`;
 /// a terminal gone with its ssh session) loses the line and nothing else: `println!` panics
 /// there, which on the observer's thread ended the process with the hand wherever it was.
-fn log_line(line: std::fmt::Arguments<'_>) {
+/// (main.rs's `say!` writes its closing lines through it.)
+pub fn log_line(line: std::fmt::Arguments<'_>) {
     use std::io::Write;
     let _ = writeln!(std::io::stdout().lock(), "{line}");
 }

@@ -410,18 +410,18 @@ fn memlock_limit() -> Option<u64> {
 /// `false` when /proc says nothing readable.
 fn has_cap_ipc_lock() -> bool {
     const CAP_IPC_LOCK: u32 = 14;
-    let Ok(status) = std::fs::read_to_string("/proc/self/status") else { return false };
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("CapEff:"))
-        .and_then(|hex| u64::from_str_radix(hex.trim(), 16).ok())
-        .is_some_and(|caps| caps >> CAP_IPC_LOCK & 1 == 1)
+    status_field("CapEff:").and_then(|hex| u64::from_str_radix(&hex, 16).ok()).is_some_and(|caps| caps >> CAP_IPC_LOCK & 1 == 1)
 }
 
 /// A `kB` field of /proc/self/status (`VmLck:`, `VmSize:`).
 fn status_kb(field: &str) -> Option<u64> {
+    status_field(field)?.trim_end_matches("kB").trim().parse().ok()
+}
+
+/// The value of a /proc/self/status line (`CapEff:`, `VmLck:`, ...), trimmed.
+fn status_field(field: &str) -> Option<String> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    status.lines().find_map(|l| l.strip_prefix(field))?.trim().trim_end_matches("kB").trim().parse().ok()
+    status.lines().find_map(|l| l.strip_prefix(field)).map(|v| v.trim().to_string())
 }
 
 /// Tells systemd (if it started us with `Type=notify`) something: `READY=1`, `WATCHDOG=1`.

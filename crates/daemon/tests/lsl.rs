@@ -105,6 +105,11 @@ fn lsl_cfg(py: &Py, instance: &str, name: &str) -> Config {
 
 /// Simulated EMG of a training subject's new session (as tests/pipeline.rs), written as raw
 /// float32 frames for the Python outlet; the labels stay here.
+/// The LSL source as these tests read the peer's 8-channel, 2000 Hz outlets.
+fn source_cfg(query: LslQuery) -> LslSourceConfig {
+    LslSourceConfig { query, resolve_timeout: Duration::from_secs(30), channels: 8, sample_rate_hz: 2000.0, gap_s: 0.02, max_rate_error: 0.01, scale: 1.0 }
+}
+
 fn simulated_session(seconds: usize, path: &Path) -> Vec<Option<u8>> {
     let cfg = SimConfig { subject_seed: 1, session_seed: 11, schedule: Schedule::Random { hold_s: (1.5, 2.5), rest_s: 0.0, count: None }, ..SimConfig::default() };
     let mut sim = Simulator::new(cfg).unwrap();
@@ -251,15 +256,7 @@ fn two_streams_answering_the_query_are_refused_naming_both() {
     let _a = peer(&py, "twin-a.log", &["outlet", "--name", &name, "--source-id", "amp-a", "--duration", "60", "--start-out", starts[0].to_str().unwrap()]);
     let _b = peer(&py, "twin-b.log", &["outlet", "--name", &name, "--source-id", "amp-b", "--duration", "60", "--start-out", starts[1].to_str().unwrap()]);
     let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
-    let cfg = |source_id: Option<&str>| LslSourceConfig {
-        query: LslQuery { name: Some(name.clone()), source_id: source_id.map(String::from), ..LslQuery::default() },
-        resolve_timeout: Duration::from_secs(30),
-        channels: 8,
-        sample_rate_hz: 2000.0,
-        gap_s: 0.02,
-        max_rate_error: 0.01,
-        scale: 1.0,
-    };
+    let cfg = |source_id: Option<&str>| source_cfg(LslQuery { name: Some(name.clone()), source_id: source_id.map(String::from), ..LslQuery::default() });
     // Both outlets up: the one with source id amp-b is found by itself first.
     let b = LslSource::open(lsl, cfg(Some("amp-b"))).unwrap();
     assert!(b.stream().contains("amp-b"), "{}", b.stream());
@@ -316,15 +313,7 @@ fn hostile_timestamps_and_samples_are_counted_not_trusted_and_reads_do_not_alloc
     let name = unique("hostile");
     let _p = peer(&py, "hostile.log", &["hostile", "--name", &name, "--duration", "60"]);
     let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
-    let cfg = LslSourceConfig {
-        query: LslQuery { name: Some(name.clone()), ..LslQuery::default() },
-        resolve_timeout: Duration::from_secs(30),
-        channels: 8,
-        sample_rate_hz: 2000.0,
-        gap_s: 0.02,
-        max_rate_error: 0.01,
-        scale: 1.0,
-    };
+    let cfg = source_cfg(LslQuery { name: Some(name.clone()), ..LslQuery::default() });
     let mut src = LslSource::open(lsl, cfg).unwrap();
     let stats = src.stats();
     let (mut frames, mut labels) = (vec![0.0f32; 20 * 8], vec![None; 20]);
@@ -377,15 +366,7 @@ fn a_sender_off_its_nominal_rate_is_reported_once_and_followed_without_false_gap
     let name = unique("drift");
     let _p = peer(&py, "drift.log", &["drift", "--name", &name, "--duration", "60", "--actual-rate", "2030"]);
     let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
-    let cfg = LslSourceConfig {
-        query: LslQuery { name: Some(name.clone()), ..LslQuery::default() },
-        resolve_timeout: Duration::from_secs(30),
-        channels: 8,
-        sample_rate_hz: 2000.0,
-        gap_s: 0.02,
-        max_rate_error: 0.01,
-        scale: 1.0,
-    };
+    let cfg = source_cfg(LslQuery { name: Some(name.clone()), ..LslQuery::default() });
     let mut src = LslSource::open(lsl, cfg).unwrap();
     let stats = src.stats();
     let (mut frames, mut labels) = (vec![0.0f32; 20 * 8], vec![None; 20]);
@@ -417,15 +398,7 @@ fn an_outlet_liblsl_cannot_recover_is_found_again_by_name() {
     let name = unique("restart");
     let _p = peer(&py, "restart.log", &["restart", "--name", &name, "--duration", "60"]);
     let lsl = Lsl::load(Some(&py.liblsl), None).unwrap();
-    let cfg = LslSourceConfig {
-        query: LslQuery { name: Some(name.clone()), ..LslQuery::default() },
-        resolve_timeout: Duration::from_secs(30),
-        channels: 8,
-        sample_rate_hz: 2000.0,
-        gap_s: 0.02,
-        max_rate_error: 0.01,
-        scale: 1.0,
-    };
+    let cfg = source_cfg(LslQuery { name: Some(name.clone()), ..LslQuery::default() });
     let mut src = LslSource::open(lsl, cfg).unwrap();
     let stats = src.stats();
     let (mut frames, mut labels) = (vec![0.0f32; 20 * 8], vec![None; 20]);

@@ -56,7 +56,6 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
     let mut last_ingest = 0u64;
     let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);
     let mut errors = 0u32;
-    let mut hand_fault = false;
     let mut stall_reported = false;
     let period = Duration::from_secs_f64(cfg.hal.period_ms / 1000.0);
     let mut next_tick = now_ns();
@@ -112,25 +111,24 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
             send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
         }
         if hand.set_command(&out).is_ok() && hand.read_positions(&mut positions).is_ok() {
-            sup.hand_answered(now);
             if let Some((ingest, published)) = pending.take() {
                 (last_ingest, command_ns, applied_ns) = (ingest, published, now_ns());
                 if applied_ns.saturating_sub(ingest) > deadline_ns {
                     counters.late_commands.fetch_add(1, Ordering::Relaxed);
                 }
             }
-            if hand_fault {
-                hand_fault = false;
+            if sup.hand_failing() {
+                sup.hand_answered(now);
                 send(&health, Health::event(Stage::Hand, FaultKind::None, -1, None))?;
             }
         } else {
             errors = errors.saturating_add(1);
             // Held safe until the hand answers again (a command between two failed reads would
             // otherwise step the output toward it).
+            let first = !sup.hand_failing();
             sup.hand_failed(now);
             pending = None; // not applied
-            if !hand_fault {
-                hand_fault = true;
+            if first {
                 send(&health, Health::event(Stage::Hand, FaultKind::Hand, -1, None))?;
             }
         }
@@ -145,7 +143,7 @@ pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Durati
         if stopping {
             let settled = safe_state == SafeState::Hold || out.iter().all(|v| *v <= 1e-4);
             if settled || Duration::from_nanos(t.saturating_sub(stop_at.unwrap_or(t))) > SHUTDOWN_RAMP {
-                counters.stopped_safe.store(settled && !hand_fault, Ordering::SeqCst);
+                counters.stopped_safe.store(settled && !sup.hand_failing(), Ordering::SeqCst);
                 send(&state, HandState { time_ns: now_ns(), ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: 4, hand_errors: errors })?;
                 return Ok(());
             }
