@@ -573,6 +573,17 @@ impl std::fmt::Display for Bus {
     }
 }
 
+/// What `daemon safe-state` reads of a configuration ([`Config::for_safe_state`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafeStateCall {
+    /// The hand.
+    pub hal: HalConfig,
+    /// Its safe state.
+    pub safe_state: SafeStateKind,
+    /// The daemon's instance (a live daemon there is driving the hand).
+    pub instance: String,
+}
+
 /// What the hand does in its safe state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -870,6 +881,8 @@ impl Config {
     /// A CPU that needs more than this between commands flaps the hand, and the live view
     /// says that it cannot keep up.
     pub const AUTO_WATCHDOG_MAX_MS: f64 = 250.0;
+    /// Smallest `safety.flat_uv`, uV: about the paper's ADC step at the electrode.
+    pub const MIN_FLAT_UV: f32 = 0.1;
 
     /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
     /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
@@ -927,6 +940,37 @@ impl Config {
         })?;
         cfg.validate(file)?;
         Ok(cfg)
+    }
+
+    /// Only what `daemon safe-state` needs, read from a configuration file's text: `[hal]`, the
+    /// safe state and the instance, each at its default where the file leaves it out. Nothing
+    /// else in the file is checked: after a daemon died, a field that an upgrade or an edit made
+    /// invalid elsewhere must not keep the hand where it was left. A safe state that does not
+    /// parse is taken as `relax` (the second value says so).
+    pub fn for_safe_state(text: &str, file: &str) -> Result<(SafeStateCall, Option<String>), ConfigError> {
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.into(),
+            line: e.span().map_or(1, |s| line_of(text, s.start)),
+            reason: e.message().to_string(),
+        })?;
+        let bad = |field: &'static str, e: toml::de::Error| ConfigError::Value { file: file.into(), field, reason: e.message().to_string() };
+        let hal = match table.get("hal") {
+            Some(v) => HalConfig::deserialize(v.clone()).map_err(|e| bad("hal", e))?,
+            None => HalConfig::default(),
+        };
+        let ipc = table.get("ipc").and_then(|v| v.get("instance")).cloned();
+        let instance = match ipc {
+            Some(v) => String::deserialize(v).map_err(|e| bad("ipc.instance", e))?,
+            None => IpcConfig::default().instance,
+        };
+        let (safe_state, note) = match table.get("safety").and_then(|v| v.get("safe_state")) {
+            None => (SafeStateKind::Relax, None),
+            Some(v) => match SafeStateKind::deserialize(v.clone()) {
+                Ok(k) => (k, None),
+                Err(e) => (SafeStateKind::Relax, Some(format!("{file}: field `safety.safe_state`: {}; taken as \"relax\"", e.message()))),
+            },
+        };
+        Ok((SafeStateCall { hal, safe_state, instance }, note))
     }
 
     /// The defaults as TOML (I2C addresses in hex, single-precision values as written).
@@ -1090,17 +1134,58 @@ impl Config {
         if !(self.safety.watchdog_ms >= 0.0 && self.safety.watchdog_ms <= 1000.0) {
             return bad("safety.watchdog_ms", format!("must be in [0, 1000] (0 = automatic), found {}", self.safety.watchdog_ms));
         }
-        if !(self.safety.saturation_fraction > 0.0 && self.safety.saturation_fraction <= 1.0) {
-            return bad("safety.saturation_fraction", format!("must be in (0, 1], found {}", self.safety.saturation_fraction));
-        }
-        if self.safety.flat_uv < 0.0 {
-            return bad("safety.flat_uv", format!("must be >= 0, found {}", self.safety.flat_uv));
+        // The signal checks: a value at which a check can never fire turns it off without a word,
+        // so the ends of these ranges are refused (an electrode off the skin, or a saturated
+        // amplifier, would then drive the hand).
+        if !(self.safety.saturation_fraction > 0.0 && self.safety.saturation_fraction <= 0.5) {
+            return bad(
+                "safety.saturation_fraction",
+                format!(
+                    "must be in (0, 0.5], found {} (a window is saturated when more than this fraction of a channel is at the rail: half a window at the rail is saturation by any measure, and near 1 none ever is)",
+                    self.safety.saturation_fraction
+                ),
+            );
         }
         if self.safety.rail_mv <= 0.0 {
             return bad("safety.rail_mv", format!("must be positive, found {}", self.safety.rail_mv));
         }
+        let rail_uv = self.safety.rail_mv * 1000.0;
+        // The paper's ADC step at the electrode is 0.09 uV (16 bits over 4.096 V, gain 660):
+        // below that only a digitally constant channel is flat.
+        if !(self.safety.flat_uv >= Self::MIN_FLAT_UV && self.safety.flat_uv < rail_uv) {
+            return bad(
+                "safety.flat_uv",
+                format!(
+                    "must be in [{}, {rail_uv}) uV (up to safety.rail_mv), found {} (a channel is flat when its standard deviation over a window is below this; below the ADC's step none ever is, so an electrode off the skin would go unnoticed)",
+                    Self::MIN_FLAT_UV,
+                    self.safety.flat_uv
+                ),
+            );
+        }
         if !(self.hal.period_ms >= 1.0 && self.hal.period_ms <= 100.0) {
             return bad("hal.period_ms", format!("must be in [1, 100] ms, found {}", self.hal.period_ms));
+        }
+        // The limiter limits only below one full stroke per control period, and its acceleration
+        // limit only below full speed from rest in one period; at or above, each passes anything.
+        let per_s = 1000.0 / self.hal.period_ms;
+        if f64::from(self.limiter.max_rate) >= per_s {
+            return bad(
+                "limiter.max_rate",
+                format!(
+                    "must be below {per_s} strokes/s (1000 / hal.period_ms), found {}: at that rate a finger moves a full stroke in one control period and the limiter limits nothing",
+                    self.limiter.max_rate
+                ),
+            );
+        }
+        let max_accel = f64::from(self.limiter.max_rate) * per_s;
+        if f64::from(self.limiter.max_accel) >= max_accel {
+            return bad(
+                "limiter.max_accel",
+                format!(
+                    "must be below {max_accel} strokes/s^2 (limiter.max_rate * 1000 / hal.period_ms), found {}: at that acceleration a finger reaches full speed from rest in one control period and the limit limits nothing",
+                    self.limiter.max_accel
+                ),
+            );
         }
         if self.hal.kind == HandKind::I2c {
             if let Err(e) = self.hal.boards() {
@@ -1295,10 +1380,24 @@ mod tests {
         assert_eq!(err("[source]\nhold_s = [1.0, 1e9]\n"), "c.toml: field `source.hold_s`: needs 0 < min <= max <= 3600 s, found [1, 1000000000]");
         assert_eq!(err("[source]\nrest_s = 1e9\n"), "c.toml: field `source.rest_s`: must be in [0, 3600] s, found 1000000000");
         assert_eq!(err("[realtime]\ncpus = [0, 1024]\n"), "c.toml: field `realtime.cpus`: value 1: CPU 1024 is out of range (0..1024)");
-        assert_eq!(err("[safety]\nflat_uv = -1.0\n"), "c.toml: field `safety.flat_uv`: must be >= 0, found -1");
+        // Values at which a safety check can never fire are refused, not taken as "off".
+        for v in ["-1.0", "0.0", "0.01", "5000.0"] {
+            assert!(err(&format!("[safety]\nflat_uv = {v}\n")).starts_with("c.toml: field `safety.flat_uv`: must be in [0.1, 5000) uV"), "{v}");
+        }
+        for (v, shown) in [("1.0", "1"), ("0.9999", "0.9999")] {
+            assert!(err(&format!("[safety]\nsaturation_fraction = {v}\n")).starts_with(&format!("c.toml: field `safety.saturation_fraction`: must be in (0, 0.5], found {shown} ")), "{v}");
+        }
+        assert!(err("[limiter]\nmax_rate = 1e9\n").starts_with("c.toml: field `limiter.max_rate`: must be below 200 strokes/s (1000 / hal.period_ms), found 1000000000"));
+        assert!(err("[limiter]\nmax_rate = 20.0\n[hal]\nperiod_ms = 100.0\n").starts_with("c.toml: field `limiter.max_rate`: must be below 10 strokes/s"));
+        assert!(err("[limiter]\nmax_accel = 1e6\n").starts_with("c.toml: field `limiter.max_accel`: must be below 800 strokes/s^2"));
+        // The ends too: one full stroke, or full speed from rest, in exactly one period. (The
+        // default acceleration is that end at a 100 ms period.)
+        assert!(err("[limiter]\nmax_rate = 200.0\n").starts_with("c.toml: field `limiter.max_rate`: must be below 200"));
+        assert!(err("[hal]\nperiod_ms = 100.0\n").starts_with("c.toml: field `limiter.max_accel`: must be below 40 strokes/s^2"));
+        Config::parse("[limiter]\nmax_rate = 199.0\nmax_accel = 39000.0\n", "c.toml").unwrap();
         assert_eq!(err("[safety]\nrail_mv = 0.0\n"), "c.toml: field `safety.rail_mv`: must be positive, found 0");
         // Every accepted duration converts.
-        let c = Config::parse("[safety]\nwatchdog_ms = 1000.0\n[hal]\nperiod_ms = 100.0\n", "c.toml").unwrap();
+        let c = Config::parse("[safety]\nwatchdog_ms = 1000.0\n[hal]\nperiod_ms = 100.0\n[limiter]\nmax_accel = 20.0\n", "c.toml").unwrap();
         assert_eq!((c.watchdog(2000.0), std::time::Duration::from_secs_f64(c.hal.period_ms / 1000.0)), (std::time::Duration::from_secs(1), std::time::Duration::from_millis(100)));
         let c = Config::parse("[window]\nhop = 2000\n", "c.toml").unwrap();
         assert_eq!(c.watchdog(2000.0), std::time::Duration::from_millis(2005));

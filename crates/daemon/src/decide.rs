@@ -258,6 +258,16 @@ impl Decision {
     /// difference; a table with rows no class reaches is another model's table and refused too.
     pub fn new(cfg: &Config, class_names: &[String]) -> anyhow::Result<Self> {
         let classes = class_names.len();
+        // Checked whether or not rejection is on: a rest class the model does not have is a
+        // configuration written for another model.
+        if cfg.voter.rest_class >= classes {
+            anyhow::bail!(
+                "voter.rest_class is {}; the model {} has {classes} classes, numbered 0 to {}",
+                cfg.voter.rest_class,
+                cfg.model.path.display(),
+                classes.saturating_sub(1)
+            );
+        }
         let mut voter = Voter::new(FifoSize::new(cfg.voter.fifo)?, classes)?;
         if cfg.voter.reject_below > 0.0 {
             voter = voter.with_rejection(Rejection::new(cfg.voter.reject_below, cfg.voter.rest_class)?)?;
@@ -329,6 +339,22 @@ mod tests {
         let e = Decision::new(&c, &paper).unwrap_err().to_string();
         assert!(e.starts_with(&format!("look-up table {}: class 3 is \"Little\"", path.display())), "{e}");
         let _ = std::fs::remove_file(path);
+    }
+
+    /// A rest class the model does not have is refused whether or not rejection is on (off, it
+    /// would have waited for the day someone turns rejection on).
+    #[test]
+    fn a_rest_class_outside_the_model_is_refused() {
+        let paper: Vec<String> = emg_cnn::PAPER_CLASSES.map(String::from).to_vec();
+        for reject_below in [0.0, 0.6] {
+            let mut cfg = Config::default();
+            cfg.voter.reject_below = reject_below;
+            cfg.voter.rest_class = 15;
+            let e = Decision::new(&cfg, &paper).unwrap_err().to_string();
+            assert!(e.starts_with("voter.rest_class is 15; the model ") && e.ends_with("has 15 classes, numbered 0 to 14"), "{e}");
+            cfg.voter.rest_class = 14;
+            assert!(Decision::new(&cfg, &paper).is_ok());
+        }
     }
 
     #[test]
