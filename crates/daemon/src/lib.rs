@@ -229,7 +229,6 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());
     os::clear_reload();
-    let memory_lock = layout.lock_memory();
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
@@ -254,6 +253,10 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         Some(stage::lsl_out::Outlets::open(cfg, lsl, &model.spec().class_names, model.spec().sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
     };
     let outlet_counts = outlets.as_ref().map(|o| (Arc::clone(&o.pushed), Arc::clone(&o.refused)));
+    // Locked once the hand, the source (a session file is read whole) and the outlets are open:
+    // under MCL_FUTURE an allocation the kernel cannot lock would abort the process, and those
+    // are sized by what the files hold.
+    let memory_lock = layout.lock_memory();
     let hop = cfg.hop(model.spec().sample_rate_hz);
     // Where the engine cannot keep up with the hop, the automatic watchdog follows the gaps
     // between commands that this CPU gives, instead of flapping the hand (Config::watchdog_for).
@@ -428,6 +431,39 @@ fn engine_time_after_reload(running: &Running, new: &emg_cnn::ModelSpec) -> Dura
     }
 }
 
+/// What a reloaded model may cost, and where the bound comes from. The daemon drives a hand
+/// while the file loads, and an allocation the kernel refuses ends the process (at once where
+/// `mlockall` locks every new mapping), so the model must fit in the memory free now: its
+/// parameters and scratch at most a quarter of `MemAvailable` (loading holds the file's bytes
+/// and the kernels' packed weights beside the parameters for a moment), and never above the
+/// start-up limit. Where /proc says nothing, twice the model the daemon started with.
+fn reload_limits(mem_available: Option<u64>, running: &emg_cnn::ModelSpec) -> (emg_cnn::LoadLimits, String) {
+    let start = emg_cnn::LoadLimits::DEFAULT;
+    let mb = |b: u64| format!("{:.1} MB", b as f64 / 1e6);
+    let known = running.footprint().ok().and_then(|f| f.total_bytes(1)).unwrap_or(start.max_bytes);
+    let (room, why) = match mem_available {
+        Some(m) => (m / 4, format!("a model loaded while the hand runs may take at most a quarter of the memory free now ({} of {} available)", mb(m / 4), mb(m))),
+        None => (known.saturating_mul(2), format!("the free memory is unknown (/proc/meminfo): a model loaded while the hand runs may take at most twice the running one ({})", mb(known.saturating_mul(2)))),
+    };
+    if room >= start.max_bytes {
+        return (start, format!("above the start-up limit ({}): no daemon loads it", mb(start.max_bytes)));
+    }
+    (emg_cnn::LoadLimits { max_bytes: room, ..start }, format!("{why}; restart the daemon with it to load it under the start-up limits"))
+}
+
+/// `Model::load_with_limits` for a reload, its size refusals saying where the limit comes from.
+fn load_for_reload(path: &Path, (limits, why): &(emg_cnn::LoadLimits, String)) -> anyhow::Result<emg_cnn::Model> {
+    emg_cnn::Model::load_with_limits(path, limits).map_err(|e| {
+        let size = matches!(e, emg_cnn::LoadError::FileTooLarge { .. } | emg_cnn::LoadError::TooLarge { .. });
+        let e = anyhow::Error::from(e);
+        if size {
+            e.context(why.clone())
+        } else {
+            e
+        }
+    })
+}
+
 /// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
 /// checked against the running model (`check_reload`) and turned into a session here. Where
 /// its work per window differs, the automatic watchdog follows it (`Config::watchdog_for`):
@@ -451,7 +487,14 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
         let mut asked: Option<u64> = None;
         if let Some((_, sub)) = &control {
             while let Some(c) = sub.receive().map_err(|e| anyhow::anyhow!("control: {e:?}"))? {
-                if c.kind == payload::Control::RELOAD_MODEL {
+                // The answer echoes the latest request's time and every client waits for an
+                // echo at or past its own: a request stamped in the future (the clock is
+                // CLOCK_MONOTONIC, shared by every process here) would answer requests not yet
+                // made, so it is forged or broken, and ignored.
+                let now = os::now_ns();
+                if c.sent_ns > now {
+                    eprintln!("control: a request stamped {} ns in the future ignored (forged or broken; sent_ns {})", c.sent_ns - now, c.sent_ns);
+                } else if c.kind == payload::Control::RELOAD_MODEL {
                     asked = Some(asked.map_or(c.sent_ns, |a| a.max(c.sent_ns)));
                     request_reload();
                 } else {
@@ -463,7 +506,8 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             continue;
         }
         // Loading checks the file's limits and probes its outputs (finite on a probe window).
-        let loaded = emg_cnn::Model::load(&cfg.model.path).map_err(anyhow::Error::from).and_then(|m| {
+        let limits = reload_limits(os::mem_available_bytes(), &running.spec);
+        let loaded = load_for_reload(&cfg.model.path, &limits).and_then(|m| {
             check_reload(&cfg.model.path, &running.spec, m.spec())?;
             let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.spec()));
             let model = Arc::new(m);
@@ -503,12 +547,23 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
                 true
             }
         };
-        if let Some(ns) = asked {
+        // Never backwards: a request stamped long ago must not take back an answer given (this
+        // loop is the only writer).
+        if let Some(ns) = asked.filter(|ns| *ns >= counters.control_answered_ns.load(Ordering::Acquire)) {
             counters.control_refused.store(refused, Ordering::Relaxed);
             counters.control_answered_ns.store(ns, Ordering::Release);
         }
     }
     Ok(())
+}
+
+/// Whether a live daemon holds `instance` (its `hand` service exists once the services of dead
+/// processes are cleaned up). `false` where iceoryx2 cannot tell: the caller is `daemon
+/// safe-state`, for which doubt means putting the hand in its safe state.
+pub fn daemon_running<S: Service>(instance: &str) -> bool {
+    let Ok(node) = ipc::node::<S>() else { return false };
+    let _ = node.try_cleanup_dead_nodes();
+    ipc::open::<S, payload::HandState>(&node, instance, "hand", 16, Open::Existing).is_ok()
 }
 
 /// What `daemon control reload` came to, as the daemon's health service reported it.
@@ -598,6 +653,27 @@ mod tests {
         let mut fewer = r.spec.clone();
         fewer.class_names.pop();
         assert!(check_reload(p, &r.spec, &fewer).is_err());
+    }
+
+    /// A reload may not take the memory the running daemon needs: a quarter of what is free,
+    /// at most the start-up limit; unknown, twice the running model.
+    #[test]
+    fn a_reload_must_fit_in_the_memory_free_now() {
+        let spec = emg_cnn::ModelSpec::table1();
+        let need = spec.footprint().unwrap().total_bytes(1).unwrap();
+        let big = reload_limits(Some(1 << 40), &spec);
+        assert_eq!(big.0.max_bytes, emg_cnn::LoadLimits::DEFAULT.max_bytes);
+        assert!(big.1.starts_with("above the start-up limit (4295.0 MB)"), "{}", big.1);
+        assert_eq!(reload_limits(Some(400_000_000), &spec).0.max_bytes, 100_000_000);
+        let unknown = reload_limits(None, &spec);
+        assert_eq!(unknown.0.max_bytes, 2 * need);
+        assert!(unknown.1.starts_with("the free memory is unknown"), "{}", unknown.1);
+        // The shipped model loads under the limit a 2 GB board with 600 MB free would set, and
+        // is refused, naming the reason and the figures, where 100 MB are free.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
+        assert!(load_for_reload(&path, &reload_limits(Some(600_000_000), &spec)).is_ok());
+        let e = format!("{:#}", load_for_reload(&path, &reload_limits(Some(100_000_000), &spec)).unwrap_err());
+        assert!(e.starts_with("a model loaded while the hand runs may take at most a quarter of the memory free now (25.0 MB of 100.0 MB available); restart") && e.contains("table1-sim.safetensors"), "{e}");
     }
 
     #[test]

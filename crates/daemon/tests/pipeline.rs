@@ -385,7 +385,22 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
         let p2 = path.clone();
         let t = std::thread::spawn(move || {
             wait_for_health::<local::Service>(&inst, Duration::from_secs(10), "classified windows", |h| h.windows > 0);
+            // A request stamped in the future would answer every later request at once (with
+            // the outcome of a reload that read the file before it changed): ignored. Its
+            // publisher lives until the next request was answered, which the daemon takes after it.
+            let forged = if enabled {
+                let node = emg_daemon::ipc::node::<local::Service>()?;
+                let f = emg_daemon::ipc::open::<local::Service, emg_daemon::payload::Control>(&node, &inst, "control", 4, emg_daemon::ipc::Open::Existing)?;
+                let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let delivered = s.write_payload(emg_daemon::payload::Control { sent_ns: u64::MAX, kind: emg_daemon::payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                assert_eq!(delivered, 1, "the daemon's control subscriber took the forged request");
+                Some((node, f, p))
+            } else {
+                None
+            };
             let first = emg_daemon::reload_model::<local::Service>(&inst, Duration::from_secs(8))?;
+            drop(forged);
             // A damaged file: the command says it was refused.
             let good = std::fs::read(&p2).unwrap();
             std::fs::write(&p2, &good[..good.len() / 3]).unwrap();
