@@ -9,7 +9,7 @@
 
 use std::time::Duration;
 
-use hand_hal::boards::{BoardError, I2cHand};
+use hand_hal::boards::{ActuatorBoard, BoardError, I2cHand, PositionBoard};
 use hand_hal::linux::{open_bus, I2cdev};
 use hand_hal::sim::{SimBus, SimHand, SimHandConfig, SimWiring, WiredHand};
 use hand_hal::{Fingers, Hand};
@@ -29,6 +29,14 @@ pub enum HandError {
     /// The simulated hand.
     #[error(transparent)]
     Sim(#[from] hand_hal::sim::SimHandError),
+    /// Putting the hand in its safe state from outside: some actuators took the 0.
+    #[error("only {written} of the 5 actuators took the 0 (the others may be where the daemon left them): {source}")]
+    Relax {
+        /// Actuators written.
+        written: usize,
+        /// The first failure.
+        source: BoardError,
+    },
 }
 
 /// How `[hal]` wires the simulated hand to the chip models of the simulated bus.
@@ -124,6 +132,54 @@ impl DaemonHand {
     }
 }
 
+/// What [`put_in_safe_state`] did.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AfterDaemon {
+    /// `relax`: 0 written to every actuator; then the flex sensors' positions as read (the
+    /// fingers are on their way), or why they could not be read.
+    Relaxed(Result<Fingers, String>),
+    /// `hold`: the DAC keeps its last output, which is that safe state; nothing written.
+    Held,
+    /// The simulated hand lives in the daemon's process and ended with it.
+    NothingToDrive,
+}
+
+/// The configured hand put in its safe state from outside the daemon, after it ended in a way
+/// that left it no time to do so itself (SIGKILL, an abort, the kernel's OOM killer, a systemd
+/// watchdog kill): an LTC2605 keeps its last output, so a hand the daemon was closing would stay
+/// closed. systemd runs it as the unit's `ExecStopPost=` (`daemon safe-state`). For `relax`, 0 is
+/// written to every actuator first, each on its own (a channel or a flex ADC that does not
+/// answer, maybe what ended the daemon, keeps no other finger closed), at once rather than
+/// through the limiter (its state went with the daemon); then the flex ADCs are started and read.
+/// For `hold` the bus is not touched. Errors name the bus and the device.
+pub fn put_in_safe_state(hal: &HalConfig, safe_state: hand_hal::safety::SafeState) -> Result<AfterDaemon, HandError> {
+    if hal.kind == HandKind::Sim {
+        return Ok(AfterDaemon::NothingToDrive);
+    }
+    if safe_state == hand_hal::safety::SafeState::Hold {
+        return Ok(AfterDaemon::Held);
+    }
+    let (actuators, positions) = hal.boards()?;
+    match &hal.bus {
+        Bus::Sim => relax_on(&mut WiredHand::new(wiring(hal), SimHand::new(SimHandConfig::default())).bus(), "sim", &actuators, &positions),
+        Bus::Device(path) => {
+            let name = path.display().to_string();
+            relax_on(&mut open_bus(&name)?, &name, &actuators, &positions)
+        }
+    }
+}
+
+/// [`put_in_safe_state`]'s `relax` on a bus.
+fn relax_on<I2C: embedded_hal::i2c::I2c>(i2c: &mut I2C, bus: &str, actuators: &ActuatorBoard, positions: &PositionBoard) -> Result<AfterDaemon, HandError> {
+    let (written, failed) = actuators.apply_each(i2c, bus, &[0.0; 5]);
+    if let Some(source) = failed {
+        return Err(HandError::Relax { written, source });
+    }
+    let mut p = [0.0; 5];
+    let read = positions.start(i2c, bus).and_then(|()| positions.read(i2c, bus, &mut p)).map(|()| p).map_err(|e| e.to_string());
+    Ok(AfterDaemon::Relaxed(read))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,6 +205,36 @@ mod tests {
             assert!((got - want).abs() < 0.02, "{p:?}");
         }
         assert!(h.set_command(&[1.2, 0.0, 0.0, 0.0, 0.0]).is_err(), "out-of-range commands are refused");
+    }
+
+    /// From outside the daemon: every actuator the daemon left closed gets its 0, even with a
+    /// flex ADC that does not answer (reported, after the 0s); a DAC write that fails is
+    /// named with how many fingers did take it.
+    #[test]
+    fn the_safe_state_from_outside_writes_every_actuator_first() {
+        let c = i2c_sim();
+        let (a, p) = c.boards().unwrap();
+        let closed = || {
+            let mut bus = WiredHand::new(wiring(&c), SimHand::new(SimHandConfig::default())).bus();
+            bus.dacs.get_mut(&c.dac.address).unwrap().output = [50_000; 8];
+            bus
+        };
+        let outputs = |bus: &SimBus| c.dac.channels.map(|ch| bus.dacs[&c.dac.address].output[ch.index()]);
+        let mut bus = closed();
+        assert!(matches!(relax_on(&mut bus, "sim", &a, &p).unwrap(), AfterDaemon::Relaxed(Ok(_))));
+        assert_eq!(outputs(&bus), [0; 5]);
+        let mut bus = closed();
+        bus.adcs.remove(&c.flex.addresses[2]);
+        match relax_on(&mut bus, "sim", &a, &p).unwrap() {
+            AfterDaemon::Relaxed(Err(e)) => assert!(e.contains(&format!("{:#04x}", c.flex.addresses[2])), "{e}"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(outputs(&bus), [0; 5], "the 0s went out before the flex ADCs were touched");
+        let mut bus = closed();
+        bus.fail_next = Some(embedded_hal::i2c::ErrorKind::Bus);
+        let e = relax_on(&mut bus, "sim", &a, &p).unwrap_err().to_string();
+        assert!(e.starts_with("only 4 of the 5 actuators took the 0"), "{e}");
+        assert_eq!(outputs(&bus)[1..], [0; 4], "the fingers after the failed one were written");
     }
 
     #[test]

@@ -20,6 +20,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use emg_daemon::config::{Config, HandKind, SourceKind};
+use emg_daemon::hal::AfterDaemon;
 use emg_daemon::monitor::{observe, View};
 use emg_daemon::{replay, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
@@ -138,6 +139,9 @@ enum Cmd {
     /// Prompted recording: tell the person which gesture to hold, record the live source
     /// labelled by the prompts (a session for training and calibration).
     Collect(emg_daemon::collect::CollectArgs),
+    /// Put the configured hand in its safe state after the daemon ended without doing so
+    /// (killed, aborted): what the systemd unit's ExecStopPost runs. Not while a daemon drives it.
+    SafeState,
 }
 
 #[derive(Debug, Subcommand)]
@@ -239,6 +243,36 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(p) = write_config {
                 emg_daemon::calibrate::write_fifo(p, r.recommended)?;
                 say!("wrote voter.fifo = {} to {}", r.recommended, p.display());
+            }
+            Ok(())
+        }
+        Some(Cmd::SafeState) => {
+            // Only [hal], the safe state and the instance are read: see Config::for_safe_state.
+            let (mut call, note) = match &cli.config {
+                Some(p) => {
+                    let file = p.display().to_string();
+                    let text = std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("safe-state: {file}: {e}"))?;
+                    Config::for_safe_state(&text, &file).context("safe-state")?
+                }
+                None => Config::for_safe_state("", "<defaults>").context("safe-state")?,
+            };
+            if let Some(i) = &cli.instance {
+                call.instance = i.clone();
+            }
+            if let Some(n) = note {
+                eprintln!("{n}");
+            }
+            if emg_daemon::daemon_running::<ipc::Service>(&call.instance) {
+                anyhow::bail!(
+                    "safe-state: a daemon runs on instance {:?} and drives the hand; it puts the hand in its safe state itself when it stops (Ctrl-C, SIGTERM); this command is for after a daemon ended without doing so",
+                    call.instance
+                );
+            }
+            match emg_daemon::hal::put_in_safe_state(&call.hal, call.safe_state.hal()).context("safe-state")? {
+                AfterDaemon::Relaxed(Ok(p)) => say!("hand relaxed: 0 written to every actuator; the flex sensors now read {:.2?}", p),
+                AfterDaemon::Relaxed(Err(e)) => say!("hand relaxed: 0 written to every actuator; the flex sensors could not be read: {e}"),
+                AfterDaemon::Held => say!("safety.safe_state = \"hold\": the hand keeps its last output; nothing written"),
+                AfterDaemon::NothingToDrive => say!("hal.kind = \"sim\": the simulated hand ended with the daemon; nothing to drive"),
             }
             Ok(())
         }

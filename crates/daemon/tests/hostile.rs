@@ -328,3 +328,41 @@ fn a_closed_standard_output_loses_log_lines_not_the_safe_state() {
     assert!(seen > 100, "{seen} hand states received");
     assert_eq!(last, Some(4), "the last hand state says stopped in the safe state");
 }
+
+/// After a death the daemon cannot answer (SIGKILL, an abort, the OOM killer) an LTC2605 keeps
+/// its last output: `daemon safe-state`, the unit's ExecStopPost, relaxes the configured hand
+/// from outside and says so, reading only `[hal]`, the safe state and the instance (a field the
+/// rest of the file gets wrong does not stop it); it fails naming the bus where it cannot reach
+/// it, touches nothing for `hold`, and refuses while a live daemon drives the hand, not once
+/// that daemon was killed. (Which actuators get the 0 when a chip does not answer: hal.rs.)
+#[test]
+fn safe_state_relaxes_the_hand_a_dead_daemon_left_and_names_a_bus_it_cannot_reach() {
+    let _g = serial();
+    let dir = std::env::temp_dir().join(format!("emg-safe-state-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |name: &str, toml: &str, extra: &[&str]| {
+        let path = dir.join(name);
+        std::fs::write(&path, toml).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_daemon")).arg("--config").arg(&path).args(extra).arg("safe-state").output().unwrap();
+        (out.status.success(), String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (ok, out, err) = run("sim-bus.toml", "[hal]\nkind = \"i2c\"\nbus = \"sim\"\n[limiter]\nmax_rate = 1e9\n", &[]);
+    assert!(ok && out.starts_with("hand relaxed: 0 written to every actuator; the flex sensors now read [0.00, 0.00, 0.00, 0.00, 0.00]"), "{out}{err}");
+    let (ok, out, err) = run("no-bus.toml", "[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-emg-none\"\n", &[]);
+    assert!(!ok && err.contains("safe-state") && err.contains("/dev/i2c-emg-none"), "{out}{err}");
+    let (ok, out, err) = run("hold.toml", "[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-emg-none\"\n[safety]\nsafe_state = \"hold\"\n", &[]);
+    assert!(ok && out.contains("nothing written"), "{out}{err}");
+    let (ok, out, err) = run("bad-hal.toml", "[hal]\nkind = \"i2c\"\nperiod = 5\n", &[]);
+    assert!(!ok && err.contains("bad-hal.toml: field `hal`") && err.contains("period"), "{out}{err}");
+    // A live daemon on the instance: refused; the same daemon SIGKILLed: its services do not count.
+    let inst = instance("safestate");
+    let mut d = daemon(&inst, &[]);
+    wait_until_up(&inst, Duration::from_secs(60));
+    let (ok, out, err) = run("sim.toml", "", &["--instance", &inst]);
+    assert!(!ok && err.contains(&format!("a daemon runs on instance {inst:?}")), "{out}{err}");
+    d.kill().unwrap();
+    d.wait().unwrap();
+    let (ok, out, err) = run("sim.toml", "", &["--instance", &inst]);
+    assert!(ok && out.contains("nothing to drive"), "{out}{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

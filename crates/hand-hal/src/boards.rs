@@ -256,6 +256,27 @@ impl ActuatorBoard {
         dac.update(Channel::All).map_err(dac_err(bus, self.address))
     }
 
+    /// Every finger to its value in `command`, each written and updated on its own, going on
+    /// past a finger whose write fails: for the safe state written from outside the daemon,
+    /// where one channel that does not answer must not keep the others where they were. How
+    /// many fingers were written, and the first error.
+    pub fn apply_each<I2C: I2c>(&self, i2c: &mut I2C, bus: &str, command: &Fingers) -> (usize, Option<BoardError>) {
+        let mut dac = Ltc2605::new(&mut *i2c, self.address);
+        let (mut written, mut first) = (0, None);
+        for (i, (ch, &c)) in self.map.iter().zip(command).enumerate() {
+            let done = match self.range.code(c) {
+                Ok(code) => dac.write_and_update(*ch, code).map_err(dac_err(bus, self.address)),
+                Err(RangeError::Command(value)) => Err(BoardError::Command { finger: i, value }),
+                Err(other) => Err(BoardError::Config(other.to_string())),
+            };
+            match done {
+                Ok(()) => written += 1,
+                Err(e) => first = first.or(Some(e)),
+            }
+        }
+        (written, first)
+    }
+
     /// DAC address.
     pub fn address(&self) -> u8 {
         self.address
