@@ -110,6 +110,10 @@ fn bad<T>(field: &str, reason: String) -> anyhow::Result<T> {
 impl Protocol {
     /// Builds the steps for a stream of `rate` frames per second; `table` names the gestures.
     pub fn new(args: &CollectArgs, table: &FingerTable, rate: f64) -> anyhow::Result<Protocol> {
+        // Before any step is sized from it (the session writer refuses the same rates, later).
+        if !(rate.is_finite() && rate > 0.0 && rate <= 1e6) {
+            anyhow::bail!("the source delivers {rate} samples/s: a session holds a positive rate up to 1e6");
+        }
         let secs = |field: &str, v: f64, min: f64| if v.is_finite() && v >= min && v <= 3600.0 { Ok(v) } else { bad(field, format!("must be in [{min}, 3600] seconds, found {v}")) };
         let hold = secs("hold", args.hold, 0.1)?;
         let rest = secs("rest", args.rest, 0.0)?;

@@ -29,7 +29,7 @@ use crate::replay::refuse_damaged;
 /// A session played from its file, once or in a loop.
 #[derive(Debug, Clone)]
 pub struct FileSource {
-    original: ReplaySource,
+    /// The session's chunks, rewound at the end of each pass of a loop.
     pass: ReplaySource,
     info: StreamInfo,
     looping: bool,
@@ -54,7 +54,7 @@ impl FileSource {
         let Some(first_seq) = first else { anyhow::bail!("{file}: the session has no raw EMG (/emg/raw) to play") };
         let original = ReplaySource::new(&session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         let info = original.info().clone();
-        Ok(FileSource { pass: original.clone(), original, info, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
+        Ok(FileSource { pass: original, info, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
     }
 
     /// Passes begun (1 on the first).
@@ -84,12 +84,13 @@ impl Source for FileSource {
                 // than wrapping to sequence numbers the pipeline refuses as the past forever.
                 let Some(next) = end_seq.checked_add(1) else { return Ok(None) };
                 // Again from the start, one frame after the end: a gap, so nothing is bridged.
-                self.pass = self.original.clone();
+                self.pass.rewind();
                 self.seq_offset = next.saturating_sub(self.first_seq);
                 self.passes += 1;
                 continue;
             };
-            let first_seq = c.first_seq.saturating_add(self.seq_offset);
+            // A pass whose sequence numbers would run past u64 ends the stream, as above.
+            let Some(first_seq) = c.first_seq.checked_add(self.seq_offset).filter(|s| s.checked_add(c.frames as u64).is_some()) else { return Ok(None) };
             if self.end.is_some_and(|e| e != first_seq) {
                 self.play_frames += 1; // a gap costs one frame of playback time
             }

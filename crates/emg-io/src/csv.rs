@@ -44,7 +44,7 @@ pub enum CsvError {
         reason: String,
     },
     /// A field that is not a finite number.
-    #[error("{file}:{line}: column {column}: {value:?} is not a finite number")]
+    #[error("{file}:{line}: column {column}: {value:?} is not a finite number (in mV after the scale, within single precision: |x| < 3.4e38)")]
     Number {
         /// Path.
         file: String,
@@ -151,7 +151,8 @@ impl CsvSource {
                 let Some(f) = fields.get(c) else {
                     return Err(CsvError::Columns { file: file.into(), line: lineno, found: fields.len(), expected: c + 1 });
                 };
-                let v: f64 = f.trim().parse().ok().filter(|v: &f64| v.is_finite()).ok_or_else(|| CsvError::Number {
+                // Finite in millivolts as the session stores them (f32), not only as written.
+                let v: f64 = f.trim().parse().ok().filter(|v: &f64| (v * opts.scale_to_mv).abs() <= f64::from(f32::MAX)).ok_or_else(|| CsvError::Number {
                     file: file.into(),
                     line: lineno,
                     column: c + 1,
@@ -387,9 +388,11 @@ mod tests {
     #[test]
     fn errors_name_file_line_and_column() {
         let o = CsvOptions::default();
-        assert_eq!(err("1,2,3\n4,x,6\n", &o), "trial.csv:2: column 2: \"x\" is not a finite number");
+        assert!(err("1,2,3\n4,x,6\n", &o).starts_with("trial.csv:2: column 2: \"x\" is not a finite number"));
         assert_eq!(err("1,2,3\n4,5\n", &o), "trial.csv:2: 2 columns, expected 3");
-        assert_eq!(err("1,2,3\n4,nan,6\n", &o), "trial.csv:2: column 2: \"nan\" is not a finite number");
+        assert!(err("1,2,3\n4,nan,6\n", &o).starts_with("trial.csv:2: column 2: \"nan\" is not a finite number"));
+        // Finite as written but not as the f32 mV a session holds: named at its line, not later.
+        assert!(err("1,2,3\n4,5,1e39\n", &o).starts_with("trial.csv:2: column 3: \"1e39\" is not a finite number (in mV after the scale"));
         assert_eq!(err("", &o), "trial.csv: no data rows");
         assert_eq!(err("a;b\n", &CsvOptions { header: true, delimiter: b';', ..o.clone() }), "trial.csv: no data rows");
         assert!(err("1\n", &CsvOptions { decimate: 0, ..o }).contains("decimate"));

@@ -273,7 +273,7 @@ mod tests {
         let e = run("range", &[("S1_G15_R1.csv", trial(5, 2, 0.1))], &o);
         assert!(e.contains("S1_G15_R1.csv: field {class}: class 15 is out of range: there are 15 classes"), "{e}");
         let e = run("nan", &[("S1_G1_R1.csv", trial(5, 2, 0.1)), ("S1_G1_R2.csv", "0.1,0.2\n0.3,nan\n".into())], &o);
-        assert!(e.ends_with("S1_G1_R2.csv:2: column 2: \"nan\" is not a finite number"), "{e}");
+        assert!(e.contains("S1_G1_R2.csv:2: column 2: \"nan\" is not a finite number"), "{e}");
         let e = run("width", &[("S1_G1_R1.csv", trial(5, 2, 0.1)), ("S1_G2_R1.csv", trial(5, 3, 0.1))], &o);
         assert!(e.contains("S1_G2_R1.csv: 3 channels, the first trial (") && e.ends_with("S1_G1_R1.csv) has 2"), "{e}");
         let e = run("ragged", &[("S1_G1_R1.csv", "1,2\n3\n".into())], &o);

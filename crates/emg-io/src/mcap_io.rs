@@ -421,8 +421,9 @@ impl Session {
 
 /// Channels a raw chunk may have.
 pub const MAX_RAW_CHANNELS: u32 = 1024;
-/// Largest uncompressed chunk accepted (the recorder closes chunks at about 1 MiB).
-const MAX_CHUNK_BYTES: u64 = 1 << 30;
+/// Largest uncompressed chunk accepted (the recorder closes chunks at about 1 MiB; other MCAP
+/// writers default to a few MiB): what a chunk's claimed size may make the reader allocate.
+const MAX_CHUNK_BYTES: u64 = 64 << 20;
 /// Largest compression ratio accepted for a chunk, so that a small file cannot claim gigabytes.
 const MAX_CHUNK_RATIO: u64 = 1 << 16;
 /// Opcode and length in front of every record.
@@ -748,6 +749,13 @@ fn check_raw(r: &RawChunkMsg) -> Result<(), String> {
     }
     if r.seq.checked_add(frames).is_none() {
         return Err(format!("seq {} + {frames} frames overflows", r.seq));
+    }
+    let span_ns = (frames as f64 * 1e9 / r.sample_rate_hz).ceil();
+    if span_ns >= u64::MAX as f64 || r.timestamp_ns.checked_add(span_ns as u64).is_none() {
+        return Err(format!("timestamp_ns {} + {frames} frames at {} Hz overflows", r.timestamp_ns, r.sample_rate_hz));
+    }
+    if let Some((i, l)) = r.labels.iter().enumerate().find(|(_, l)| !(-1..=255).contains(*l)) {
+        return Err(format!("label {l} at frame {i} (-1 for none, or a class 0 to 255)"));
     }
     Ok(())
 }
@@ -1355,6 +1363,12 @@ impl ReplaySource {
         let info = StreamInfo { channels: c as usize, sample_rate_hz: fs, units: "mV".into() };
         Ok(ReplaySource { info, chunks, next: 0, offset: 0 })
     }
+
+    /// Back to the first chunk, copying nothing (a looped replay, in a real-time stage).
+    pub fn rewind(&mut self) {
+        self.next = 0;
+        self.offset = 0;
+    }
 }
 
 impl Source for ReplaySource {
@@ -1396,6 +1410,23 @@ impl Source for ReplaySource {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What replay, calibration and training compute from a raw chunk cannot overflow or read a
+    /// label as something else: such chunks are refused, naming the field.
+    #[test]
+    fn a_raw_chunk_whose_time_overflows_or_whose_labels_are_not_classes_is_refused() {
+        let ok = RawChunkMsg { seq: 0, timestamp_ns: 0, sample_rate_hz: 2000.0, channels: 2, frames: 3, data: vec![0.0; 6], labels: vec![-1, 0, 255], mean_abs: vec![0.0; 2] };
+        assert_eq!(check_raw(&ok), Ok(()));
+        let late = RawChunkMsg { timestamp_ns: u64::MAX - 1000, ..ok.clone() };
+        assert_eq!(check_raw(&late), Err(format!("timestamp_ns {} + 3 frames at 2000 Hz overflows", u64::MAX - 1000)));
+        let slow = RawChunkMsg { sample_rate_hz: 1e-300, ..ok.clone() };
+        assert!(check_raw(&slow).unwrap_err().starts_with("timestamp_ns 0 + 3 frames at 0.000"), "{:?}", check_raw(&slow));
+        for (bad, at) in [(-2, 0), (256, 2)] {
+            let mut l = ok.clone();
+            l.labels[at] = bad;
+            assert_eq!(check_raw(&l), Err(format!("label {bad} at frame {at} (-1 for none, or a class 0 to 255)")));
+        }
+    }
 
     #[test]
     fn crc32_is_the_mcap_one() {

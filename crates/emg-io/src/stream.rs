@@ -117,8 +117,9 @@ impl SequenceCheck {
                 }
             }
         };
-        let end_seq = chunk.first_seq + chunk.frames as u64;
-        let end_ts = chunk.timestamp_ns + (chunk.frames as f64 * self.period_ns).round() as u64;
+        // Saturating: a source at the top of u64 is refused as the past from there on, not a panic.
+        let end_seq = chunk.first_seq.saturating_add(chunk.frames as u64);
+        let end_ts = chunk.timestamp_ns.saturating_add((chunk.frames as f64 * self.period_ns).round() as u64);
         self.next = Some((end_seq, end_ts));
         result
     }
