@@ -1,5 +1,5 @@
 //! The stages allocate nothing of their own in the steady state: a counting global allocator
-//! counts on stage threads past their start-up, from 2 s into a run for 4 s, and the count must
+//! counts on stage threads past their start-up, from 2 s after the stages run for 4 s, and the count must
 //! not exceed the iceoryx2 samples loaned meanwhile (iceoryx2 0.10 allocates once per loan;
 //! see `stages::LOANS`), give or take one per stage thread at the window's edges.
 
@@ -25,6 +25,14 @@ fn stages_allocate_nothing_per_window() {
     c.window.hop = 200;
     c.model.threads = 1.into();
     let t = std::thread::spawn(|| {
+        // From when the stages run (the source stage, the last to start, has sent its first
+        // chunk) plus 2 s for the observer's ports to connect, not from a fixed time: on a slow
+        // machine the start (model, engine timing, ports) takes seconds, and its allocations
+        // are not the steady state's.
+        let (t0, before) = (std::time::Instant::now(), LOANS.load(Ordering::SeqCst));
+        while LOANS.load(Ordering::SeqCst) == before && t0.elapsed() < Duration::from_secs(60) {
+            std::thread::sleep(Duration::from_millis(10));
+        }
         std::thread::sleep(Duration::from_secs(2));
         count_allocations_on_threads(|| {
             let l0 = LOANS.load(Ordering::SeqCst);
@@ -32,7 +40,7 @@ fn stages_allocate_nothing_per_window() {
             LOANS.load(Ordering::SeqCst) - l0
         })
     });
-    let opts = RunOptions { duration: Some(Duration::from_secs(7)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(10)), record: None, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let (loans, allocs) = t.join().unwrap();
     assert!(r.predictions > 30, "the pipeline ran: {} windows", r.predictions);
