@@ -244,10 +244,7 @@ impl ActuatorBoard {
     pub fn apply<I2C: I2c>(&self, i2c: &mut I2C, bus: &str, command: &Fingers) -> Result<(), BoardError> {
         let mut codes = [0u16; 5];
         for (i, (&c, code)) in command.iter().zip(codes.iter_mut()).enumerate() {
-            *code = self.range.code(c).map_err(|e| match e {
-                RangeError::Command(value) => BoardError::Command { finger: i, value },
-                other => BoardError::Config(other.to_string()),
-            })?;
+            *code = self.code(i, c)?;
         }
         let mut dac = Ltc2605::new(&mut *i2c, self.address);
         for (ch, code) in self.map.iter().zip(codes) {
@@ -264,17 +261,21 @@ impl ActuatorBoard {
         let mut dac = Ltc2605::new(&mut *i2c, self.address);
         let (mut written, mut first) = (0, None);
         for (i, (ch, &c)) in self.map.iter().zip(command).enumerate() {
-            let done = match self.range.code(c) {
-                Ok(code) => dac.write_and_update(*ch, code).map_err(dac_err(bus, self.address)),
-                Err(RangeError::Command(value)) => Err(BoardError::Command { finger: i, value }),
-                Err(other) => Err(BoardError::Config(other.to_string())),
-            };
+            let done = self.code(i, c).and_then(|code| dac.write_and_update(*ch, code).map_err(dac_err(bus, self.address)));
             match done {
                 Ok(()) => written += 1,
                 Err(e) => first = first.or(Some(e)),
             }
         }
         (written, first)
+    }
+
+    /// The DAC code for `finger`'s command `c`.
+    fn code(&self, finger: usize, c: f32) -> Result<u16, BoardError> {
+        self.range.code(c).map_err(|e| match e {
+            RangeError::Command(value) => BoardError::Command { finger, value },
+            other => BoardError::Config(other.to_string()),
+        })
     }
 
     /// DAC address.
