@@ -22,8 +22,9 @@ use test_support::alloc::{count_allocations, count_allocations_on_threads, Count
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc::with_thread_filter(emg_daemon::on_stage_thread);
 
-/// The simulator path's floor (tests/pipeline.rs): the same subject, session and model.
-const VOTED_ACCURACY_FLOOR: f64 = 0.6;
+/// The simulator path's floor (tests/pipeline.rs, where the figures and the reason are): the
+/// same subject, session and model; measured here 0.650.
+const VOTED_ACCURACY_FLOOR: f64 = 0.5;
 
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 

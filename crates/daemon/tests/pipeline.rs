@@ -12,10 +12,15 @@ use emg_daemon::{replay, run_pipeline, RunOptions};
 use iceoryx2::prelude::*;
 
 /// Voted accuracy the shipped model must reach on a training subject's new session, over whole
-/// gesture holds including the switching delay after each change (chance is 1/15 = 0.067). The
-/// shipped model is under-trained (see models/README.md); measured: 0.719 on this run with the
-/// model of session 2 (0.49 with session 1's); the I2C test below gives the later files' figures.
-const VOTED_ACCURACY_FLOOR: f64 = 0.6;
+/// gesture holds including the switching delay after each change (chance is 1/15 = 0.067).
+/// Measured with the default model of session 13 on a 2-core Xeon (Skylake-SP): 0.596, 0.608,
+/// 0.611 (beside a CPU hog) on the 20 s below, 0.640 on the I2C test's 24 s, 0.650 over LSL;
+/// the figure moves with the switching delay, which is timing (a floor of 0.6 failed CI at
+/// 0.596). What the floor must catch is a pipeline that garbles the signal: the same model on
+/// this session's windows (Python `Model.predict`, window accuracy 0.659 as delivered) scores
+/// 0.458 with the signal 10 x too large, 0.411 at half gain, 0.338 with channels 0 and 1
+/// swapped, 0.224 with the channels rotated by one: all below 0.5.
+const VOTED_ACCURACY_FLOOR: f64 = 0.5;
 
 /// The pipeline tests share two cores: one at a time, so that none starves another.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -73,6 +78,7 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 100, "{} windows in 20 s at a 100 ms hop (200 due)", r.predictions);
+    eprintln!("voted accuracy {:.3} (window {:.3}) over {} windows, {} dropped", r.voted_accuracy(), r.accuracy(), r.predictions, r.dropped_windows);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} (window {:.3})", r.voted_accuracy(), r.accuracy());
     assert!(r.latency.count() > 100);
     // Every stage's latency is measured: the inference stage per window, the decision stage

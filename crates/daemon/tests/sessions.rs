@@ -21,7 +21,8 @@ use iceoryx2::prelude::*;
 
 /// Voted accuracy the shipped model must reach on a training subject's new session played from
 /// a file, over whole holds including the switching delay (chance is 1/15 = 0.067); the same
-/// subject and session as `tests/pipeline.rs` (floor 0.6 there, on 20 s).
+/// subject and session as `tests/pipeline.rs` (floor 0.5 there, on 20 s live, for the reason
+/// given there); measured here 0.713 on 8.8 s.
 const VOTED_ACCURACY_FLOOR: f64 = 0.55;
 
 /// The pipeline runs share two cores: one at a time.
