@@ -52,7 +52,7 @@ impl FileSource {
         refuse_damaged(&session, path, "played")?;
         let first = session.raw().find(|r| r.frames > 0).map(|r| r.seq);
         let Some(first_seq) = first else { anyhow::bail!("{file}: the session has no raw EMG (/emg/raw) to play") };
-        let original = ReplaySource::new(&session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
+        let original = ReplaySource::from_session(session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         let info = original.info().clone();
         Ok(FileSource { pass: original, info, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
     }

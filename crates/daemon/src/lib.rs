@@ -506,7 +506,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             continue;
         }
         // Loading checks the file's limits and probes its outputs (finite on a probe window).
-        let limits = reload_limits(os::mem_available_bytes(), &running.spec);
+        let limits = reload_limits(emg_io::memory::available_bytes(), &running.spec);
         let loaded = load_for_reload(&cfg.model.path, &limits).and_then(|m| {
             check_reload(&cfg.model.path, &running.spec, m.spec())?;
             let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.spec()));

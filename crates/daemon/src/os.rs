@@ -423,13 +423,6 @@ fn status_field(field: &str) -> Option<String> {
     proc_field("/proc/self/status", field)
 }
 
-/// The memory the kernel estimates it can give without swapping (`MemAvailable` of
-/// /proc/meminfo), in bytes; `None` where /proc says nothing readable.
-pub fn mem_available_bytes() -> Option<u64> {
-    let kb: u64 = proc_field("/proc/meminfo", "MemAvailable:")?.trim_end_matches("kB").trim().parse().ok()?;
-    kb.checked_mul(1024)
-}
-
 /// The value of a `name: value` line of a /proc file, trimmed.
 fn proc_field(file: &str, field: &str) -> Option<String> {
     let text = std::fs::read_to_string(file).ok()?;

@@ -62,6 +62,7 @@ pub mod i2c;
 #[cfg(feature = "lsl")]
 pub mod lsl;
 pub mod mcap_io;
+pub mod memory;
 pub mod pacing;
 pub mod session_write;
 pub mod sim;

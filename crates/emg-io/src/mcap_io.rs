@@ -183,6 +183,20 @@ pub enum McapIoError {
         /// Schema expected.
         expected: String,
     },
+    /// Reading the file would hold more memory than a read may take (see [`ReadLimits`]).
+    #[error("{file}: reading it would hold at least {} in memory ({what}), more than the {} a read may take ({basis}); nothing of it was returned", crate::memory::mb(*needed), crate::memory::mb(*allowed))]
+    TooLarge {
+        /// Path.
+        file: String,
+        /// Bytes it would hold at least.
+        needed: u64,
+        /// Bytes a read may hold.
+        allowed: u64,
+        /// Where it went over: the file itself, or the chunk or message at an offset.
+        what: String,
+        /// Where the bound comes from.
+        basis: String,
+    },
     /// A message that does not decode.
     #[error("{file}: message {sequence} on {topic}: {reason}")]
     Message {
@@ -356,6 +370,44 @@ pub enum SessionMessage {
     Position(FingersMsg),
     /// `/events`.
     Event(EventMsg),
+}
+
+impl SessionMessage {
+    /// Bytes this message holds in memory, its heap and its place in [`Session::messages`]
+    /// included: what [`ReadLimits`] counts.
+    pub fn memory_bytes(&self) -> u64 {
+        let heap = match self {
+            SessionMessage::Raw(r) => 4 * r.data.capacity() + 2 * r.labels.capacity() + 4 * r.mean_abs.capacity(),
+            SessionMessage::Prediction(p) => 4 * p.probabilities.capacity(),
+            SessionMessage::Event(e) => e.kind.capacity() + e.detail.capacity(),
+            SessionMessage::Vote(_) | SessionMessage::Command(_) | SessionMessage::Position(_) => 0,
+        };
+        (std::mem::size_of::<(u64, SessionMessage)>() + heap) as u64
+    }
+}
+
+/// What reading a session may hold in memory at once: the file's bytes, the messages decoded
+/// so far, and the chunk being decompressed. A compressed chunk may claim 64 MiB from a few
+/// KiB, so a file of a few MiB can decode to gigabytes; past the bound the read is refused,
+/// naming where, instead of ending the process in an allocation failure or the OOM killer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReadLimits {
+    /// Bytes a read may hold at once.
+    pub max_bytes: u64,
+    /// Where the bound comes from, for the refusal.
+    pub basis: String,
+}
+
+impl ReadLimits {
+    /// Half of the memory the kernel can give without swapping when the read starts
+    /// ([`crate::memory::available_bytes`]): the other half is left to the process that reads
+    /// (a daemon driving a hand) and to the machine. No bound where the OS does not say.
+    pub fn from_available_memory() -> Self {
+        match crate::memory::available_bytes() {
+            Some(free) => ReadLimits { max_bytes: free / 2, basis: format!("half of the {} this machine had available", crate::memory::mb(free)) },
+            None => ReadLimits { max_bytes: u64::MAX, basis: "the available memory is unknown here".into() },
+        }
+    }
 }
 
 /// A part of a session file that failed a check and was skipped.
@@ -659,12 +711,18 @@ fn torn_chunk(avail: &[u8], record_len: u64) -> bool {
     }
 }
 
+/// The largest uncompressed size believed of a compressed chunk: a larger claim is damage.
+fn believable_size(h: &ChunkHeader<'_>) -> u64 {
+    let compressed = h.records.len() as u64;
+    MAX_CHUNK_BYTES.min(compressed.saturating_mul(MAX_CHUNK_RATIO).saturating_add(1 << 16))
+}
+
 /// A compressed chunk's records, decompressed by the `mcap` crate (which also checks the
 /// chunk's CRC before handing out any record). `record` is the whole chunk record.
 fn decompress(record: &[u8], h: &ChunkHeader<'_>) -> Result<Vec<u8>, String> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let compressed = h.records.len() as u64;
-    let most = MAX_CHUNK_BYTES.min(compressed.saturating_mul(MAX_CHUNK_RATIO).saturating_add(1 << 16));
+    let most = believable_size(h);
     if h.uncompressed_size > most {
         return Err(format!(
             "chunk record: uncompressed_size {} is not believable for {compressed} bytes of {} (at most {most} accepted)",
@@ -816,9 +874,32 @@ struct Reader<'a> {
     topics: BTreeMap<u16, Option<usize>>,
     slots: Vec<Slot>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
+    limits: &'a ReadLimits,
+    /// Bytes held: the file and the messages decoded (or kept to decode) so far.
+    held: u64,
 }
 
 impl<'a> Reader<'a> {
+    /// Counts `bytes` more held for good (`keep`) or for a while (a chunk being decompressed);
+    /// past the limit the whole read is refused: a session with a part silently left out
+    /// would replay or train as if it were the whole.
+    fn hold(&mut self, bytes: u64, keep: bool, what: impl FnOnce() -> String) -> Result<(), McapIoError> {
+        let needed = self.held.saturating_add(bytes);
+        if needed > self.limits.max_bytes {
+            return Err(McapIoError::TooLarge {
+                file: self.file.to_owned(),
+                needed,
+                allowed: self.limits.max_bytes,
+                what: what(),
+                basis: self.limits.basis.clone(),
+            });
+        }
+        if keep {
+            self.held = needed;
+        }
+        Ok(())
+    }
+
     fn damage(&mut self, offset: usize, reason: String) {
         self.damaged.push(Damage { offset: offset as u64, reason });
     }
@@ -950,6 +1031,8 @@ impl<'a> Reader<'a> {
                 op::SCHEMA | op::CHANNEL | op::MESSAGE => self.record(p, opcode, body, in_summary)?,
                 op::METADATA if in_data => match metadata(body) {
                     Ok((name, values)) => {
+                        // Decoded strings take at most their encoded bytes (and a map's nodes).
+                        self.hold(body.len() as u64, true, || format!("the metadata record at offset {p}"))?;
                         self.metadata.insert(name, values);
                     }
                     Err(why) => self.damage(p, why),
@@ -1028,6 +1111,13 @@ impl<'a> Reader<'a> {
     /// A chunk record at `p`: checked whole, then its records used; a damaged chunk is skipped
     /// whole.
     fn chunk(&mut self, p: usize, record: &[u8], body: &[u8]) -> Result<(), McapIoError> {
+        if let Ok(h) = chunk_header(body) {
+            // A size past belief is damage (the chunk is skipped below), not a reason to refuse.
+            if !h.compression.is_empty() && h.uncompressed_size <= believable_size(&h) {
+                let size = h.uncompressed_size;
+                self.hold(size, false, || format!("the {} chunk at offset {p} decompresses to {size} bytes", h.compression))?;
+            }
+        }
         let checked = chunk_header(body).and_then(|h| {
             let bytes = if h.compression.is_empty() { std::borrow::Cow::Borrowed(h.records) } else { decompress(record, &h)?.into() };
             if h.uncompressed_crc != 0 {
@@ -1077,9 +1167,13 @@ impl<'a> Reader<'a> {
                     Ok((channel, sequence, log_time, _)) => {
                         let data = f.rest();
                         match self.topic(channel)? {
-                            Some(Some(k)) => self.message(at, k, sequence, log_time, data),
+                            Some(Some(k)) => self.message(at, k, sequence, log_time, data)?,
                             Some(None) => {} // not ours
-                            None => self.slots.push(Slot::Pending { offset: at, channel, sequence, log_time, data: data.to_vec() }),
+                            None => {
+                                let bytes = (std::mem::size_of::<Slot>() + data.len()) as u64;
+                                self.hold(bytes, true, || format!("message {sequence} at offset {at}, waiting for its channel"))?;
+                                self.slots.push(Slot::Pending { offset: at, channel, sequence, log_time, data: data.to_vec() });
+                            }
                         }
                     }
                     Err(why) => self.damage(at, why),
@@ -1089,11 +1183,15 @@ impl<'a> Reader<'a> {
         Ok(())
     }
 
-    fn message(&mut self, at: usize, k: usize, sequence: u32, log_time: u64, data: &[u8]) {
+    fn message(&mut self, at: usize, k: usize, sequence: u32, log_time: u64, data: &[u8]) -> Result<(), McapIoError> {
         match decode(k, data) {
-            Ok(m) => self.slots.push(Slot::Decoded(log_time, m)),
+            Ok(m) => {
+                self.hold(m.memory_bytes(), true, || format!("message {sequence} on {} in the record at offset {at}", CHANNELS[k].0))?;
+                self.slots.push(Slot::Decoded(log_time, m));
+            }
             Err(why) => self.damage(at, format!("message {sequence} on {}: {why}; message skipped", CHANNELS[k].0)),
         }
+        Ok(())
     }
 
     fn define_schema(&mut self, at: usize, id: u16, def: (String, String)) {
@@ -1178,7 +1276,10 @@ impl<'a> Reader<'a> {
                 Slot::Decoded(t, m) => messages.push((t, m)),
                 Slot::Pending { offset, channel, sequence, log_time, data } => match self.topics.get(&channel).copied() {
                     Some(Some(k)) => match decode(k, &data) {
-                        Ok(m) => messages.push((log_time, m)),
+                        Ok(m) => {
+                            self.hold(m.memory_bytes(), true, || format!("message {sequence} on {} in the record at offset {offset}", CHANNELS[k].0))?;
+                            messages.push((log_time, m));
+                        }
                         Err(why) => self.damage(offset, format!("message {sequence} on {}: {why}; message skipped", CHANNELS[k].0)),
                     },
                     Some(None) => {}
@@ -1292,9 +1393,20 @@ fn attachment(body: &[u8]) -> Result<(), String> {
 /// Errors (no session at all): the file cannot be read, does not start with the MCAP magic, or
 /// gives one of our topics another schema.
 pub fn read_session(path: impl AsRef<Path>) -> Result<Session, McapIoError> {
+    read_session_with(path, &ReadLimits::from_available_memory())
+}
+
+/// [`read_session`] within the given memory bound.
+pub fn read_session_with(path: impl AsRef<Path>, limits: &ReadLimits) -> Result<Session, McapIoError> {
     let path = path.as_ref();
     let file = path.display().to_string();
-    let buf = std::fs::read(path).map_err(|source| McapIoError::Io { file: file.clone(), source })?;
+    let io = |source| McapIoError::Io { file: file.clone(), source };
+    let len = std::fs::metadata(path).map_err(io)?.len();
+    if len > limits.max_bytes {
+        let what = format!("the file itself is {len} bytes");
+        return Err(McapIoError::TooLarge { file, needed: len, allowed: limits.max_bytes, what, basis: limits.basis.clone() });
+    }
+    let buf = std::fs::read(path).map_err(io)?;
     if buf.len() < MAGIC.len() || &buf[..MAGIC.len()] != MAGIC {
         return Err(McapIoError::NotMcap { file });
     }
@@ -1313,6 +1425,8 @@ pub fn read_session(path: impl AsRef<Path>) -> Result<Session, McapIoError> {
         topics: BTreeMap::new(),
         slots: Vec::new(),
         metadata: BTreeMap::new(),
+        limits,
+        held: buf.len() as u64,
     };
     let end = r.scan()?;
     r.finish(end)
@@ -1345,9 +1459,19 @@ pub enum ReplayError {
 }
 
 impl ReplaySource {
-    /// The raw chunks of `session`, checked for a consistent shape.
+    /// The raw chunks of `session` (copied), checked for a consistent shape.
     pub fn new(session: &Session) -> Result<Self, ReplayError> {
-        let chunks: Vec<RawChunkMsg> = session.raw().cloned().collect();
+        Self::from_chunks(session.raw().cloned().collect())
+    }
+
+    /// The raw chunks of `session`, moved out of it rather than copied (a long session is
+    /// not held twice), checked for a consistent shape.
+    pub fn from_session(session: Session) -> Result<Self, ReplayError> {
+        let raw = session.messages.into_iter().filter_map(|(_, m)| if let SessionMessage::Raw(r) = m { Some(r) } else { None });
+        Self::from_chunks(raw.collect())
+    }
+
+    fn from_chunks(chunks: Vec<RawChunkMsg>) -> Result<Self, ReplayError> {
         let first = chunks.first().ok_or(ReplayError::NoRaw)?;
         let (c, fs) = (first.channels, first.sample_rate_hz);
         for ch in &chunks {
@@ -1426,6 +1550,40 @@ mod tests {
             l.labels[at] = bad;
             assert_eq!(check_raw(&l), Err(format!("label {bad} at frame {at} (-1 for none, or a class 0 to 255)")));
         }
+    }
+
+    /// A small file that decodes to much more (zstd makes a flat signal tiny) is refused past
+    /// the bound, naming the file and where, not read until an allocation fails; within the
+    /// bound the same file reads whole.
+    #[test]
+    fn a_read_that_would_hold_more_than_its_bound_is_refused_naming_where() {
+        use crate::session_write::{write_session, WriteOptions};
+        let p = std::env::temp_dir().join(format!("emg-io-read-limits-{}.mcap", std::process::id()));
+        let frames = 2000 * 30;
+        let info = StreamInfo { channels: 8, sample_rate_hz: 2000.0, units: "mV".into() };
+        write_session(&p, &info, &vec![0.0; frames * 8], &vec![Some(3); frames], None, &WriteOptions::default()).unwrap();
+        let file = std::fs::metadata(&p).unwrap().len();
+        let whole = read_session_with(&p, &ReadLimits { max_bytes: u64::MAX, basis: "none".into() }).unwrap();
+        assert_eq!(whole.raw().map(|r| r.frames as usize).sum::<usize>(), frames);
+        let held: u64 = whole.messages.iter().map(|(_, m)| m.memory_bytes()).sum();
+        assert!(held > 4 * file, "{held} bytes decoded from a {file}-byte file: the case this guards");
+        let limits = |max_bytes| ReadLimits { max_bytes, basis: "the test's bound".into() };
+        assert!(read_session_with(&p, &limits(file + held + (64 << 20))).is_ok(), "the file, its messages and one chunk fit");
+        match read_session_with(&p, &limits(file + held / 2)) {
+            Err(e @ McapIoError::TooLarge { .. }) => {
+                let m = e.to_string();
+                assert!(m.starts_with(&format!("{}: reading it would hold at least ", p.display())), "{m}");
+                assert!(m.contains("at offset") && m.contains("the test's bound"), "{m}");
+            }
+            other => panic!("{other:?}"),
+        }
+        match read_session_with(&p, &limits(file - 1)) {
+            Err(McapIoError::TooLarge { needed, what, .. }) => assert_eq!((needed, what), (file, format!("the file itself is {file} bytes"))),
+            other => panic!("{other:?}"),
+        }
+        // The default bound is half of what the machine has available: this file fits.
+        assert!(read_session(&p).is_ok());
+        std::fs::remove_file(&p).unwrap();
     }
 
     #[test]
