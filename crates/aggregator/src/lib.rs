@@ -27,6 +27,7 @@
 pub mod calibrate;
 pub mod error_model;
 pub mod table;
+pub mod text_file;
 pub mod voter;
 
 pub use calibrate::{calibrate, Calibration, CalibrationError, Labelled, SizeReport};

@@ -147,7 +147,7 @@ impl FingerTable {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, TableError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| TableError::Io { file: file.clone(), reason: e.to_string() })?;
+        let text = crate::text_file::read_settings(path).map_err(|reason| TableError::Io { file: file.clone(), reason })?;
         Self::parse(&text, &file)
     }
 

@@ -187,10 +187,9 @@ impl CalibrationReport {
 /// field in a table.
 pub fn write_fifo(path: &Path, n: usize) -> anyhow::Result<()> {
     let file = path.display().to_string();
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-        Err(e) => anyhow::bail!("{file}: {e}"),
+    let text = match path.try_exists() {
+        Ok(false) => String::new(),
+        _ => aggregator::text_file::read_settings(path).map_err(|e| anyhow::anyhow!("{file}: {e}"))?,
     };
     Config::parse(&text, &file).map_err(|e| anyhow::anyhow!("not overwriting a configuration that does not parse: {e}"))?;
     let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e| anyhow::anyhow!("{file}: {e}"))?;

@@ -922,7 +922,7 @@ impl Config {
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io { file: file.clone(), reason: e.to_string() })?;
+        let text = aggregator::text_file::read_settings(path).map_err(|reason| ConfigError::Io { file: file.clone(), reason })?;
         Self::parse(&text, &file)
     }
 

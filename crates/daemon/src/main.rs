@@ -251,7 +251,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let (mut call, note) = match &cli.config {
                 Some(p) => {
                     let file = p.display().to_string();
-                    let text = std::fs::read_to_string(p).map_err(|e| anyhow::anyhow!("safe-state: {file}: {e}"))?;
+                    let text = aggregator::text_file::read_settings(p).map_err(|e| anyhow::anyhow!("safe-state: {file}: {e}"))?;
                     Config::for_safe_state(&text, &file).context("safe-state")?
                 }
                 None => Config::for_safe_state("", "<defaults>").context("safe-state")?,
