@@ -95,13 +95,35 @@ pub struct CsvSource {
     pos: usize,
 }
 
+/// The text of a CSV file, if it and the samples parsed from it fit `limits`: an f32 (four
+/// bytes) comes from as little as two characters (`0,`), so the text may take a third. Read
+/// through a bound, so that `/dev/zero` or a FIFO is refused rather than read until the
+/// allocation aborts.
+fn read_text(path: &Path, limits: &crate::mcap_io::ReadLimits) -> Result<String, String> {
+    use std::io::Read;
+    let most = limits.max_bytes / 3;
+    let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut bytes = Vec::new();
+    f.take(most.saturating_add(1)).read_to_end(&mut bytes).map_err(|e| e.to_string())?;
+    if bytes.len() as u64 > most {
+        let mb = crate::memory::mb;
+        return Err(format!(
+            "more than {}: with the samples parsed from it, more than the {} a read may take ({}); not read",
+            mb(most),
+            mb(limits.max_bytes),
+            limits.basis
+        ));
+    }
+    String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()))
+}
+
 impl CsvSource {
     /// Reads and checks the whole file. `label` is the gesture every frame carries (from the file
     /// name, see [`TrialPattern`]), or `None`.
     pub fn open(path: impl AsRef<Path>, opts: &CsvOptions, label: Label) -> Result<Self, CsvError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| CsvError::Io { file: file.clone(), reason: e.to_string() })?;
+        let text = read_text(path, &crate::mcap_io::ReadLimits::from_available_memory()).map_err(|reason| CsvError::Io { file: file.clone(), reason })?;
         Self::parse(&text, &file, opts, label)
     }
 
@@ -383,6 +405,20 @@ mod tests {
 
     fn err(text: &str, opts: &CsvOptions) -> String {
         CsvSource::parse(text, "trial.csv", opts, None).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_file_too_large_for_its_samples_to_fit_is_refused_before_parsing() {
+        let p = std::env::temp_dir().join(format!("emg-io-csv-limit-{}.csv", std::process::id()));
+        std::fs::write(&p, "0.1,0.2\n0.3,0.4\n").unwrap();
+        let limits = |max_bytes| crate::mcap_io::ReadLimits { max_bytes, basis: "the test's bound".into() };
+        assert_eq!(read_text(&p, &limits(48)).unwrap(), "0.1,0.2\n0.3,0.4\n");
+        let e = read_text(&p, &limits(47)).unwrap_err();
+        assert_eq!(e, "more than 0.0 MB: with the samples parsed from it, more than the 0.0 MB a read may take (the test's bound); not read");
+        if Path::new("/dev/zero").exists() {
+            assert!(read_text(Path::new("/dev/zero"), &limits(3 << 20)).unwrap_err().starts_with("more than 1.0 MB"));
+        }
+        std::fs::remove_file(&p).unwrap();
     }
 
     #[test]
