@@ -215,6 +215,7 @@ mod session;
 pub mod spec;
 
 pub use error::{LoadError, RunError, SessionError};
+pub use pool::on_worker_thread;
 pub use limits::{Footprint, LoadLimits, DEFAULT_MAX_BYTES, DEFAULT_MAX_FLOPS, DEFAULT_MAX_HEADER_BYTES, MAX_THREADS};
 pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC};
 pub use session::{Kernel, Precision, Session, SessionConfig, KERNEL_ENV};

@@ -17,6 +17,18 @@ const SPIN: Duration = Duration::from_micros(200);
 
 type Job = *const (dyn Fn(usize) + Sync);
 
+thread_local! {
+    /// Set on a session's worker threads; `const`, no destructor: reading it never allocates.
+    static WORKER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the calling thread is one of a session's worker threads. Reading it never
+/// allocates, so a counting allocator can count only the engine's threads (`tests/alloc.rs`)
+/// and not the test harness's, which allocates when it reports a slow test.
+pub fn on_worker_thread() -> bool {
+    WORKER.with(|w| w.get())
+}
+
 struct Shared {
     generation: AtomicU64,
     remaining: AtomicUsize,
@@ -128,6 +140,7 @@ impl Drop for WaitGuard<'_> {
 }
 
 fn worker(s: &Shared, index: usize) {
+    WORKER.with(|w| w.set(true));
     let mut seen = 0u64;
     loop {
         let t0 = Instant::now();
@@ -205,6 +218,19 @@ mod tests {
             });
         }
         assert_eq!(hits.load(Ordering::Relaxed), 6);
+    }
+
+    /// Part `i` of a job runs on the caller for 0, on a worker otherwise: only workers are marked.
+    #[test]
+    fn workers_and_only_workers_are_marked() {
+        let pool = Pool::new(3);
+        let marked: [AtomicUsize; 3] = Default::default();
+        pool.run(&|i| {
+            marked[i].store(usize::from(on_worker_thread()) + 1, Ordering::Relaxed);
+        });
+        let seen: Vec<usize> = marked.iter().map(|m| m.load(Ordering::Relaxed)).collect();
+        assert_eq!(seen, [1, 2, 2], "1: not a worker, 2: a worker");
+        assert!(!on_worker_thread());
     }
 
     #[test]

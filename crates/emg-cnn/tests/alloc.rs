@@ -2,19 +2,31 @@
 //! allocator. Its own test binary, so nothing else runs under the counter.
 //!
 //! The caller's part of a run is counted on the calling thread only, exactly (libtest's own
-//! threads allocate while a test starts and must not count). The worker threads' parts run on
-//! the session's threads, which the test cannot mark: with more than one thread the steady state
-//! is also counted on every thread, well after start-up, when the harness's main thread is
-//! parked waiting for the test's result.
+//! threads allocate while a test starts and must not count). With more than one thread the
+//! steady state is also counted on the session's worker threads and the calling thread
+//! together (`emg_cnn::on_worker_thread`), not on every thread: libtest's main thread allocates
+//! when it reports a test running for over 60 s, which a busy CI machine reached (2 allocations
+//! counted, none of them the engine's).
 
+use std::cell::Cell;
 use std::hint::black_box;
 use std::sync::Arc;
 
 use emg_cnn::{Kernel, Model, ModelSpec, Precision, Session, SessionConfig};
 use test_support::alloc::{count_allocations, count_allocations_on_threads, CountingAlloc};
 
+thread_local! {
+    /// Set on the thread that runs the session while it is measured.
+    static MEASURING: Cell<bool> = const { Cell::new(false) };
+}
+
+/// The engine's threads: its workers, and the caller while it is measured.
+fn engine_thread() -> bool {
+    emg_cnn::on_worker_thread() || MEASURING.with(|m| m.get())
+}
+
 #[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc::new();
+static GLOBAL: CountingAlloc = CountingAlloc::with_thread_filter(engine_thread);
 
 // One test function: the all-threads count would see a second test's allocations.
 #[test]
@@ -53,17 +65,22 @@ fn steady_state_runs_allocate_nothing() {
             });
             assert_eq!(here, 0, "{threads_label} thread(s), batch {batch}: {here} allocations on the calling thread in 10 steady-state calls");
             if threads > 1 {
+                MEASURING.with(|m| m.set(true));
                 let ((), everywhere) = count_allocations_on_threads(|| {
                     for _ in 0..10 {
                         session.run(&input, batch, &mut out).unwrap();
                     }
                 });
-                assert_eq!(everywhere, 0, "{threads_label} threads, batch {batch}: {everywhere} allocations on all threads in 10 steady-state calls");
+                MEASURING.with(|m| m.set(false));
+                assert_eq!(everywhere, 0, "{threads_label} threads, batch {batch}: {everywhere} allocations on the engine's threads in 10 steady-state calls");
             }
             assert!((out[..15].iter().sum::<f32>() - 1.0).abs() < 1e-4);
         }
     }
-    // The counters work: a Vec allocates.
+    // The counters work: a Vec allocates (the workers' mark: pool.rs's unit tests).
     assert_eq!(count_allocations(|| drop(black_box(vec![1u8; 64]))).1, 1);
-    assert!(count_allocations_on_threads(|| drop(black_box(vec![1u8; 64]))).1 >= 1);
+    MEASURING.with(|m| m.set(true));
+    assert_eq!(count_allocations_on_threads(|| drop(black_box(vec![1u8; 64]))).1, 1);
+    MEASURING.with(|m| m.set(false));
+    assert_eq!(count_allocations_on_threads(|| drop(black_box(vec![1u8; 64]))).1, 0, "a thread that is not the engine's is not counted");
 }
