@@ -214,3 +214,61 @@ def test_cli_refuses_freeze_without_a_file_or_past_the_last_layer(tmp_path, caps
             main(["--out", str(tmp_path / "x.safetensors"), "--epochs", "0"] + bad)
         assert what in capsys.readouterr().err
     assert not (tmp_path / "x.safetensors").exists()
+
+
+# ---------------------------------------------------------------- weight average
+
+
+def test_the_weight_average_follows_the_trained_weights_and_swaps_back():
+    from emg_hand.train import WeightAverage
+
+    net = torch.nn.Linear(3, 2)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+        net.bias.fill_(0.0)
+    avg = WeightAverage(net, 0.75)
+    with torch.no_grad():
+        net.weight.fill_(5.0)
+        net.bias.fill_(4.0)
+    avg.update()
+    # 0.75 of where it was, 0.25 of the trained weights.
+    assert torch.allclose(avg.avg[0], torch.full((2, 3), 2.0)) and torch.allclose(avg.avg[1], torch.full((2,), 1.0))
+    with avg.swapped_in():
+        assert torch.allclose(net.weight, torch.full((2, 3), 2.0))
+    assert torch.equal(net.weight, torch.full((2, 3), 5.0)), "the trained weights come back after scoring"
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverage(net, 1.0)
+    with pytest.raises(ValueError, match="does not match"):
+        avg.load([torch.zeros(3)])
+
+
+def test_with_ema_the_run_exports_the_average_and_checkpoints_both(tmp_path):
+    from emg_hand.train import SpecNet
+
+    out = tmp_path / "avg.safetensors"
+    rc = main(["--finetune", str(SHIPPED), "--out", str(out), "--out-dir", str(tmp_path), "--dtype", "f32", "--ema", "0.5", "--input-scale", "10",
+               "--epochs", "1", "--windows-per-epoch", "64", "--batch", "32", "--lr", "1e-3", "--no-final-eval",
+               "--val-windows", "32", "--train-subjects", "1", "--test-subjects", "101", "--hold-s", "0.5",
+               "--new-session-seed", "0", "--eval-hop", "400"])
+    assert rc == 0
+    ckpt = torch.load(tmp_path / "checkpoint.pt", map_location="cpu", weights_only=False)
+    exported = Model.load(str(out))
+    trained, average = (SpecNet(ckpt["spec"], dropout=0.1, input_scale=10.0) for _ in range(2))
+    trained.load_state_dict(ckpt["model"])
+    with torch.no_grad():
+        for q, a in zip(average.parameters(), ckpt["ema"]):
+            q.copy_(a)
+    t, a = trained.to_engine(), average.to_engine()
+    names = [f"layers.{i}.{part}" for i, l in enumerate(exported.spec["layers"]) if l["type"] in ("conv1d", "dense") for part in ("weight", "bias")]
+    for name in names:
+        assert np.array_equal(exported.tensor(name), a.tensor(name)), f"{name}: the export is not the average"
+    assert any(not np.array_equal(exported.tensor(n), t.tensor(n)) for n in names), "the average equals the trained weights after two steps at lr 1e-3"
+    rec = json.load(open(tmp_path / "report.json"))["history"][-1]
+    assert "trained_val_accuracy" in rec and "val_accuracy" in rec
+
+
+def test_cli_refuses_an_ema_decay_outside_zero_to_one(tmp_path, capsys):
+    for bad in ("1", "-0.5", "1.5"):
+        with pytest.raises(SystemExit):
+            main(["--out", str(tmp_path / "x.safetensors"), "--ema", bad])
+        assert "--ema" in capsys.readouterr().err

@@ -21,6 +21,7 @@ default). ``same`` padding is TensorFlow's (the engine's), done with an explicit
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -325,6 +326,51 @@ class TrainConfig:
     #: that freezes the first convolutions skips their backward pass (Table I, freeze 2: conv1
     #: and conv2, 76 % of the forward FLOPs; an epoch 1.8x cheaper on 2 cores).
     freeze: int = 0
+    #: Decay per step of an exponential moving average of the weights (0: off). With it on, the
+    #: average is what is scored each epoch and what the run exports: it starts at the weights
+    #: the run starts from and follows the trained weights with a horizon of 1 / (1 - ema) steps,
+    #: so the noise of a high lr is averaged out instead of exported (a continued run's first
+    #: epochs at a peak lr score below the file it started from; the average does not drop).
+    ema: float = 0.0
+
+
+class WeightAverage:
+    """The exponential moving average of a network's trainable weights, kept beside it.
+    ``swapped_in`` puts the average into the network for a while (scoring, export) and puts the
+    trained weights back after; ``state`` / ``load`` carry it through a checkpoint."""
+
+    def __init__(self, net: nn.Module, decay: float):
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"ema: the decay per step must be in (0, 1), found {decay}")
+        self.decay = decay
+        self.params = [q for q in net.parameters() if q.requires_grad]
+        self.avg = [q.detach().clone() for q in self.params]
+
+    @torch.no_grad()
+    def update(self) -> None:
+        torch._foreach_lerp_(self.avg, [q.detach() for q in self.params], 1.0 - self.decay)
+
+    @contextlib.contextmanager
+    def swapped_in(self):
+        trained = [q.detach().clone() for q in self.params]
+        with torch.no_grad():
+            for q, a in zip(self.params, self.avg):
+                q.copy_(a)
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for q, t in zip(self.params, trained):
+                    q.copy_(t)
+
+    def state(self) -> List[torch.Tensor]:
+        return [a.clone() for a in self.avg]
+
+    def load(self, avg: Sequence[torch.Tensor]) -> None:
+        if len(avg) != len(self.avg) or any(a.shape != b.shape for a, b in zip(avg, self.avg)):
+            raise ValueError("ema: the checkpoint's weight average does not match this network's trainable weights")
+        for a, b in zip(self.avg, avg):
+            a.copy_(b)
 
 
 def lr_at(cfg: TrainConfig, progress: float) -> float:
@@ -360,10 +406,13 @@ def _progress(it, total: int, desc: str):
 
 
 def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print,
-          opt_state: Optional[Mapping[str, Any]] = None, first_epoch: int = 0) -> List[Dict[str, Any]]:
+          opt_state: Optional[Mapping[str, Any]] = None, first_epoch: int = 0,
+          ema_state: Optional[Sequence[torch.Tensor]] = None) -> List[Dict[str, Any]]:
     """Train `net` in place; `opt_state` resumes Adam's moments (the lr, betas and eps of `cfg` win).
     Each epoch's record carries the process's CPU seconds so far, and the accuracy (through the
-    engine) on a fixed subset of each evaluation split: the accuracy-against-CPU-time curve."""
+    engine) on a fixed subset of each evaluation split: the accuracy-against-CPU-time curve.
+    With ``cfg.ema`` the weight average is scored (the trained weights' scores beside it, as
+    ``trained_*``) and left in `net` at the end; `ema_state` resumes it."""
     torch.manual_seed(cfg.seed + first_epoch)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed + first_epoch)
@@ -378,6 +427,9 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         opt.load_state_dict(opt_state)
         for g in opt.param_groups:
             g.update(lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)
+    avg = WeightAverage(net, cfg.ema) if cfg.ema else None
+    if avg is not None and ema_state is not None:
+        avg.load(ema_state)
     os.makedirs(cfg.out_dir, exist_ok=True)
     history = []
     tr = splits["train"]
@@ -397,6 +449,16 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             return {}
         engine = net.to_engine(threads=cfg.threads)
         return {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
+
+    def score_shipped() -> Dict[str, float]:
+        # What the run would export now (the average, with one on), and the trained weights.
+        if avg is None:
+            return score_monitor()
+        trained = score_monitor()
+        with avg.swapped_in():
+            scores = score_monitor()
+        scores.update({f"trained_{k}": v for k, v in trained.items()})
+        return scores
 
     if monitor and cfg.epochs:
         # Where the run starts from (the curve's first point).
@@ -430,12 +492,14 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             opt.zero_grad()
             loss.backward()
             opt.step()
+            if avg is not None:
+                avg.update()
             step += 1
             total_loss += float(loss.detach()) * len(y)
             correct += int((logits.argmax(1) == y).sum())
             seen += len(y)
         net.eval()
-        scores = score_monitor()
+        scores = score_shipped()
         rec = {
             "epoch": first_epoch + epoch + 1,
             "loss": total_loss / max(1, seen),
@@ -447,12 +511,21 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             "seconds": time.time() - t0,
             "cpu_minutes": (time.process_time() - cpu0) / 60,
         }
+        if avg is not None:
+            rec.update({f"trained_{k}_accuracy": scores[f"trained_{k}"] for k in monitor})
         history.append(rec)
         log(json.dumps(rec), flush=True)
-        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}, os.path.join(cfg.out_dir, "checkpoint.pt"))
+        ckpt = {"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}
+        if avg is not None:
+            ckpt["ema"] = avg.state()
+        torch.save(ckpt, os.path.join(cfg.out_dir, "checkpoint.pt"))
         if out_of_budget:
             log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min spent in epoch {rec['epoch']}"}), flush=True)
             break
+    if avg is not None:
+        with torch.no_grad():
+            for q, a in zip(avg.params, avg.avg):
+                q.copy_(a)
     return history
 
 
@@ -642,6 +715,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--schedule", default="constant", choices=["constant", "cosine"], help="lr schedule: constant, or warm-up then cosine to lr/100")
     ap.add_argument("--warmup", type=float, default=0.05, help="with --schedule cosine: fraction of the steps spent warming up")
     ap.add_argument("--label-smoothing", type=float, default=0.0)
+    ap.add_argument("--ema", type=float, default=0.0, help="decay per step of a moving average of the weights, scored and exported instead of the trained weights (0: off; 0.99 averages over about 100 steps)")
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
@@ -654,6 +728,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             ap.error(f"--{name.replace('_', '-')} must be at least {1 if name != 'epochs' else 0}, found {getattr(args, name)}")
     if not (args.lr > 0 and math.isfinite(args.lr)):
         ap.error(f"--lr must be a positive number, found {args.lr}")
+    if not (args.ema == 0.0 or 0.0 < args.ema < 1.0):
+        ap.error(f"--ema must be 0 (off) or in (0, 1), found {args.ema}")
     if not 0.0 <= args.label_smoothing < 1.0:
         ap.error(f"--label-smoothing must be in [0, 1), found {args.label_smoothing}")
     if not 0.0 <= args.warmup < 1.0:
@@ -677,17 +753,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error(f"--freeze: {args.finetune} has {len(net.blocks)} weight layers and the last must train, found {args.freeze}")
     if args.finetune:
         net.load_engine(Model.load(args.finetune))
-    opt_state, first_epoch = None, 0
+    opt_state, first_epoch, ema_state = None, 0, None
     if args.from_checkpoint:
         ckpt = torch.load(args.from_checkpoint, map_location="cpu", weights_only=False)
         net.load_state_dict(ckpt["model"])
         opt_state, first_epoch = ckpt.get("optimizer"), int(ckpt.get("epoch") or 0)
+        ema_state = ckpt.get("ema")
         print(json.dumps({"resumed_from": args.from_checkpoint, "epoch": ckpt.get("epoch")}), file=sys.stderr)
     cfg = TrainConfig(epochs=args.epochs, windows_per_epoch=args.windows_per_epoch, batch=args.batch, lr=args.lr,
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir,
                       schedule=args.schedule, warmup=args.warmup, label_smoothing=args.label_smoothing, augment=args.augment,
-                      cpu_minutes=args.cpu_minutes, freeze=args.freeze)
+                      cpu_minutes=args.cpu_minutes, freeze=args.freeze, ema=args.ema)
     if args.eval_session and not args.session:
         ap.error("--eval-session needs --session")
     before: Dict[str, Any] = {}
@@ -713,7 +790,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         splits = simulated_splits(dc)
         data_cfg = asdict(dc)
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
-    history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch)
+    history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch, ema_state=ema_state)
     net.eval()
     report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
     meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
