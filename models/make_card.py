@@ -27,10 +27,17 @@ def write_curve(path, hist, offset):
 
     x = [offset + h["cpu_minutes"] for h in hist]
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=100)
-    for key, label in (("val_accuracy", SPLITS["val"]), ("new_session_accuracy", SPLITS["new_session"])):
+    averaged = any("trained_val_accuracy" in h for h in hist)
+    for key, label, colour in (("val_accuracy", SPLITS["val"], "C0"), ("new_session_accuracy", SPLITS["new_session"], "C1")):
         y = [h.get(key) for h in hist]
         if any(v is not None for v in y):
-            ax.plot(x, [100 * v if v is not None else float("nan") for v in y], marker=".", label=label)
+            ax.plot(x, [100 * v if v is not None else float("nan") for v in y], marker=".", color=colour,
+                    label=label + (" (weight average, exported)" if averaged else ""))
+        # With --ema the trained weights are scored too; the first point is where both start.
+        t = [h.get("trained_" + key, h.get(key) if h.get("loss") is None else None) for h in hist]
+        if averaged and any(v is not None for v in t):
+            ax.plot(x, [100 * v if v is not None else float("nan") for v in t], linestyle="--", color=colour, alpha=0.6,
+                    label=label + " (trained weights)")
     ax.set_xlabel("CPU minutes of this run (2 cores: wall minutes are about half)")
     ax.set_ylabel("window accuracy, %")
     ax.grid(alpha=0.3)
