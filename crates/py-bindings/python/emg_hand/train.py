@@ -715,7 +715,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--schedule", default="constant", choices=["constant", "cosine"], help="lr schedule: constant, or warm-up then cosine to lr/100")
     ap.add_argument("--warmup", type=float, default=0.05, help="with --schedule cosine: fraction of the steps spent warming up")
     ap.add_argument("--label-smoothing", type=float, default=0.0)
-    ap.add_argument("--ema", type=float, default=0.0, help="decay per step of a moving average of the weights, scored and exported instead of the trained weights (0: off; 0.99 averages over about 100 steps)")
+    ap.add_argument("--ema", type=float, default=0.0, help="decay per step of a moving average of the weights, scored and exported instead of the trained weights (0: off; 0.99 averages over about 100 steps); --from-checkpoint resumes the average only with --ema, else the trained weights")
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
