@@ -343,25 +343,25 @@ class WeightAverage:
         if not 0.0 < decay < 1.0:
             raise ValueError(f"ema: the decay per step must be in (0, 1), found {decay}")
         self.decay = decay
-        self.params = [q for q in net.parameters() if q.requires_grad]
-        self.avg = [q.detach().clone() for q in self.params]
+        # Views of the trainable weights (the optimiser steps them in place).
+        self.params = [q.detach() for q in net.parameters() if q.requires_grad]
+        self.avg = [q.clone() for q in self.params]
 
     @torch.no_grad()
     def update(self) -> None:
-        torch._foreach_lerp_(self.avg, [q.detach() for q in self.params], 1.0 - self.decay)
+        torch._foreach_lerp_(self.avg, self.params, 1.0 - self.decay)
+
+    def copy_into_net(self) -> None:
+        torch._foreach_copy_(self.params, self.avg)
 
     @contextlib.contextmanager
     def swapped_in(self):
-        trained = [q.detach().clone() for q in self.params]
-        with torch.no_grad():
-            for q, a in zip(self.params, self.avg):
-                q.copy_(a)
+        trained = [q.clone() for q in self.params]
+        self.copy_into_net()
         try:
             yield
         finally:
-            with torch.no_grad():
-                for q, t in zip(self.params, trained):
-                    q.copy_(t)
+            torch._foreach_copy_(self.params, trained)
 
     def state(self) -> List[torch.Tensor]:
         return [a.clone() for a in self.avg]
@@ -450,15 +450,13 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         engine = net.to_engine(threads=cfg.threads)
         return {name: evaluate(engine, sub)["accuracy"] for name, sub in monitor.items()}
 
-    def score_shipped() -> Dict[str, float]:
+    def score_shipped() -> Tuple[Dict[str, float], Dict[str, float]]:
         # What the run would export now (the average, with one on), and the trained weights.
-        if avg is None:
-            return score_monitor()
         trained = score_monitor()
+        if avg is None:
+            return trained, {}
         with avg.swapped_in():
-            scores = score_monitor()
-        scores.update({f"trained_{k}": v for k, v in trained.items()})
-        return scores
+            return score_monitor(), trained
 
     if monitor and cfg.epochs:
         # Where the run starts from (the curve's first point).
@@ -499,7 +497,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             correct += int((logits.argmax(1) == y).sum())
             seen += len(y)
         net.eval()
-        scores = score_shipped()
+        scores, trained = score_shipped()
         rec = {
             "epoch": first_epoch + epoch + 1,
             "loss": total_loss / max(1, seen),
@@ -511,8 +509,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             "seconds": time.time() - t0,
             "cpu_minutes": (time.process_time() - cpu0) / 60,
         }
-        if avg is not None:
-            rec.update({f"trained_{k}_accuracy": scores[f"trained_{k}"] for k in monitor})
+        rec.update({f"trained_{k}_accuracy": v for k, v in trained.items()})
         history.append(rec)
         log(json.dumps(rec), flush=True)
         ckpt = {"model": net.state_dict(), "optimizer": opt.state_dict(), "epoch": first_epoch + epoch + 1, "spec": net.spec}
@@ -523,9 +520,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min spent in epoch {rec['epoch']}"}), flush=True)
             break
     if avg is not None:
-        with torch.no_grad():
-            for q, a in zip(avg.params, avg.avg):
-                q.copy_(a)
+        avg.copy_into_net()
     return history
 
 
