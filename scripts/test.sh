@@ -12,6 +12,10 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements-test.txt
 
+# One full build, not an edit loop: incremental caches would only double the disk a test build
+# takes (3.7 GB of 10 GB measured), and a machine with little free disk fails to link.
+export CARGO_INCREMENTAL=${CARGO_INCREMENTAL:-0}
+
 echo "== cargo test (workspace; the Python bindings are tested through pytest below)"
 cargo test --workspace --locked --exclude py-bindings
 echo "== the bindings' own Rust unit tests (layout mapping)"
