@@ -181,7 +181,9 @@ def test_training_resumes_from_the_shipped_f16_file_without_optimiser_state(tmp_
 
 def test_cli_refuses_nonsense_settings(tmp_path, capsys):
     for bad, what in ((["--sessions-per-subject", "0"], "--sessions-per-subject"), (["--lr", "-1"], "--lr"),
-                      (["--label-smoothing", "1.5"], "--label-smoothing"), (["--warmup", "2"], "--warmup")):
+                      (["--label-smoothing", "1.5"], "--label-smoothing"), (["--warmup", "2"], "--warmup"),
+                      (["--augment", "--augment-p", "1.5"], "--augment-p"), (["--augment", "--augment-p", "nan"], "--augment-p"),
+                      (["--augment-p", "0.5"], "needs --augment")):
         with pytest.raises(SystemExit):
             main(["--out", str(tmp_path / "x.safetensors")] + bad)
         assert what in capsys.readouterr().err
@@ -204,6 +206,23 @@ def test_freeze_keeps_the_first_layers_bit_identical_and_trains_the_rest(tmp_pat
             assert np.array_equal(a.tensor(f"{name}.{part}"), b.tensor(f"{name}.{part}")), f"{name}.{part} moved while frozen"
     moved = [n for n in weighted[3:] if not np.array_equal(a.tensor(f"{n}.weight"), b.tensor(f"{n}.weight"))]
     assert moved == weighted[3:], f"only {moved} of the trained layers {weighted[3:]} moved"
+
+
+def test_augment_p_zero_trains_every_window_as_recorded(tmp_path):
+    # --augment --augment-p 0 must train exactly as no augmentation at all (the same seed, the same
+    # windows, the same weights bit for bit); with the default share (0.8) the weights would differ.
+    common = ["--finetune", str(SHIPPED), "--dtype", "f32", "--epochs", "1", "--windows-per-epoch", "64", "--batch", "32",
+              "--lr", "1e-3", "--dropout", "0", "--threads", "1", "--no-final-eval", "--val-windows", "8", "--train-subjects", "1",
+              "--test-subjects", "101", "--hold-s", "0.5", "--new-session-seed", "0", "--eval-hop", "400", "--input-scale", "10"]
+    files = {}
+    for tag, extra in (("plain", []), ("p0", ["--augment", "--augment-p", "0"]), ("p1", ["--augment", "--augment-p", "1"])):
+        out = tmp_path / f"{tag}.safetensors"
+        assert main(common + ["--out", str(out), "--out-dir", str(tmp_path / tag)] + extra) == 0
+        files[tag] = Model.load(str(out))
+    names = [f"layers.{i}.weight" for i, layer in enumerate(files["plain"].spec["layers"]) if layer["type"] in ("conv1d", "dense")]
+    assert all(np.array_equal(files["plain"].tensor(n), files["p0"].tensor(n)) for n in names)
+    assert any(not np.array_equal(files["plain"].tensor(n), files["p1"].tensor(n)) for n in names), "--augment-p 1 trained as recorded"
+    assert json.load(open(tmp_path / "p0" / "report.json"))["train"]["augment_p"] == 0.0
 
 
 def test_cli_refuses_freeze_without_a_file_or_past_the_last_layer(tmp_path, capsys):

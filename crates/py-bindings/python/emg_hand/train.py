@@ -318,6 +318,9 @@ class TrainConfig:
     label_smoothing: float = 0.0
     #: Session augmentation (emg_hand.augment.SessionAugment) on the training windows.
     augment: bool = False
+    #: With `augment`: the share of training windows that are augmented (the rest train as
+    #: recorded; emg_hand.augment.SessionAugment.p).
+    augment_p: float = 0.8
     #: A CPU budget in minutes of this process (0: none): the run stops when it is spent, and the
     #: cosine schedule runs over the budget instead of over the steps.
     cpu_minutes: float = 0.0
@@ -417,7 +420,9 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed + first_epoch)
     gen = torch.Generator().manual_seed(cfg.seed + first_epoch)
-    aug = SessionAugment(sample_rate_hz=float(net.spec.get("sample_rate_hz", 2000.0))) if cfg.augment else None
+    if not 0.0 <= cfg.augment_p <= 1.0:
+        raise ValueError(f"augment_p: a share of windows, in [0, 1], found {cfg.augment_p}")
+    aug = SessionAugment(sample_rate_hz=float(net.spec.get("sample_rate_hz", 2000.0)), p=cfg.augment_p) if cfg.augment else None
     if not 0 <= cfg.freeze < len(net.blocks):
         raise ValueError(f"freeze: the network has {len(net.blocks)} weight layers and the last must train, found {cfg.freeze}")
     for i, b in enumerate(net.blocks):
@@ -712,6 +717,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--label-smoothing", type=float, default=0.0)
     ap.add_argument("--ema", type=float, default=0.0, help="decay per step of a moving average of the weights, scored and exported instead of the trained weights (0: off; 0.99 averages over about 100 steps); --from-checkpoint resumes the average only with --ema, else the trained weights")
     ap.add_argument("--augment", action="store_true", help="session augmentation: armband rotation, contact gains, noise, mains (emg_hand.augment)")
+    ap.add_argument("--augment-p", type=float, default=None, help="with --augment: the share of training windows augmented, the rest train as recorded (default 0.8)")
     ap.add_argument("--cpu-minutes", type=float, default=0.0, help="CPU budget (minutes of this process): stop when it is spent, and run the lr schedule over it rather than over --epochs (0: none)")
     ap.add_argument("--no-final-eval", action="store_true", help="score only the per-epoch subsets (--val-windows), not every window of each split at the end")
     ap.add_argument("--eval-precision", default="f32", choices=["f32", "bf16", "int8", "auto"], help="engine precision that scores the exported file at the end (auto: what the daemon runs by default)")
@@ -729,6 +735,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error(f"--label-smoothing must be in [0, 1), found {args.label_smoothing}")
     if not 0.0 <= args.warmup < 1.0:
         ap.error(f"--warmup must be in [0, 1), found {args.warmup}")
+    if args.augment_p is not None and not args.augment:
+        ap.error(f"--augment-p {args.augment_p} sets the share of augmented windows: it needs --augment")
+    if args.augment_p is not None and not 0.0 <= args.augment_p <= 1.0:
+        ap.error(f"--augment-p is a share of the training windows, in [0, 1], found {args.augment_p}")
 
     if args.no_bf16 and args.bf16 == "on":
         ap.error("--no-bf16 and --bf16 on contradict each other")
@@ -759,7 +769,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                       beta1=args.beta1, beta2=args.beta2, eps=args.eps, bf16=bf16, threads=args.threads,
                       seed=args.seed, dropout=args.dropout, val_windows=args.val_windows, out_dir=args.out_dir,
                       schedule=args.schedule, warmup=args.warmup, label_smoothing=args.label_smoothing, augment=args.augment,
-                      cpu_minutes=args.cpu_minutes, freeze=args.freeze, ema=args.ema)
+                      augment_p=TrainConfig.augment_p if args.augment_p is None else args.augment_p, cpu_minutes=args.cpu_minutes, freeze=args.freeze, ema=args.ema)
     if args.eval_session and not args.session:
         ap.error("--eval-session needs --session")
     before: Dict[str, Any] = {}
