@@ -99,6 +99,19 @@ def test_a_cpu_budget_ends_the_run_and_its_schedule(tmp_path):
     assert h[1]["cpu_minutes"] < 1.0
 
 
+def test_a_budget_spent_before_an_epoch_begins_records_no_empty_epoch(tmp_path):
+    # Spent before the first step: the history holds the starting scores only, no epoch of 0
+    # windows at accuracy 0, and no checkpoint claims an epoch that never ran; the file is written.
+    rc = main(["--out", str(tmp_path / "m.safetensors"), "--out-dir", str(tmp_path), "--epochs", "3", "--windows-per-epoch", "64",
+               "--batch", "32", "--cpu-minutes", "1e-9", "--train-subjects", "1", "--test-subjects", "101",
+               "--hold-s", "1", "--new-session-seed", "0", "--val-windows", "16", "--no-final-eval"])
+    assert rc == 0
+    h = json.load(open(tmp_path / "report.json"))["history"]
+    assert len(h) == 1 and h[0]["loss"] is None, h
+    assert not (tmp_path / "checkpoint.pt").exists()
+    assert (tmp_path / "m.safetensors").exists()
+
+
 # ---------------------------------------------------------------- classical baselines
 
 

@@ -501,6 +501,12 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
             total_loss += float(loss.detach()) * len(y)
             correct += int((logits.argmax(1) == y).sum())
             seen += len(y)
+        if seen == 0:
+            # The budget ran out before this epoch's first step: nothing was trained, so there is
+            # no epoch to score, record or checkpoint (a record of 0 windows at accuracy 0 would
+            # read as a collapse, and a checkpoint would claim an epoch that never ran).
+            log(json.dumps({"stopped": f"CPU budget of {cfg.cpu_minutes} min spent before epoch {first_epoch + epoch + 1}"}), flush=True)
+            break
         net.eval()
         scores, trained = score_shipped()
         rec = {
