@@ -9,7 +9,7 @@ at most.
 
 Run it on a machine doing nothing else (no build, no training beside it). Medians of --iters
 timed repetitions after two untimed ones. FLOPs are counted from the model's own layer shapes
-(2 multiply-adds per weight use); a training step is counted as three forward passes (the usual
+(one multiply-add, 2 FLOPs, per weight use); a training step is counted as three forward passes (the usual
 estimate: the backward pass computes the gradients of both inputs and weights).
 """
 import argparse
@@ -38,7 +38,7 @@ def median_seconds(f, iters):
 
 
 def forward_flops(net, x):
-    """Multiply-adds of one window, counted by hooks on the conv and dense layers (x2 = FLOPs)."""
+    """FLOPs of one window's forward pass, counted by hooks on the conv and dense layers."""
     total = 0
 
     def hook(mod, inp, out):

@@ -479,13 +479,13 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
         total_loss, correct, seen = 0.0, 0, 0
         steps = range(0, n, cfg.batch)
         for i in _progress(steps, len(steps), f"epoch {epoch + 1}/{cfg.epochs}"):
-            x, y = tr.batch(order[i : i + cfg.batch])
-            if aug is not None:
-                x = aug(x, gen)
             spent = (time.process_time() - cpu0) / 60
             if cfg.cpu_minutes and spent >= cfg.cpu_minutes:
                 out_of_budget = True
                 break
+            x, y = tr.batch(order[i : i + cfg.batch])
+            if aug is not None:
+                x = aug(x, gen)
             progress = spent / cfg.cpu_minutes if cfg.cpu_minutes else step / max(1, total_steps)
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, progress)
