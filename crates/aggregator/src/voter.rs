@@ -112,21 +112,38 @@ pub struct Vote {
     pub source: VoteSource,
     /// The class actually pushed (the rest class when the prediction was rejected).
     pub pushed: usize,
-    /// Whether [`Voter::push_probabilities`] replaced a low-confidence prediction by the rest class.
+    /// Whether [`Voter::push_probabilities`] found the window's top probability below the
+    /// rejection threshold.
     pub rejected: bool,
+    /// Rejected with no rest class: nothing was pushed and the hand should relax; `class` and
+    /// `pushed` are then the window's arg-max, for display only.
+    pub uncertain: bool,
 }
 
 /// Optional rejection of low-confidence predictions (off by default, as in the paper): a top
-/// probability below `threshold` pushes `rest_class` instead. The literature uses 0.6-0.75.
+/// probability below `threshold` is an uncertain window. With a rest class (a class of the
+/// model that means rest) it pushes that class; without one nothing is pushed and the vote says
+/// `uncertain`, so that the hand relaxes instead of following whichever class index stands in.
+/// The literature uses 0.6-0.75.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rejection {
     threshold: f32,
-    rest_class: usize,
+    rest_class: Option<usize>,
 }
 
 impl Rejection {
-    /// `threshold` in (0, 1]; `rest_class` is checked against the voter's classes when set.
-    pub fn new(threshold: f32, rest_class: usize) -> Result<Rejection, VoterError> {
+    /// Rejection below `threshold` (in (0, 1]) to an uncertain vote: the hand relaxes.
+    pub fn relax(threshold: f32) -> Result<Rejection, VoterError> {
+        Self::checked(threshold, None)
+    }
+
+    /// Rejection below `threshold` (in (0, 1]) to `rest_class`, checked against the voter's
+    /// classes when set.
+    pub fn to_class(threshold: f32, rest_class: usize) -> Result<Rejection, VoterError> {
+        Self::checked(threshold, Some(rest_class))
+    }
+
+    fn checked(threshold: f32, rest_class: Option<usize>) -> Result<Rejection, VoterError> {
         if !(threshold > 0.0 && threshold <= 1.0) {
             return Err(VoterError::BadThreshold { threshold });
         }
@@ -138,8 +155,8 @@ impl Rejection {
         self.threshold
     }
 
-    /// The class pushed on rejection.
-    pub fn rest_class(&self) -> usize {
+    /// The class pushed on rejection, if any.
+    pub fn rest_class(&self) -> Option<usize> {
         self.rest_class
     }
 }
@@ -182,8 +199,8 @@ impl Voter {
 
     /// Enables rejection for [`Voter::push_probabilities`].
     pub fn with_rejection(mut self, rejection: Rejection) -> Result<Voter, VoterError> {
-        if rejection.rest_class >= self.classes() {
-            return Err(VoterError::BadRestClass { class: rejection.rest_class, classes: self.classes() });
+        if let Some(class) = rejection.rest_class.filter(|&c| c >= self.classes()) {
+            return Err(VoterError::BadRestClass { class, classes: self.classes() });
         }
         self.rejection = Some(rejection);
         Ok(self)
@@ -231,8 +248,9 @@ impl Voter {
         Ok(self.push_checked(class, false))
     }
 
-    /// Pushes the arg-max of a probability vector (or the rest class, if rejection is enabled
-    /// and the top probability is below its threshold).
+    /// Pushes the arg-max of a probability vector; if rejection is enabled and the top
+    /// probability is below its threshold, the rest class instead, or with none nothing (an
+    /// `uncertain` vote, the FIFO unchanged).
     pub fn push_probabilities(&mut self, probs: &[f32]) -> Result<Vote, PushError> {
         if probs.len() != self.counts.len() {
             return Err(PushError::ProbabilityCount { found: probs.len(), classes: self.counts.len() });
@@ -247,7 +265,10 @@ impl Voter {
             }
         }
         match self.rejection {
-            Some(r) if probs[best] < r.threshold => Ok(self.push_checked(r.rest_class, true)),
+            Some(r) if probs[best] < r.threshold => match r.rest_class {
+                Some(rest) => Ok(self.push_checked(rest, true)),
+                None => Ok(Vote { class: best, source: VoteSource::Latest, pushed: best, rejected: true, uncertain: true }),
+            },
             _ => Ok(self.push_checked(best, false)),
         }
     }
@@ -273,8 +294,8 @@ impl Voter {
             self.majority.filter(|&m| self.counts[m] >= need)
         };
         match self.majority {
-            Some(m) => Vote { class: m, source: VoteSource::Majority, pushed: class, rejected },
-            None => Vote { class, source: VoteSource::Latest, pushed: class, rejected },
+            Some(m) => Vote { class: m, source: VoteSource::Majority, pushed: class, rejected, uncertain: false },
+            None => Vote { class, source: VoteSource::Latest, pushed: class, rejected, uncertain: false },
         }
     }
 
@@ -332,15 +353,28 @@ mod tests {
     #[test]
     fn rejection_pushes_rest_below_threshold() {
         let v = Voter::new(FifoSize::new(1).unwrap(), 3).unwrap();
-        assert!(v.clone().with_rejection(Rejection::new(0.7, 3).unwrap()).is_err());
-        assert!(Rejection::new(0.0, 0).is_err());
-        assert!(Rejection::new(f32::NAN, 0).is_err());
-        let mut v = v.with_rejection(Rejection::new(0.7, 0).unwrap()).unwrap();
+        assert!(v.clone().with_rejection(Rejection::to_class(0.7, 3).unwrap()).is_err());
+        assert!(Rejection::to_class(0.0, 0).is_err());
+        assert!(Rejection::relax(f32::NAN).is_err());
+        let mut v = v.with_rejection(Rejection::to_class(0.7, 0).unwrap()).unwrap();
         let o = v.push_probabilities(&[0.1, 0.5, 0.4]).unwrap();
         assert_eq!((o.class, o.pushed, o.rejected), (0, 0, true));
         let o = v.push_probabilities(&[0.1, 0.8, 0.1]).unwrap();
         assert_eq!((o.class, o.rejected), (1, false));
         assert!(matches!(v.push_probabilities(&[0.1, f32::NAN, 0.1]), Err(PushError::NonFiniteProbability { index: 1, .. })));
         assert!(matches!(v.push_probabilities(&[0.1, 0.9]), Err(PushError::ProbabilityCount { found: 2, classes: 3 })));
+    }
+
+    /// Without a rest class a rejected window pushes nothing (no class index stands in for
+    /// rest) and says uncertain; the FIFO votes on as before it.
+    #[test]
+    fn rejection_without_a_rest_class_is_uncertain_and_pushes_nothing() {
+        let mut v = Voter::new(FifoSize::new(3).unwrap(), 3).unwrap().with_rejection(Rejection::relax(0.7).unwrap()).unwrap();
+        let o = v.push_probabilities(&[0.1, 0.8, 0.1]).unwrap();
+        assert_eq!((o.class, o.rejected, o.uncertain), (1, false, false));
+        let o = v.push_probabilities(&[0.5, 0.3, 0.2]).unwrap();
+        assert_eq!((o.class, o.rejected, o.uncertain), (0, true, true));
+        assert_eq!((v.len(), v.count(0)), (1, 0), "nothing pushed");
+        assert_eq!(v.current(), Some((1, VoteSource::Latest)));
     }
 }

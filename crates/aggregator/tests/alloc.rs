@@ -11,7 +11,7 @@ static GLOBAL: CountingAlloc = CountingAlloc::new();
 
 #[test]
 fn push_and_lookup_allocate_nothing() {
-    let mut v = Voter::new(FifoSize::new(7).unwrap(), 15).unwrap().with_rejection(Rejection::new(0.6, 0).unwrap()).unwrap();
+    let mut v = Voter::new(FifoSize::new(7).unwrap(), 15).unwrap().with_rejection(Rejection::to_class(0.6, 0).unwrap()).unwrap();
     let table = FingerTable::default();
     let probs: Vec<f32> = (0..15).map(|i| if i == 4 { 0.9 } else { 0.1 / 14.0 }).collect();
     let (sink, allocs) = count_allocations(|| {

@@ -303,7 +303,7 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
             Ok(Some(ch)) => ch,
             Ok(None) => break,
             Err(ReadError::Transient(e)) => {
-                eprintln!("source: {e} (the frames it cost are recorded as a gap)");
+                log::warn!("source: {e} (the frames it cost are recorded as a gap)");
                 continue;
             }
             Err(ReadError::Fatal(why)) => {
@@ -339,7 +339,7 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
                     writer.event("transition", &format!("{:.2} s after the prompt, unlabelled", protocol.reaction as f64 / protocol.rate), None).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
                 }
                 if !live {
-                    println!("[{:7.1} s] {text}", f as f64 / protocol.rate);
+                    crate::diag::out_line(format_args!("[{:7.1} s] {text}", f as f64 / protocol.rate));
                 }
             }
             for k in 0..n {

@@ -367,13 +367,14 @@ pub struct VoterConfig {
     pub fifo: usize,
     /// Reject predictions whose top probability is below this (0 = off, as in the paper).
     pub reject_below: f32,
-    /// Class pushed on rejection.
-    pub rest_class: usize,
+    /// The model's class, by name, pushed on rejection; without one a rejected window relaxes
+    /// the hand (no class index stands in for rest).
+    pub rest_class: Option<String>,
 }
 
 impl Default for VoterConfig {
     fn default() -> Self {
-        VoterConfig { fifo: 5, reject_below: 0.0, rest_class: 0 }
+        VoterConfig { fifo: 5, reject_below: 0.0, rest_class: None }
     }
 }
 
@@ -883,6 +884,29 @@ impl Config {
     pub const AUTO_WATCHDOG_MAX_MS: f64 = 250.0;
     /// Smallest `safety.flat_uv`, uV: about the paper's ADC step at the electrode.
     pub const MIN_FLAT_UV: f32 = 0.1;
+    /// Largest `safety.flat_uv`, uV: below a resting arm's noise (a few to tens of uV RMS).
+    pub const MAX_FLAT_UV: f32 = 50.0;
+    /// The range of `safety.rail_mv`, mV at the electrode: above surface EMG's own peaks
+    /// (a few mV), within what an EMG front end can swing.
+    pub const RAIL_MV: (f32, f32) = (0.5, 100.0);
+
+    /// The checks that need the stream's rate (the model's): a set `safety.watchdog_ms` of
+    /// less than two hops trips between two healthy commands and flaps the hand.
+    pub fn validate_for_rate(&self, sample_rate_hz: f64, file: &str) -> Result<(), ConfigError> {
+        let two_hops_ms = 2.0 * self.window.hop as f64 * 1000.0 / sample_rate_hz;
+        let w = self.safety.watchdog_ms;
+        if w > 0.0 && w < two_hops_ms {
+            return Err(ConfigError::Value {
+                file: file.into(),
+                field: "safety.watchdog_ms",
+                reason: format!(
+                    "must be 0 (automatic) or in [{two_hops_ms}, 1000] ms, found {w}: a command comes once a hop ({} samples at {sample_rate_hz} samples/s), and a watchdog shorter than two hops trips between healthy commands",
+                    self.window.hop
+                ),
+            });
+        }
+        Ok(())
+    }
 
     /// The watchdog timeout in force. On a configuration that [`Config::validate`] refused, an
     /// unusable `safety.watchdog_ms` falls back to the automatic timeout rather than panicking.
@@ -1146,18 +1170,23 @@ impl Config {
                 ),
             );
         }
-        if self.safety.rail_mv <= 0.0 {
-            return bad("safety.rail_mv", format!("must be positive, found {}", self.safety.rail_mv));
+        let (lo, hi) = Self::RAIL_MV;
+        if !(self.safety.rail_mv >= lo && self.safety.rail_mv <= hi) {
+            return bad(
+                "safety.rail_mv",
+                format!("must be in [{lo}, {hi}] mV at the electrode, found {}: below, surface EMG itself reads as saturated; above, no front end reaches it and saturation is never seen", self.safety.rail_mv),
+            );
         }
-        let rail_uv = self.safety.rail_mv * 1000.0;
         // The paper's ADC step at the electrode is 0.09 uV (16 bits over 4.096 V, gain 660):
-        // below that only a digitally constant channel is flat.
-        if !(self.safety.flat_uv >= Self::MIN_FLAT_UV && self.safety.flat_uv < rail_uv) {
+        // below that only a digitally constant channel is flat; above the resting noise floor
+        // a relaxed arm reads as disconnected.
+        if !(self.safety.flat_uv >= Self::MIN_FLAT_UV && self.safety.flat_uv <= Self::MAX_FLAT_UV) {
             return bad(
                 "safety.flat_uv",
                 format!(
-                    "must be in [{}, {rail_uv}) uV (up to safety.rail_mv), found {} (a channel is flat when its standard deviation over a window is below this; below the ADC's step none ever is, so an electrode off the skin would go unnoticed)",
+                    "must be in [{}, {}] uV, found {}: a channel is flat when its standard deviation over a window is below this; below the ADC's step none ever is, above the resting noise floor every relaxed window is",
                     Self::MIN_FLAT_UV,
+                    Self::MAX_FLAT_UV,
                     self.safety.flat_uv
                 ),
             );
@@ -1315,8 +1344,8 @@ mod tests {
             assert!(e.starts_with(&format!("c.toml: field `hal.flex.{key}`: value 4: must be a finite number, found inf")), "{e}");
         }
         assert!(err("[source]\nhold_s = [nan, 6.0]\n").starts_with("c.toml: field `source.hold_s`: value 0: must be a finite"));
-        // The largest single-precision value is still a number.
-        assert!(Config::parse("[safety]\nrail_mv = 3.4e38\n", "c.toml").is_ok());
+        // The largest single-precision value is still a number (refused as a rail, not as NaN).
+        assert!(err("[safety]\nrail_mv = 3.4e38\n").starts_with("c.toml: field `safety.rail_mv`: must be in [0.5, 100] mV"));
     }
 
     #[test]
@@ -1381,9 +1410,14 @@ mod tests {
         assert_eq!(err("[source]\nrest_s = 1e9\n"), "c.toml: field `source.rest_s`: must be in [0, 3600] s, found 1000000000");
         assert_eq!(err("[realtime]\ncpus = [0, 1024]\n"), "c.toml: field `realtime.cpus`: value 1: CPU 1024 is out of range (0..1024)");
         // Values at which a safety check can never fire are refused, not taken as "off".
-        for v in ["-1.0", "0.0", "0.01", "5000.0"] {
-            assert!(err(&format!("[safety]\nflat_uv = {v}\n")).starts_with("c.toml: field `safety.flat_uv`: must be in [0.1, 5000) uV"), "{v}");
+        for v in ["-1.0", "0.0", "0.01", "50.5", "4999.9", "5000.0"] {
+            assert!(err(&format!("[safety]\nflat_uv = {v}\n")).starts_with("c.toml: field `safety.flat_uv`: must be in [0.1, 50] uV"), "{v}");
         }
+        // A rail no front end reaches (saturation never fires) or below EMG itself (always).
+        for v in ["3e38", "100.5", "0.0002", "0.4", "0.0", "-1.0"] {
+            assert!(err(&format!("[safety]\nrail_mv = {v}\n")).starts_with("c.toml: field `safety.rail_mv`: must be in [0.5, 100] mV"), "{v}");
+        }
+        Config::parse("[safety]\nrail_mv = 0.5\nflat_uv = 50.0\n", "c.toml").unwrap();
         for (v, shown) in [("1.0", "1"), ("0.9999", "0.9999")] {
             assert!(err(&format!("[safety]\nsaturation_fraction = {v}\n")).starts_with(&format!("c.toml: field `safety.saturation_fraction`: must be in (0, 0.5], found {shown} ")), "{v}");
         }
@@ -1395,7 +1429,6 @@ mod tests {
         assert!(err("[limiter]\nmax_rate = 200.0\n").starts_with("c.toml: field `limiter.max_rate`: must be below 200"));
         assert!(err("[hal]\nperiod_ms = 100.0\n").starts_with("c.toml: field `limiter.max_accel`: must be below 40 strokes/s^2"));
         Config::parse("[limiter]\nmax_rate = 199.0\nmax_accel = 39000.0\n", "c.toml").unwrap();
-        assert_eq!(err("[safety]\nrail_mv = 0.0\n"), "c.toml: field `safety.rail_mv`: must be positive, found 0");
         // Every accepted duration converts.
         let c = Config::parse("[safety]\nwatchdog_ms = 1000.0\n[hal]\nperiod_ms = 100.0\n[limiter]\nmax_accel = 20.0\n", "c.toml").unwrap();
         assert_eq!((c.watchdog(2000.0), std::time::Duration::from_secs_f64(c.hal.period_ms / 1000.0)), (std::time::Duration::from_secs(1), std::time::Duration::from_millis(100)));
@@ -1419,6 +1452,20 @@ mod tests {
         assert!(near(slow.watchdog_for(2000.0, ms(900)), 2005.0), "never below two hops + 5 ms");
         let set = Config::parse("[safety]\nwatchdog_ms = 30.0\n", "c.toml").unwrap();
         assert!(near(set.watchdog_for(2000.0, ms(12)), 30.0), "a configured watchdog is kept");
+    }
+
+    /// A set watchdog below two hops trips between healthy commands (0.001 ms held the hand in
+    /// its watchdog state 97 % of the time; 99 ms at a 100 ms hop flapped): refused at start,
+    /// naming the field and the range that works at this rate.
+    #[test]
+    fn a_watchdog_shorter_than_two_hops_is_refused_for_the_stream_s_rate() {
+        let at = |toml: &str| Config::parse(toml, "c.toml").unwrap().validate_for_rate(2000.0, "c.toml").map_err(|e| e.to_string());
+        let e = at("[safety]\nwatchdog_ms = 0.001\n").unwrap_err();
+        assert!(e.starts_with("c.toml: field `safety.watchdog_ms`: must be 0 (automatic) or in [20, 1000] ms, found 0.001"), "{e}");
+        let e = at("[window]\nhop = 200\n[safety]\nwatchdog_ms = 99.0\n").unwrap_err();
+        assert!(e.contains("in [200, 1000] ms, found 99"), "{e}");
+        assert!(at("[window]\nhop = 200\n[safety]\nwatchdog_ms = 200.0\n").is_ok());
+        assert!(at("").is_ok(), "the automatic watchdog");
     }
 
     #[test]

@@ -204,6 +204,11 @@ impl Classifier {
         if self.session.run_one(&self.window, &mut self.probs).is_err() {
             return Classified::Fault { kind: FaultKind::StageStall, channel: 0 };
         }
+        // A model that is finite on its load probes can still overflow on a window they did
+        // not cover: a fault of its own (the hand goes to its safe state), named, not a vote.
+        if self.probs.iter().any(|p| !p.is_finite()) {
+            return Classified::Fault { kind: FaultKind::ModelOutput, channel: 0 };
+        }
         let mut best = 0;
         for (i, p) in self.probs.iter().enumerate() {
             if *p > self.probs[best] {
@@ -260,17 +265,19 @@ impl Decision {
         let classes = class_names.len();
         // Checked whether or not rejection is on: a rest class the model does not have is a
         // configuration written for another model.
-        if cfg.voter.rest_class >= classes {
-            anyhow::bail!(
-                "voter.rest_class is {}; the model {} has {classes} classes, numbered 0 to {}",
-                cfg.voter.rest_class,
-                cfg.model.path.display(),
-                classes.saturating_sub(1)
-            );
-        }
+        let rest = match &cfg.voter.rest_class {
+            None => None,
+            Some(name) => Some(class_names.iter().position(|c| c.trim() == name.trim()).ok_or_else(|| {
+                anyhow::anyhow!("voter.rest_class is {name:?}; the model {} has no such class (its classes: {})", cfg.model.path.display(), class_names.join(", "))
+            })?),
+        };
         let mut voter = Voter::new(FifoSize::new(cfg.voter.fifo)?, classes)?;
         if cfg.voter.reject_below > 0.0 {
-            voter = voter.with_rejection(Rejection::new(cfg.voter.reject_below, cfg.voter.rest_class)?)?;
+            let r = match rest {
+                Some(c) => Rejection::to_class(cfg.voter.reject_below, c)?,
+                None => Rejection::relax(cfg.voter.reject_below)?,
+            };
+            voter = voter.with_rejection(r)?;
         }
         let table = match &cfg.table.path {
             Some(p) => FingerTable::load(p)?,
@@ -298,7 +305,8 @@ impl Decision {
     /// Votes on a classified window's probabilities and maps the result to fingers.
     pub fn decide(&mut self, probs: &[f32]) -> anyhow::Result<(Vote, [f32; 5])> {
         let vote = self.voter.push_probabilities(probs)?;
-        let fingers = self.table.command(vote.class).map(|c| c.values()).unwrap_or([0.0; 5]);
+        // An uncertain window (rejected, no rest class) relaxes the hand: it moves no finger.
+        let fingers = if vote.uncertain { [0.0; 5] } else { self.table.command(vote.class).map(|c| c.values()).unwrap_or([0.0; 5]) };
         Ok((vote, fingers))
     }
 
@@ -342,19 +350,42 @@ mod tests {
     }
 
     /// A rest class the model does not have is refused whether or not rejection is on (off, it
-    /// would have waited for the day someone turns rejection on).
+    /// would have waited for the day someone turns rejection on); it is named, not numbered.
     #[test]
     fn a_rest_class_outside_the_model_is_refused() {
         let paper: Vec<String> = emg_cnn::PAPER_CLASSES.map(String::from).to_vec();
         for reject_below in [0.0, 0.6] {
             let mut cfg = Config::default();
             cfg.voter.reject_below = reject_below;
-            cfg.voter.rest_class = 15;
+            cfg.voter.rest_class = Some("Rest".into());
             let e = Decision::new(&cfg, &paper).unwrap_err().to_string();
-            assert!(e.starts_with("voter.rest_class is 15; the model ") && e.ends_with("has 15 classes, numbered 0 to 14"), "{e}");
-            cfg.voter.rest_class = 14;
+            assert!(e.starts_with("voter.rest_class is \"Rest\"; the model ") && e.contains("has no such class (its classes: Thumb, "), "{e}");
+            cfg.voter.rest_class = Some("Hand Open".into());
             assert!(Decision::new(&cfg, &paper).is_ok());
         }
+    }
+
+    /// Rejection turned on without a rest class: a rejected window moves no finger (the hand
+    /// relaxes). Before, rest_class defaulted to 0, the shipped model's "Thumb", and every
+    /// uncertain window flexed the thumb.
+    #[test]
+    fn a_rejected_window_without_a_rest_class_relaxes_the_hand() {
+        let paper: Vec<String> = emg_cnn::PAPER_CLASSES.map(String::from).to_vec();
+        let mut cfg = Config::default();
+        cfg.voter.reject_below = 0.9;
+        let mut d = Decision::new(&cfg, &paper).unwrap();
+        let mut unsure = [0.04f32; 15];
+        unsure[0] = 0.44; // Thumb, below the threshold
+        for _ in 0..5 {
+            let (v, fingers) = d.decide(&unsure).unwrap();
+            assert!(v.uncertain && v.rejected);
+            assert_eq!(fingers, [0.0; 5], "an uncertain window moved a finger");
+        }
+        let mut sure = [0.0f32; 15];
+        sure[9] = 1.0; // Hand Close
+        let (v, fingers) = d.decide(&sure).unwrap();
+        assert_eq!((v.class, v.uncertain), (9, false));
+        assert_eq!(fingers, [1.0; 5]);
     }
 
     #[test]

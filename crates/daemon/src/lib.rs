@@ -38,6 +38,7 @@ pub mod calibrate;
 pub mod collect;
 pub mod config;
 pub mod decide;
+pub mod diag;
 pub mod emg_source;
 pub mod file_source;
 pub mod hal;
@@ -47,6 +48,7 @@ pub mod latency;
 pub mod monitor;
 pub mod os;
 pub mod payload;
+pub mod recording;
 pub mod replay;
 pub mod stage;
 pub mod tui;
@@ -87,6 +89,8 @@ pub struct RunOptions {
     pub duration: Option<Duration>,
     /// Record the session here.
     pub record: Option<PathBuf>,
+    /// Replace an existing file at `record` (never the model, configuration or table in use).
+    pub overwrite: bool,
     /// Terminal view.
     pub view: monitor::View,
     /// Inject a source fault.
@@ -230,6 +234,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         .build_for_engine(|| decide::Classifier::new(cfg, Arc::clone(&model)))
         .context("starting the engine's threads")?
         .context("the classifier (model and [window])")?;
+    cfg.validate_for_rate(model.spec().sample_rate_hz, "<configuration>")?;
     let decision = decide::Decision::new(cfg, &model.spec().class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
     let node = ipc::node::<S>()?;
@@ -244,6 +249,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
     let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
+    // The recording is opened before the hand: a path that cannot be written stops the start.
+    let recording = match &opts.record {
+        Some(p) => {
+            let mut keep = vec![cfg.model.path.as_path()];
+            keep.extend(cfg.table.path.as_deref());
+            Some(recording::Recording::create(p, opts.overwrite, &keep, recording::OnFailure::StopRecording)?)
+        }
+        None => None,
+    };
     // The hand is opened (bus, chips, relaxed fingers) before anything runs: a missing bus or a
     // chip that does not answer stops the start with its name.
     let mut hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
@@ -275,7 +289,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let engine_time = classifier.time_per_window(9);
     let watchdog = cfg.watchdog_for(model.spec().sample_rate_hz, engine_time);
     if watchdog != cfg.watchdog(model.spec().sample_rate_hz) {
-        eprintln!(
+        log::warn!(
             "engine: a window takes {:.1} ms here in a tight loop ({engine}), taken as {}x that in the running daemon: more than the {:.1} ms hop allows for, so commands reach the hand only every few hops; the automatic watchdog is {:.0} ms instead of {:.0} ([safety] watchdog_ms sets it; the live view names a hop that fits)",
             engine_time.as_secs_f64() * 1e3,
             config::Config::ENGINE_GAP_FACTOR,
@@ -369,7 +383,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // A panic here must not end the process past the stages (the hand would stay where it was):
     // it is the observer's failure, and the stages stop as for any other.
     let report = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, opts.record.as_deref(), meta, opts.duration, &sup.stop, Some((&counters, &trust)))
+        monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, recording, meta, opts.duration, &sup.stop, Some((&counters, &trust)))
     }))
     .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(&*p))));
     if let Err(e) = &report {
@@ -464,7 +478,28 @@ fn reload_limits(mem_available: Option<u64>, running: &emg_cnn::ModelSpec) -> (e
 }
 
 /// `Model::load_with_limits` for a reload, its size refusals saying where the limit comes from.
+/// How long a reloaded file must have been left alone before it is read: a copy or an
+/// in-place write still in progress (paused between blocks) would be read half old, half new.
+const RELOAD_QUIET: Duration = Duration::from_millis(300);
+
+/// Waits until `path` has not been modified for [`RELOAD_QUIET`], at most 5 s.
+fn wait_until_quiet(path: &Path) -> anyhow::Result<()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        let modified = std::fs::metadata(path).and_then(|m| m.modified()).with_context(|| format!("{}", path.display()))?;
+        let age = modified.elapsed().unwrap_or(Duration::ZERO);
+        if age >= RELOAD_QUIET {
+            return Ok(());
+        }
+        if t0.elapsed() > Duration::from_secs(5) {
+            anyhow::bail!("{}: the file is still being written (modified {} ms ago, after 5 s of waiting); reload once it is complete", path.display(), age.as_millis());
+        }
+        std::thread::sleep(RELOAD_QUIET - age);
+    }
+}
+
 fn load_for_reload(path: &Path, (limits, why): &(emg_cnn::LoadLimits, String)) -> anyhow::Result<emg_cnn::Model> {
+    wait_until_quiet(path)?;
     emg_cnn::Model::load_with_limits(path, limits).map_err(|e| {
         let size = matches!(e, emg_cnn::LoadError::FileTooLarge { .. } | emg_cnn::LoadError::TooLarge { .. });
         let e = anyhow::Error::from(e);
@@ -505,12 +540,12 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
                 // made, so it is forged or broken, and ignored.
                 let now = os::now_ns();
                 if c.sent_ns > now {
-                    eprintln!("control: a request stamped {} ns in the future ignored (forged or broken; sent_ns {})", c.sent_ns - now, c.sent_ns);
+                    log::warn!("control: a request stamped {} ns in the future ignored (forged or broken; sent_ns {})", c.sent_ns - now, c.sent_ns);
                 } else if c.kind == payload::Control::RELOAD_MODEL {
                     asked = Some(asked.map_or(c.sent_ns, |a| a.max(c.sent_ns)));
                     request_reload();
                 } else {
-                    eprintln!("control: unknown command {} ignored", c.kind);
+                    log::warn!("control: unknown command {} ignored", c.kind);
                 }
             }
         }
@@ -541,7 +576,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
                         if !longer {
                             set(next);
                         }
-                        eprintln!(
+                        log::warn!(
                             "model reload: the new model's work per window differs from the one the daemon started with; the automatic watchdog is now {:.0} ms (was {:.0})",
                             next.as_secs_f64() * 1e3,
                             watchdog.as_secs_f64() * 1e3
@@ -555,7 +590,7 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             }
             Err(e) => {
                 counters.reload_failures.fetch_add(1, Ordering::Relaxed);
-                eprintln!("model reload refused, the running model stays: {e:#}");
+                log::warn!("model reload refused, the running model stays: {e:#}");
                 true
             }
         };
@@ -645,6 +680,49 @@ mod tests {
         assert_eq!(file_fingerprint(&p), format!("fnv1a64:{h:016x}"));
         std::fs::remove_file(&p).unwrap();
         assert!(file_fingerprint(&p).starts_with("unreadable: "));
+    }
+
+    /// A reload while the file is written in place, by a writer that pauses between blocks
+    /// (`rsync --inplace`, a copy over NFS): what is taken is the old file or the new one
+    /// whole, never a mix. Before, the reload read whatever was on disk at that moment.
+    #[test]
+    fn a_reload_during_an_in_place_write_takes_one_whole_file_never_a_mix() {
+        use std::io::{Seek, SeekFrom, Write};
+        let tiny = emg_cnn::Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../emg-cnn/tests/fixtures/tiny.safetensors")).unwrap();
+        let bytes = |seed| emg_cnn::Model::random(tiny.spec().clone(), seed).unwrap().to_safetensors_bytes(emg_cnn::StorageDtype::F32).unwrap();
+        let (old, new) = (bytes(1), bytes(2));
+        assert_eq!(old.len(), new.len());
+        let names: Vec<String> = emg_cnn::expected_tensors(tiny.plan()).into_iter().map(|(n, _)| n).collect();
+        let same = |a: &emg_cnn::Model, b: &[u8]| {
+            let b = emg_cnn::Model::from_safetensors_bytes(b, "b").unwrap();
+            names.iter().all(|n| a.tensor(n) == b.tensor(n))
+        };
+        let p = std::env::temp_dir().join(format!("emg-daemon-inplace-{}.safetensors", std::process::id()));
+        let limits = reload_limits(Some(1 << 30), tiny.spec());
+        for round in 0..3 {
+            std::fs::write(&p, &old).unwrap();
+            std::thread::sleep(RELOAD_QUIET + Duration::from_millis(50));
+            let writer = {
+                let (p, new) = (p.clone(), new.clone());
+                std::thread::spawn(move || {
+                    let mut f = std::fs::OpenOptions::new().write(true).open(&p).unwrap();
+                    f.seek(SeekFrom::Start(0)).unwrap();
+                    for piece in new.chunks(new.len() / 8 + 1) {
+                        f.write_all(piece).unwrap();
+                        f.flush().unwrap();
+                        std::thread::sleep(Duration::from_millis(60));
+                    }
+                })
+            };
+            std::thread::sleep(Duration::from_millis(90 + 40 * round));
+            let got = load_for_reload(&p, &limits);
+            writer.join().unwrap();
+            match got {
+                Ok(m) => assert!(same(&m, &new) || same(&m, &old), "round {round}: the reload took a mix of the two files"),
+                Err(e) => assert!(format!("{e:#}").contains(&p.display().to_string()), "{e:#}"),
+            }
+        }
+        let _ = std::fs::remove_file(&p);
     }
 
     fn running(engine_ms: u64) -> Running {

@@ -63,9 +63,12 @@ struct Cli {
     /// Stop after this many seconds.
     #[arg(long)]
     duration: Option<f64>,
-    /// Record the session to this MCAP file.
+    /// Record the session to this MCAP file (refused if it exists, unless --overwrite).
     #[arg(long)]
     record: Option<PathBuf>,
+    /// With --record: replace an existing file (never the model or table in use).
+    #[arg(long)]
+    overwrite: bool,
     /// Plain log lines instead of the live view.
     #[arg(long)]
     quiet: bool,
@@ -111,6 +114,9 @@ enum Cmd {
         /// Stop after this many seconds.
         #[arg(long)]
         duration: Option<f64>,
+        /// Replace the output file if it exists.
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Send a control command to a running daemon (it needs ipc.control = true).
     Control {
@@ -204,11 +210,14 @@ fn seconds(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
 fn run(cli: Cli) -> anyhow::Result<()> {
     match &cli.command {
         Some(Cmd::Config { what: ConfigCmd::Generate }) => {
-            print!("{}", Config::generate());
+            say!("{}", Config::generate().trim_end());
             Ok(())
         }
-        Some(Cmd::Record { out, duration }) => {
+        Some(Cmd::Record { out, duration, overwrite }) => {
             let cfg = config(&cli)?;
+            if !emg_daemon::daemon_running::<ipc::Service>(&cfg.ipc.instance) {
+                anyhow::bail!("record: no daemon runs on instance {:?} (start one, or name its instance with --instance)", cfg.ipc.instance);
+            }
             emg_daemon::os::install_signal_handlers();
             // A recorder is an observer: off the daemon's engine core, like its own observer.
             let layout = emg_daemon::os::Layout::plan(&cfg.realtime);
@@ -218,10 +227,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let stop = AtomicBool::new(false);
             // Gesture names for the recording's label events: the configured model's.
             let names = emg_cnn::Model::load(&cfg.model.path).map(|m| m.spec().class_names.clone()).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
-            let rep = observe::<ipc::Service>(&cfg, &names, &node, View::Silent, Some(out), meta, seconds(*duration)?, &stop, None)?;
-            eprintln!("recorded {} predictions to {}", rep.predictions, out.display());
+            let rec = emg_daemon::recording::Recording::create(out, *overwrite, &[&cfg.model.path], emg_daemon::recording::OnFailure::StopRun)?;
+            let rep = observe::<ipc::Service>(&cfg, &names, &node, View::Silent, Some(rec), meta, seconds(*duration)?, &stop, None)?;
+            say!("recorded {} predictions to {}", rep.predictions, out.display());
             if rep.frames_missing > 0 {
-                eprintln!("{}", frames_missing_line(rep.frames_missing));
+                say!("{}", frames_missing_line(rep.frames_missing));
             }
             Ok(())
         }
@@ -260,7 +270,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 call.instance = i.clone();
             }
             if let Some(n) = note {
-                eprintln!("{n}");
+                log::warn!("{n}");
             }
             if emg_daemon::daemon_running::<ipc::Service>(&call.instance) {
                 anyhow::bail!(
@@ -277,7 +287,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Some(Cmd::ImportCsv(a)) => {
-            print!("{}", a.run()?);
+            say!("{}", a.run()?.trim_end());
             Ok(())
         }
         Some(Cmd::Collect(a)) => {
@@ -300,6 +310,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 file.display(), r.predictions, r.votes, if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" }, r.skipped_live
             );
             match r.first_mismatch {
+                None if r.predictions == 0 => {
+                    anyhow::bail!("{}: nothing to compare: the session holds no predictions classified live (a session written or imported for training; `daemon calibrate` scores it)", file.display())
+                }
                 None => {
                     say!("every decision matches the recording bit for bit");
                     Ok(())
@@ -309,7 +322,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         None => {
             let cfg = config(&cli)?;
-            let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), view: View::auto(cli.quiet), fault: None };
+            let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), overwrite: cli.overwrite, view: View::auto(cli.quiet), fault: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             say!(
                 "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), window in -> command published {}, {} late commands, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) {}; model reloads {} (refused {})",
@@ -356,7 +369,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 say!("warning: the hand stage could not confirm the hand's safe state at stop");
             }
             if let Some(r) = &cli.record {
-                say!("recorded to {}", r.display());
+                match &rep.recording_failed {
+                    None => say!("recorded to {}", r.display()),
+                    Some(why) => say!("the recording to {} stopped early ({why}); it reads up to its last complete chunk", r.display()),
+                }
             }
             if rep.frames_missing > 0 {
                 say!("{}", frames_missing_line(rep.frames_missing));
@@ -367,16 +383,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Every diagnostic line, ours and iceoryx2's, through one writer that cannot fail.
+    emg_daemon::diag::init(log::LevelFilter::Info);
     // iceoryx2 warns that it runs on its built-in defaults; that is how the daemon uses it.
     set_log_level(LogLevel::Error);
     let cli = Cli::parse();
-    match run(cli) {
+    let code = match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("Error: {e:#}");
+            log::error!("Error: {e:#}");
             ExitCode::FAILURE
         }
-    }
+    };
+    emg_daemon::diag::flush(Duration::from_secs(1));
+    code
 }
 
 #[cfg(test)]

@@ -4,11 +4,10 @@
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
-use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use emg_io::mcap_io::{Compression, EventMsg, FingersMsg, PredictionMsg, Recorder, VoteMsg};
+use emg_io::mcap_io::{EventMsg, FingersMsg, PredictionMsg, VoteMsg};
 use emg_io::{Chunk, StreamInfo};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -16,6 +15,7 @@ use iceoryx2::prelude::*;
 use crate::config::Config;
 pub use crate::latency::Histogram;
 use crate::now_ns;
+use crate::recording::Recording;
 use crate::payload::*;
 use crate::ipc::{open, Open, Trust};
 use crate::stage::deadlines::{Minute, Totals};
@@ -153,6 +153,8 @@ pub struct Report {
     pub lsl: Option<std::sync::Arc<emg_io::lsl::LslStats>>,
     /// With LSL outlets: samples pushed and samples refused.
     pub lsl_outlets: Option<(u64, u64)>,
+    /// Why the recording stopped before the run did (disk full, EIO), if it did.
+    pub recording_failed: Option<String>,
 }
 
 impl Report {
@@ -233,7 +235,7 @@ pub fn observe<S: Service>(
     class_names: &[String],
     node: &Node<S>,
     view: View,
-    record: Option<&Path>,
+    record: Option<Recording>,
     session_meta: BTreeMap<String, String>,
     duration: Option<Duration>,
     stop: &AtomicBool,
@@ -253,14 +255,10 @@ pub fn observe<S: Service>(
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let engine = session_meta.get("engine").cloned().unwrap_or_else(|| "the running daemon's engine".into());
     let realtime = session_meta.get("realtime").cloned().unwrap_or_default();
-    let mut rec = match record {
-        Some(p) => {
-            let mut r = Recorder::create(p, Compression::Zstd)?;
-            r.metadata("session", session_meta)?;
-            Some(r)
-        }
-        None => None,
-    };
+    let mut rec = record;
+    if let Some(r) = rec.as_mut() {
+        r.write(|w| w.metadata("session", session_meta))?;
+    }
     // The stream's frame period, from the rate every raw chunk carries (until the first one:
     // the shipped model's 2 kHz, used for nothing but the deadline of commands before it).
     let mut frame_ns = 1e9 / emg_cnn::ModelSpec::table1().sample_rate_hz;
@@ -343,10 +341,10 @@ pub fn observe<S: Service>(
                 let info = StreamInfo { channels: c, sample_rate_hz: r.sample_rate_hz, units: "mV".into() };
                 let labels: Vec<Option<u8>> = r.labels[..r.frames as usize].iter().map(|&l| u8::try_from(l).ok()).collect();
                 let chunk = Chunk { frames: r.frames as usize, first_seq: r.seq, timestamp_ns: r.stream_ns };
-                rec.raw(&info, &chunk, &r.data[..r.frames as usize * c], &labels)?;
+                rec.write(|w| w.raw(&info, &chunk, &r.data[..r.frames as usize * c], &labels))?;
                 if r.labels[0] != last_label {
                     last_label = r.labels[0];
-                    rec.event(&EventMsg { timestamp_ns: r.stream_ns, kind: "label".into(), detail: name(class_names, last_label as i64).into(), label: Some(last_label as i32) })?;
+                    rec.write(|w| w.event(&EventMsg { timestamp_ns: r.stream_ns, kind: "label".into(), detail: name(class_names, last_label as i64).into(), label: Some(last_label as i32) }))?;
                 }
             }
         }
@@ -371,18 +369,19 @@ pub fn observe<S: Service>(
                 rep.predictions_correct += u64::from(p.class as i32 == p.truth);
             }
             if let Some(rec) = rec.as_mut() {
-                rec.prediction(&PredictionMsg { timestamp_ns: p.stream_ns, window_seq: p.window_seq, class: p.class, probabilities: p.probabilities[..p.classes as usize].to_vec() })?;
+                rec.write(|w| w.prediction(&PredictionMsg { timestamp_ns: p.stream_ns, window_seq: p.window_seq, class: p.class, probabilities: p.probabilities[..p.classes as usize].to_vec() }))?;
             }
         }
         while let Some(s) = subs.vote.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let v = *s;
-            last_vote = v.class as i64;
+            // An uncertain vote relaxed the hand: shown as no class, and never correct.
+            last_vote = if v.uncertain != 0 { -1 } else { v.class as i64 };
             if v.truth >= 0 {
                 rep.votes_labelled += 1;
-                rep.votes_correct += u64::from(v.class as i32 == v.truth);
+                rep.votes_correct += u64::from(v.uncertain == 0 && v.class as i32 == v.truth);
             }
             if let Some(rec) = rec.as_mut() {
-                rec.vote(&VoteMsg { timestamp_ns: v.stream_ns, class: v.class, majority: v.majority != 0 })?;
+                rec.write(|w| w.vote(&VoteMsg { timestamp_ns: v.stream_ns, class: v.class, majority: v.majority != 0, uncertain: v.uncertain != 0 }))?;
             }
         }
         while let Some(s) = subs.cmd.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -399,7 +398,7 @@ pub fn observe<S: Service>(
                     rep.decision_stage.add(c.published_ns.saturating_sub(published));
                 }
                 if let Some(rec) = rec.as_mut() {
-                    rec.command(&FingersMsg::new(c.stream_ns, c.fingers))?;
+                    rec.write(|w| w.command(&FingersMsg::new(c.stream_ns, c.fingers)))?;
                 }
             }
         }
@@ -416,7 +415,7 @@ pub fn observe<S: Service>(
             rep.hand_errors = hand_state.hand_errors;
             rep.peak_position = hand_state.positions.iter().fold(rep.peak_position, |m, p| m.max(*p));
             if let Some(rec) = rec.as_mut() {
-                rec.position(&FingersMsg::new(to_stream(wall_minus_stream, hand_state.time_ns), hand_state.positions))?;
+                rec.write(|w| w.position(&FingersMsg::new(to_stream(wall_minus_stream, hand_state.time_ns), hand_state.positions)))?;
             }
         }
         while let Some(s) = subs.health.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -434,7 +433,7 @@ pub fn observe<S: Service>(
                 // The recording says where the model changed (or a reload was refused).
                 if let (Some(rec), Some(_)) = (rec.as_mut(), recorded_reloads) {
                     let detail = format!("model reloads: {} swapped in, {} refused (since the daemon started)", h.reloads, h.reload_failures);
-                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "reload".into(), detail, label: None })?;
+                    rec.write(|w| w.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "reload".into(), detail, label: None }))?;
                 }
                 recorded_reloads = Some((h.reloads, h.reload_failures));
                 if counters.is_none() {
@@ -446,7 +445,7 @@ pub fn observe<S: Service>(
                 rep.minutes.push(m);
                 if let Some(rec) = rec.as_mut() {
                     let detail = format!("minute {}: {} windows classified, {} dropped, {} late commands", m.index + 1, m.counts.windows, m.counts.dropped, m.counts.late);
-                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "deadlines".into(), detail, label: None })?;
+                    rec.write(|w| w.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: "deadlines".into(), detail, label: None }))?;
                 }
             }
             let slot = &mut fault_now[stage as usize];
@@ -466,7 +465,7 @@ pub fn observe<S: Service>(
                         (true, None) => ("fault", kind.name().to_string()),
                         (false, _) => ("recovered", format!("{} stage: good again after {}", stage.name(), FaultKind::from_code(*slot).name())),
                     };
-                    rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: k.into(), detail, label: None })?;
+                    rec.write(|w| w.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, h.time_ns), kind: k.into(), detail, label: None }))?;
                 }
                 *slot = h.fault;
             }
@@ -558,21 +557,18 @@ pub fn observe<S: Service>(
     rep.windows_observed = last_totals.windows;
     if let (Some(rec), Some(m)) = (rec.as_mut(), rep.minutes.get(minutes)) {
         let detail = format!("minute {} (the last, {:.0} s): {} windows classified, {} dropped, {} late commands", m.index + 1, ((now_ns() - start) as f64 / 1e9) % 60.0, m.counts.windows, m.counts.dropped, m.counts.late);
-        rec.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, now_ns()), kind: "deadlines".into(), detail, label: None })?;
+        rec.write(|w| w.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, now_ns()), kind: "deadlines".into(), detail, label: None }))?;
     }
     if let Some(r) = rec {
-        r.finish()?;
+        rep.recording_failed = r.finish()?;
     }
     Ok(rep)
 }
 
-/// One line of the log view on standard output. A failed write (a closed pipe, `daemon | head`;
-/// a terminal gone with its ssh session) loses the line and nothing else: `println!` panics
-/// there, which on the observer's thread ended the process with the hand wherever it was.
-/// (main.rs's `say!` writes its closing lines through it.)
+/// One line of the log view on standard output, or on stderr where stdout cannot be written
+/// (`diag::out_line`): a failed write never panics. main.rs's `say!` writes through it.
 pub fn log_line(line: std::fmt::Arguments<'_>) {
-    use std::io::Write;
-    let _ = writeln!(std::io::stdout().lock(), "{line}");
+    crate::diag::out_line(line);
 }
 
 #[cfg(test)]

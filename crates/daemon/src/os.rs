@@ -235,7 +235,7 @@ impl Layout {
             }
         }
         for n in notes {
-            eprintln!("real time: {n}");
+            log::warn!("real time: {n}");
         }
         Layout { rt: rt.clone(), engine, others, warned_fifo: AtomicBool::new(false), warned_pin: AtomicBool::new(false) }
     }
@@ -267,7 +267,7 @@ impl Layout {
             if let Err(e) = set_thread_affinity(&set_of(cpus)) {
                 ok = false;
                 if !self.warned_pin.swap(true, Ordering::Relaxed) {
-                    eprintln!("real time: pinning threads to CPUs {cpus:?} refused ({e}); threads run where the system puts them");
+                    log::warn!("real time: pinning threads to CPUs {cpus:?} refused ({e}); threads run where the system puts them");
                 }
             }
         }
@@ -277,7 +277,7 @@ impl Layout {
             if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
                 ok = false;
                 if !self.warned_fifo.swap(true, Ordering::Relaxed) {
-                    eprintln!(
+                    log::warn!(
                         "real time: SCHED_FIFO not permitted ({}); the stages run at normal priority, best-effort (grant CAP_SYS_NICE or an rtprio limit, see DESIGN.md, or set realtime.sched_fifo = false to silence this)",
                         std::io::Error::last_os_error()
                     );
@@ -313,7 +313,7 @@ impl Layout {
         if scope == LockScope::NowAndLater {
             // SAFETY: plain syscall.
             if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-                eprintln!(
+                log::warn!(
                     "real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (set realtime.mlockall = false to silence this)",
                     std::io::Error::last_os_error()
                 );
@@ -380,14 +380,14 @@ impl MemoryLock {
         let mb = |b: u64| b as f64 / (1024.0 * 1024.0);
         // SAFETY: plain syscall.
         if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
-            eprintln!(
+            log::warn!(
                 "real time: mlockall refused ({}): the daemon has {:.0} MB mapped and the memlock limit is {:.0} MB; memory is not locked and the hot path may page-fault (set the limit to unlimited, LimitMEMLOCK=infinity as in the systemd unit, or grant CAP_IPC_LOCK; realtime.mlockall = false silences this)",
                 std::io::Error::last_os_error(),
                 mb(status_kb("VmSize:").unwrap_or(0) * 1024),
                 mb(limit_bytes)
             );
         } else {
-            eprintln!(
+            log::warn!(
                 "real time: memory locked as mapped at start ({:.0} MB) but not what is mapped later (a reloaded model): under the finite memlock limit of {:.0} MB a later allocation past it would fail and stop the daemon (set the limit to unlimited, LimitMEMLOCK=infinity as in the systemd unit, or grant CAP_IPC_LOCK, to lock it too)",
                 mb(status_kb("VmLck:").unwrap_or(0) * 1024),
                 mb(limit_bytes)
@@ -479,7 +479,7 @@ mod tests {
         let rt = config::RealtimeConfig { sched_fifo: false, mlockall: false, ..Default::default() };
         let layout = Layout::plan(&rt);
         let Some((engine, others)) = layout.cpus() else {
-            eprintln!("one CPU here: no pinning to check");
+            println!("one CPU here: no pinning to check");
             return;
         };
         let (engine, others) = (engine.to_vec(), others.to_vec());

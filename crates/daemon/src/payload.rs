@@ -137,6 +137,9 @@ impl Vote {
         if self.majority > 1 {
             return Err("vote: majority flag neither 0 nor 1");
         }
+        if self.uncertain > 1 {
+            return Err("vote: uncertain flag neither 0 nor 1");
+        }
         Ok(())
     }
 }
@@ -157,8 +160,9 @@ pub struct Vote {
     pub majority: u32,
     /// True gesture, -1 for none.
     pub truth: i32,
-    /// Padding.
-    pub _pad: u32,
+    /// 1 if the window was rejected with no rest class (the hand relaxed; `class` is its
+    /// arg-max), else 0.
+    pub uncertain: u32,
 }
 
 /// Finger commands from the look-up table, or a fault.
@@ -222,6 +226,8 @@ pub enum FaultKind {
     Hand = 6,
     /// The source failed to read (a bus error on the EMG board).
     SourceError = 7,
+    /// The model gave a NaN or infinite output on a window that passed the signal checks.
+    ModelOutput = 8,
 }
 
 impl FaultKind {
@@ -241,6 +247,7 @@ impl FaultKind {
             5 => FaultKind::StageStall,
             6 => FaultKind::Hand,
             7 => FaultKind::SourceError,
+            8 => FaultKind::ModelOutput,
             _ => return None,
         })
     }
@@ -255,6 +262,7 @@ impl FaultKind {
             FaultKind::StageStall => "stage stall",
             FaultKind::Hand => "hand error",
             FaultKind::SourceError => "source error",
+            FaultKind::ModelOutput => "model output not finite",
         }
     }
 }

@@ -90,10 +90,10 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
         .collect();
     // Votes are stamped with their window's stream time; the raw chunks give the time base.
     let frame_ns = 1e9 / fs;
-    let votes: BTreeMap<u64, (u32, bool)> = session
+    let votes: BTreeMap<u64, (u32, bool, bool)> = session
         .messages
         .iter()
-        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some(((v.timestamp_ns as f64 / frame_ns).round() as u64, (v.class, v.majority))) } else { None })
+        .filter_map(|(_, m)| if let SessionMessage::Vote(v) = m { Some(((v.timestamp_ns as f64 / frame_ns).round() as u64, (v.class, v.majority, v.uncertain))) } else { None })
         .collect();
     let (first, last) = (recorded.keys().next().copied(), recorded.keys().next_back().copied());
     // A recorder that joined a running daemon saw the voter with a FIFO already full: votes are
@@ -141,11 +141,14 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
                     }
                     let (v, _) = dec.decide(clf.probabilities())?;
                     warm += 1;
-                    if let (true, Some((vclass, vmaj))) = (warm >= fifo, votes.get(&wseq)) {
+                    if let (true, Some((vclass, vmaj, vunsure))) = (warm >= fifo, votes.get(&wseq)) {
                         rep.votes += 1;
                         let maj = v.source == aggregator::VoteSource::Majority;
-                        if *vclass != v.class as u32 || *vmaj != maj {
-                            rep.first_mismatch = Some(format!("vote for the window ending at sample {wseq}: recorded class {vclass} (majority {vmaj}), replay {} (majority {maj})", v.class));
+                        if *vclass != v.class as u32 || *vmaj != maj || *vunsure != v.uncertain {
+                            rep.first_mismatch = Some(format!(
+                                "vote for the window ending at sample {wseq}: recorded class {vclass} (majority {vmaj}, uncertain {vunsure}), replay {} (majority {maj}, uncertain {})",
+                                v.class, v.uncertain
+                            ));
                             break 'outer;
                         }
                     }

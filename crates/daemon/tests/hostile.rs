@@ -192,7 +192,7 @@ fn a_stage_that_fails_stops_the_daemon_naming_it_with_the_hand_safe() {
     c.ipc.instance = instance("stagefail");
     // A bus error injected into a source that has no bus makes the source stage fail 2 s in.
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(30)), record: None, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
     let t0 = Instant::now();
     let e = run_pipeline::<local::Service>(&c, &opts).expect_err("a failed stage is a failed daemon");
     let msg = format!("{e:#}");
@@ -208,7 +208,7 @@ fn a_voter_fifo_that_would_overflow_is_refused_at_start_naming_the_field() {
     let mut c = Config::default();
     c.voter.fifo = 9_223_372_036_854_775_807;
     c.ipc.instance = instance("hugefifo");
-    let e = run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(2)), record: None, view: View::Silent, fault: None }).unwrap_err();
+    let e = run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(2)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err();
     assert!(format!("{e:#}").contains("voter.fifo"), "{e:#}");
 }
 
@@ -256,7 +256,7 @@ fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
     c.model.threads = 1.into();
     c.ipc.instance = instance("damaged");
     let rec = std::env::temp_dir().join(format!("emg-hostile-damaged-{}.mcap", std::process::id()));
-    run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), view: View::Silent, fault: None }).unwrap();
+    run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None }).unwrap();
     let exe = env!("CARGO_BIN_EXE_daemon");
     let ok = Command::new(exe).args(["replay", rec.to_str().unwrap(), "--hop", "200"]).output().unwrap();
     let out = String::from_utf8_lossy(&ok.stdout);
@@ -365,4 +365,184 @@ fn safe_state_relaxes_the_hand_a_dead_daemon_left_and_names_a_bus_it_cannot_reac
     let (ok, out, err) = run("sim.toml", "", &["--instance", &inst]);
     assert!(ok && out.contains("nothing to drive"), "{out}{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The daemon with a model file it can damage, its standard streams as given.
+fn daemon_with(inst: &str, model: &std::path::Path, stdout: Stdio, stderr: Stdio, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_daemon"))
+        .args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--instance", inst, "--model"])
+        .arg(model)
+        .args(extra)
+        .stdout(stdout)
+        .stderr(stderr)
+        .spawn()
+        .expect("the daemon binary starts")
+}
+
+fn model_copy(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("emg-hostile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/table1-sim.safetensors"), &p).unwrap();
+    p
+}
+
+fn dev_full() -> Stdio {
+    Stdio::from(std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full"))
+}
+
+/// Waits for the inference stage to report one refused reload, the daemon alive throughout.
+fn wait_refused_reload(d: &mut Child, inst: &str) {
+    let node = ipc::node::<Ipc>().unwrap();
+    let health = ipc::subscriber(&ipc::open::<Ipc, Health>(&node, inst, "health", 16, Open::Existing).unwrap(), 16).unwrap();
+    signal(d, libc::SIGHUP);
+    let t0 = Instant::now();
+    loop {
+        assert!(d.try_wait().unwrap().is_none(), "the daemon ended after a refused reload");
+        assert!(t0.elapsed() < Duration::from_secs(60), "no refused reload reported within 60 s");
+        if std::iter::from_fn(|| health.receive().unwrap()).any(|h| h.stage == Stage::Inference as u32 && h.reload_failures == 1) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Standard error unwritable (/dev/full; a pipe whose reader left; both streams gone): a reload
+/// of a damaged file is refused and survived, the run goes to its end with the hand safe, and
+/// the closing summary reaches whichever stream still works. Before, the refusal's `eprintln!`
+/// panicked and the daemon ended with rc 101 and no closing line.
+#[test]
+fn an_unwritable_stderr_or_stdout_loses_lines_never_the_run_or_the_safe_state() {
+    let _g = serial();
+    // stderr on /dev/full: the summary on stdout says the reload was refused.
+    let inst = instance("stderr_full");
+    let model = model_copy("stderr-full.safetensors");
+    let mut d = daemon_with(&inst, &model, Stdio::piped(), dev_full(), &["--duration", "8"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::fs::OpenOptions::new().write(true).open(&model).unwrap().set_len(1000).unwrap();
+    wait_refused_reload(&mut d, &inst);
+    let status = d.wait().unwrap();
+    let mut out = String::new();
+    d.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    assert!(status.success(), "stderr on /dev/full: {status:?}\n{out}");
+    assert!(out.contains("model reloads 0 (refused 1)"), "{out}");
+    assert!(out.contains("hand left in its safe state (relax)"), "{out}");
+
+    // stdout on /dev/full: the refusal and the closing summary both reach stderr.
+    let inst = instance("stdout_full");
+    let model = model_copy("stdout-full.safetensors");
+    let mut d = daemon_with(&inst, &model, dev_full(), Stdio::piped(), &["--duration", "8"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    std::fs::OpenOptions::new().write(true).open(&model).unwrap().set_len(1000).unwrap();
+    wait_refused_reload(&mut d, &inst);
+    let status = d.wait().unwrap();
+    let mut err = String::new();
+    d.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(status.success(), "stdout on /dev/full: {status:?}\n{err}");
+    assert!(err.contains("model reload refused, the running model stays"), "{err}");
+    assert!(err.contains("stopped: ") && err.contains("hand left in its safe state (relax)"), "{err}");
+
+    // Both streams pipes whose readers left: the run still ends on its own, rc 0, hand safe.
+    let inst = instance("stdio_gone");
+    let model = model_copy("stdio-gone.safetensors");
+    let mut d = daemon_with(&inst, &model, Stdio::piped(), Stdio::piped(), &["--duration", "8"]);
+    wait_until_up(&inst, Duration::from_secs(20));
+    let node = ipc::node::<Ipc>().unwrap();
+    let hand = ipc::subscriber(&ipc::open::<Ipc, HandState>(&node, &inst, "hand", 16, Open::Existing).unwrap(), 64).unwrap();
+    drop(d.stdout.take());
+    drop(d.stderr.take());
+    std::fs::OpenOptions::new().write(true).open(&model).unwrap().set_len(1000).unwrap();
+    wait_refused_reload(&mut d, &inst);
+    let mut last = None;
+    let status = loop {
+        while let Ok(Some(s)) = hand.receive() {
+            last = Some(s.safe);
+        }
+        if let Some(s) = d.try_wait().unwrap() {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    while let Ok(Some(s)) = hand.receive() {
+        last = Some(s.safe);
+    }
+    assert!(status.success(), "both streams gone: {status:?}");
+    assert_eq!(last, Some(4), "the last hand state says stopped in the safe state");
+}
+
+/// `--record` paths are checked before the hand is opened: an existing file is refused unless
+/// `--overwrite`, the model in use always, a directory, a device and a missing folder are named;
+/// and a disk that fills during the run stops the recording, never the run (a 300 KiB tmpfs
+/// in a private mount namespace). Before, the recording silently overwrote any file, the model
+/// included, bad paths were found after the hand was opened, and a full disk ended the run
+/// after ~3 s with rc 1.
+#[test]
+fn record_paths_are_refused_before_the_hand_and_a_full_disk_stops_only_the_recording() {
+    let _g = serial();
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let dir = std::env::temp_dir().join(format!("emg-hostile-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = model_copy("record-model.safetensors");
+    let model_bytes = std::fs::read(&model).unwrap();
+    let existing = dir.join("existing.mcap");
+    std::fs::write(&existing, b"keep me").unwrap();
+    let run = |record: &std::path::Path, extra: &[&str]| {
+        let inst = instance("record_paths");
+        let out = Command::new(exe)
+            .args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--duration", "2", "--instance", &inst, "--model"])
+            .arg(&model)
+            .arg("--record")
+            .arg(record)
+            .args(extra)
+            .output()
+            .unwrap();
+        (out.status, String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (st, err) = run(&existing, &[]);
+    assert!(!st.success() && err.contains("the file exists; pass --overwrite"), "{err}");
+    assert_eq!(std::fs::read(&existing).unwrap(), b"keep me");
+    let (st, err) = run(&model, &["--overwrite"]);
+    assert!(!st.success() && err.contains("which this run reads"), "{err}");
+    assert_eq!(std::fs::read(&model).unwrap(), model_bytes, "the model file was touched");
+    let (st, err) = run(&dir, &[]);
+    assert!(!st.success() && err.contains("it is a directory"), "{err}");
+    let (st, err) = run(std::path::Path::new("/dev/full"), &["--overwrite"]);
+    assert!(!st.success() && err.contains("/dev/full") && err.contains("not a regular file"), "{err}");
+    let missing = dir.join("no-such-folder/r.mcap");
+    let (st, err) = run(&missing, &[]);
+    assert!(!st.success() && err.contains(missing.to_str().unwrap()), "{err}");
+    // None of these reached the hand: each stopped before the line that opens it.
+    let (st, err) = run(&existing, &["--overwrite"]);
+    assert!(st.success(), "--overwrite replaces the file: {err}");
+    assert!(emg_io::mcap_io::read_session(&existing).unwrap().raw().count() > 0);
+
+    // A disk that fills: a private tmpfs of 300 KiB holds about 3 s of the recording.
+    let small = dir.join("small");
+    std::fs::create_dir_all(&small).unwrap();
+    let copy = dir.join("filled.mcap");
+    let inst = instance("record_full");
+    let script = r#"mount -t tmpfs -o size=300k tmpfs "$0" || exit 77; "$@"; rc=$?; cp "$0/r.mcap" "$COPY"; exit $rc"#;
+    let out = Command::new("unshare")
+        .args(["-m", "sh", "-c", script])
+        .arg(&small)
+        .arg(exe)
+        .args(["--sim", "--quiet", "--hop", "200", "--threads", "1", "--duration", "10", "--instance", &inst, "--model"])
+        .arg(&model)
+        .arg("--record")
+        .arg(small.join("r.mcap"))
+        .env("COPY", &copy)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    if out.status.code() == Some(77) || stderr.contains("unshare failed") || stderr.contains("Operation not permitted") {
+        println!("skipped the full-disk half: no private mount namespace here ({stderr})");
+        return;
+    }
+    assert!(out.status.success(), "a full disk ended the run: {:?}\n{stdout}\n{stderr}", out.status);
+    assert!(stderr.contains("No space left on device") && stderr.contains("the hand stays under control"), "{stderr}");
+    assert!(stdout.contains("stopped early") && stdout.contains("hand left in its safe state (relax)"), "{stdout}");
+    // It ran its whole duration, not to the full disk: 10 s at a 100 ms hop is ~100 windows.
+    assert!(field(&stdout, "stopped: ") > 60, "{stdout}");
+    let s = emg_io::mcap_io::read_session(&copy).unwrap();
+    assert!(s.recovery.damaged.is_empty() && s.raw().count() > 0, "{:?}", s.recovery);
 }

@@ -75,7 +75,7 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     let _g = serial();
     let c = cfg("acc");
     let rec = tmp("session.mcap");
-    let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 100, "{} windows in 20 s at a 100 ms hop (200 due)", r.predictions);
     eprintln!("voted accuracy {:.3} (window {:.3}) over {} windows, {} dropped", r.voted_accuracy(), r.accuracy(), r.predictions, r.dropped_windows);
@@ -123,7 +123,7 @@ fn with_fault(kind: FaultKind, name: &str) -> emg_daemon::monitor::Report {
     let _g = serial();
     let c = cfg(name);
     let fault = InjectedFault { kind, channel: 3, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(5)), record: None, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(5)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
     run_pipeline::<local::Service>(&c, &opts).unwrap()
 }
 
@@ -172,7 +172,7 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     // with the one before; over 24 s 0.640 against 0.707 (over whole sessions 11-13 of
     // subjects 1-4 the newer file scores 67.0 % of windows against 65.9 %, and 65.9 against
     // 67.6 on this subject's session 11).
-    let opts = RunOptions { duration: Some(Duration::from_secs(24)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(24)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 160, "{} windows", r.predictions);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} through the converters", r.voted_accuracy());
@@ -192,7 +192,7 @@ fn an_emg_bus_error_is_reported_puts_the_hand_safe_and_control_resumes() {
     c.source.kind = SourceKind::I2c;
     c.source.i2c.bus = Bus::Sim;
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert_eq!(r.faults.get("source error"), Some(&1), "{:?}", r.faults);
     assert!(r.dropped_chunks > 0, "the lost frames are a gap in the stream, not glued together");
@@ -207,7 +207,7 @@ fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
     c.hal.kind = HandKind::I2c;
     c.hal.bus = Bus::Sim;
     c.hal.dac.channels = [DacChannel::E, DacChannel::D, DacChannel::C, DacChannel::B, DacChannel::A]; // a rewired board
-    let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert_eq!(r.hand_errors, 0);
     assert!(r.peak_position > 0.5, "the flex sensors read the fingers moving: peak {}", r.peak_position);
@@ -224,7 +224,7 @@ fn ten_ms_hop_runs() {
     let mut c = cfg("hop10");
     c.window.hop = 20;
     c.model.threads = 2.into();
-    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     // Skipped windows are counted, never hidden: every due window (about 390 in 4 s) is
     // classified or dropped. How many are classified depends on the machine (a debug build
@@ -241,7 +241,7 @@ fn late_commands_and_dropped_windows_are_counted() {
     let _g = serial();
     let mut c = cfg("late");
     c.window.hop = 1;
-    let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions >= 10, "{} windows classified", r.predictions);
     assert!(r.dropped_windows >= 10 * r.predictions, "{} dropped, {} classified", r.dropped_windows, r.predictions);
@@ -351,7 +351,7 @@ fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
     std::fs::copy(&c.model.path, &path).unwrap();
     c.model.path = path.clone();
     // Long enough for both reloads on a stalled machine; each step waits for the daemon's report.
-    let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None };
     let good = std::fs::read(&path).unwrap();
     let p2 = path.clone();
     let inst = c.ipc.instance.clone();
@@ -386,7 +386,7 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
         let path = tmp(if enabled { "ctl-on.safetensors" } else { "ctl-off.safetensors" });
         std::fs::copy(&c.model.path, &path).unwrap();
         c.model.path = path.clone();
-        let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, view: View::Silent, fault: None };
+        let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None };
         let inst = c.ipc.instance.clone();
         let p2 = path.clone();
         let t = std::thread::spawn(move || {
@@ -460,7 +460,7 @@ fn a_session_with_a_gap_replays_as_it_ran_live() {
     let c = cfg("gapreplay");
     let rec = tmp("gap.mcap");
     let fault = InjectedFault { kind: FaultKind::SourceStall, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: Some(rec.clone()), view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: Some(fault) };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.dropped_chunks > 0, "the stall is a gap");
     let rep = replay::replay(&c, &rec).unwrap();

@@ -80,7 +80,7 @@ fn a_session_file_plays_through_the_pipeline_to_its_end_with_accuracy() {
     let t = Instant::now();
     // No duration: the end of the file ends the run (the bound is only against a hang).
     let rec = tmp("play-recorded.mcap");
-    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: Some(rec.clone()), view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let took = t.elapsed();
     let played_s = frames as f64 / 2000.0;
@@ -109,7 +109,7 @@ fn a_looping_session_starts_again_after_a_gap() {
     c.source.file.repeat = true;
     let played_s = frames as f64 / 2000.0;
     let run_s = 2.5 * played_s + 1.0;
-    let opts = RunOptions { duration: Some(Duration::from_secs_f64(run_s)), record: None, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs_f64(run_s)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     eprintln!("{played_s:.1} s looped for {run_s:.1} s: {} windows, {} gaps", r.predictions, r.dropped_chunks);
     assert!(r.dropped_chunks >= 1, "each restart is a sequence gap: {}", r.dropped_chunks);
@@ -126,7 +126,7 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
         let n = 2000;
         let data: Vec<f32> = (0..n * channels).map(|i| ((i * 7919) % 200) as f32 * 0.001).collect();
         write_session(&p, &info, &data, &vec![Some(1); n], None, &WriteOptions::default()).unwrap();
-        let e = format!("{:#}", run_pipeline::<local::Service>(&cfg(name.trim_end_matches(".mcap"), &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, view: View::Silent, fault: None }).unwrap_err());
+        let e = format!("{:#}", run_pipeline::<local::Service>(&cfg(name.trim_end_matches(".mcap"), &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err());
         assert!(want.iter().all(|w| e.contains(w)), "{e}");
     }
     // A damaged file and a file that is not a session are refused, naming the file.
@@ -135,7 +135,7 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
     let mid = b.len() / 2;
     b[mid] ^= 0xff;
     std::fs::write(&p, &b).unwrap();
-    let e = format!("{:#}", run_pipeline::<local::Service>(&cfg("damaged", &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, view: View::Silent, fault: None }).unwrap_err());
+    let e = format!("{:#}", run_pipeline::<local::Service>(&cfg("damaged", &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err());
     assert!(e.contains("damaged.mcap: damaged, not played"), "{e}");
     let e = Config::parse("[source]\nkind = \"file\"\n", "f.toml").unwrap_err().to_string();
     assert_eq!(e, "f.toml: field `source.file.path`: must name the session to play (an MCAP file)");
@@ -308,4 +308,18 @@ fn bad_input_is_refused_naming_file_field_and_value_never_a_panic() {
     std::fs::write(&g, b"garbage").unwrap();
     let (_, se) = text(&daemon(&["calibrate", g.to_str().unwrap()]));
     assert!(se.contains("garbage.mcap: not an MCAP file"), "{se}");
+}
+
+/// `daemon replay` of a session with nothing classified live (written for training) has nothing
+/// to compare: it says so and exits non-zero. Before, it printed "every decision matches the
+/// recording bit for bit" with 0 compared and exit 0.
+#[test]
+fn replay_of_a_session_with_nothing_to_compare_fails_saying_so() {
+    let (p, _) = session("nothing-to-compare.mcap", 2);
+    let out = Command::new(env!("CARGO_BIN_EXE_daemon")).args(["replay", p.to_str().unwrap(), "--hop", "200"]).output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(!out.status.success(), "{stdout}\n{stderr}");
+    assert!(!stdout.contains("matches the recording"), "{stdout}");
+    assert!(stderr.contains("nothing to compare") && stderr.contains(p.to_str().unwrap()), "{stderr}");
+    let _ = std::fs::remove_file(&p);
 }

@@ -99,6 +99,15 @@ pub enum LoadError {
         /// The value (NaN or +-inf).
         value: f32,
     },
+    /// The file changed while it was read (written in place: `rsync --inplace`, an editor that
+    /// saves over it): what was read may be a mix of two files, so none of it is used.
+    #[error("{file}: the file changed while it was read ({what}); nothing of it was used: write the new file beside it and rename it over the old one, then load again")]
+    Changed {
+        /// Path.
+        file: String,
+        /// What differed: size, modification or change time.
+        what: String,
+    },
     /// The file is larger than [`crate::LoadLimits::max_bytes`] (checked before reading it).
     #[error("{file}: the file is {bytes} bytes ({}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)", human(*.bytes), human(*.limit))]
     FileTooLarge {
@@ -153,7 +162,7 @@ pub enum LoadError {
     NonFiniteOutput {
         /// Path.
         file: String,
-        /// Which probe window: `zeros` or `pseudo-random`.
+        /// Which probe window (`zeros`, `pseudo-random`, ... at the largest amplitude, at both rails).
         probe: &'static str,
         /// First bad output.
         index: usize,

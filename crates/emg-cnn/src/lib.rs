@@ -16,7 +16,7 @@
 //! Loading checks it all before allocating: every dimension >= 1 and every product checked
 //! ([`ModelSpec::plan`]); parameters, session scratch ([`Footprint`]) and operations per window
 //! within [`LoadLimits`] (default 4 GiB and 32 GFLOP, [`Model::load_with_limits`] for others);
-//! every tensor's name, shape, dtype and values; and the forward pass on two probe windows must
+//! every tensor's name, shape, dtype and values; and the forward pass on four probe windows (zeros, pseudo-random, and at 10 mV) must
 //! give finite outputs. [`Session::try_new`] refuses a `max_batch` whose scratch exceeds the
 //! model's limit instead of aborting on the allocation.
 //!

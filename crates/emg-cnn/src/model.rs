@@ -48,7 +48,7 @@ pub(crate) struct Params {
 /// Every constructor checks the model's [`Footprint`] against [`LoadLimits`] before it
 /// allocates, and the ones that take weights from outside ([`Model::load`],
 /// [`Model::from_safetensors_bytes`], [`Model::from_tensors`] and their `_with_limits` forms)
-/// also run the forward pass on two probe windows and refuse non-finite outputs.
+/// also run the forward pass on four probe windows and refuse non-finite outputs.
 #[derive(Debug, Clone)]
 pub struct Model {
     spec: ModelSpec,
@@ -136,8 +136,12 @@ const MEMORY: &str = "<memory>";
 /// A tensor as the builder gets it: shape, and data borrowed or already decoded.
 type Tensor<'a> = (Vec<usize>, Cow<'a, [f32]>);
 
-/// The probe windows of [`Model::load`]: all zeros, and a fixed pseudo-random one.
+/// The seed of the pseudo-random probe windows of [`Model::load`].
 const PROBE_SEED: u64 = 0x5EED_0FE3_C000_0001;
+
+/// The largest amplitude probed, mV: twice the daemon's default rail (5 mV), past which its
+/// signal check takes a window as saturated before the model sees it.
+pub const PROBE_AMPLITUDE_MV: f32 = 10.0;
 
 /// Checks a footprint against limits; `file` names the model in the error.
 fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), LoadError> {
@@ -159,6 +163,22 @@ fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), L
     Ok(())
 }
 
+/// What differs between a file's status before and after it was read (`read` bytes), if
+/// anything: a regular file written while it was read changes its size, mtime or ctime.
+fn changed(before: &std::fs::Metadata, after: &std::fs::Metadata, read: u64) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    if !before.is_file() {
+        return None; // a pipe or device has no such status
+    }
+    if before.len() != after.len() || after.len() != read {
+        return Some(format!("{} bytes when opened, {} after, {read} read", before.len(), after.len()));
+    }
+    if (before.mtime(), before.mtime_nsec(), before.ctime(), before.ctime_nsec()) != (after.mtime(), after.mtime_nsec(), after.ctime(), after.ctime_nsec()) {
+        return Some("its modification time moved while it was read".into());
+    }
+    None
+}
+
 impl Model {
     /// Loads a self-describing safetensors file (see the crate docs for the format) within
     /// [`LoadLimits::DEFAULT`] (4 GiB, 32 GFLOP per window), and probes it (see
@@ -170,8 +190,9 @@ impl Model {
     /// Loads a weights file within `limits`: the file size is checked before reading, the
     /// header size, the architecture's parameter memory, session scratch and operations per
     /// window are checked (with checked arithmetic) before any tensor is decoded; then every
-    /// tensor is checked (name, shape, dtype, finite values), and the forward pass runs on two
-    /// probe windows (zeros, and a fixed pseudo-random window of values in [-1, 1)): a model
+    /// tensor is checked (name, shape, dtype, finite values), a file that changed while it was
+    /// read is refused ([`LoadError::Changed`]), and the forward pass runs on four
+    /// probe windows (zeros, pseudo-random, and at [`PROBE_AMPLITUDE_MV`]): a model
     /// whose outputs are not finite there is refused. Errors name the file.
     pub fn load_with_limits(path: impl AsRef<Path>, limits: &LoadLimits) -> Result<Model, LoadError> {
         let path = path.as_ref();
@@ -184,11 +205,15 @@ impl Model {
         if declared > limits.max_bytes {
             return Err(too_large(declared));
         }
+        let before = f.metadata().map_err(io)?;
         let mut bytes = Vec::new();
         // Read at most one byte past the limit, whatever the file system said.
-        f.take(limits.max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+        (&f).take(limits.max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
         if bytes.len() as u64 > limits.max_bytes {
             return Err(too_large(bytes.len() as u64));
+        }
+        if let Some(what) = changed(&before, &f.metadata().map_err(io)?, bytes.len() as u64) {
+            return Err(LoadError::Changed { file, what });
         }
         Self::from_safetensors_bytes_with_limits(&bytes, &file, limits)
     }
@@ -337,9 +362,10 @@ impl Model {
         Ok(Model { spec, plan, params, metadata: BTreeMap::new(), footprint, limits, packed: PackCache::default() })
     }
 
-    /// Runs the forward pass on the probe windows (zeros, then a fixed pseudo-random window in
-    /// [-1, 1)) on one thread and refuses non-finite outputs. Costs two windows' compute (Table
-    /// I: about 2.3 GFLOP) and one batch-1 session's scratch, both within the limits.
+    /// Runs the forward pass on the probe windows (zeros, a fixed pseudo-random window in
+    /// [-1, 1), the same scaled to [`PROBE_AMPLITUDE_MV`], and channels held at +/- that) on one
+    /// thread and refuses non-finite outputs. Costs four windows' compute (Table I: about 4.7
+    /// GFLOP) and one batch-1 session's scratch, both within the limits.
     fn probe(self, file: &str) -> Result<Model, LoadError> {
         let model = Arc::new(self);
         let verdict = (|| {
@@ -351,9 +377,13 @@ impl Model {
             let mut window = vec![0.0f32; model.window_len()];
             let mut out = vec![0.0f32; model.num_classes()];
             let mut rng = SplitMix64(PROBE_SEED);
-            for probe in ["zeros", "pseudo-random"] {
-                if probe != "zeros" {
-                    window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32);
+            let channels = model.spec().input.channels.max(1);
+            for probe in ["zeros", "pseudo-random", "pseudo-random at the largest amplitude", "channels at both rails"] {
+                match probe {
+                    "zeros" => {}
+                    "pseudo-random" => window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32),
+                    "pseudo-random at the largest amplitude" => window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32 * PROBE_AMPLITUDE_MV),
+                    _ => window.iter_mut().enumerate().for_each(|(i, v)| *v = if (i % channels) % 2 == 0 { PROBE_AMPLITUDE_MV } else { -PROBE_AMPLITUDE_MV }),
                 }
                 // Lengths match the model by construction; a mismatch would be a bug here.
                 if let Err(e) = session.run_one(&window, &mut out) {

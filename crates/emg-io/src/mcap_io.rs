@@ -83,6 +83,10 @@ pub struct VoteMsg {
     pub class: u32,
     /// True if a class held the majority, false if it is the latest-class fallback.
     pub majority: bool,
+    /// A window rejected with no rest class: the hand relaxed (`class` is the window's
+    /// arg-max). Absent in recordings made before it existed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub uncertain: bool,
 }
 
 /// Five finger values in [0, 1].
@@ -141,7 +145,7 @@ pub const CHANNELS: [(&str, &str, &str); 6] = [
 
 const RAW_SCHEMA: &str = r#"{"title":"emg_hand.RawChunk","type":"object","properties":{"seq":{"type":"integer"},"timestamp_ns":{"type":"integer"},"sample_rate_hz":{"type":"number"},"channels":{"type":"integer"},"frames":{"type":"integer"},"data":{"type":"array","items":{"type":"number"}},"labels":{"type":"array","items":{"type":"integer"}},"mean_abs":{"type":"array","items":{"type":"number"}}},"required":["seq","timestamp_ns","sample_rate_hz","channels","frames","data","labels","mean_abs"]}"#;
 const PREDICTION_SCHEMA: &str = r#"{"title":"emg_hand.Prediction","type":"object","properties":{"timestamp_ns":{"type":"integer"},"window_seq":{"type":"integer"},"class":{"type":"integer"},"probabilities":{"type":"array","items":{"type":"number"}}},"required":["timestamp_ns","window_seq","class","probabilities"]}"#;
-const VOTE_SCHEMA: &str = r#"{"title":"emg_hand.Vote","type":"object","properties":{"timestamp_ns":{"type":"integer"},"class":{"type":"integer"},"majority":{"type":"boolean"}},"required":["timestamp_ns","class","majority"]}"#;
+const VOTE_SCHEMA: &str = r#"{"title":"emg_hand.Vote","type":"object","properties":{"timestamp_ns":{"type":"integer"},"class":{"type":"integer"},"majority":{"type":"boolean"},"uncertain":{"type":"boolean"}},"required":["timestamp_ns","class","majority"]}"#;
 const FINGERS_SCHEMA: &str = r#"{"title":"emg_hand.Fingers","type":"object","properties":{"timestamp_ns":{"type":"integer"},"thumb":{"type":"number"},"index":{"type":"number"},"middle":{"type":"number"},"ring":{"type":"number"},"little":{"type":"number"}},"required":["timestamp_ns","thumb","index","middle","ring","little"]}"#;
 const EVENT_SCHEMA: &str = r#"{"title":"emg_hand.Event","type":"object","properties":{"timestamp_ns":{"type":"integer"},"kind":{"type":"string"},"detail":{"type":"string"},"label":{"type":["integer","null"]}},"required":["timestamp_ns","kind","detail"]}"#;
 
@@ -705,10 +709,25 @@ fn chunk_extent(avail: &[u8]) -> Option<Option<u64>> {
 /// Whether a chunk record whose length runs past the end of the file looks like the torn last
 /// chunk of a killed recorder: its header, as far as it is there, agrees with its length.
 fn torn_chunk(avail: &[u8], record_len: u64) -> bool {
+    if record_len == PLACEHOLDER && placeholder_chunk(avail) {
+        return true;
+    }
     match chunk_extent(avail) {
         None => true,
         Some(implied) => implied == Some(record_len),
     }
+}
+
+/// The all-ones length the `mcap` writer puts in a chunk it has started and not yet closed.
+const PLACEHOLDER: u64 = u64::MAX;
+
+/// Whether the start of a chunk record is the writer's placeholder header: every size field
+/// that is there is all ones (the writer overwrites them when it closes the chunk).
+fn placeholder_chunk(avail: &[u8]) -> bool {
+    let all_ones = |at: usize| le_u64(avail, at).is_none_or(|v| v == PLACEHOLDER);
+    let clen = le_u32(avail, 28).map(|c| c as usize);
+    // uncompressed size at 16, then the compressed size after the compression string
+    all_ones(16) && clen.is_none_or(|c| c <= 16 && all_ones(32 + c))
 }
 
 /// The largest uncompressed size believed of a compressed chunk: a larger claim is damage.
@@ -804,6 +823,11 @@ fn check_raw(r: &RawChunkMsg) -> Result<(), String> {
     }
     if r.mean_abs.len() as u64 != channels {
         return Err(format!("{} mean_abs values for {channels} channels", r.mean_abs.len()));
+    }
+    // JSON has no NaN or infinity (the recorder writes neither); a number past the f32 range
+    // (1e39) would decode to one.
+    if let Some(i) = r.data.iter().position(|v| !v.is_finite()) {
+        return Err(format!("sample {i} (frame {}, channel {}) is {}: not a finite number of mV", i / r.channels.max(1) as usize, i % r.channels.max(1) as usize, r.data[i]));
     }
     if r.seq.checked_add(frames).is_none() {
         return Err(format!("seq {} + {frames} frames overflows", r.seq));
@@ -1537,6 +1561,13 @@ mod tests {
 
     /// What replay, calibration and training compute from a raw chunk cannot overflow or read a
     /// label as something else: such chunks are refused, naming the field.
+    #[test]
+    fn a_raw_chunk_with_a_sample_past_the_f32_range_is_refused_naming_it() {
+        let json = r#"{"timestamp_ns":0,"seq":0,"frames":2,"channels":2,"sample_rate_hz":2000.0,"data":[0.1,1e39,0.2,0.3],"labels":[-1,-1],"mean_abs":[0.1,0.1]}"#;
+        let r: RawChunkMsg = serde_json::from_str(json).unwrap();
+        assert_eq!(check_raw(&r), Err("sample 1 (frame 0, channel 1) is inf: not a finite number of mV".to_string()));
+    }
+
     #[test]
     fn a_raw_chunk_whose_time_overflows_or_whose_labels_are_not_classes_is_refused() {
         let ok = RawChunkMsg { seq: 0, timestamp_ns: 0, sample_rate_hz: 2000.0, channels: 2, frames: 3, data: vec![0.0; 6], labels: vec![-1, 0, 255], mean_abs: vec![0.0; 2] };

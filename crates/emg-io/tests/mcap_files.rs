@@ -30,7 +30,7 @@ fn record(path: &PathBuf, seconds: f64, compression: Compression, finish: bool) 
         if k % 10 == 0 {
             let ts = c.timestamp_ns;
             rec.prediction(&PredictionMsg { timestamp_ns: ts, window_seq: c.first_seq, class: 3, probabilities: vec![0.1; 15] }).unwrap();
-            rec.vote(&VoteMsg { timestamp_ns: ts, class: 3, majority: true }).unwrap();
+            rec.vote(&VoteMsg { timestamp_ns: ts, class: 3, majority: true, uncertain: false }).unwrap();
             rec.command(&FingersMsg::new(ts, [0.0, 0.0, 0.0, 1.0, 0.0])).unwrap();
             rec.position(&FingersMsg::new(ts, [0.0, 0.0, 0.1, 0.9, 0.0])).unwrap();
         }

@@ -258,12 +258,16 @@ struct PyVoter(aggregator::Voter);
 #[pymethods]
 impl PyVoter {
     #[new]
-    #[pyo3(signature = (n = 5, classes = 15, reject_below = None, rest_class = 0))]
-    fn new(n: usize, classes: usize, reject_below: Option<f32>, rest_class: usize) -> PyResult<Self> {
+    #[pyo3(signature = (n = 5, classes = 15, reject_below = None, rest_class = None))]
+    fn new(n: usize, classes: usize, reject_below: Option<f32>, rest_class: Option<usize>) -> PyResult<Self> {
         let size = aggregator::FifoSize::new(n).map_err(|e| VoterError::new_err(e.to_string()))?;
         let mut v = aggregator::Voter::new(size, classes).map_err(|e| VoterError::new_err(e.to_string()))?;
         if let Some(t) = reject_below {
-            let r = aggregator::Rejection::new(t, rest_class).map_err(|e| VoterError::new_err(e.to_string()))?;
+            let r = match rest_class {
+                Some(c) => aggregator::Rejection::to_class(t, c),
+                None => aggregator::Rejection::relax(t),
+            };
+            let r = r.map_err(|e| VoterError::new_err(e.to_string()))?;
             v = v.with_rejection(r).map_err(|e| VoterError::new_err(e.to_string()))?;
         }
         Ok(PyVoter(v))
@@ -275,17 +279,18 @@ impl PyVoter {
         Ok((o.class, o.source == aggregator::VoteSource::Majority))
     }
 
-    /// Pushes the arg-max of probabilities (with rejection if configured).
-    fn push_probabilities(&mut self, probs: Vec<f32>) -> PyResult<(usize, bool)> {
+    /// Pushes the arg-max of probabilities (with rejection if configured); the class is None
+    /// for a window rejected without a rest class (the hand relaxes).
+    fn push_probabilities(&mut self, probs: Vec<f32>) -> PyResult<(Option<usize>, bool)> {
         let o = self.0.push_probabilities(&probs).map_err(|e| VoterError::new_err(e.to_string()))?;
-        Ok((o.class, o.source == aggregator::VoteSource::Majority))
+        Ok((if o.uncertain { None } else { Some(o.class) }, o.source == aggregator::VoteSource::Majority))
     }
 
     /// Votes over a whole sequence of predicted classes (a fresh FIFO).
     #[staticmethod]
     #[pyo3(signature = (classes, n = 5, num_classes = 15))]
     fn vote_sequence(classes: Vec<usize>, n: usize, num_classes: usize) -> PyResult<Vec<usize>> {
-        let mut v = PyVoter::new(n, num_classes, None, 0)?;
+        let mut v = PyVoter::new(n, num_classes, None, None)?;
         classes.into_iter().map(|c| v.push(c).map(|o| o.0)).collect()
     }
 

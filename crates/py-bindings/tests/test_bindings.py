@@ -157,6 +157,10 @@ def test_voter_and_table():
     assert Voter.vote_sequence([1, 1, 2, 1, 2, 2, 2], 5, 15) == [1, 1, 2, 1, 1, 2, 2]
     v = Voter(3, 15, reject_below=0.6, rest_class=0)
     assert v.push_probabilities([0.05] * 14 + [0.3])[0] == 0  # rejected -> rest class 0
+    # Without a rest class a rejected window is no class (the hand relaxes), never class 0.
+    u = Voter(3, 15, reject_below=0.6)
+    assert u.push_probabilities([0.05] * 14 + [0.3]) == (None, False)
+    assert u.push_probabilities([0.0] * 14 + [1.0]) == (14, False)
     table = finger_table()
     assert table[9] == ("Hand Close", [1.0] * 5)
     assert finger_table(verbatim=True)[9][1] == [0.0] * 5

@@ -39,7 +39,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Coun
             Err(ReadError::Transient(e)) => {
                 if !failing {
                     failing = true;
-                    eprintln!("source: {e}");
+                    log::warn!("source: {e}");
                     send(&health, Health::event(Stage::Source, FaultKind::SourceError, -1, None))?;
                 }
                 std::thread::sleep(Duration::from_millis(5));
