@@ -360,7 +360,7 @@ mod tests {
             cfg.voter.rest_class = Some("Rest".into());
             let e = Decision::new(&cfg, &paper).unwrap_err().to_string();
             assert!(e.starts_with("voter.rest_class is \"Rest\"; the model ") && e.contains("has no such class (its classes: Thumb, "), "{e}");
-            cfg.voter.rest_class = Some("Hand Open".into());
+            cfg.voter.rest_class = Some("Ring".into());
             assert!(Decision::new(&cfg, &paper).is_ok());
         }
     }

@@ -539,7 +539,7 @@ fn record_paths_are_refused_before_the_hand_and_a_full_disk_stops_only_the_recor
         return;
     }
     assert!(out.status.success(), "a full disk ended the run: {:?}\n{stdout}\n{stderr}", out.status);
-    assert!(stderr.contains("No space left on device") && stderr.contains("the hand stays under control"), "{stderr}");
+    assert!(stderr.contains("r.mcap stopped: ") && stderr.contains("the hand stays under control"), "{stderr}");
     assert!(stdout.contains("stopped early") && stdout.contains("hand left in its safe state (relax)"), "{stdout}");
     // It ran its whole duration, not to the full disk: 10 s at a 100 ms hop is ~100 windows.
     assert!(field(&stdout, "stopped: ") > 60, "{stdout}");

@@ -241,9 +241,10 @@ fn csv_trials_import_calibrate_and_replay() {
     let (so, se) = text(&o);
     assert!(o.status.success(), "{so}{se}");
     assert!(so.contains("in 8 stream(s), 8 holds") && so.contains("recommended: voter.fifo = "), "{so}");
+    // Imported trials hold nothing classified live: replay says so and fails.
     let o = daemon(&["replay", out.to_str().unwrap(), "--hop", "200"]);
     let (so, se) = text(&o);
-    assert!(o.status.success() && so.contains("0 predictions and 0 votes compared"), "{so}{se}");
+    assert!(!o.status.success() && se.contains("nothing to compare"), "{so}{se}");
     // --write-config: the rest of the file kept; a file that does not parse left alone.
     let cfg_file = tmp("hand.toml");
     std::fs::write(&cfg_file, "# my hand\n[window]\nhop = 200\n").unwrap();

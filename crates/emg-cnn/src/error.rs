@@ -2,6 +2,13 @@
 //! `Copy` values that never allocate.
 
 use crate::limits::{human, total_text};
+
+fn peak_text(parts: &[u64; 5]) -> String {
+    match parts.iter().try_fold(0u64, |a, &b| a.checked_add(b)) {
+        Some(t) => format!("{t} bytes ({})", human(t)),
+        None => format!("more than {} bytes", u64::MAX),
+    }
+}
 use crate::spec::SpecError;
 
 /// A weights file (or an in-memory set of tensors) that cannot become a [`crate::Model`].
@@ -125,6 +132,20 @@ pub enum LoadError {
         file: String,
         /// Header length the file declares.
         bytes: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// Loading would hold more than [`crate::LoadLimits::max_bytes`] at its peak: checked from
+    /// the header before anything is decoded or allocated.
+    #[error(
+        "{file}: loading it would hold {} at its peak (the file {} + parameters {} + one packed copy {} + session scratch {} + the probe window {}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)",
+        peak_text(parts), human(parts[0]), human(parts[1]), human(parts[2]), human(parts[3]), human(parts[4]), human(*.limit)
+    )]
+    PeakTooLarge {
+        /// Path.
+        file: String,
+        /// Bytes of the file, the parameters, one packed copy, a session's scratch, the probe window.
+        parts: [u64; 5],
         /// The limit.
         limit: u64,
     },

@@ -143,6 +143,20 @@ const PROBE_SEED: u64 = 0x5EED_0FE3_C000_0001;
 /// signal check takes a window as saturated before the model sees it.
 pub const PROBE_AMPLITUDE_MV: f32 = 10.0;
 
+/// Checks what loading makes the process hold at its peak against the limit, before any of
+/// it is allocated: the file's bytes (`file_bytes`, 0 for tensors in memory), the decoded
+/// parameters, one packed copy of them (a session's kernel layout), one session's scratch and
+/// the probe window.
+fn check_peak(spec: &ModelSpec, fp: &Footprint, limits: &LoadLimits, file: &str, file_bytes: u64) -> Result<(), LoadError> {
+    let probe_bytes = (spec.input.time as u64).saturating_mul(spec.input.channels as u64).saturating_mul(4);
+    let parts = [file_bytes, fp.param_bytes, fp.param_bytes, fp.scratch_bytes_per_window, probe_bytes];
+    let peak = parts.iter().try_fold(0u64, |a, &b| a.checked_add(b));
+    match peak {
+        Some(p) if p <= limits.max_bytes => Ok(()),
+        _ => Err(LoadError::PeakTooLarge { file: file.to_string(), parts, limit: limits.max_bytes }),
+    }
+}
+
 /// Checks a footprint against limits; `file` names the model in the error.
 fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), LoadError> {
     match fp.total_bytes(1) {
@@ -161,6 +175,17 @@ fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), L
         return Err(LoadError::TooManyFlops { file: file.to_string(), flops: fp.flops_per_window, limit: limits.max_flops });
     }
     Ok(())
+}
+
+/// The data bytes a safetensors header (its JSON) says follow it: the largest tensor end.
+fn data_extent(header: &[u8]) -> Result<u64, String> {
+    let map: BTreeMap<String, serde_json::Value> = serde_json::from_slice(header).map_err(|e| format!("header is not a safetensors JSON header: {e}"))?;
+    let mut end = 0u64;
+    for (name, v) in map.iter().filter(|(k, _)| k.as_str() != "__metadata__") {
+        let e = v.get("data_offsets").and_then(|o| o.get(1)).and_then(serde_json::Value::as_u64);
+        end = end.max(e.ok_or_else(|| format!("tensor {name}: no data_offsets [start, end] in the header"))?);
+    }
+    Ok(end)
 }
 
 /// What differs between a file's status before and after it was read (`read` bytes), if
@@ -206,12 +231,29 @@ impl Model {
             return Err(too_large(declared));
         }
         let before = f.metadata().map_err(io)?;
+        // The header first: it says how many bytes follow, so nothing past them is read (a
+        // device or FIFO reports no size: `/dev/zero` is refused at its first 8 bytes).
+        let format = |reason: String| LoadError::Format { file: file.clone(), reason };
         let mut bytes = Vec::new();
-        // Read at most one byte past the limit, whatever the file system said.
-        (&f).take(limits.max_bytes.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
-        if bytes.len() as u64 > limits.max_bytes {
-            return Err(too_large(bytes.len() as u64));
+        (&f).take(8).read_to_end(&mut bytes).map_err(io)?;
+        let Ok(len) = <[u8; 8]>::try_from(&bytes[..]) else {
+            return Err(format(format!("{} bytes: shorter than the 8-byte length that starts a safetensors file", bytes.len())));
+        };
+        let header_len = u64::from_le_bytes(len);
+        if header_len > limits.max_header_bytes {
+            return Err(LoadError::HeaderTooLarge { file, bytes: header_len, limit: limits.max_header_bytes });
         }
+        (&f).take(header_len).read_to_end(&mut bytes).map_err(io)?;
+        if (bytes.len() as u64) < 8 + header_len {
+            return Err(format(format!("the file ends inside its {header_len}-byte header")));
+        }
+        let data_len = data_extent(&bytes[8..]).map_err(format)?;
+        let total = (8 + header_len).saturating_add(data_len);
+        if total > limits.max_bytes {
+            return Err(too_large(total));
+        }
+        // One byte past what the header names, so that trailing bytes are seen (and refused).
+        (&f).take(data_len.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
         if let Some(what) = changed(&before, &f.metadata().map_err(io)?, bytes.len() as u64) {
             return Err(LoadError::Changed { file, what });
         }
@@ -258,6 +300,7 @@ impl Model {
         let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: file_s(), source })?;
         // Before a single tensor is decoded: does the architecture fit at all?
         check_limits(&footprint, limits, file)?;
+        check_peak(&spec, &footprint, limits, file, bytes.len() as u64)?;
         let expected: HashMap<String, Vec<usize>> = expected_tensors(&plan).into_iter().collect();
 
         // The file and its metadata must agree: no tensor may be left unused.
@@ -310,6 +353,7 @@ impl Model {
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
         let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
         check_limits(&footprint, limits, MEMORY)?;
+        check_peak(&spec, &footprint, limits, MEMORY, 0)?;
         let get = |name: &str| Ok(tensors(name).map(|t| (t.shape.to_vec(), Cow::Borrowed(t.data))));
         Self::build(spec, plan, footprint, *limits, get, MEMORY)?.probe(MEMORY)
     }

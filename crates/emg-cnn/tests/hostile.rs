@@ -584,3 +584,58 @@ fn fuzz_corpus_of_known_hostile_files_never_panics() {
         one_case(&noise, len, &mut tally);
     }
 }
+
+/// A model that is finite on small windows but overflows on real EMG amplitudes (a few mV) is
+/// refused at load: the probes include a window at 10 mV and channels at both rails. Zero
+/// biases make the network's logits grow with the amplitude, so as its weights grow there is
+/// a model that passes the [-1, 1) probe and fails the 10 mV ones; before, it loaded, and each
+/// window above 1 mV sent the hand to its fault state as "rejected IPC messages".
+#[test]
+fn a_model_finite_below_1_mv_but_not_at_10_mv_is_refused_at_load() {
+    let mut refused_at_amplitude = None;
+    let mut w = 1e3f32;
+    while w < 1e36 && refused_at_amplitude.is_none() {
+        match Model::load(write_bytes("amplitude.safetensors", &tiny_with(w, 0.0))) {
+            Ok(_) => {}
+            Err(LoadError::NonFiniteOutput { probe: "pseudo-random at the largest amplitude" | "channels at both rails", .. }) => refused_at_amplitude = Some(w),
+            Err(LoadError::NonFiniteOutput { probe, .. }) => panic!("weights {w:e} failed the {probe} probe before any amplitude probe"),
+            Err(e) => panic!("{e}"),
+        }
+        w *= 2.0;
+    }
+    let w = refused_at_amplitude.expect("no weight scale overflowed at 10 mV only");
+    let (_, msg) = load_err("amplitude.safetensors", &tiny_with(w, 0.0), &LoadLimits::DEFAULT);
+    assert!(msg.contains("outputs are not finite on a probe window (pseudo-random at the largest amplitude)") || msg.contains("(channels at both rails)"), "{msg}");
+}
+
+/// The 756-byte file: an input of 2^26 x 8 samples reduced by one stride-2^26
+/// convolution. Its session scratch (2 GiB) fits the 4 GiB limit, but loading also holds the
+/// probe window (2 GiB more): refused from the header, before any of it is allocated. Before,
+/// the daemon aborted after 46 s and 4.2 GB ("memory allocation of 2147483648 bytes failed").
+#[test]
+fn a_tiny_file_whose_window_needs_gigabytes_is_refused_from_its_header() {
+    let spec = small_spec(
+        1 << 26,
+        8,
+        serde_json::json!([
+            {"type": "conv1d", "filters": 3, "kernel": 1, "stride": 1u64 << 26, "padding": "valid"},
+            {"type": "flatten"},
+            {"type": "softmax"}
+        ]),
+        3,
+    );
+    let bytes = crafted(&spec, &[("layers.0.weight", serde_json::json!([1, 8, 3]), 24), ("layers.0.bias", serde_json::json!([3]), 3)], 0.1);
+    assert!(bytes.len() < 1000, "{}", bytes.len());
+    let (e, msg) = load_err("hugewindow.safetensors", &bytes, &LoadLimits::DEFAULT);
+    let LoadError::PeakTooLarge { parts, .. } = e else { panic!("{msg}") };
+    assert_eq!(parts[4], (1u64 << 29) * 4, "the probe window: {msg}");
+    assert!(msg.contains("the probe window 2.0 GiB") && msg.contains("above the limit of 4294967296 bytes"), "{msg}");
+}
+
+/// A device with no size (`--model /dev/zero`) is refused at its first bytes, naming it; before,
+/// 4 GiB of zeros were read (17 s) before the size limit said no.
+#[test]
+fn a_device_with_no_size_is_refused_at_its_header() {
+    let e = Model::load("/dev/zero").unwrap_err().to_string();
+    assert!(e.starts_with("/dev/zero: ") && e.contains("safetensors JSON header"), "{e}");
+}

@@ -25,7 +25,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Read};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -1430,9 +1430,18 @@ pub fn read_session_with(path: impl AsRef<Path>, limits: &ReadLimits) -> Result<
         let what = format!("the file itself is {len} bytes");
         return Err(McapIoError::TooLarge { file, needed: len, allowed: limits.max_bytes, what, basis: limits.basis.clone() });
     }
-    let buf = std::fs::read(path).map_err(io)?;
-    if buf.len() < MAGIC.len() || &buf[..MAGIC.len()] != MAGIC {
+    // The magic first, then at most one byte past the bound: a device or FIFO (`/dev/zero`)
+    // reports no size and would otherwise be read until memory runs out.
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut buf = Vec::new();
+    (&mut f).take(MAGIC.len() as u64).read_to_end(&mut buf).map_err(io)?;
+    if buf.len() < MAGIC.len() || buf[..] != MAGIC[..] {
         return Err(McapIoError::NotMcap { file });
+    }
+    f.take(limits.max_bytes.saturating_sub(MAGIC.len() as u64).saturating_add(1)).read_to_end(&mut buf).map_err(io)?;
+    if buf.len() as u64 > limits.max_bytes {
+        let what = format!("the file holds more than {} bytes", limits.max_bytes);
+        return Err(McapIoError::TooLarge { file, needed: buf.len() as u64, allowed: limits.max_bytes, what, basis: limits.basis.clone() });
     }
     let ends_with_magic = buf.len() >= 2 * MAGIC.len() + RECORD_HEADER && buf[buf.len() - MAGIC.len()..] == MAGIC[..];
     let mut r = Reader {

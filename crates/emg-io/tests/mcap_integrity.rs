@@ -540,3 +540,11 @@ fn fuzzed_files_never_panic_and_never_pass_as_intact() {
         per.join("; ")
     );
 }
+
+/// `replay /dev/zero`: a device with no size is refused at its first 8 bytes, not read until
+/// the memory bound (17 s of zeros before).
+#[test]
+fn a_device_with_no_size_is_refused_at_its_magic() {
+    let e = read_session("/dev/zero").unwrap_err().to_string();
+    assert!(e.starts_with("/dev/zero: not an MCAP file"), "{e}");
+}
