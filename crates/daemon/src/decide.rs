@@ -388,6 +388,31 @@ mod tests {
         assert_eq!(fingers, [1.0; 5]);
     }
 
+    /// A model finite on its load probes that overflows on a window they did not cover (one
+    /// sample near the f32 limit, under the saturation fraction) is a fault of its own, named,
+    /// not a vote on NaN probabilities (before: "rejected IPC messages" downstream, and between
+    /// them a uniform output drove class 0).
+    #[test]
+    fn a_non_finite_model_output_is_a_fault_of_its_own() {
+        let mut cfg = Config::default();
+        cfg.model.threads = 1.into();
+        cfg.safety.saturation_fraction = 0.5;
+        let tiny = Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../emg-cnn/tests/fixtures/tiny.safetensors")).unwrap();
+        let mut clf = Classifier::new(&cfg, Arc::new(tiny)).unwrap();
+        let c = clf.channels();
+        let mut data: Vec<f32> = (0..20 * c).map(|i| 0.2 * ((i * 7919 % 97) as f32 / 97.0 - 0.5)).collect();
+        let chunk = Chunk { frames: 20, first_seq: 0, timestamp_ns: 0 };
+        assert!(clf.feed(&chunk, &data).unwrap().due.is_some());
+        assert!(matches!(clf.classify(), Classified::Ok { .. }), "a plain window classifies");
+        data[19 * c] = f32::MAX;
+        let next = Chunk { frames: 20, first_seq: 20, timestamp_ns: 100_000_000 };
+        assert!(clf.feed(&next, &data).unwrap().due.is_some());
+        match clf.classify() {
+            Classified::Fault { kind, .. } => assert_eq!(kind, FaultKind::ModelOutput),
+            Classified::Ok { class } => panic!("classified as {class} with probabilities {:?}", clf.probabilities()),
+        }
+    }
+
     #[test]
     fn feed_refuses_a_chunk_from_the_past_and_resets_on_a_gap() {
         let mut cfg = Config::default();

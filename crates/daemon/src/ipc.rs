@@ -26,7 +26,7 @@ pub type EventFactory<S> = iceoryx2::service::port_factory::event::PortFactory<S
 /// The iceoryx2 configuration every process of the project uses (daemon, recorder, control):
 /// files carry a per-user prefix and live under a per-user root directory, so that another
 /// user's processes neither collide with this user's daemons nor can pre-create their files
-/// (see `os::check_shared_memory`).
+/// (see `shm::check_shared_memory`).
 pub fn iceoryx2_config() -> anyhow::Result<iceoryx2::config::Config> {
     use iceoryx2_bb_container::semantic_string::SemanticString;
     let uid = crate::os::uid();
@@ -44,11 +44,12 @@ pub fn iceoryx2_config() -> anyhow::Result<iceoryx2::config::Config> {
 /// handles SIGINT / SIGTERM / SIGHUP itself (`os::signals`).
 pub fn node<S: Service>() -> anyhow::Result<Node<S>> {
     let cfg = iceoryx2_config()?;
+    crate::shm::check_management_segment()?;
     NodeBuilder::new()
         .config(&cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<S>()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}"))
+        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}{}", crate::shm::management_segments_note()))
 }
 
 /// Service name `emg_hand/<instance>/<leaf>`.

@@ -49,6 +49,7 @@ pub mod monitor;
 pub mod os;
 pub mod payload;
 pub mod recording;
+pub mod shm;
 pub mod replay;
 pub mod stage;
 pub mod tui;
@@ -237,11 +238,16 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     cfg.validate_for_rate(model.spec().sample_rate_hz, "<configuration>")?;
     let decision = decide::Decision::new(cfg, &model.spec().class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
+    // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile) is
+    // said and ends the start before the hand is opened.
+    shm::check_room("the daemon")?;
+    let start_guard = shm::StartGuard::new();
     let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.
     let _ = node.try_cleanup_dead_nodes();
     let _claim = claim::<S>(&node, &cfg.ipc.instance)?;
-    os::check_shared_memory()?;
+    shm::check_shared_memory()?;
+    drop(start_guard);
     let sup = Arc::new(Supervision::default());
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());

@@ -215,10 +215,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Some(Cmd::Record { out, duration, overwrite }) => {
             let cfg = config(&cli)?;
+            emg_daemon::os::install_signal_handlers();
+            // A recorder's ports are shared memory too: room first, and a SIGBUS said, not silent.
+            emg_daemon::shm::check_room("a recorder")?;
+            let _shm_guard = emg_daemon::shm::StartGuard::new();
             if !emg_daemon::daemon_running::<ipc::Service>(&cfg.ipc.instance) {
                 anyhow::bail!("record: no daemon runs on instance {:?} (start one, or name its instance with --instance)", cfg.ipc.instance);
             }
-            emg_daemon::os::install_signal_handlers();
             // A recorder is an observer: off the daemon's engine core, like its own observer.
             let layout = emg_daemon::os::Layout::plan(&cfg.realtime);
             let _cpus = layout.observe_here();

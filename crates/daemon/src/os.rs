@@ -112,33 +112,6 @@ pub fn private_runtime_dir() -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
-/// Checks iceoryx2's POSIX shared-memory files of this user's prefix (`/dev/shm/iox2_emg<uid>_*`):
-/// one owned by another user is refused (it could feed or block the daemon), and any with group
-/// or other permissions is narrowed to 0600. iceoryx2 creates one segment (`*.global_mgmt`, its
-/// node counter) world-writable by design; another user who wrote into it stopped every later
-/// start (`UnableToGenerateUniqueNodeId`).
-pub fn check_shared_memory() -> anyhow::Result<()> {
-    use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let uid = uid();
-    let prefix = format!("iox2_emg{uid}_");
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Ok(()) };
-    for e in entries.flatten() {
-        let name = e.file_name();
-        if !name.to_string_lossy().starts_with(&prefix) {
-            continue;
-        }
-        let path = e.path();
-        let Ok(m) = std::fs::symlink_metadata(&path) else { continue };
-        if m.uid() != uid {
-            anyhow::bail!("shared-memory file {} belongs to uid {}, not to this user (uid {uid}): another user may be interfering with the daemon; remove it (as root)", path.display(), m.uid());
-        }
-        if m.permissions().mode() & 0o077 != 0 {
-            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(|e| anyhow::anyhow!("narrowing {} to mode 600: {e}", path.display()))?;
-        }
-    }
-    Ok(())
-}
-
 /// The role of a pipeline thread in the real-time layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {

@@ -546,3 +546,64 @@ fn record_paths_are_refused_before_the_hand_and_a_full_disk_stops_only_the_recor
     let s = emg_io::mcap_io::read_session(&copy).unwrap();
     assert!(s.recovery.damaged.is_empty() && s.raw().count() > 0, "{:?}", s.recovery);
 }
+
+/// Runs `script` with `sh` in a private mount namespace (so that it may mount its own
+/// /dev/shm), `$DAEMON` naming the binary; `None` where this machine gives no such namespace.
+fn in_private_mounts(script: &str) -> Option<std::process::Output> {
+    let out = Command::new("unshare").args(["-m", "sh", "-c", script]).env("DAEMON", env!("CARGO_BIN_EXE_daemon")).output().ok()?;
+    if out.status.code() == Some(77) {
+        println!("skipped: no private mount namespace here ({})", String::from_utf8_lossy(&out.stderr));
+        return None;
+    }
+    Some(out)
+}
+
+/// A full /dev/shm (any local user can fill it: mode 1777) refuses the start naming /dev/shm
+/// and the figures, and one that fills while the daemon starts ends it with a line that says
+/// so, never with a silent SIGBUS (rc 135, 7 of 7 before). A daemon that did start runs on.
+#[test]
+fn a_full_dev_shm_refuses_the_start_naming_it_never_a_silent_sigbus() {
+    let _g = serial();
+    let run = r#"mount -t tmpfs -o size=1m tmpfs /dev/shm || exit 77
+"$DAEMON" --sim --quiet --hop 200 --threads 1 --duration 2 --instance full_shm; echo "rc=$?""#;
+    let Some(out) = in_private_mounts(run) else { return };
+    let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(so.contains("rc=1"), "{so}\n{se}");
+    assert!(se.contains("/dev/shm has ") && se.contains("MB free of 1.0 MB") && se.contains("needs about 8.4 MB"), "{se}");
+    // Filled while it starts, at five moments: a start that is refused says why (rc 1); one that
+    // got its services runs to its end (rc 0). Never a signal.
+    for delay_ms in [0, 150, 400, 800, 1500] {
+        let fill = format!(
+            r#"mount -t tmpfs -o size=12m tmpfs /dev/shm || exit 77
+"$DAEMON" --sim --quiet --hop 200 --threads 1 --duration 3 --instance filling & d=$!
+sleep {}; dd if=/dev/zero of=/dev/shm/fill bs=64k 2>/dev/null
+wait $d; echo "rc=$?""#,
+            delay_ms as f64 / 1000.0
+        );
+        let Some(out) = in_private_mounts(&fill) else { return };
+        let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        let said = se.contains("/dev/shm") && (se.contains("SIGBUS while creating") || se.contains("MB free of"));
+        assert!(so.contains("rc=0") || (so.contains("rc=1") && said), "filled after {delay_ms} ms: {so}\n{se}");
+    }
+}
+
+/// iceoryx2's node-id segment has the same name for every user and boot: one created first by
+/// another user (here uid 65534, mode 666, garbage inside) is named with its owner, not left
+/// to fail as `UnableToGenerateUniqueNodeId` (which named neither).
+#[test]
+fn a_node_id_segment_another_user_made_is_named_with_its_owner() {
+    let _g = serial();
+    let script = r#"mount -t tmpfs -o size=64m tmpfs /dev/shm || exit 77
+"$DAEMON" --sim --quiet --hop 200 --threads 1 --duration 4 --instance mgmt >/dev/null 2>&1 & d=$!
+n=""; i=0
+while [ -z "$n" ] && [ $i -lt 400 ]; do n=$(ls /dev/shm | grep 'global_mgmt$' | head -1); i=$((i+1)); sleep 0.05; done
+wait $d
+[ -n "$n" ] || { echo "no global_mgmt segment seen"; exit 1; }
+rm -f "/dev/shm/$n"; head -c 4096 /dev/urandom > "/dev/shm/$n"; chown 65534 "/dev/shm/$n"; chmod 666 "/dev/shm/$n"
+"$DAEMON" --sim --quiet --hop 200 --threads 1 --duration 2 --instance mgmt; echo "rc=$?"; echo "name=$n""#;
+    let Some(out) = in_private_mounts(script) else { return };
+    let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(so.contains("rc=1"), "{so}\n{se}");
+    let name = so.split("name=").nth(1).unwrap_or("").trim();
+    assert!(!name.is_empty() && se.contains(name) && se.contains("belongs to uid 65534 (mode 666)"), "{so}\n{se}");
+}

@@ -4,7 +4,9 @@
 use crate::limits::{human, total_text};
 
 fn peak_text(parts: &[u64; 5]) -> String {
-    match parts.iter().try_fold(0u64, |a, &b| a.checked_add(b)) {
+    let decoding = parts[0].checked_add(parts[1]);
+    let probing = parts[1..].iter().try_fold(0u64, |a, &b| a.checked_add(b));
+    match decoding.zip(probing).map(|(d, p)| d.max(p)) {
         Some(t) => format!("{t} bytes ({})", human(t)),
         None => format!("more than {} bytes", u64::MAX),
     }
@@ -138,7 +140,7 @@ pub enum LoadError {
     /// Loading would hold more than [`crate::LoadLimits::max_bytes`] at its peak: checked from
     /// the header before anything is decoded or allocated.
     #[error(
-        "{file}: loading it would hold {} at its peak (the file {} + parameters {} + one packed copy {} + session scratch {} + the probe window {}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)",
+        "{file}: loading it would hold {} at its peak (decoding: the file {} + parameters {}; probing: parameters + one packed copy {} + session scratch {} + the probe window {}), above the limit of {limit} bytes ({}, LoadLimits::max_bytes)",
         peak_text(parts), human(parts[0]), human(parts[1]), human(parts[2]), human(parts[3]), human(parts[4]), human(*.limit)
     )]
     PeakTooLarge {

@@ -144,13 +144,15 @@ const PROBE_SEED: u64 = 0x5EED_0FE3_C000_0001;
 pub const PROBE_AMPLITUDE_MV: f32 = 10.0;
 
 /// Checks what loading makes the process hold at its peak against the limit, before any of
-/// it is allocated: the file's bytes (`file_bytes`, 0 for tensors in memory), the decoded
-/// parameters, one packed copy of them (a session's kernel layout), one session's scratch and
-/// the probe window.
+/// it is allocated: while decoding, the file's bytes (`file_bytes`, 0 for tensors in memory)
+/// and the decoded parameters; while probing, the parameters, one packed copy of them (a
+/// session's kernel layout), one session's scratch and the probe window.
 fn check_peak(spec: &ModelSpec, fp: &Footprint, limits: &LoadLimits, file: &str, file_bytes: u64) -> Result<(), LoadError> {
     let probe_bytes = (spec.input.time as u64).saturating_mul(spec.input.channels as u64).saturating_mul(4);
     let parts = [file_bytes, fp.param_bytes, fp.param_bytes, fp.scratch_bytes_per_window, probe_bytes];
-    let peak = parts.iter().try_fold(0u64, |a, &b| a.checked_add(b));
+    let decoding = file_bytes.checked_add(fp.param_bytes);
+    let probing = parts[1..].iter().try_fold(0u64, |a, &b| a.checked_add(b));
+    let peak = decoding.zip(probing).map(|(d, p)| d.max(p));
     match peak {
         Some(p) if p <= limits.max_bytes => Ok(()),
         _ => Err(LoadError::PeakTooLarge { file: file.to_string(), parts, limit: limits.max_bytes }),
@@ -257,7 +259,11 @@ impl Model {
         if let Some(what) = changed(&before, &f.metadata().map_err(io)?, bytes.len() as u64) {
             return Err(LoadError::Changed { file, what });
         }
-        Self::from_safetensors_bytes_with_limits(&bytes, &file, limits)
+        // The file's bytes are freed before the probe: they and the probe's buffers are never
+        // held at once.
+        let model = Self::decode_safetensors(&bytes, &file, limits)?;
+        drop(bytes);
+        model.probe(&file)
     }
 
     /// Parses a safetensors file already in memory; `file` names it in errors. Within
@@ -268,6 +274,12 @@ impl Model {
 
     /// [`Model::from_safetensors_bytes`] within `limits` (see [`Model::load_with_limits`]).
     pub fn from_safetensors_bytes_with_limits(bytes: &[u8], file: &str, limits: &LoadLimits) -> Result<Model, LoadError> {
+        Self::decode_safetensors(bytes, file, limits)?.probe(file)
+    }
+
+    /// The model a safetensors file describes, decoded and checked, not yet probed (so that a
+    /// caller can free the file's bytes first).
+    fn decode_safetensors(bytes: &[u8], file: &str, limits: &LoadLimits) -> Result<Model, LoadError> {
         let file_s = || file.to_string();
         if bytes.len() as u64 > limits.max_bytes {
             return Err(LoadError::FileTooLarge { file: file_s(), bytes: bytes.len() as u64, limit: limits.max_bytes });
@@ -331,7 +343,7 @@ impl Model {
         };
         let mut model = Self::build(spec, plan, footprint, *limits, tensor, file)?;
         model.metadata = meta.into_iter().filter(|(k, _)| k != META_SPEC && k != META_FORMAT).collect();
-        model.probe(file)
+        Ok(model)
     }
 
     /// Builds a model from canonical tensors in memory (`layers.{i}.weight`, `layers.{i}.bias`),
