@@ -397,8 +397,17 @@ mod tests {
         let mut cfg = Config::default();
         cfg.model.threads = 1.into();
         cfg.safety.saturation_fraction = 0.5;
+        // The tiny fixture's architecture with every weight 2 and no biases: finite on the load
+        // probes (10 mV), infinite logits (and a NaN softmax) once a sample nears the f32 limit.
         let tiny = Model::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../emg-cnn/tests/fixtures/tiny.safetensors")).unwrap();
-        let mut clf = Classifier::new(&cfg, Arc::new(tiny)).unwrap();
+        let shapes = emg_cnn::expected_tensors(tiny.plan());
+        let values: Vec<Vec<f32>> = shapes.iter().map(|(n, s)| vec![if n.ends_with("weight") { 2.0 } else { 0.0 }; s.iter().product()]).collect();
+        let model = Model::from_tensors(tiny.spec().clone(), |name| {
+            let i = shapes.iter().position(|(n, _)| n == name)?;
+            Some(emg_cnn::TensorRef { shape: &shapes[i].1, data: &values[i] })
+        })
+        .unwrap();
+        let mut clf = Classifier::new(&cfg, Arc::new(model)).unwrap();
         let c = clf.channels();
         let mut data: Vec<f32> = (0..20 * c).map(|i| 0.2 * ((i * 7919 % 97) as f32 / 97.0 - 0.5)).collect();
         let chunk = Chunk { frames: 20, first_seq: 0, timestamp_ns: 0 };

@@ -238,16 +238,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     cfg.validate_for_rate(model.spec().sample_rate_hz, "<configuration>")?;
     let decision = decide::Decision::new(cfg, &model.spec().class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
-    // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile) is
-    // said and ends the start before the hand is opened.
+    // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile, under
+    // a port created later) is said in a line, never a silent rc 135.
     shm::check_room("the daemon")?;
-    let start_guard = shm::StartGuard::new();
+    let _sigbus = shm::SigbusGuard::new();
     let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.
     let _ = node.try_cleanup_dead_nodes();
     let _claim = claim::<S>(&node, &cfg.ipc.instance)?;
     shm::check_shared_memory()?;
-    drop(start_guard);
     let sup = Arc::new(Supervision::default());
     let counters = Arc::new(stage::Counters::default());
     let trust = Arc::new(ipc::Trust::default());

@@ -218,7 +218,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             emg_daemon::os::install_signal_handlers();
             // A recorder's ports are shared memory too: room first, and a SIGBUS said, not silent.
             emg_daemon::shm::check_room("a recorder")?;
-            let _shm_guard = emg_daemon::shm::StartGuard::new();
+            let _sigbus = emg_daemon::shm::SigbusGuard::new();
             if !emg_daemon::daemon_running::<ipc::Service>(&cfg.ipc.instance) {
                 anyhow::bail!("record: no daemon runs on instance {:?} (start one, or name its instance with --instance)", cfg.ipc.instance);
             }

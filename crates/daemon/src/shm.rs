@@ -1,10 +1,10 @@
 //! The daemon's POSIX shared memory (`/dev/shm`, where iceoryx2 keeps every service): who owns
 //! its files, whether there is room for them, and what a full `/dev/shm` does at start.
 //!
-//! iceoryx2 maps its segments and writes them as it creates them; on a full tmpfs that write is
-//! a SIGBUS, which killed a starting daemon with nothing printed (rc 135). The room is checked
-//! first, and the creation runs under [`StartGuard`], whose SIGBUS handler says why and exits
-//! before anything (the hand included) was opened.
+//! iceoryx2 maps its segments and zeroes them as it creates them (services at the claim, ports
+//! as each stage starts); on a full tmpfs that write is a SIGBUS, which killed a starting daemon
+//! with nothing printed (rc 135). The room is checked before the claim, and the run holds a
+//! [`SigbusGuard`], whose handler says why in a line and exits with rc 1.
 
 use crate::os::uid;
 
@@ -111,7 +111,7 @@ pub fn check_room(what: &str) -> anyhow::Result<()> {
 }
 
 extern "C" fn on_sigbus_at_start(_: libc::c_int) {
-    const MSG: &[u8] = b"Error: SIGBUS while creating the shared-memory services: /dev/shm filled up (df -h /dev/shm); the process ends here, before it opened any hand\n";
+    const MSG: &[u8] = b"Error: SIGBUS: /dev/shm filled up while iceoryx2 created shared memory in it (df -h /dev/shm); the process ends here; `daemon safe-state` relaxes a hand it had opened\n";
     // SAFETY: write(2) and _exit(2) are async-signal-safe.
     unsafe {
         libc::write(2, MSG.as_ptr().cast(), MSG.len());
@@ -119,14 +119,14 @@ extern "C" fn on_sigbus_at_start(_: libc::c_int) {
     }
 }
 
-/// While it lives, a SIGBUS (a full `/dev/shm` under iceoryx2's first writes) ends the process
-/// with a line that says so instead of a silent rc 135. Only before the hand is opened.
+/// While it lives, a SIGBUS (a full `/dev/shm` under iceoryx2's first writes to a segment)
+/// ends the process with a line that says so instead of a silent rc 135.
 #[derive(Debug)]
-pub struct StartGuard(libc::sigaction);
+pub struct SigbusGuard(libc::sigaction);
 
-impl StartGuard {
+impl SigbusGuard {
     /// Installs the handler (after [`crate::os::install_signal_handlers`]).
-    pub fn new() -> StartGuard {
+    pub fn new() -> SigbusGuard {
         // SAFETY: sigaction with a zeroed struct and a handler that only writes and exits; the
         // previous action is kept to be restored.
         unsafe {
@@ -135,18 +135,18 @@ impl StartGuard {
             libc::sigemptyset(&mut sa.sa_mask);
             let mut old: libc::sigaction = std::mem::zeroed();
             libc::sigaction(libc::SIGBUS, &sa, &mut old);
-            StartGuard(old)
+            SigbusGuard(old)
         }
     }
 }
 
-impl Default for StartGuard {
+impl Default for SigbusGuard {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl Drop for StartGuard {
+impl Drop for SigbusGuard {
     fn drop(&mut self) {
         // SAFETY: restores the action saved by `new`.
         unsafe {

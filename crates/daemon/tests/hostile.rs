@@ -560,7 +560,8 @@ fn in_private_mounts(script: &str) -> Option<std::process::Output> {
 
 /// A full /dev/shm (any local user can fill it: mode 1777) refuses the start naming /dev/shm
 /// and the figures, and one that fills while the daemon starts ends it with a line that says
-/// so, never with a silent SIGBUS (rc 135, 7 of 7 before). A daemon that did start runs on.
+/// so and rc 1, never a silent SIGBUS (rc 135, 7 of 7 before). A daemon that got its ports
+/// runs on.
 #[test]
 fn a_full_dev_shm_refuses_the_start_naming_it_never_a_silent_sigbus() {
     let _g = serial();
@@ -582,7 +583,7 @@ wait $d; echo "rc=$?""#,
         );
         let Some(out) = in_private_mounts(&fill) else { return };
         let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        let said = se.contains("/dev/shm") && (se.contains("SIGBUS while creating") || se.contains("MB free of"));
+        let said = se.contains("/dev/shm") && (se.contains("SIGBUS: /dev/shm filled up") || se.contains("MB free of"));
         assert!(so.contains("rc=0") || (so.contains("rc=1") && said), "filled after {delay_ms} ms: {so}\n{se}");
     }
 }
