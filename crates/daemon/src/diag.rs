@@ -125,6 +125,19 @@ impl iceoryx2_log::Log for Iceoryx {
 static FACADE: Facade = Facade;
 static ICEORYX: Iceoryx = Iceoryx;
 
+/// Points standard input, output and error at `/dev/null` where they are closed (`2>&-`), before
+/// anything else is opened: else the next file opened (a recording, a shared-memory segment)
+/// would take descriptor 1 or 2 and receive the log lines.
+pub fn reopen_closed_std_fds() {
+    for fd in 0..=2 {
+        // SAFETY: fcntl(F_GETFD) only queries the descriptor.
+        if unsafe { libc::fcntl(fd, libc::F_GETFD) } == -1 {
+            // SAFETY: open(2) of a constant path; the lowest free descriptor, `fd`, is taken.
+            let _ = unsafe { libc::open(c"/dev/null".as_ptr(), libc::O_RDWR) };
+        }
+    }
+}
+
 /// Routes the `log` facade and iceoryx2's logger through this writer (once, at the start of
 /// `main`); `level` is the most detailed level kept.
 pub fn init(level: log::LevelFilter) {

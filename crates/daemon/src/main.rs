@@ -386,7 +386,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    // Every diagnostic line, ours and iceoryx2's, through one writer that cannot fail.
+    // Closed standard streams become /dev/null first; then every diagnostic line, ours and
+    // iceoryx2's, goes through one writer that cannot fail.
+    emg_daemon::diag::reopen_closed_std_fds();
     emg_daemon::diag::init(log::LevelFilter::Info);
     // iceoryx2 warns that it runs on its built-in defaults; that is how the daemon uses it.
     set_log_level(LogLevel::Error);

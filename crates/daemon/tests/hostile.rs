@@ -468,6 +468,23 @@ fn an_unwritable_stderr_or_stdout_loses_lines_never_the_run_or_the_safe_state() 
     }
     assert!(status.success(), "both streams gone: {status:?}");
     assert_eq!(last, Some(4), "the last hand state says stopped in the safe state");
+
+    // Both streams closed outright (`>&- 2>&-`): descriptors 1 and 2 would go to the next files
+    // opened (the recording); they are /dev/null instead, and the recording reads intact.
+    let inst = instance("stdio_closed");
+    let model = model_copy("stdio-closed.safetensors");
+    let rec = std::env::temp_dir().join(format!("emg-hostile-closed-{}.mcap", std::process::id()));
+    let _ = std::fs::remove_file(&rec);
+    let status = Command::new("sh")
+        .args(["-c", r#"exec "$0" --sim --quiet --hop 200 --threads 1 --duration 4 --instance "$1" --model "$2" --record "$3" >&- 2>&-"#, env!("CARGO_BIN_EXE_daemon"), &inst])
+        .arg(&model)
+        .arg(&rec)
+        .status()
+        .unwrap();
+    assert!(status.success(), "both streams closed: {status:?}");
+    let s = emg_io::mcap_io::read_session(&rec).unwrap();
+    assert!(s.recovery.complete && s.raw().count() > 0, "{:?}", s.recovery);
+    let _ = std::fs::remove_file(&rec);
 }
 
 /// `--record` paths are checked before the hand is opened: an existing file is refused unless

@@ -92,9 +92,6 @@ pub struct ModelSpec {
 /// The sample rates a model may declare, samples/s.
 pub const SAMPLE_RATE_HZ: (f64, f64) = (50.0, 100_000.0);
 
-/// The unit of a model's input: millivolts at the electrode.
-pub const UNITS: &str = "mV";
-
 /// The 15 gestures of the Khushaba & Kodagoda data set (paper, Table VI order).
 pub const PAPER_CLASSES: [&str; 15] = [
     "Thumb",
@@ -173,8 +170,8 @@ impl ModelSpec {
         if !(self.sample_rate_hz >= lo && self.sample_rate_hz <= hi) {
             return Err(err(None, "sample_rate_hz", format!("must be in [{lo}, {hi}] samples/s (surface EMG is sampled at 100 Hz to a few kHz), found {}", self.sample_rate_hz)));
         }
-        if self.units != UNITS {
-            return Err(err(None, "units", format!("must be {UNITS:?} (the unit every source and session of this project delivers), found {:?}", self.units)));
+        if self.units.trim().is_empty() || self.units.len() > 64 || self.units.chars().any(char::is_control) {
+            return Err(err(None, "units", format!("must name the input's unit (e.g. \"mV\", \"Myo counts\"), found {:?}", self.units)));
         }
         if self.layers.is_empty() {
             return Err(err(None, "layers", "the stack is empty".into()));
@@ -471,8 +468,8 @@ mod tests {
         assert!(spec.plan().unwrap_err().to_string().contains("input 10 < kernel 64"));
     }
 
-    /// A spec edited to a rate no EMG stream has, or to another unit, is refused naming the
-    /// field (Python loaded 1 Hz, 1e308 Hz and units "x" without a word).
+    /// A spec edited to a rate no EMG stream has, or to no unit, is refused naming the field
+    /// (Python loaded 1 Hz and 1e308 Hz without a word).
     #[test]
     fn absurd_rates_and_other_units_are_refused() {
         for rate in [1.0, 49.9, 1e308, f64::INFINITY, f64::NAN, 0.0, -200.0] {
@@ -481,10 +478,12 @@ mod tests {
             let e = s.plan().unwrap_err().to_string();
             assert!(e.contains("sample_rate_hz") && e.contains("must be in [50, 100000] samples/s"), "{rate}: {e}");
         }
-        let mut s = ModelSpec::table1();
-        s.units = "x".into();
-        let e = s.plan().unwrap_err().to_string();
-        assert!(e.contains("units") && e.contains("must be \"mV\"") && e.contains("found \"x\""), "{e}");
+        for units in ["", "  ", "m\nV"] {
+            let mut s = ModelSpec::table1();
+            s.units = units.into();
+            let e = s.plan().unwrap_err().to_string();
+            assert!(e.contains("units") && e.contains("must name the input's unit"), "{units:?}: {e}");
+        }
         let mut s = ModelSpec::table1();
         s.sample_rate_hz = 200.0;
         assert!(s.plan().is_ok(), "an armband's 200 Hz");

@@ -168,8 +168,9 @@ def test_the_daemon_calibrates_and_replays_a_python_session(tmp_path):
     # unless one is stable (the paper's criterion comes first).
     errors = {int(n): float(e) for n, e, *_ in rows}
     assert int(rec.group(1)) in errors and ("stable" in out or errors[int(rec.group(1))] == min(errors.values())), out
-    r = daemon("replay", str(p), "--hop", "200", "--precision", "f32")
-    assert "0 predictions and 0 votes compared" in r.stdout, r.stdout
+    # A session written for training holds nothing classified live: replay says so and fails.
+    r = daemon("replay", str(p), "--hop", "200", "--precision", "f32", check=False)
+    assert r.returncode != 0 and "nothing to compare" in r.stderr, r.stdout + r.stderr
     cfg = tmp_path / "cfg.toml"
     cfg.write_text("# mine\n[window]\nhop = 200\n")
     daemon("calibrate", str(p), "--config", str(cfg), "--max-n", "9", "--precision", "f32", "--write-config", str(cfg))
