@@ -1085,11 +1085,16 @@ impl<'a> Reader<'a> {
         let fields = (|| Ok::<_, String>((f.u64("summary_start")?, f.u64("summary_offset_start")?, f.u32("summary_crc")?, f.end()?)))();
         // Where the summary starts is not covered by any CRC when the summary's CRC is zero,
         // and a changed opcode could hide the data end record: check the layout too.
-        if let Ok((start, _, _, ())) = fields {
+        if let Ok((start, offsets, _, ())) = fields {
+            // The summary offsets, when named, start with a summary offset record inside the
+            // summary (also uncovered by a zero CRC).
+            let offsets_ok = offsets == 0
+                || usize::try_from(offsets).is_ok_and(|o| o >= start as usize && o < p && buf.get(o) == Some(&op::SUMMARY_OFFSET));
             let why = match self.data_end {
                 None => Some("footer: no data end record before it".to_string()),
                 Some(e) if start == 0 && e != p => Some(format!("footer: no summary (summary_start 0), yet {} bytes lie between the data end record and the footer", p - e)),
                 Some(e) if start != 0 && start != e as u64 => Some(format!("footer: summary_start {start}, but the data end record ends at {e}")),
+                Some(_) if !offsets_ok => Some(format!("footer: summary_offset_start {offsets} is no summary offset record between the summary's start and the footer")),
                 Some(_) => None,
             };
             if let Some(why) = why {

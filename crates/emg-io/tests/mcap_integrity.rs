@@ -548,3 +548,23 @@ fn a_device_with_no_size_is_refused_at_its_magic() {
     let e = read_session("/dev/zero").unwrap_err().to_string();
     assert!(e.starts_with("/dev/zero: not an MCAP file"), "{e}");
 }
+
+/// A footer whose summary CRC is zeroed (the spec's "not computed") and whose
+/// summary_offset_start points nowhere is damage, not an intact file (found by bench/fuzz.sh at
+/// case 70262 of seed 0x5eede3c6).
+#[test]
+fn a_footer_with_no_crc_and_a_wrong_summary_offset_is_damage() {
+    let p = tmp("footer-offsets.mcap");
+    record(&p, 0.3, Compression::Zstd, true, 4);
+    let mut b = std::fs::read(&p).unwrap();
+    assert!(read_session(&p).unwrap().recovery.complete);
+    let footer = b.len() - 8 - 29;
+    assert_eq!(b[footer], 0x02, "the footer record");
+    let offsets = footer + 9 + 8;
+    let garbage = u64::from_le_bytes(b[offsets..offsets + 8].try_into().unwrap()) | (8 << 40);
+    b[offsets..offsets + 8].copy_from_slice(&garbage.to_le_bytes());
+    b[offsets + 8..offsets + 12].copy_from_slice(&[0; 4]);
+    let s = read_bytes("footer-offsets-changed.mcap", &b);
+    assert!(!s.recovery.complete, "{:?}", s.recovery);
+    assert!(s.recovery.damaged.iter().any(|d| d.reason.contains("summary_offset_start")), "{:?}", s.recovery.damaged);
+}
