@@ -206,11 +206,11 @@ impl Classifier {
         }
         // A model that is finite on its load probes can still overflow on a window they did
         // not cover: a fault of its own (the hand goes to its safe state), named, not a vote.
-        if self.probs.iter().any(|p| !p.is_finite()) {
-            return Classified::Fault { kind: FaultKind::ModelOutput, channel: 0 };
-        }
         let mut best = 0;
         for (i, p) in self.probs.iter().enumerate() {
+            if !p.is_finite() {
+                return Classified::Fault { kind: FaultKind::ModelOutput, channel: 0 };
+            }
             if *p > self.probs[best] {
                 best = i;
             }

@@ -12,7 +12,7 @@ use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::OnceLock;
 use std::time::Duration;
 
-/// Lines the queue holds before new ones are dropped (counted in [`dropped_lines`]).
+/// Lines the queue holds before new ones are dropped (counted in [`lost_lines`]).
 const QUEUE_LINES: usize = 1024;
 
 enum Msg {
@@ -22,9 +22,8 @@ enum Msg {
 
 struct Writer {
     tx: Option<SyncSender<Msg>>,
-    dropped: AtomicU64,
-    /// Lines whose write to stderr failed.
-    failed: AtomicU64,
+    /// Lines dropped with the queue full, or whose write to stderr failed.
+    lost: AtomicU64,
 }
 
 static WRITER: OnceLock<Writer> = OnceLock::new();
@@ -34,7 +33,7 @@ fn writer() -> &'static Writer {
         let (tx, rx) = mpsc::sync_channel(QUEUE_LINES);
         let spawned = std::thread::Builder::new().name("diag".into()).spawn(move || drain(rx));
         // Without the thread (no threads left) lines are written in place, errors ignored.
-        Writer { tx: spawned.ok().map(|_| tx), dropped: AtomicU64::new(0), failed: AtomicU64::new(0) }
+        Writer { tx: spawned.ok().map(|_| tx), lost: AtomicU64::new(0) }
     })
 }
 
@@ -53,7 +52,7 @@ fn write_stderr(line: &str) {
     let mut e = std::io::stderr().lock();
     if writeln!(e, "{line}").and_then(|()| e.flush()).is_err() {
         if let Some(w) = WRITER.get() {
-            w.failed.fetch_add(1, Ordering::Relaxed);
+            w.lost.fetch_add(1, Ordering::Relaxed);
         }
     }
 }
@@ -65,7 +64,7 @@ pub fn err_line(line: String) {
         Some(tx) => match tx.try_send(Msg::Line(line)) {
             Ok(()) => {}
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
-                w.dropped.fetch_add(1, Ordering::Relaxed);
+                w.lost.fetch_add(1, Ordering::Relaxed);
             }
         },
         None => write_stderr(&line),
@@ -92,8 +91,8 @@ pub fn flush(limit: Duration) {
 }
 
 /// Lines lost: dropped because the queue was full, or whose write to stderr failed.
-pub fn dropped_lines() -> u64 {
-    WRITER.get().map_or(0, |w| w.dropped.load(Ordering::Relaxed) + w.failed.load(Ordering::Relaxed))
+pub fn lost_lines() -> u64 {
+    WRITER.get().map_or(0, |w| w.lost.load(Ordering::Relaxed))
 }
 
 struct Facade;

@@ -90,7 +90,7 @@ pub struct RunOptions {
     pub duration: Option<Duration>,
     /// Record the session here.
     pub record: Option<PathBuf>,
-    /// Replace an existing file at `record` (never the model, configuration or table in use).
+    /// Replace an existing file at `record` (never the model or look-up table in use).
     pub overwrite: bool,
     /// Terminal view.
     pub view: monitor::View,
@@ -241,7 +241,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile, under
     // a port created later) is said in a line, never a silent rc 135.
     shm::check_room("the daemon")?;
-    let _sigbus = shm::SigbusGuard::new();
+    let _sigbus = shm::SigbusGuard::install();
     let node = ipc::node::<S>()?;
     // Resources left by a killed daemon are reclaimed here.
     let _ = node.try_cleanup_dead_nodes();

@@ -218,7 +218,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             emg_daemon::os::install_signal_handlers();
             // A recorder's ports are shared memory too: room first, and a SIGBUS said, not silent.
             emg_daemon::shm::check_room("a recorder")?;
-            let _sigbus = emg_daemon::shm::SigbusGuard::new();
+            let _sigbus = emg_daemon::shm::SigbusGuard::install();
             if !emg_daemon::daemon_running::<ipc::Service>(&cfg.ipc.instance) {
                 anyhow::bail!("record: no daemon runs on instance {:?} (start one, or name its instance with --instance)", cfg.ipc.instance);
             }
@@ -401,6 +401,10 @@ fn main() -> ExitCode {
         }
     };
     emg_daemon::diag::flush(Duration::from_secs(1));
+    let lost = emg_daemon::diag::lost_lines();
+    if lost > 0 {
+        say!("{lost} diagnostic lines could not be written to standard error");
+    }
     code
 }
 

@@ -36,7 +36,7 @@ fn same_file(a: &Path, b: &Path) -> bool {
 impl Recording {
     /// Creates `path` and writes its header through to the file, so that a path that cannot be
     /// written is refused now. An existing file is refused unless `overwrite`, and any of the
-    /// files the run reads (`keep`: the model, the configuration, the table) always.
+    /// files the run reads (`keep`: the model, the look-up table) always.
     pub fn create(path: &Path, overwrite: bool, keep: &[&Path], on_failure: OnFailure) -> anyhow::Result<Recording> {
         let shown = path.display();
         if let Some(k) = keep.iter().find(|k| same_file(path, k)) {
@@ -89,10 +89,5 @@ impl Recording {
             }
         }
         Ok(self.failed.take())
-    }
-
-    /// The file.
-    pub fn path(&self) -> &Path {
-        &self.path
     }
 }

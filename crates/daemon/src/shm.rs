@@ -8,48 +8,40 @@
 
 use crate::os::uid;
 
+/// The files in `/dev/shm` whose name `keep` accepts, with owner and mode (not followed
+/// through links).
+fn dev_shm_files(keep: impl Fn(&str) -> bool) -> Vec<(std::path::PathBuf, u32, u32)> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Vec::new() };
+    entries
+        .flatten()
+        .filter(|e| keep(&e.file_name().to_string_lossy()))
+        .filter_map(|e| std::fs::symlink_metadata(e.path()).ok().map(|m| (e.path(), m.uid(), m.permissions().mode() & 0o7777)))
+        .collect()
+}
+
 /// Checks iceoryx2's POSIX shared-memory files of this user's prefix (`/dev/shm/iox2_emg<uid>_*`):
 /// one owned by another user is refused (it could feed or block the daemon), and any with group
-/// or other permissions is narrowed to 0600. iceoryx2 creates one segment (`*.global_mgmt`, its
-/// node counter) world-writable by design; another user who wrote into it stopped every later
-/// start (`UnableToGenerateUniqueNodeId`).
+/// or other permissions is narrowed to 0600.
 pub fn check_shared_memory() -> anyhow::Result<()> {
-    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    use std::os::unix::fs::PermissionsExt;
     let uid = uid();
     let prefix = format!("iox2_emg{uid}_");
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Ok(()) };
-    for e in entries.flatten() {
-        let name = e.file_name();
-        if !name.to_string_lossy().starts_with(&prefix) {
-            continue;
+    for (path, owner, mode) in dev_shm_files(|n| n.starts_with(&prefix)) {
+        if owner != uid {
+            anyhow::bail!("shared-memory file {} belongs to uid {owner}, not to this user (uid {uid}): another user may be interfering with the daemon; remove it (as root)", path.display());
         }
-        let path = e.path();
-        let Ok(m) = std::fs::symlink_metadata(&path) else { continue };
-        if m.uid() != uid {
-            anyhow::bail!("shared-memory file {} belongs to uid {}, not to this user (uid {uid}): another user may be interfering with the daemon; remove it (as root)", path.display(), m.uid());
-        }
-        if m.permissions().mode() & 0o077 != 0 {
+        if mode & 0o077 != 0 {
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(|e| anyhow::anyhow!("narrowing {} to mode 600: {e}", path.display()))?;
         }
     }
     Ok(())
 }
 
-
 /// iceoryx2's node-id segments (`/dev/shm/iox2_*.global_mgmt`): their name is the same for
 /// every user and every boot, so another user can create one first.
 fn management_segments() -> Vec<(std::path::PathBuf, u32, u32)> {
-    use std::os::unix::fs::{MetadataExt, PermissionsExt};
-    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return Vec::new() };
-    entries
-        .flatten()
-        .filter(|e| {
-            let n = e.file_name();
-            let n = n.to_string_lossy();
-            n.starts_with("iox2_") && n.ends_with(".global_mgmt")
-        })
-        .filter_map(|e| std::fs::symlink_metadata(e.path()).ok().map(|m| (e.path(), m.uid(), m.permissions().mode() & 0o7777)))
-        .collect()
+    dev_shm_files(|n| n.starts_with("iox2_") && n.ends_with(".global_mgmt"))
 }
 
 /// Refuses to start on a node-id segment another user owns: they could block every start or
@@ -126,7 +118,7 @@ pub struct SigbusGuard(libc::sigaction);
 
 impl SigbusGuard {
     /// Installs the handler (after [`crate::os::install_signal_handlers`]).
-    pub fn new() -> SigbusGuard {
+    pub fn install() -> SigbusGuard {
         // SAFETY: sigaction with a zeroed struct and a handler that only writes and exits; the
         // previous action is kept to be restored.
         unsafe {
@@ -137,12 +129,6 @@ impl SigbusGuard {
             libc::sigaction(libc::SIGBUS, &sa, &mut old);
             SigbusGuard(old)
         }
-    }
-}
-
-impl Default for SigbusGuard {
-    fn default() -> Self {
-        Self::new()
     }
 }
 

@@ -1,12 +1,10 @@
 //! Errors. Load-time errors name the file and the tensor or field; run-time errors are small
 //! `Copy` values that never allocate.
 
-use crate::limits::{human, total_text};
+use crate::limits::{human, load_peak, total_text};
 
 fn peak_text(parts: &[u64; 5]) -> String {
-    let decoding = parts[0].checked_add(parts[1]);
-    let probing = parts[1..].iter().try_fold(0u64, |a, &b| a.checked_add(b));
-    match decoding.zip(probing).map(|(d, p)| d.max(p)) {
+    match load_peak(parts) {
         Some(t) => format!("{t} bytes ({})", human(t)),
         None => format!("more than {} bytes", u64::MAX),
     }

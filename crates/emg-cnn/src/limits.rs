@@ -112,6 +112,15 @@ pub(crate) fn footprint_of(spec: &ModelSpec, plan: &[crate::spec::LayerPlan]) ->
     Ok(Footprint { param_bytes, scratch_bytes_per_window, flops_per_window })
 }
 
+/// The peak a load holds, from its parts (the file, the parameters, one packed copy, a
+/// session's scratch, the probe window): decoding holds the first two, probing the other four;
+/// `None` on overflow.
+pub(crate) fn load_peak(parts: &[u64; 5]) -> Option<u64> {
+    let decoding = parts[0].checked_add(parts[1]);
+    let probing = parts[1..].iter().try_fold(0u64, |a, &b| a.checked_add(b));
+    decoding.zip(probing).map(|(d, p)| d.max(p))
+}
+
 /// `bytes` as a short human figure, e.g. `4.0 GiB`.
 pub(crate) fn human(bytes: u64) -> String {
     const UNITS: [&str; 7] = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];

@@ -9,7 +9,7 @@ use std::sync::{Arc, OnceLock};
 use safetensors::{Dtype, SafeTensors};
 
 use crate::error::LoadError;
-use crate::limits::{footprint_of, Footprint, LoadLimits};
+use crate::limits::{footprint_of, load_peak, Footprint, LoadLimits};
 use crate::session::{Session, SessionConfig};
 use crate::spec::{LayerPlan, ModelSpec};
 
@@ -150,10 +150,7 @@ pub const PROBE_AMPLITUDE_MV: f32 = 10.0;
 fn check_peak(spec: &ModelSpec, fp: &Footprint, limits: &LoadLimits, file: &str, file_bytes: u64) -> Result<(), LoadError> {
     let probe_bytes = (spec.input.time as u64).saturating_mul(spec.input.channels as u64).saturating_mul(4);
     let parts = [file_bytes, fp.param_bytes, fp.param_bytes, fp.scratch_bytes_per_window, probe_bytes];
-    let decoding = file_bytes.checked_add(fp.param_bytes);
-    let probing = parts[1..].iter().try_fold(0u64, |a, &b| a.checked_add(b));
-    let peak = decoding.zip(probing).map(|(d, p)| d.max(p));
-    match peak {
+    match load_peak(&parts) {
         Some(p) if p <= limits.max_bytes => Ok(()),
         _ => Err(LoadError::PeakTooLarge { file: file.to_string(), parts, limit: limits.max_bytes }),
     }
