@@ -21,7 +21,6 @@
 //! it switches; ties: fewer changes and unreached holds, then the smaller n), said as such.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use aggregator::calibrate::{calibrate_windows, Calibration, Window};
 use aggregator::FifoSize;
@@ -67,9 +66,9 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     let session = read_session(path)?;
     refuse_damaged(&session, path, "calibrated")?;
     let file = path.display();
-    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.model.path.display()))?);
-    let classes = model.num_classes();
-    let mut clf = Classifier::new(cfg, model)?;
+    let model = crate::model::AnyModel::load(&cfg.model.path)?;
+    let classes = model.desc().class_names.len();
+    let mut clf = Classifier::new(cfg, &model)?;
     let (c, fs) = (clf.channels(), clf.sample_rate_hz());
     check_fits(&session, path, c, fs, &cfg.model.path)?;
     if session.raw().next().is_none() {

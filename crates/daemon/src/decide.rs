@@ -1,19 +1,12 @@
 //! The processing behind the stages, free of threads and IPC, so that the live pipeline and
 //! `daemon replay` run exactly the same code.
 
-use std::sync::Arc;
-
 use aggregator::{FifoSize, FingerTable, Rejection, Vote, Voter};
-use emg_cnn::{Model, Session};
 use emg_io::{Chunk, Continuity, SequenceCheck, StreamInfo, WindowConfig, Windower};
 
 use crate::config::Config;
+use crate::model::{AnyModel, WindowClassifier};
 use crate::payload::FaultKind;
-
-/// Window length the model expects.
-pub fn window_len(model: &Model) -> usize {
-    model.spec().input.time
-}
 
 /// Signal checks on one window.
 #[derive(Debug, Clone, Copy)]
@@ -90,11 +83,12 @@ pub enum Classified {
     },
 }
 
-/// Windowing, signal checks and the CNN.
+/// Windowing, signal checks and the model (either family).
 #[derive(Debug)]
 pub struct Classifier {
     windower: Windower,
-    session: Session,
+    engine: Box<dyn WindowClassifier>,
+    sample_rate_hz: f64,
     check: SignalCheck,
     channels: usize,
     window: Vec<f32>,
@@ -106,18 +100,18 @@ pub struct Classifier {
 
 impl Classifier {
     /// Allocates everything once.
-    pub fn new(cfg: &Config, model: Arc<Model>) -> anyhow::Result<Self> {
-        let channels = model.spec().input.channels;
-        let w = window_len(&model);
+    pub fn new(cfg: &Config, model: &AnyModel) -> anyhow::Result<Self> {
+        let desc = model.desc();
+        let (channels, w) = (desc.channels, desc.window);
         // The windower offers every window; `push` keeps those ending on a multiple of the hop,
         // so window boundaries depend on the sample index only: the same after a gap, in a
         // recorder that joined late, and in replay.
         let windower = Windower::new(WindowConfig { window: w, hop: 1, decimate: 1 }, channels)?;
-        let classes = model.num_classes();
-        let model_rate = model.spec().sample_rate_hz;
-        let session = Session::try_new(model, cfg.model.session_config())?;
+        let classes = desc.class_names.len();
+        let model_rate = desc.sample_rate_hz;
+        let engine = model.classifier(&cfg.model)?;
         let info = StreamInfo { channels, sample_rate_hz: model_rate, units: "mV".into() };
-        Ok(Classifier { windower, session, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes], sequence: SequenceCheck::new(&info) })
+        Ok(Classifier { windower, engine, sample_rate_hz: model_rate, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes], sequence: SequenceCheck::new(&info) })
     }
 
     /// Channels per frame.
@@ -132,13 +126,12 @@ impl Classifier {
 
     /// What runs the engine: the resolved kernel and precision, and the threads.
     pub fn engine(&self) -> String {
-        let c = self.session.config();
-        format!("{} {:?}, {} thread{}", c.kernel, c.precision, c.threads, if c.threads == 1 { "" } else { "s" }).to_lowercase()
+        self.engine.engine()
     }
 
     /// The model's sample rate.
     pub fn sample_rate_hz(&self) -> f64 {
-        self.session.model().spec().sample_rate_hz
+        self.sample_rate_hz
     }
 
     /// Pushes one frame; returns the sequence number of a window that is now due (its data is
@@ -201,7 +194,7 @@ impl Classifier {
             return Classified::Fault { kind, channel };
         }
         // Shapes were fixed at construction, so the run cannot fail.
-        if self.session.run_one(&self.window, &mut self.probs).is_err() {
+        if !self.engine.classify(&self.window, &mut self.probs) {
             return Classified::Fault { kind: FaultKind::StageStall, channel: 0 };
         }
         // A model that is finite on its load probes can still overflow on a window they did
@@ -222,11 +215,11 @@ impl Classifier {
     /// window buffer as it stands, for start-up decisions such as the automatic watchdog
     /// ([`Config::watchdog_for`]). Not for the hot path: it allocates the list of times.
     pub fn time_per_window(&mut self, runs: usize) -> std::time::Duration {
-        let _ = self.session.run_one(&self.window, &mut self.probs);
+        let _ = self.engine.classify(&self.window, &mut self.probs);
         let mut times: Vec<std::time::Duration> = (0..runs.max(1))
             .map(|_| {
                 let t = std::time::Instant::now();
-                let _ = self.session.run_one(&self.window, &mut self.probs);
+                let _ = self.engine.classify(&self.window, &mut self.probs);
                 t.elapsed()
             })
             .collect();
@@ -239,11 +232,10 @@ impl Classifier {
         &self.probs
     }
 
-    /// Replaces the model (hot reload): a new session, built off the hot path by the caller.
-    pub fn set_session(&mut self, session: Session) {
-        // The reload thread checked that the class count is unchanged: no reallocation here.
-        debug_assert_eq!(session.model().num_classes(), self.probs.len());
-        self.session = session;
+    /// Replaces the model (hot reload): a new engine of either family, built off the hot path
+    /// by the caller, which checked that its window, rate, units and classes are unchanged.
+    pub fn set_engine(&mut self, engine: Box<dyn WindowClassifier>) {
+        self.engine = engine;
     }
 }
 
@@ -319,6 +311,8 @@ impl Decision {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use emg_cnn::Model;
+    use std::sync::Arc;
 
     /// The look-up table maps class indices to fingers: a model whose classes are other
     /// gestures, or the same in another order, or fewer, is refused at start, naming the first
@@ -407,7 +401,7 @@ mod tests {
             Some(emg_cnn::TensorRef { shape: &shapes[i].1, data: &values[i] })
         })
         .unwrap();
-        let mut clf = Classifier::new(&cfg, Arc::new(model)).unwrap();
+        let mut clf = Classifier::new(&cfg, &AnyModel::Network(Arc::new(model))).unwrap();
         let c = clf.channels();
         let mut data: Vec<f32> = (0..20 * c).map(|i| 0.2 * ((i * 7919 % 97) as f32 / 97.0 - 0.5)).collect();
         let chunk = Chunk { frames: 20, first_seq: 0, timestamp_ns: 0 };
@@ -426,8 +420,8 @@ mod tests {
     fn feed_refuses_a_chunk_from_the_past_and_resets_on_a_gap() {
         let mut cfg = Config::default();
         cfg.model.threads = 1.into();
-        let model = Arc::new(Model::load(&cfg.model.path).unwrap());
-        let mut clf = Classifier::new(&cfg, model).unwrap();
+        let model = AnyModel::load(&cfg.model.path).unwrap();
+        let mut clf = Classifier::new(&cfg, &model).unwrap();
         let c = clf.channels();
         let data = vec![0.1f32; 20 * c];
         let chunk = |first_seq: u64| Chunk { frames: 20, first_seq, timestamp_ns: first_seq * 500_000 };

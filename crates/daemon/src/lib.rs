@@ -41,10 +41,12 @@ pub mod decide;
 pub mod diag;
 pub mod emg_source;
 pub mod file_source;
+pub mod fit;
 pub mod hal;
 pub mod import_csv;
 pub mod ipc;
 pub mod latency;
+pub mod model;
 pub mod monitor;
 pub mod os;
 pub mod payload;
@@ -224,19 +226,20 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         c.model.fix_threads();
         c
     };
-    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).context("loading the model (set model.path or --model)")?);
-    if model.spec().input.channels > payload::MAX_CHANNELS || model.num_classes() > payload::MAX_CLASSES {
-        anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", model.spec().input.channels, model.num_classes(), payload::MAX_CHANNELS, payload::MAX_CLASSES);
+    let model = model::AnyModel::load(&cfg.model.path).context("loading the model (set model.path or --model)")?;
+    let desc = model.desc();
+    if desc.channels > payload::MAX_CHANNELS || desc.class_names.len() > payload::MAX_CLASSES {
+        anyhow::bail!("the model's {} channels / {} classes exceed the payload limits ({} / {})", desc.channels, desc.class_names.len(), payload::MAX_CHANNELS, payload::MAX_CLASSES);
     }
     // Threads, cores and priorities (DESIGN.md, "Real time on two cores"); the engine's worker
     // threads start where the layout puts them.
     let layout = Arc::new(os::Layout::plan(&cfg.realtime));
     let mut classifier = layout
-        .build_for_engine(|| decide::Classifier::new(cfg, Arc::clone(&model)))
+        .build_for_engine(|| decide::Classifier::new(cfg, &model))
         .context("starting the engine's threads")?
         .context("the classifier (model and [window])")?;
-    cfg.validate_for_rate(model.spec().sample_rate_hz, "<configuration>")?;
-    let decision = decide::Decision::new(cfg, &model.spec().class_names).context("the decision stage ([voter] and [table])")?;
+    cfg.validate_for_rate(desc.sample_rate_hz, "<configuration>")?;
+    let decision = decide::Decision::new(cfg, &desc.class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
     // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile, under
     // a port created later) is said in a line, never a silent rc 135.
@@ -253,7 +256,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     os::clear_reload();
     // Model reload: validated and turned into a session here, off the hot path; the inference
     // stage only swaps it in between two windows. A bad file is refused and the old model runs on.
-    let (reload_tx, reload_rx) = std::sync::mpsc::channel::<emg_cnn::Session>();
+    let (reload_tx, reload_rx) = std::sync::mpsc::channel::<Box<dyn model::WindowClassifier>>();
     // The recording is opened before the hand: a path that cannot be written stops the start.
     let recording = match &opts.record {
         Some(p) => {
@@ -263,96 +266,132 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         }
         None => None,
     };
-    // The hand is opened (bus, chips, relaxed fingers) before anything runs: a missing bus or a
-    // chip that does not answer stops the start with its name.
-    let mut hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
-    let hand_name = hand.describe();
-    let source = emg_source::LiveSource::open_for_model(cfg, Some((model.spec().input.channels, model.spec().sample_rate_hz))).context("opening the EMG source (see [source] in the configuration)")?;
-    if source.info().channels != model.spec().input.channels {
-        anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, model.spec().input.channels);
+    // The source and the LSL outlets are opened first: a missing device or liblsl stops the
+    // start, naming it, before the hand is opened.
+    let source = emg_source::LiveSource::open_for_model(cfg, Some((desc.channels, desc.sample_rate_hz))).context("opening the EMG source (see [source] in the configuration)")?;
+    if source.info().channels != desc.channels {
+        anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, desc.channels);
     }
-    if source.info().sample_rate_hz != model.spec().sample_rate_hz {
-        anyhow::bail!("the source delivers {} samples/s, the model {} expects {}", source.info().sample_rate_hz, cfg.model.path.display(), model.spec().sample_rate_hz);
+    if source.info().sample_rate_hz != desc.sample_rate_hz {
+        anyhow::bail!("the source delivers {} samples/s, the model {} expects {}", source.info().sample_rate_hz, cfg.model.path.display(), desc.sample_rate_hz);
     }
     let source_name = source.describe();
-    // LSL outlets, created before anything runs (a missing liblsl stops the start, naming it).
     let lsl_source = source.lsl();
     let outlets = if cfg.lsl.outlets.is_empty() {
         None
     } else {
         let lsl = emg_source::load_lsl(cfg).context("loading liblsl for the outlets (see [lsl] in the configuration)")?;
-        Some(stage::lsl_out::Outlets::open(cfg, lsl, &model.spec().class_names, model.spec().sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
+        Some(stage::lsl_out::Outlets::open(cfg, lsl, &desc.class_names, desc.sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
     };
     let outlet_counts = outlets.as_ref().map(|o| (Arc::clone(&o.pushed), Arc::clone(&o.refused)));
-    // Locked once the hand, the source (a session file is read whole) and the outlets are open:
-    // under MCL_FUTURE an allocation the kernel cannot lock would abort the process, and those
-    // are sized by what the files hold.
+    // Locked once the source (a session file is read whole) and the outlets are open: under
+    // MCL_FUTURE an allocation the kernel cannot lock would abort the process, and those are
+    // sized by what the files hold.
     let memory_lock = layout.lock_memory();
-    let hop = cfg.hop(model.spec().sample_rate_hz);
+    let hop = cfg.hop(desc.sample_rate_hz);
     // Where the engine cannot keep up with the hop, the automatic watchdog follows the gaps
     // between commands that this CPU gives, instead of flapping the hand (Config::watchdog_for).
     let engine_time = classifier.time_per_window(9);
-    let watchdog = cfg.watchdog_for(model.spec().sample_rate_hz, engine_time);
-    if watchdog != cfg.watchdog(model.spec().sample_rate_hz) {
+    let watchdog = cfg.watchdog_for(desc.sample_rate_hz, engine_time);
+    if watchdog != cfg.watchdog(desc.sample_rate_hz) {
         log::warn!(
             "engine: a window takes {:.1} ms here in a tight loop ({engine}), taken as {}x that in the running daemon: more than the {:.1} ms hop allows for, so commands reach the hand only every few hops; the automatic watchdog is {:.0} ms instead of {:.0} ([safety] watchdog_ms sets it; the live view names a hop that fits)",
             engine_time.as_secs_f64() * 1e3,
             config::Config::ENGINE_GAP_FACTOR,
             hop.as_secs_f64() * 1e3,
             watchdog.as_secs_f64() * 1e3,
-            cfg.watchdog(model.spec().sample_rate_hz).as_secs_f64() * 1e3,
+            cfg.watchdog(desc.sample_rate_hz).as_secs_f64() * 1e3,
         );
     }
+    // Every port (the observer's and each stage's) is made before the hand is opened; the
+    // stages wait at the gate until it is (stage::Gate).
+    let ports = monitor::Ports::open(&node, &cfg.ipc.instance)?;
+    let gate = Arc::new(stage::Gate::default());
+    let (hand_tx, hand_rx) = std::sync::mpsc::sync_channel::<hal::DaemonHand>(1);
     let mut handles = Vec::new();
-    {
-        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
-        handles.push(spawn_stage("hand", &sup, move |stop| {
-            layout.apply(os::Role::Hand);
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, hop, stop, &counters, &trust, &mut hand)));
-            if !matches!(r, Ok(Ok(()))) {
-                // The supervisor is gone with the failed stage: the safe output, directly.
-                stage::force_safe(&cfg, &mut hand);
-            }
-            match r {
-                Ok(r) => r,
-                Err(p) => std::panic::resume_unwind(p),
-            }
-        })?);
+    let mut hand_name = "";
+    let started = (|| -> anyhow::Result<()> {
+        {
+            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            handles.push(spawn_stage("hand", &sup, move |stop| {
+                layout.apply(os::Role::Hand);
+                let mut hand = None;
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, hop, stop, &gate, &counters, &trust, &hand_rx, &mut hand)));
+                if let (false, Some(hand)) = (matches!(r, Ok(Ok(()))), hand.as_mut()) {
+                    // The supervisor is gone with the failed stage: the safe output, directly.
+                    stage::force_safe(&cfg, hand);
+                }
+                match r {
+                    Ok(r) => r,
+                    Err(p) => std::panic::resume_unwind(p),
+                }
+            })?);
+        }
+        {
+            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            handles.push(spawn_stage("decision", &sup, move |stop| {
+                layout.apply(os::Role::Decision);
+                stage::decision_stage::<S>(&cfg, decision, stop, &gate, &counters, &trust)
+            })?);
+        }
+        {
+            let (cfg, counters, trust, fault, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
+            handles.push(spawn_stage("inference", &sup, move |stop| {
+                layout.apply(os::Role::Inference);
+                stage::inference_stage::<S>(&cfg, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
+            })?);
+        }
+        {
+            let (cfg, counters, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&layout), Arc::clone(&gate));
+            let running = Running { desc: desc.clone(), ops: model.ops_per_window(), footprint: model.footprint_bytes(), engine: engine_time, watchdog };
+            handles.push(spawn_stage("reload", &sup, move |stop| {
+                layout.apply(os::Role::Observer);
+                reload_loop::<S>(&cfg, stop, &gate, &counters, &layout, &running, &reload_tx)
+            })?);
+        }
+        if let Some(outlets) = outlets {
+            let (cfg, trust, layout, gate) = (cfg.clone(), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            handles.push(spawn_stage("lsl-outlet", &sup, move |stop| {
+                layout.apply(os::Role::Observer);
+                stage::lsl_out::lsl_outlet_stage::<S>(&cfg, outlets, stop, &gate, &trust)
+            })?);
+        }
+        {
+            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            // An injected source fault wraps the real source; the source loop itself has no test code.
+            let mut source: Box<dyn emg_io::Source<Error = emg_source::ReadError> + Send> = match opts.fault {
+                Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
+                _ => Box::new(source),
+            };
+            handles.push(spawn_stage("source", &sup, move |stop| {
+                layout.apply(os::Role::Source);
+                stage::source_stage::<S>(&cfg, stop, &gate, &counters, &trust, &mut *source)?;
+                // The stream ended (a session file played to its end): the run ends, the hand goes
+                // to its safe state and the summary is printed, as on SIGTERM.
+                stop.store(true, Ordering::SeqCst);
+                Ok(())
+            })?);
+        }
+        let failure = || sup.failure.lock().ok().and_then(|f| f.clone());
+        gate.wait_ready(handles.len(), failure, Duration::from_secs(10)).context("making the stages' ports")?;
+        // The hand is opened (bus, chips, relaxed fingers) once every port exists: a missing bus
+        // or a chip that does not answer stops the start with its name.
+        shm::hand_opening();
+        let hand = hal::DaemonHand::open(&cfg.hal).context("opening the hand (see [hal] in the configuration)")?;
+        hand_name = hand.describe();
+        hand_tx.send(hand).map_err(|_| anyhow::anyhow!("the hand stage ended before it was given the hand"))?;
+        Ok(())
+    })();
+    if let Err(e) = started {
+        sup.stop.store(true, Ordering::SeqCst);
+        for h in handles {
+            let _ = h.join();
+        }
+        return Err(e);
     }
-    {
-        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
-        handles.push(spawn_stage("decision", &sup, move |stop| {
-            layout.apply(os::Role::Decision);
-            stage::decision_stage::<S>(&cfg, decision, stop, &counters, &trust)
-        })?);
-    }
-    {
-        let (cfg, counters, trust, fault, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout));
-        handles.push(spawn_stage("inference", &sup, move |stop| {
-            layout.apply(os::Role::Inference);
-            stage::inference_stage::<S>(&cfg, classifier, stop, &counters, &trust, &reload_rx, fault)
-        })?);
-    }
-    {
-        let (cfg, counters, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&layout));
-        let running = Running { spec: model.spec().clone(), engine: engine_time, watchdog };
-        handles.push(spawn_stage("reload", &sup, move |stop| {
-            layout.apply(os::Role::Observer);
-            reload_loop::<S>(&cfg, stop, &counters, &layout, &running, &reload_tx)
-        })?);
-    }
-    if let Some(outlets) = outlets {
-        let (cfg, trust, layout) = (cfg.clone(), Arc::clone(&trust), Arc::clone(&layout));
-        handles.push(spawn_stage("lsl-outlet", &sup, move |stop| {
-            layout.apply(os::Role::Observer);
-            stage::lsl_out::lsl_outlet_stage::<S>(&cfg, outlets, stop, &trust)
-        })?);
-    }
-    // Give subscribers a moment to connect before samples flow.
-    std::thread::sleep(Duration::from_millis(100));
-    // Under a finite memlock limit: what the model, the engine and the stages have mapped by now
-    // (the source's ports and buffers, made next, stay unlocked there; os::LockScope).
+    // Under a finite memlock limit: what the model, the engine and the stages have mapped by now.
     memory_lock.after_start();
+    gate.open();
     let meta = BTreeMap::from([
         ("software_version".to_string(), format!("emg-hand daemon {}", env!("CARGO_PKG_VERSION"))),
         ("config".to_string(), toml::to_string(cfg).unwrap_or_default()),
@@ -365,22 +404,6 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("watchdog_ms".to_string(), format!("{:.3}", watchdog.as_secs_f64() * 1e3)),
         ("engine_ms_at_start".to_string(), format!("{:.3}", engine_time.as_secs_f64() * 1e3)),
     ]);
-    {
-        let (cfg, counters, trust, layout) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout));
-        // An injected source fault wraps the real source; the source loop itself has no test code.
-        let mut source: Box<dyn emg_io::Source<Error = emg_source::ReadError> + Send> = match opts.fault {
-            Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
-            _ => Box::new(source),
-        };
-        handles.push(spawn_stage("source", &sup, move |stop| {
-            layout.apply(os::Role::Source);
-            stage::source_stage::<S>(&cfg, stop, &counters, &trust, &mut *source)?;
-            // The stream ended (a session file played to its end): the run ends, the hand goes
-            // to its safe state and the summary is printed, as on SIGTERM.
-            stop.store(true, Ordering::SeqCst);
-            Ok(())
-        })?);
-    }
     sd_notify("READY=1");
     let observer_cpus = layout.observe_here();
     // The observer runs on this thread until the duration, SIGINT / SIGTERM or a stage failure;
@@ -388,7 +411,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // A panic here must not end the process past the stages (the hand would stay where it was):
     // it is the observer's failure, and the stages stop as for any other.
     let report = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        monitor::observe::<S>(cfg, &model.spec().class_names, &node, opts.view, recording, meta, opts.duration, &sup.stop, Some((&counters, &trust)))
+        monitor::observe::<S>(cfg, &desc.class_names, ports, opts.view, recording, meta, opts.duration, &sup.stop, Some((&counters, &trust)))
     }))
     .unwrap_or_else(|p| Err(anyhow::anyhow!("panicked: {}", panic_message(&*p))));
     if let Err(e) = &report {
@@ -419,7 +442,11 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
 struct Running {
     /// Its description: what the source, the voter, the look-up table and the monitor were set
     /// up for.
-    spec: emg_cnn::ModelSpec,
+    desc: model::ModelDesc,
+    /// Its multiply-adds per window.
+    ops: u64,
+    /// Its parameters and scratch, bytes.
+    footprint: Option<u64>,
     /// The engine's start-up median per window.
     engine: Duration,
     /// The watchdog that was computed from it.
@@ -428,12 +455,13 @@ struct Running {
 
 /// What a reloaded model must keep from the running one: the window it reads (shape, sample
 /// rate, units) and its classes, name for name in order, because the look-up table maps a class
-/// index to fingers; with other classes the fingers would follow other gestures. Only the
-/// weights and the hidden layers may change; anything else needs a restart with its table.
-fn check_reload(path: &Path, running: &emg_cnn::ModelSpec, new: &emg_cnn::ModelSpec) -> anyhow::Result<()> {
+/// index to fingers; with other classes the fingers would follow other gestures. The weights,
+/// the hidden layers and the family (network or classical) may change; anything else needs a
+/// restart with its table.
+fn check_reload(path: &Path, running: &model::ModelDesc, new: &model::ModelDesc) -> anyhow::Result<()> {
     let f = path.display();
-    if new.input != running.input {
-        anyhow::bail!("{f}: input {:?} differs from the running model's {:?}", new.input, running.input);
+    if (new.window, new.channels) != (running.window, running.channels) {
+        anyhow::bail!("{f}: a window of {} frames x {} channels differs from the running model's {} x {}", new.window, new.channels, running.window, running.channels);
     }
     if new.sample_rate_hz != running.sample_rate_hz {
         anyhow::bail!("{f}: sample_rate_hz {} differs from the running model's {} (the stream's rate)", new.sample_rate_hz, running.sample_rate_hz);
@@ -452,14 +480,15 @@ fn check_reload(path: &Path, running: &emg_cnn::ModelSpec, new: &emg_cnn::ModelS
     Ok(())
 }
 
-/// The engine's time per window for a reloaded model: the start-up median scaled by the forward
-/// pass's work (same kernel, precision and threads, so the time follows the FLOPs). Timing the
-/// new session on the loader thread instead would measure it against the running engine.
-fn engine_time_after_reload(running: &Running, new: &emg_cnn::ModelSpec) -> Duration {
-    match (running.spec.flops(), new.flops()) {
-        (Ok(a), Ok(b)) if a > 0 => Duration::try_from_secs_f64(running.engine.as_secs_f64() * (b as f64 / a as f64)).unwrap_or(Duration::MAX),
-        _ => running.engine,
+/// The engine's time per window for a reloaded model: the start-up median scaled by the
+/// window's work (`new_ops` multiply-adds; the same kernel, precision and threads, so the time
+/// follows the work). Timing the new engine on the loader thread instead would measure it
+/// against the running one.
+fn engine_time_after_reload(running: &Running, new_ops: u64) -> Duration {
+    if running.ops == 0 || new_ops == 0 {
+        return running.engine;
     }
+    Duration::try_from_secs_f64(running.engine.as_secs_f64() * (new_ops as f64 / running.ops as f64)).unwrap_or(Duration::MAX)
 }
 
 /// What a reloaded model may cost, and where the bound comes from. The daemon drives a hand
@@ -468,10 +497,10 @@ fn engine_time_after_reload(running: &Running, new: &emg_cnn::ModelSpec) -> Dura
 /// parameters and scratch at most a quarter of `MemAvailable` (loading holds the file's bytes
 /// and the kernels' packed weights beside the parameters for a moment), and never above the
 /// start-up limit. Where /proc says nothing, twice the model the daemon started with.
-fn reload_limits(mem_available: Option<u64>, running: &emg_cnn::ModelSpec) -> (emg_cnn::LoadLimits, String) {
+fn reload_limits(mem_available: Option<u64>, running_footprint: Option<u64>) -> (emg_cnn::LoadLimits, String) {
     let start = emg_cnn::LoadLimits::DEFAULT;
     let mb = |b: u64| format!("{:.1} MB", b as f64 / 1e6);
-    let known = running.footprint().ok().and_then(|f| f.total_bytes(1)).unwrap_or(start.max_bytes);
+    let known = running_footprint.unwrap_or(start.max_bytes);
     let (room, why) = match mem_available {
         Some(m) => (m / 4, format!("a model loaded while the hand runs may take at most a quarter of the memory free now ({} of {} available)", mb(m / 4), mb(m))),
         None => (known.saturating_mul(2), format!("the free memory is unknown (/proc/meminfo): a model loaded while the hand runs may take at most twice the running one ({})", mb(known.saturating_mul(2)))),
@@ -503,25 +532,17 @@ fn wait_until_quiet(path: &Path) -> anyhow::Result<()> {
     }
 }
 
-fn load_for_reload(path: &Path, (limits, why): &(emg_cnn::LoadLimits, String)) -> anyhow::Result<emg_cnn::Model> {
+fn load_for_reload(path: &Path, (limits, why): &(emg_cnn::LoadLimits, String)) -> anyhow::Result<model::AnyModel> {
     wait_until_quiet(path)?;
-    emg_cnn::Model::load_with_limits(path, limits).map_err(|e| {
-        let size = matches!(e, emg_cnn::LoadError::FileTooLarge { .. } | emg_cnn::LoadError::TooLarge { .. });
-        let e = anyhow::Error::from(e);
-        if size {
-            e.context(why.clone())
-        } else {
-            e
-        }
-    })
+    model::AnyModel::load_with_limits(path, limits).map_err(|r| if r.size { r.error.context(why.clone()) } else { r.error })
 }
 
 /// Model reloads (SIGHUP, `daemon control reload`), off the hot path: the new file is loaded,
 /// checked against the running model (`check_reload`) and turned into a session here. Where
 /// its work per window differs, the automatic watchdog follows it (`Config::watchdog_for`):
 /// lengthened before the slower model runs, shortened once the faster one is in.
-fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &stage::Counters, layout: &os::Layout, running: &Running, reload_tx: &std::sync::mpsc::Sender<emg_cnn::Session>) -> anyhow::Result<()> {
-    let rate = running.spec.sample_rate_hz;
+fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, gate: &stage::Gate, counters: &stage::Counters, layout: &os::Layout, running: &Running, reload_tx: &std::sync::mpsc::Sender<Box<dyn model::WindowClassifier>>) -> anyhow::Result<()> {
+    let rate = running.desc.sample_rate_hz;
     let mut watchdog = running.watchdog;
     // Control commands, when enabled, arrive here.
     let control = if cfg.ipc.control {
@@ -532,6 +553,9 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
     } else {
         None
     };
+    if !gate.pass(stop) {
+        return Ok(());
+    }
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));
         // The latest control request taken now: the reload below (which reads the file after
@@ -558,12 +582,11 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, counters: &s
             continue;
         }
         // Loading checks the file's limits and probes its outputs (finite on a probe window).
-        let limits = reload_limits(emg_io::memory::available_bytes(), &running.spec);
+        let limits = reload_limits(emg_io::memory::available_bytes(), running.footprint);
         let loaded = load_for_reload(&cfg.model.path, &limits).and_then(|m| {
-            check_reload(&cfg.model.path, &running.spec, m.spec())?;
-            let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.spec()));
-            let model = Arc::new(m);
-            Ok((layout.build_for_engine(|| emg_cnn::Session::try_new(model, cfg.model.session_config())).context("starting the engine's threads")??, next))
+            check_reload(&cfg.model.path, &running.desc, &m.desc())?;
+            let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.ops_per_window()));
+            Ok((layout.build_for_engine(|| m.classifier(&cfg.model)).context("starting the engine's threads")??, next))
         });
         let refused = match loaded {
             Ok((session, next)) => {
@@ -703,7 +726,7 @@ mod tests {
             names.iter().all(|n| a.tensor(n) == b.tensor(n))
         };
         let p = std::env::temp_dir().join(format!("emg-daemon-inplace-{}.safetensors", std::process::id()));
-        let limits = reload_limits(Some(1 << 30), tiny.spec());
+        let limits = reload_limits(Some(1 << 30), tiny.footprint().total_bytes(1));
         for round in 0..3 {
             std::fs::write(&p, &old).unwrap();
             std::thread::sleep(RELOAD_QUIET + Duration::from_millis(50));
@@ -723,7 +746,8 @@ mod tests {
             let got = load_for_reload(&p, &limits);
             writer.join().unwrap();
             match got {
-                Ok(m) => assert!(same(&m, &new) || same(&m, &old), "round {round}: the reload took a mix of the two files"),
+                Ok(model::AnyModel::Network(m)) => assert!(same(&m, &new) || same(&m, &old), "round {round}: the reload took a mix of the two files"),
+                Ok(other) => panic!("a network file loaded as {:?}", other.family()),
                 Err(e) => assert!(format!("{e:#}").contains(&p.display().to_string()), "{e:#}"),
             }
         }
@@ -733,36 +757,44 @@ mod tests {
     fn running(engine_ms: u64) -> Running {
         let cfg = config::Config::default();
         let engine = Duration::from_millis(engine_ms);
-        Running { spec: emg_cnn::ModelSpec::table1(), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
+        let spec = emg_cnn::ModelSpec::table1();
+        Running { desc: model::ModelDesc::from(&spec), ops: ops(&spec), footprint: spec.footprint().ok().and_then(|f| f.total_bytes(1)), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
+    }
+
+    fn ops(spec: &emg_cnn::ModelSpec) -> u64 {
+        spec.flops().unwrap() / 2
     }
 
     #[test]
     fn a_reload_must_keep_the_window_and_the_classes_in_their_order() {
         let r = running(5);
         let p = Path::new("new.safetensors");
-        assert!(check_reload(p, &r.spec, &r.spec).is_ok());
+        assert!(check_reload(p, &r.desc, &r.desc).is_ok());
         // Other hidden layers are a model a person may fine-tune into: allowed.
-        let mut narrower = r.spec.clone();
+        let mut narrower = emg_cnn::ModelSpec::table1();
         for l in &mut narrower.layers {
             if let emg_cnn::Layer::Conv1d { filters, .. } = l {
                 *filters = 256;
             }
         }
-        assert!(check_reload(p, &r.spec, &narrower).is_ok());
+        assert!(check_reload(p, &r.desc, &model::ModelDesc::from(&narrower)).is_ok());
+        let mut window = r.desc.clone();
+        window.window = 100;
+        assert!(check_reload(p, &r.desc, &window).unwrap_err().to_string().contains("a window of 100 frames x 8 channels differs from the running model's 200 x 8"));
         // Two gestures swapped: the table would drive the other one's fingers.
-        let mut swapped = r.spec.clone();
+        let mut swapped = r.desc.clone();
         swapped.class_names.swap(3, 5);
-        let e = check_reload(p, &r.spec, &swapped).unwrap_err().to_string();
+        let e = check_reload(p, &r.desc, &swapped).unwrap_err().to_string();
         assert!(e.starts_with("new.safetensors: class 3 is \"Thumb-Index\" where the running model's is \"Ring\""), "{e}");
-        let mut rate = r.spec.clone();
+        let mut rate = r.desc.clone();
         rate.sample_rate_hz = 1000.0;
-        assert!(check_reload(p, &r.spec, &rate).unwrap_err().to_string().contains("sample_rate_hz 1000 differs from the running model's 2000"));
-        let mut units = r.spec.clone();
+        assert!(check_reload(p, &r.desc, &rate).unwrap_err().to_string().contains("sample_rate_hz 1000 differs from the running model's 2000"));
+        let mut units = r.desc.clone();
         units.units = "uV".into();
-        assert!(check_reload(p, &r.spec, &units).unwrap_err().to_string().contains("units \"uV\""));
-        let mut fewer = r.spec.clone();
+        assert!(check_reload(p, &r.desc, &units).unwrap_err().to_string().contains("units \"uV\""));
+        let mut fewer = r.desc.clone();
         fewer.class_names.pop();
-        assert!(check_reload(p, &r.spec, &fewer).is_err());
+        assert!(check_reload(p, &r.desc, &fewer).is_err());
     }
 
     /// A reload may not take the memory the running daemon needs: a quarter of what is free,
@@ -771,18 +803,19 @@ mod tests {
     fn a_reload_must_fit_in_the_memory_free_now() {
         let spec = emg_cnn::ModelSpec::table1();
         let need = spec.footprint().unwrap().total_bytes(1).unwrap();
-        let big = reload_limits(Some(1 << 40), &spec);
+        let spec = Some(need);
+        let big = reload_limits(Some(1 << 40), spec);
         assert_eq!(big.0.max_bytes, emg_cnn::LoadLimits::DEFAULT.max_bytes);
         assert!(big.1.starts_with("above the start-up limit (4295.0 MB)"), "{}", big.1);
-        assert_eq!(reload_limits(Some(400_000_000), &spec).0.max_bytes, 100_000_000);
-        let unknown = reload_limits(None, &spec);
+        assert_eq!(reload_limits(Some(400_000_000), spec).0.max_bytes, 100_000_000);
+        let unknown = reload_limits(None, spec);
         assert_eq!(unknown.0.max_bytes, 2 * need);
         assert!(unknown.1.starts_with("the free memory is unknown"), "{}", unknown.1);
         // The shipped model loads under the limit a 2 GB board with 600 MB free would set, and
         // is refused, naming the reason and the figures, where 100 MB are free.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
-        assert!(load_for_reload(&path, &reload_limits(Some(600_000_000), &spec)).is_ok());
-        let e = format!("{:#}", load_for_reload(&path, &reload_limits(Some(100_000_000), &spec)).unwrap_err());
+        assert!(load_for_reload(&path, &reload_limits(Some(600_000_000), spec)).is_ok());
+        let e = format!("{:#}", load_for_reload(&path, &reload_limits(Some(100_000_000), spec)).unwrap_err());
         assert!(e.starts_with("a model loaded while the hand runs may take at most a quarter of the memory free now (25.0 MB of 100.0 MB available); restart") && e.contains("table1-sim.safetensors"), "{e}");
     }
 
@@ -793,26 +826,26 @@ mod tests {
         let slow = running(20);
         assert!(slow.watchdog > cfg.watchdog(2000.0));
         // The same architecture again (a fine-tuned file): the same watchdog.
-        assert_eq!(cfg.watchdog_for(2000.0, engine_time_after_reload(&slow, &slow.spec)), slow.watchdog);
+        assert_eq!(cfg.watchdog_for(2000.0, engine_time_after_reload(&slow, slow.ops)), slow.watchdog);
         // A narrower model (a quarter of the convolutions' work): its time per window falls
         // with its FLOPs, and so does the watchdog, to the keeping-up two hops + 5 ms.
-        let mut narrower = slow.spec.clone();
+        let mut narrower = emg_cnn::ModelSpec::table1();
         for l in &mut narrower.layers {
             if let emg_cnn::Layer::Conv1d { filters, .. } = l {
                 *filters = 128;
             }
         }
-        let t = engine_time_after_reload(&slow, &narrower);
+        let t = engine_time_after_reload(&slow, ops(&narrower));
         assert!(t < Duration::from_millis(3), "{t:?}");
         assert_eq!(cfg.watchdog_for(2000.0, t), cfg.watchdog(2000.0));
         // A model on a fast engine that grows fourfold now needs the longer watchdog.
         let fast = running(2);
-        let mut wider = fast.spec.clone();
+        let mut wider = emg_cnn::ModelSpec::table1();
         for l in &mut wider.layers {
             if let emg_cnn::Layer::Conv1d { filters, .. } = l {
                 *filters = 1024;
             }
         }
-        assert!(cfg.watchdog_for(2000.0, engine_time_after_reload(&fast, &wider)) > fast.watchdog);
+        assert!(cfg.watchdog_for(2000.0, engine_time_after_reload(&fast, ops(&wider))) > fast.watchdog);
     }
 }

@@ -145,6 +145,9 @@ enum Cmd {
     /// Prompted recording: tell the person which gesture to hold, record the live source
     /// labelled by the prompts (a session for training and calibration).
     Collect(emg_daemon::collect::CollectArgs),
+    /// Fit a person's own classical model (features + LDA / QDA) to labelled sessions, in
+    /// seconds: prints held-out-hold accuracy and, with --eval-session, a later session's.
+    Fit(emg_daemon::fit::FitArgs),
     /// Put the configured hand in its safe state after the daemon ended without doing so
     /// (killed, aborted): what the systemd unit's ExecStopPost runs. Not while a daemon drives it.
     SafeState,
@@ -229,9 +232,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
             let stop = AtomicBool::new(false);
             // Gesture names for the recording's label events: the configured model's.
-            let names = emg_cnn::Model::load(&cfg.model.path).map(|m| m.spec().class_names.clone()).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
+            let names = emg_daemon::model::AnyModel::load(&cfg.model.path).map(|m| m.desc().class_names).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
             let rec = emg_daemon::recording::Recording::create(out, *overwrite, &[&cfg.model.path], emg_daemon::recording::OnFailure::StopRun)?;
-            let rep = observe::<ipc::Service>(&cfg, &names, &node, View::Silent, Some(rec), meta, seconds(*duration)?, &stop, None)?;
+            let ports = emg_daemon::monitor::Ports::open(&node, &cfg.ipc.instance)?;
+            let rep = observe::<ipc::Service>(&cfg, &names, ports, View::Silent, Some(rec), meta, seconds(*duration)?, &stop, None)?;
             say!("recorded {} predictions to {}", rep.predictions, out.display());
             if rep.frames_missing > 0 {
                 say!("{}", frames_missing_line(rep.frames_missing));
@@ -247,6 +251,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 emg_daemon::ReloadOutcome::Refused => anyhow::bail!("the daemon on instance {} refused the model file (its log says why); the running model stays", cfg.ipc.instance),
             }
+        }
+        Some(Cmd::Fit(args)) => {
+            let cfg = config(&cli)?;
+            let r = emg_daemon::fit::fit(&cfg, args)?;
+            for l in r.lines(&args.out) {
+                say!("{l}");
+            }
+            Ok(())
         }
         Some(Cmd::Calibrate { file, max_n, write_config }) => {
             let cfg = config(&cli)?;

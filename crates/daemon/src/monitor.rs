@@ -208,6 +208,35 @@ impl View {
     }
 }
 
+/// The observer's ports, made before it runs: the daemon makes them with every stage's, before
+/// the hand is opened (`stage::Gate`).
+pub struct Ports<S: Service> {
+    subs: Subs<S>,
+    raw_ready: iceoryx2::port::listener::Listener<S>,
+}
+
+impl<S: Service> std::fmt::Debug for Ports<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("monitor::Ports")
+    }
+}
+
+impl<S: Service> Ports<S> {
+    /// Subscribes to every service of `instance`.
+    pub fn open(node: &Node<S>, instance: &str) -> anyhow::Result<Ports<S>> {
+        let subs = Subs {
+            raw: sub(node, instance, "raw")?,
+            pred: sub(node, instance, "prediction")?,
+            vote: sub(node, instance, "vote")?,
+            cmd: sub(node, instance, "command")?,
+            hand: sub(node, instance, "hand")?,
+            health: sub(node, instance, "health")?,
+        };
+        let raw_ready = crate::ipc::listener(&crate::ipc::open_event(node, instance, "raw", Open::Existing)?)?;
+        Ok(Ports { subs, raw_ready })
+    }
+}
+
 struct Subs<S: Service> {
     raw: Subscriber<S, RawFrames, ()>,
     pred: Subscriber<S, Prediction, ()>,
@@ -233,7 +262,7 @@ fn name(names: &[String], c: i64) -> &str {
 pub fn observe<S: Service>(
     cfg: &Config,
     class_names: &[String],
-    node: &Node<S>,
+    ports: Ports<S>,
     view: View,
     record: Option<Recording>,
     session_meta: BTreeMap<String, String>,
@@ -241,16 +270,7 @@ pub fn observe<S: Service>(
     stop: &AtomicBool,
     counters: Option<(&Counters, &Trust)>,
 ) -> anyhow::Result<Report> {
-    let inst = &cfg.ipc.instance;
-    let subs: Subs<S> = Subs {
-        raw: sub(node, inst, "raw")?,
-        pred: sub(node, inst, "prediction")?,
-        vote: sub(node, inst, "vote")?,
-        cmd: sub(node, inst, "command")?,
-        hand: sub(node, inst, "hand")?,
-        health: sub(node, inst, "health")?,
-    };
-    let raw_ready = crate::ipc::open_event(node, inst, "raw", Open::Existing)?.listener_builder().create().map_err(|e| anyhow::anyhow!("listener raw_ready: {e:?}"))?;
+    let Ports { subs, raw_ready } = ports;
     let source = session_meta.get("source").cloned().unwrap_or_else(|| "source of the running daemon".into());
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let engine = session_meta.get("engine").cloned().unwrap_or_else(|| "the running daemon's engine".into());

@@ -3,7 +3,6 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::Arc;
 
 use emg_io::mcap_io::{read_session, Session, SessionMessage};
 
@@ -77,10 +76,11 @@ pub fn check_fits(session: &Session, path: &Path, c: usize, fs: f64, model_path:
 pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let session = read_session(path)?;
     refuse_damaged(&session, path, "replayed")?;
-    let model = Arc::new(emg_cnn::Model::load(&cfg.model.path)?);
-    let classes = model.num_classes();
-    let mut clf = Classifier::new(cfg, Arc::clone(&model))?;
-    let mut dec = Decision::new(cfg, &model.spec().class_names)?;
+    let model = crate::model::AnyModel::load(&cfg.model.path)?;
+    let desc = model.desc();
+    let classes = desc.class_names.len();
+    let mut clf = Classifier::new(cfg, &model)?;
+    let mut dec = Decision::new(cfg, &desc.class_names)?;
     let (c, fs) = (clf.channels(), clf.sample_rate_hz());
     check_fits(&session, path, c, fs, &cfg.model.path)?;
     let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session

@@ -2,9 +2,12 @@
 //! its files, whether there is room for them, and what a full `/dev/shm` does at start.
 //!
 //! iceoryx2 maps its segments and zeroes them as it creates them (services at the claim, ports
-//! as each stage starts); on a full tmpfs that write is a SIGBUS, which killed a starting daemon
-//! with nothing printed (rc 135). The room is checked before the claim, and the run holds a
+//! and their connections as each stage makes them); on a full tmpfs that write is a SIGBUS,
+//! which killed a starting daemon with nothing printed (rc 135). The room is checked before the
+//! claim, every port is made before the hand is opened (`stage::Gate`), and the run holds a
 //! [`SigbusGuard`], whose handler says why in a line and exits with rc 1.
+
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::os::uid;
 
@@ -102,11 +105,22 @@ pub fn check_room(what: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Set just before the daemon opens its hand: every port exists by then (`stage::Gate`), so a
+/// SIGBUS after it would be a segment this design missed, and the line says so.
+static HAND_OPENING: AtomicBool = AtomicBool::new(false);
+
+/// The daemon is about to open its hand.
+pub fn hand_opening() {
+    HAND_OPENING.store(true, Ordering::SeqCst);
+}
+
 extern "C" fn on_sigbus_at_start(_: libc::c_int) {
-    const MSG: &[u8] = b"Error: SIGBUS: /dev/shm filled up while iceoryx2 created shared memory in it (df -h /dev/shm); the process ends here; `daemon safe-state` relaxes a hand it had opened\n";
-    // SAFETY: write(2) and _exit(2) are async-signal-safe.
+    const BEFORE: &[u8] = b"Error: SIGBUS: /dev/shm filled up while iceoryx2 created shared memory in it (df -h /dev/shm); the process ends here, it had opened no hand\n";
+    const AFTER: &[u8] = b"Error: SIGBUS: /dev/shm filled up under shared memory iceoryx2 was writing (df -h /dev/shm), after the hand was opened; the process ends here; `daemon safe-state` relaxes the hand\n";
+    let msg = if HAND_OPENING.load(Ordering::SeqCst) { AFTER } else { BEFORE };
+    // SAFETY: an atomic load, write(2) and _exit(2) are async-signal-safe.
     unsafe {
-        libc::write(2, MSG.as_ptr().cast(), MSG.len());
+        libc::write(2, msg.as_ptr().cast(), msg.len());
         libc::_exit(1);
     }
 }

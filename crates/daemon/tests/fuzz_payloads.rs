@@ -51,7 +51,7 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
     let model = Arc::new(emg_cnn::Model::load(&cfg.model.path).unwrap());
     let channels = model.spec().input.channels;
     let classes = model.num_classes();
-    let mut clf = Classifier::new(&cfg, Arc::clone(&model)).unwrap();
+    let mut clf = Classifier::new(&cfg, &emg_daemon::model::AnyModel::Network(Arc::clone(&model))).unwrap();
     let mut dec = Decision::new(&cfg, &model.spec().class_names).unwrap();
     let mut sup = Supervisor::new(Limiter::new(LimiterConfig::default(), [0.0; 5]).unwrap(), SafeState::Relax, Duration::from_millis(25));
     let raw0 = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, sample_rate_hz: model.spec().sample_rate_hz, frames: CHUNK_FRAMES as u32, channels: channels as u32, data: [0.01; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };

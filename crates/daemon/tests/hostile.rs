@@ -588,9 +588,11 @@ fn a_full_dev_shm_refuses_the_start_naming_it_never_a_silent_sigbus() {
     let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(so.contains("rc=1"), "{so}\n{se}");
     assert!(se.contains("/dev/shm has ") && se.contains("MB free of 1.0 MB") && se.contains("needs about 8.4 MB"), "{se}");
-    // Filled while it starts, at five moments: a start that is refused says why (rc 1); one that
-    // got its services runs to its end (rc 0). Never a signal.
-    for delay_ms in [0, 150, 400, 800, 1500] {
+    // Filled while it starts, at seven moments: a start that is refused says why (rc 1), before
+    // the hand is opened (every port is made first); one that got its ports runs to its end
+    // (rc 0). Never a signal, never a SIGBUS with the hand open (fills at 300-700 ms did that
+    // while stages made their ports after the hand was opened).
+    for delay_ms in [0, 150, 300, 400, 500, 700, 1500] {
         let fill = format!(
             r#"mount -t tmpfs -o size=12m tmpfs /dev/shm || exit 77
 "$DAEMON" --sim --quiet --hop 200 --threads 1 --duration 3 --instance filling & d=$!
@@ -602,6 +604,7 @@ wait $d; echo "rc=$?""#,
         let (so, se) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         let said = se.contains("/dev/shm") && (se.contains("SIGBUS: /dev/shm filled up") || se.contains("MB free of"));
         assert!(so.contains("rc=0") || (so.contains("rc=1") && said), "filled after {delay_ms} ms: {so}\n{se}");
+        assert!(!se.contains("after the hand was opened"), "filled after {delay_ms} ms: {se}");
     }
 }
 

@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::*;
 
-use super::{Counters, IDLE_WAIT};
+use super::{Counters, Gate, IDLE_WAIT};
 use crate::config::Config;
 use crate::decide::Decision;
 use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
@@ -14,7 +14,7 @@ use crate::payload::*;
 /// `prediction` -> voter, look-up table -> `vote`, `command`; a signal fault in a prediction
 /// empties the FIFO and commands the safe state. Only the inference stage's predictions are
 /// read ([`Trust`]); a malformed one is counted and treated as a fault.
-pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBool, counters: &Counters, trust: &Trust) -> anyhow::Result<()> {
+pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let classes = d.classes();
@@ -25,6 +25,9 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
     let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?)?;
     let _ = trust.command.set(cmd.id());
     let cmd_ready = notifier(&open_event(&node, inst, "command", Open::Existing)?)?;
+    if !gate.pass(stop) {
+        return Ok(());
+    }
     let mut last_window: Option<u64> = None;
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {

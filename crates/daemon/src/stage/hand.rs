@@ -7,7 +7,7 @@ use iceoryx2::prelude::*;
 
 use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
 
-use super::{stalled_stage, Counters};
+use super::{stalled_stage, Counters, Gate};
 use crate::config::Config;
 use crate::hal::DaemonHand;
 use crate::ipc::{listener, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
@@ -37,15 +37,32 @@ pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
 /// `stop` is set the hand is brought to its safe state through the limiter (at most
 /// [`SHUTDOWN_RAMP`]) and a last [`HandState`] with `safe = 4` is published. A command written
 /// to the hand more than `deadline` (one hop) after its window's last sample came in is late:
-/// the next window was already due; it is counted in [`Counters::late_commands`].
+/// the next window was already due; it is counted in [`Counters::late_commands`]. The hand
+/// arrives through `handed` once every stage has made its ports ([`Gate`]) and is kept in
+/// `slot`, where the caller can still make it safe when this stage fails.
 #[allow(clippy::too_many_arguments)]
-pub fn hand_stage<S: Service>(cfg: &Config, watchdog: Duration, deadline: Duration, stop: &AtomicBool, counters: &Counters, trust: &Trust, hand: &mut DaemonHand) -> anyhow::Result<()> {
+pub fn hand_stage<S: Service>(
+    cfg: &Config,
+    watchdog: Duration,
+    deadline: Duration,
+    stop: &AtomicBool,
+    gate: &Gate,
+    counters: &Counters,
+    trust: &Trust,
+    handed: &std::sync::mpsc::Receiver<DaemonHand>,
+    slot: &mut Option<DaemonHand>,
+) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
     let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
     let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16, Open::Existing)?)?;
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    if !gate.pass(stop) {
+        return Ok(());
+    }
+    let Ok(hand) = handed.recv() else { return Ok(()) };
+    let hand = slot.insert(hand);
     let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
     let safe_state = safe_state(cfg);
     let start = now_ns();

@@ -6,7 +6,7 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 
 use super::deadlines::{Minute, MinuteLedger};
-use super::{Counters, InjectedFault, IDLE_WAIT};
+use super::{Counters, Gate, InjectedFault, IDLE_WAIT};
 use emg_io::Chunk;
 
 use crate::config::Config;
@@ -24,9 +24,10 @@ pub fn inference_stage<S: Service>(
     cfg: &Config,
     mut clf: Classifier,
     stop: &AtomicBool,
+    gate: &Gate,
     counters: &Counters,
     trust: &Trust,
-    reload: &std::sync::mpsc::Receiver<emg_cnn::Session>,
+    reload: &std::sync::mpsc::Receiver<Box<dyn crate::model::WindowClassifier>>,
     fault: Option<InjectedFault>,
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
@@ -37,6 +38,9 @@ pub fn inference_stage<S: Service>(
     let _ = trust.prediction.set(pred.id());
     let pred_ready = notifier(&open_event(&node, inst, "prediction", Open::Existing)?)?;
     let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    if !gate.pass(stop) {
+        return Ok(());
+    }
     let classes = clf.classes();
     let rate = clf.sample_rate_hz();
     let frame_ns = 1e9 / rate;
@@ -68,8 +72,8 @@ pub fn inference_stage<S: Service>(
     };
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
-        if let Ok(session) = reload.try_recv() {
-            clf.set_session(session); // between two windows: none is dropped
+        if let Ok(engine) = reload.try_recv() {
+            clf.set_engine(engine); // between two windows: none is dropped
         }
         let t = now_ns();
         if t - last_metrics >= 1_000_000_000 {

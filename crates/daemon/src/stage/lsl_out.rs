@@ -25,7 +25,7 @@ use std::sync::Arc;
 use emg_io::lsl::{ChannelMeta, ClockMap, Lsl, LslOutlet, OutletSpec};
 use iceoryx2::prelude::*;
 
-use super::IDLE_WAIT;
+use super::{Gate, IDLE_WAIT};
 use crate::config::{Config, LslOutlet as Kind};
 use crate::ipc::{listener, open, open_event, subscriber, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
@@ -136,7 +136,7 @@ impl Outlets {
 /// Pushes every prediction, vote and command of this daemon to the configured outlets until
 /// `stop`; woken by each command (the decision stage sends the vote and then the command of a
 /// window), at the latest every 20 ms.
-pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &AtomicBool, trust: &Trust) -> anyhow::Result<()> {
+pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &AtomicBool, gate: &Gate, trust: &Trust) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let classes = outlets.classes;
@@ -156,6 +156,9 @@ pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &Atomi
         None => None,
     };
     let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
+    if !gate.pass(stop) {
+        return Ok(());
+    }
     let mut sample = [0.0f32; 1 + MAX_CLASSES];
     crate::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {

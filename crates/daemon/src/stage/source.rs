@@ -6,7 +6,7 @@ use std::time::Duration;
 use emg_io::Source;
 use iceoryx2::prelude::*;
 
-use super::Counters;
+use super::{Counters, Gate};
 use crate::config::Config;
 use crate::emg_source::ReadError;
 use crate::ipc::{notifier, notify, open, open_event, publisher, send, Open, Trust};
@@ -16,12 +16,15 @@ use crate::payload::*;
 /// The source -> `raw`, until `stop` or the end of the stream. A transient read error (a bus
 /// error) is published on `health` (once, until reads succeed again) and reading goes on; a
 /// fatal one ends the stage, and with it the daemon.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, counters: &Counters, trust: &Trust, src: &mut dyn Source<Error = ReadError>) -> anyhow::Result<()> {
+pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust, src: &mut dyn Source<Error = ReadError>) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let raw = publisher(&open::<S, RawFrames>(&node, &cfg.ipc.instance, "raw", 64, Open::Existing)?)?;
     let _ = trust.raw.set(raw.id());
     let raw_ready = notifier(&open_event(&node, &cfg.ipc.instance, "raw", Open::Existing)?)?;
     let health = publisher(&open::<S, Health>(&node, &cfg.ipc.instance, "health", 16, Open::Existing)?)?;
+    if !gate.pass(stop) {
+        return Ok(());
+    }
     let channels = src.info().channels;
     let rate = src.info().sample_rate_hz;
     if channels > MAX_CHANNELS {

@@ -1,0 +1,295 @@
+//! `daemon fit`: a person's own classical model from their labelled sessions, in seconds on the
+//! controller itself. Windows are cut as `emg_hand.train` cuts them (every hop, all frames of
+//! one gesture, no frame lost inside); of each gesture's holds every third is held out and
+//! scored, then the written model is fitted on every window.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use aggregator::FingerTable;
+use emg_classical::{ClassicalModel, Classifier, FeatureSet, FitConfig, ModelInfo, Runner};
+use emg_io::mcap_io::{read_session, Session};
+
+use crate::config::Config;
+
+/// What `daemon fit` takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FitArgs {
+    /// Labelled sessions (`daemon collect`, `import-csv`, `emg_hand.write_session`).
+    #[arg(required = true)]
+    pub sessions: Vec<PathBuf>,
+    /// The model file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Replace `--out` if it exists.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Window features: log_td_cov (default) or hudgins_td.
+    #[arg(long, default_value = "log_td_cov")]
+    pub features: String,
+    /// Discriminant: lda (default) or qda.
+    #[arg(long, default_value = "lda")]
+    pub classifier: String,
+    /// Covariance shrinkage towards the diagonal, in [0, 1].
+    #[arg(long, default_value_t = 0.05)]
+    pub shrinkage: f64,
+    /// Window length, ms (the paper's 100 ms).
+    #[arg(long, default_value_t = 100.0)]
+    pub window_ms: f64,
+    /// Later sessions to score the written model on (not fitted on).
+    #[arg(long)]
+    pub eval_session: Vec<PathBuf>,
+}
+
+/// Labelled windows of some sessions, back to back.
+#[derive(Debug, Default)]
+struct Windows {
+    data: Vec<f32>,
+    labels: Vec<usize>,
+    /// The hold each window belongs to (a run of windows one hop apart with one label).
+    holds: Vec<usize>,
+}
+
+/// What a fit did.
+#[derive(Debug)]
+pub struct FitReport {
+    /// The model written.
+    pub model: ClassicalModel,
+    /// Windows fitted on.
+    pub windows: usize,
+    /// Held-out windows: how they were chosen, (windows right, windows), fitted on the rest.
+    pub held_out: Option<(Split, (usize, usize))>,
+    /// Each `--eval-session`: (windows right, windows).
+    pub later: Vec<(PathBuf, usize, usize)>,
+    /// Seconds the final fit took.
+    pub fit_s: f64,
+}
+
+impl FitReport {
+    /// The lines `daemon fit` prints.
+    pub fn lines(&self, out: &Path) -> Vec<String> {
+        let m = &self.model;
+        let pct = |(r, n): (usize, usize)| if n == 0 { "no windows".to_string() } else { format!("{:.1} % of {n} windows", 100.0 * r as f64 / n as f64) };
+        let mut l = vec![format!(
+            "fitted {} on {} ({} features) to {} windows of {} classes in {:.2} s; wrote {}",
+            m.fit.classifier.name(),
+            m.fit.features.name(),
+            m.discriminant.features(),
+            self.windows,
+            m.discriminant.present.iter().filter(|p| **p).count(),
+            self.fit_s,
+            out.display()
+        )];
+        match self.held_out {
+            Some((Split::Holds, h)) => l.push(format!("held-out holds (every third hold of each gesture, fitted on the others): {}", pct(h))),
+            Some((Split::Tails, h)) => l.push(format!("held-out hold tails (the last third of every hold, fitted on the first two thirds; no gesture was held three times): {}", pct(h))),
+            None => l.push("held out: nothing (every hold is shorter than three windows)".into()),
+        }
+        for (p, r, n) in &self.later {
+            l.push(format!("{}: {}", p.display(), pct((*r, *n))));
+        }
+        l
+    }
+}
+
+/// Fits, scores and writes the model (see the module).
+pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
+    let features = FeatureSet::parse(&args.features).ok_or_else(|| anyhow::anyhow!("--features: {:?} is not a feature set ({})", args.features, FeatureSet::ALL.map(FeatureSet::name).join(", ")))?;
+    let classifier = Classifier::parse(&args.classifier).ok_or_else(|| anyhow::anyhow!("--classifier: {:?} is not a classifier ({})", args.classifier, Classifier::ALL.map(Classifier::name).join(", ")))?;
+    if !(0.0..=1.0).contains(&args.shrinkage) {
+        anyhow::bail!("--shrinkage: must be in [0, 1], found {}", args.shrinkage);
+    }
+    if !(args.window_ms.is_finite() && args.window_ms > 0.0) {
+        anyhow::bail!("--window-ms: must be a positive number of milliseconds, found {}", args.window_ms);
+    }
+    if args.out.exists() && !args.overwrite {
+        anyhow::bail!("--out {}: the file exists (give --overwrite to replace it)", args.out.display());
+    }
+    if let Some(p) = args.sessions.iter().chain(&args.eval_session).find(|p| same_file(p, &args.out)) {
+        anyhow::bail!("--out {} is the session {}: it would be overwritten", args.out.display(), p.display());
+    }
+    let fit = FitConfig { features, classifier, shrinkage: args.shrinkage, ..FitConfig::default() };
+    let table = match &cfg.table.path {
+        Some(path) => FingerTable::load(path)?,
+        None => FingerTable::default(),
+    };
+    let table_names: Vec<String> = (0..table.len()).filter_map(|c| table.get(c).map(|g| g.name.clone())).collect();
+    let mut stream: Option<(usize, f64, Vec<String>, PathBuf)> = None;
+    let mut all = Windows::default();
+    let mut sources = Vec::new();
+    let mut window = 0;
+    let hop = cfg.window.hop;
+    for p in &args.sessions {
+        let (session, c, fs, names) = open(p, &table_names)?;
+        match &stream {
+            None => {
+                window = (args.window_ms * fs / 1000.0).round() as usize;
+                if window < 3 {
+                    anyhow::bail!("--window-ms {}: {window} frames at {fs} Hz; a window needs at least 3", args.window_ms);
+                }
+                stream = Some((c, fs, names.clone(), p.clone()));
+            }
+            Some((c0, fs0, names0, p0)) => {
+                if (c, fs) != (*c0, *fs0) {
+                    anyhow::bail!("{}: {c} channels at {fs} Hz, {} has {c0} at {fs0} Hz: one model fits one stream", p.display(), p0.display());
+                }
+                if &names != names0 {
+                    anyhow::bail!("{}: its classes ({}) differ from those of {} ({})", p.display(), names.join(", "), p0.display(), names0.join(", "));
+                }
+            }
+        }
+        let holds_before = all.holds.iter().max().map_or(0, |h| h + 1);
+        windows_of(&session, p, c, window, hop, holds_before, names.len(), &mut all)?;
+        sources.push(format!("{} ({})", p.display(), crate::file_fingerprint(p)));
+    }
+    let Some((channels, rate, class_names, _)) = stream else { anyhow::bail!("no session given") };
+    if all.labels.is_empty() {
+        anyhow::bail!("no labelled windows of {window} frames in {}: fitting needs the gesture held in /emg/raw's labels", args.sessions.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    let info = ModelInfo { class_names: class_names.clone(), sample_rate_hz: rate, units: "mV".into(), channels, window, hop, sources };
+    let per = window * channels;
+    let (held, split) = held_out(&all, class_names.len());
+    let held_out = if held.iter().any(|h| *h) {
+        let pick = |keep: bool| {
+            let (mut d, mut l) = (Vec::new(), Vec::new());
+            for (i, _) in held.iter().enumerate().filter(|(_, h)| **h == keep) {
+                d.extend_from_slice(&all.data[i * per..(i + 1) * per]);
+                l.push(all.labels[i]);
+            }
+            (d, l)
+        };
+        let (td, tl) = pick(false);
+        let (vd, vl) = pick(true);
+        let m = ClassicalModel::fit(info.clone(), fit, &td, &tl).map_err(|e| anyhow::anyhow!("fitting on the holds kept for training: {e}"))?;
+        Some((split, score(&m, &vd, &vl)))
+    } else {
+        None
+    };
+    let t0 = Instant::now();
+    let model = ClassicalModel::fit(info, fit, &all.data, &all.labels)?;
+    let fit_s = t0.elapsed().as_secs_f64();
+    let mut later = Vec::new();
+    for p in &args.eval_session {
+        let (session, c, fs, names) = open(p, &table_names)?;
+        if (c, fs) != (channels, rate) || names != class_names {
+            anyhow::bail!("--eval-session {}: {c} channels at {fs} Hz with classes {}; the model takes {channels} at {rate} Hz with {}", p.display(), names.join(", "), class_names.join(", "));
+        }
+        let mut w = Windows::default();
+        windows_of(&session, p, c, window, hop, 0, names.len(), &mut w)?;
+        let (r, n) = score(&model, &w.data, &w.labels);
+        later.push((p.clone(), r, n));
+    }
+    model.save(&args.out)?;
+    Ok(FitReport { windows: all.labels.len(), model, held_out, later, fit_s })
+}
+
+/// How the held-out windows were chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Split {
+    /// Every third hold of each gesture (as `emg_hand.train --split hold`).
+    Holds,
+    /// The last third of every hold, where no gesture was held three times (`--split tail`).
+    Tails,
+}
+
+/// Which windows are held out: every third hold of each gesture where some gesture was held
+/// three times or more, else the last third of every hold.
+fn held_out(w: &Windows, classes: usize) -> (Vec<bool>, Split) {
+    let mut held = vec![false; w.labels.len()];
+    let mut any = false;
+    for k in 0..classes {
+        let mut holds: Vec<usize> = w.labels.iter().zip(&w.holds).filter(|(l, _)| **l == k).map(|(_, h)| *h).collect();
+        holds.dedup();
+        for h in holds.iter().skip(2).step_by(3) {
+            any = true;
+            w.holds.iter().zip(held.iter_mut()).filter(|(x, _)| *x == h).for_each(|(_, v)| *v = true);
+        }
+    }
+    if any {
+        return (held, Split::Holds);
+    }
+    let mut i = 0;
+    while i < w.holds.len() {
+        let n = w.holds[i..].iter().take_while(|h| **h == w.holds[i]).count();
+        let keep = n - n / 3;
+        held[i + keep..i + n].iter_mut().for_each(|v| *v = true);
+        i += n;
+    }
+    (held, Split::Tails)
+}
+
+/// (windows whose arg-max is their label, windows).
+fn score(m: &ClassicalModel, data: &[f32], labels: &[usize]) -> (usize, usize) {
+    let mut r = Runner::new(Arc::new(m.clone()));
+    let mut p = vec![0.0f32; m.info.class_names.len()];
+    let per = m.info.window * m.info.channels;
+    let right = data
+        .chunks_exact(per)
+        .zip(labels)
+        .filter(|(w, l)| {
+            r.run(w, &mut p);
+            let best = p.iter().enumerate().fold(0, |b, (i, v)| if *v > p[b] { i } else { b });
+            best == **l
+        })
+        .count();
+    (right, labels.len())
+}
+
+/// The session's channels, rate and class names (its `class_names` metadata, else the
+/// configured look-up table's), refused when damaged or when the channels or rate disagree
+/// inside it.
+fn open(p: &Path, table_names: &[String]) -> anyhow::Result<(Session, usize, f64, Vec<String>)> {
+    let s = read_session(p)?;
+    crate::replay::refuse_damaged(&s, p, "fitted on")?;
+    let first = s.raw().next().ok_or_else(|| anyhow::anyhow!("{}: no raw EMG (/emg/raw) to fit on", p.display()))?;
+    let (c, fs) = (first.channels as usize, first.sample_rate_hz);
+    if let Some(r) = s.raw().find(|r| (r.channels as usize, r.sample_rate_hz) != (c, fs)) {
+        anyhow::bail!("{}: the raw chunk at sample {} has {} channels at {} Hz, the first has {c} at {fs} Hz", p.display(), r.seq, r.channels, r.sample_rate_hz);
+    }
+    let names = match s.metadata.get("session").and_then(|m| m.get("class_names")) {
+        Some(j) => serde_json::from_str::<Vec<String>>(j).map_err(|e| anyhow::anyhow!("{}: metadata session.class_names: {e}", p.display()))?,
+        None => table_names.to_vec(),
+    };
+    Ok((s, c, fs, names))
+}
+
+/// Appends the session's windows: every `hop` frames, `window` frames whose first and last
+/// carry one gesture label and with no frame lost between them (a sequence gap).
+#[allow(clippy::too_many_arguments)]
+fn windows_of(s: &Session, p: &Path, c: usize, window: usize, hop: usize, hold0: usize, classes: usize, out: &mut Windows) -> anyhow::Result<()> {
+    let (mut data, mut labels, mut seqs) = (Vec::new(), Vec::new(), Vec::new());
+    for r in s.raw() {
+        data.extend_from_slice(&r.data);
+        labels.extend_from_slice(&r.labels);
+        seqs.extend((0..u64::from(r.frames)).map(|i| r.seq + i));
+    }
+    if let Some((i, l)) = labels.iter().enumerate().find(|(_, l)| **l >= 0 && **l as usize >= classes) {
+        anyhow::bail!("{}: frame {} is labelled class {l}; the session names {classes} classes", p.display(), seqs[i]);
+    }
+    let mut hold = hold0;
+    let mut last: Option<(usize, i16)> = None;
+    let mut start = 0;
+    while start + window <= labels.len() {
+        let end = start + window - 1;
+        let (a, b) = (labels[start], labels[end]);
+        if a >= 0 && a == b && seqs[end] - seqs[start] == (window - 1) as u64 {
+            if last.is_some_and(|(s0, l0)| s0 + hop != start || l0 != a) {
+                hold += 1;
+            }
+            last = Some((start, a));
+            out.data.extend_from_slice(&data[start * c..(end + 1) * c]);
+            out.labels.push(a as usize);
+            out.holds.push(hold);
+        }
+        start += hop;
+    }
+    Ok(())
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}

@@ -1,0 +1,204 @@
+//! The model boundary: a model file of either family (the Table I network, or classical
+//! features with a Gaussian discriminant), what it says about the stream it classifies, and the
+//! engine that turns a window into class probabilities. Live, replay, calibrate, collect and
+//! the reload all go through [`AnyModel`]; the stages see only [`WindowClassifier`].
+
+use std::path::Path;
+use std::sync::Arc;
+
+use anyhow::Context;
+
+use crate::config::ModelConfig;
+
+/// Which family a model file is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Family {
+    /// A Conv1D network on the raw window (emg-cnn).
+    Network,
+    /// Window features and LDA / QDA (emg-classical).
+    Classical,
+}
+
+impl Family {
+    /// The name the daemon prints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Family::Network => "network",
+            Family::Classical => "classical",
+        }
+    }
+}
+
+/// What a model says about the stream it classifies: what the source, the voter, the look-up
+/// table and a reload are judged against.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelDesc {
+    /// One name per output, in output order.
+    pub class_names: Vec<String>,
+    /// Samples per second per channel.
+    pub sample_rate_hz: f64,
+    /// The samples' unit.
+    pub units: String,
+    /// Channels per frame.
+    pub channels: usize,
+    /// Frames per window.
+    pub window: usize,
+}
+
+impl From<&emg_cnn::ModelSpec> for ModelDesc {
+    fn from(s: &emg_cnn::ModelSpec) -> ModelDesc {
+        ModelDesc { class_names: s.class_names.clone(), sample_rate_hz: s.sample_rate_hz, units: s.units.clone(), channels: s.input.channels, window: s.input.time }
+    }
+}
+
+/// A window in, class probabilities out: what the inference stage runs.
+pub trait WindowClassifier: Send + std::fmt::Debug {
+    /// The probabilities of one `window x channels` channels-last window into `probabilities`
+    /// (one per class). False when the engine could not run (a shape it was not built for).
+    fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool;
+    /// What runs it (kernel, precision, threads; or features and discriminant), for the logs.
+    fn engine(&self) -> String;
+}
+
+impl WindowClassifier for emg_cnn::Session {
+    fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
+        self.run_one(window, probabilities).is_ok()
+    }
+
+    fn engine(&self) -> String {
+        let c = self.config();
+        format!("{} {:?}, {} thread{}", c.kernel, c.precision, c.threads, if c.threads == 1 { "" } else { "s" }).to_lowercase()
+    }
+}
+
+impl WindowClassifier for emg_classical::Runner {
+    fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
+        self.run(window, probabilities)
+    }
+
+    fn engine(&self) -> String {
+        let m = self.model();
+        format!("classical {} on {} ({} features), 1 thread", m.fit.classifier.name(), m.fit.features.name(), m.discriminant.features())
+    }
+}
+
+/// A loaded, checked model of either family.
+#[derive(Debug, Clone)]
+pub enum AnyModel {
+    /// The network.
+    Network(Arc<emg_cnn::Model>),
+    /// The classical model.
+    Classical(Arc<emg_classical::ClassicalModel>),
+}
+
+/// Why a model file was refused; `size` when a size limit refused it (a reload says where
+/// its limit came from).
+#[derive(Debug)]
+pub struct Refused {
+    /// Whether a size limit refused it.
+    pub size: bool,
+    /// What was wrong, naming the file.
+    pub error: anyhow::Error,
+}
+
+impl AnyModel {
+    /// Reads either family's file under the start-up limits.
+    pub fn load(path: &Path) -> anyhow::Result<AnyModel> {
+        Self::load_with_limits(path, &emg_cnn::LoadLimits::DEFAULT).map_err(|r| r.error)
+    }
+
+    /// Reads either family's file: the safetensors header's metadata says which; a network
+    /// under `limits`, a classical model under its own file limits. Both are probed on the
+    /// windows a live stream can bring (zeros, noise at the largest amplitude, both rails):
+    /// a model whose outputs are not finite there is refused.
+    pub fn load_with_limits(path: &Path, limits: &emg_cnn::LoadLimits) -> Result<AnyModel, Refused> {
+        let not_size = |error| Refused { size: false, error };
+        if sniff(path).map_err(not_size)? == Family::Classical {
+            let m = emg_classical::ClassicalModel::load(path).map_err(|e| Refused { size: matches!(e, emg_classical::LoadError::TooLarge { .. }), error: e.into() })?;
+            probe_classical(&m).map_err(|why| not_size(anyhow::anyhow!("{}: {why}", path.display())))?;
+            return Ok(AnyModel::Classical(Arc::new(m)));
+        }
+        emg_cnn::Model::load_with_limits(path, limits)
+            .map(|m| AnyModel::Network(Arc::new(m)))
+            .map_err(|e| Refused { size: matches!(e, emg_cnn::LoadError::FileTooLarge { .. } | emg_cnn::LoadError::TooLarge { .. }), error: e.into() })
+    }
+
+    /// The family.
+    pub fn family(&self) -> Family {
+        match self {
+            AnyModel::Network(_) => Family::Network,
+            AnyModel::Classical(_) => Family::Classical,
+        }
+    }
+
+    /// What it says about its stream.
+    pub fn desc(&self) -> ModelDesc {
+        match self {
+            AnyModel::Network(m) => ModelDesc::from(m.spec()),
+            AnyModel::Classical(m) => {
+                let i = &m.info;
+                ModelDesc { class_names: i.class_names.clone(), sample_rate_hz: i.sample_rate_hz, units: i.units.clone(), channels: i.channels, window: i.window }
+            }
+        }
+    }
+
+    /// Multiply-adds per window (what a reload's engine time is scaled by).
+    pub fn ops_per_window(&self) -> u64 {
+        match self {
+            AnyModel::Network(m) => m.spec().flops().unwrap_or(0) / 2,
+            AnyModel::Classical(m) => m.ops_per_window(),
+        }
+    }
+
+    /// Bytes its parameters and one window's scratch take.
+    pub fn footprint_bytes(&self) -> Option<u64> {
+        match self {
+            AnyModel::Network(m) => m.footprint().total_bytes(1),
+            AnyModel::Classical(m) => {
+                let d = &m.discriminant;
+                let k = d.classes() as u64;
+                let f = d.features() as u64;
+                Some(8 * (2 * f + k * f * (f + 2) + 4 * f) + 4 * (m.info.window * m.info.channels) as u64)
+            }
+        }
+    }
+
+    /// The engine that runs it: a network session with the configured kernel, precision and
+    /// threads; a classical runner (one thread, f64).
+    pub fn classifier(&self, cfg: &ModelConfig) -> anyhow::Result<Box<dyn WindowClassifier>> {
+        Ok(match self {
+            AnyModel::Network(m) => Box::new(emg_cnn::Session::try_new(Arc::clone(m), cfg.session_config())?),
+            AnyModel::Classical(m) => Box::new(emg_classical::Runner::new(Arc::clone(m))),
+        })
+    }
+}
+
+/// Which family `path` holds, from its safetensors header; a file that is not safetensors is
+/// left to the network's loader, whose errors name it.
+fn sniff(path: &Path) -> anyhow::Result<Family> {
+    let classical = emg_classical::file::is_classical_file(path).with_context(|| format!("{}", path.display()))?;
+    Ok(if classical { Family::Classical } else { Family::Network })
+}
+
+/// The classical model's posteriors on the windows a live stream can bring must be finite
+/// (parameters at the edge of f64 can overflow a score).
+fn probe_classical(m: &emg_classical::ClassicalModel) -> Result<(), String> {
+    let (t, c) = (m.info.window, m.info.channels);
+    let mut r = emg_classical::Runner::new(Arc::new(m.clone()));
+    let mut p = vec![0.0f32; m.info.class_names.len()];
+    let a = emg_cnn::PROBE_AMPLITUDE_MV;
+    let mut s = 0x9e3779b97f4a7c15u64;
+    let noise: Vec<f32> = (0..t * c)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
+        })
+        .collect();
+    let rails: Vec<f32> = (0..t * c).map(|i| if (i / c) % 2 == 0 { a } else { -a }).collect();
+    for (what, w) in [("zeros", vec![0.0f32; t * c]), ("noise at the largest amplitude", noise), ("channels at both rails", rails)] {
+        if !r.run(&w, &mut p) || p.iter().any(|v| !v.is_finite()) {
+            return Err(format!("the model's posteriors are not finite on a probe window ({what}): its parameters overflow"));
+        }
+    }
+    Ok(())
+}
