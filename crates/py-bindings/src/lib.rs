@@ -15,6 +15,7 @@ use pyo3::exceptions::{PyException, PyMemoryError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+mod classical;
 mod layout;
 mod session_write;
 
@@ -459,6 +460,8 @@ fn _emg_hand(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<PyModel>()?;
     m.add_class::<PyVoter>()?;
+    m.add_class::<classical::PyClassical>()?;
+    m.add_function(wrap_pyfunction!(classical::classical_features, m)?)?;
     m.add_function(wrap_pyfunction!(finger_table, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_session, m)?)?;

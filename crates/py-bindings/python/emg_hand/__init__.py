@@ -21,6 +21,7 @@ import numpy as np
 
 from . import _emg_hand
 from ._emg_hand import (
+    ClassicalModel,
     EmgHandError,
     ModelError,
     RunError,
@@ -28,6 +29,7 @@ from ._emg_hand import (
     SimError,
     Voter,
     VoterError,
+    classical_features,
     finger_table,
     read_session,
     simulate,
@@ -35,6 +37,8 @@ from ._emg_hand import (
 
 __all__ = [
     "Model",
+    "ClassicalModel",
+    "classical_features",
     "Voter",
     "finger_table",
     "simulate",

@@ -105,6 +105,9 @@ class Lda(_Gaussian):
     def predict(self, f: np.ndarray) -> np.ndarray:
         return self.scores(f).argmax(axis=1)
 
+    def proba(self, f: np.ndarray) -> np.ndarray:
+        return posteriors(self.scores(f))
+
 
 class Qda(_Gaussian):
     """Quadratic discriminant analysis: one mean and covariance per class."""
@@ -137,6 +140,16 @@ class Qda(_Gaussian):
 
     def predict(self, f: np.ndarray) -> np.ndarray:
         return self.scores(f).argmax(axis=1)
+
+    def proba(self, f: np.ndarray) -> np.ndarray:
+        return posteriors(self.scores(f))
+
+
+def posteriors(scores: np.ndarray) -> np.ndarray:
+    """Class posteriors (equal priors) from discriminant scores: a softmax; -inf gives 0."""
+    top = scores.max(axis=1, keepdims=True)
+    e = np.exp(scores - top)
+    return e / e.sum(axis=1, keepdims=True)
 
 
 MODELS = {"lda": Lda, "qda": Qda}
