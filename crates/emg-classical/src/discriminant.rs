@@ -233,7 +233,7 @@ impl Discriminant {
                 continue;
             }
             *s = match &self.params {
-                Params::Lda { weight, bias } => weight[k * d..(k + 1) * d].iter().zip(&*z).map(|(w, z)| w * z).sum::<f64>() + bias[k],
+                Params::Lda { weight, bias } => dot(&weight[k * d..(k + 1) * d], z) + bias[k],
                 Params::Qda { mean, precision, log_det } => {
                     for j in 0..d {
                         tmp[j] = z[j] - mean[k * d + j];
@@ -241,13 +241,27 @@ impl Discriminant {
                     let p = &precision[k * d * d..(k + 1) * d * d];
                     let mut q = 0.0;
                     for i in 0..d {
-                        q += tmp[i] * p[i * d..(i + 1) * d].iter().zip(&*tmp).map(|(a, b)| a * b).sum::<f64>();
+                        q += tmp[i] * dot(&p[i * d..(i + 1) * d], tmp);
                     }
                     -0.5 * (q + log_det[k])
                 }
             };
         }
     }
+}
+
+/// `a . b` with four running sums (one sum waits on the previous add; four keep the FMA units
+/// busy), the tail added last.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut s = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            s[l] += x[l] * y[l];
+        }
+    }
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
 }
 
 /// Posteriors from scores (equal priors): a softmax; `-inf` scores give 0.

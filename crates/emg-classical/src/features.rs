@@ -59,6 +59,8 @@ pub struct Extractor {
     threshold: f64,
     mean: Vec<f64>,
     cov: Vec<f64>,
+    centred: Vec<f64>,
+    scratch: Vec<f64>,
 }
 
 /// Equal when they compute the same features (the scratch is not compared).
@@ -74,7 +76,7 @@ impl Extractor {
         if frames < 3 || channels == 0 || !(threshold.is_finite() && threshold >= 0.0) {
             return None;
         }
-        Some(Extractor { set, channels, frames, threshold, mean: vec![0.0; channels], cov: vec![0.0; channels * channels] })
+        Some(Extractor { set, channels, frames, threshold, mean: vec![0.0; channels], cov: vec![0.0; channels * channels], centred: vec![0.0; channels], scratch: vec![0.0; 6 * channels] })
     }
 
     /// The feature set.
@@ -103,69 +105,88 @@ impl Extractor {
     }
 
     /// The window's features into `out` (`len()` values). `window` is `frames x channels`,
-    /// channels-last; a shorter or longer one is refused (false), nothing written.
+    /// channels-last; a shorter or longer one is refused (false), nothing written. One pass over
+    /// the frames for the time-domain counts (branch-free: the comparisons are added, not
+    /// branched on), a second, centred one for the covariance.
     pub fn compute(&mut self, window: &[f32], out: &mut [f64]) -> bool {
         let (t, c) = (self.frames, self.channels);
         if window.len() != t * c || out.len() != self.len() {
             return false;
         }
-        let x = |f: usize, ch: usize| f64::from(window[f * c + ch]);
         let thr = self.threshold;
-        let log = self.set == FeatureSet::LogTdCov;
         let tf = t as f64;
+        // Scratch, by quantity: sum |x|, WL, ZC, SSC, the previous sample, the previous step.
+        let (abs, rest) = self.scratch.split_at_mut(c);
+        let (wl, rest) = rest.split_at_mut(c);
+        let (zc, rest) = rest.split_at_mut(c);
+        let (ssc, rest) = rest.split_at_mut(c);
+        let (prev, step) = rest.split_at_mut(c);
+        for (ch, &v) in window[..c].iter().enumerate() {
+            let v = f64::from(v);
+            (abs[ch], wl[ch], zc[ch], ssc[ch], prev[ch], step[ch]) = (v.abs(), 0.0, 0.0, 0.0, v, 0.0);
+        }
+        for frame in window.chunks_exact(c).skip(1) {
+            for ch in 0..c {
+                let v = f64::from(frame[ch]);
+                let (a, d) = (prev[ch], v - prev[ch]);
+                abs[ch] += v.abs();
+                wl[ch] += d.abs();
+                zc[ch] += f64::from(u8::from(a * v < 0.0 && d.abs() >= thr));
+                // The first step is 0, so the first frame pair counts no slope change.
+                let d1 = step[ch];
+                ssc[ch] += f64::from(u8::from(d1 * d < 0.0 && (d1.abs() >= thr || d.abs() >= thr)));
+                prev[ch] = v;
+                step[ch] = d;
+            }
+        }
+        let log = self.set == FeatureSet::LogTdCov;
         for ch in 0..c {
-            let (mut abs, mut wl, mut zc, mut ssc) = (0.0f64, 0.0f64, 0u32, 0u32);
-            for f in 0..t {
-                abs += x(f, ch).abs();
-            }
-            for f in 0..t - 1 {
-                let (a, b) = (x(f, ch), x(f + 1, ch));
-                wl += (b - a).abs();
-                if a * b < 0.0 && (a - b).abs() >= thr {
-                    zc += 1;
-                }
-            }
-            for f in 0..t - 2 {
-                let (d1, d2) = (x(f + 1, ch) - x(f, ch), x(f + 2, ch) - x(f + 1, ch));
-                if d1 * d2 < 0.0 && (d1.abs() >= thr || d2.abs() >= thr) {
-                    ssc += 1;
-                }
-            }
-            let mav = abs / tf;
+            let mav = abs[ch] / tf;
             if log {
                 out[ch] = (mav + LOG_EPS).ln();
-                out[c + ch] = (wl + LOG_EPS).ln();
-                out[2 * c + ch] = f64::from(zc) / tf;
-                out[3 * c + ch] = f64::from(ssc) / tf;
+                out[c + ch] = (wl[ch] + LOG_EPS).ln();
+                out[2 * c + ch] = zc[ch] / tf;
+                out[3 * c + ch] = ssc[ch] / tf;
             } else {
                 out[ch] = mav;
-                out[c + ch] = wl;
-                out[2 * c + ch] = f64::from(zc);
-                out[3 * c + ch] = f64::from(ssc);
+                out[c + ch] = wl[ch];
+                out[2 * c + ch] = zc[ch];
+                out[3 * c + ch] = ssc[ch];
             }
         }
         if !log {
             return true;
         }
-        for ch in 0..c {
-            self.mean[ch] = (0..t).map(|f| x(f, ch)).sum::<f64>() / tf;
+        self.mean.fill(0.0);
+        for frame in window.chunks_exact(c) {
+            for (m, &v) in self.mean.iter_mut().zip(frame) {
+                *m += f64::from(v);
+            }
+        }
+        for m in &mut self.mean {
+            *m /= tf;
         }
         self.cov.fill(0.0);
-        for f in 0..t {
+        let centred = &mut self.centred;
+        for frame in window.chunks_exact(c) {
+            for ((x, &v), m) in centred.iter_mut().zip(frame).zip(&self.mean) {
+                *x = f64::from(v) - m;
+            }
             for i in 0..c {
-                let di = x(f, i) - self.mean[i];
+                let di = centred[i];
+                let row = &mut self.cov[i * c..(i + 1) * c];
                 for j in i..c {
-                    self.cov[i * c + j] += di * (x(f, j) - self.mean[j]);
+                    row[j] += di * centred[j];
                 }
             }
         }
         for v in &mut self.cov {
             *v /= tf;
         }
-        let sd = |i: usize, cov: &[f64]| cov[i * c + i].max(1e-18).sqrt();
         for ch in 0..c {
             out[4 * c + ch] = (self.cov[ch * c + ch] + LOG_EPS).ln();
         }
+        let sd = |i: usize, cov: &[f64]| cov[i * c + i].max(1e-18).sqrt();
         let mut k = 5 * c;
         for i in 0..c {
             for j in i + 1..c {

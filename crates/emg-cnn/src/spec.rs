@@ -92,6 +92,13 @@ pub struct ModelSpec {
 /// The sample rates a model may declare, samples/s.
 pub const SAMPLE_RATE_HZ: (f64, f64) = (50.0, 100_000.0);
 
+/// Whether `units` names a unit a model's input can be in: volts at some scale, or a device's
+/// integer counts (`counts`, or a name ending in ` counts`, at most 64 printable characters).
+pub fn known_units(units: &str) -> bool {
+    let printable = units.len() <= 64 && !units.chars().any(char::is_control);
+    matches!(units, "mV" | "uV" | "\u{b5}V" | "V") || (printable && (units == "counts" || (units.ends_with(" counts") && !units.trim_end_matches("counts").trim().is_empty())))
+}
+
 /// The 15 gestures of the Khushaba & Kodagoda data set (paper, Table VI order).
 pub const PAPER_CLASSES: [&str; 15] = [
     "Thumb",
@@ -170,8 +177,8 @@ impl ModelSpec {
         if !(self.sample_rate_hz >= lo && self.sample_rate_hz <= hi) {
             return Err(err(None, "sample_rate_hz", format!("must be in [{lo}, {hi}] samples/s (surface EMG is sampled at 100 Hz to a few kHz), found {}", self.sample_rate_hz)));
         }
-        if self.units.trim().is_empty() || self.units.len() > 64 || self.units.chars().any(char::is_control) {
-            return Err(err(None, "units", format!("must name the input's unit (e.g. \"mV\", \"Myo counts\"), found {:?}", self.units)));
+        if !known_units(&self.units) {
+            return Err(err(None, "units", format!("must name the input's unit: \"mV\", \"uV\", \"V\", or a device's counts (\"counts\", \"Myo counts\"); found {:?}", self.units)));
         }
         if self.layers.is_empty() {
             return Err(err(None, "layers", "the stack is empty".into()));
@@ -478,11 +485,16 @@ mod tests {
             let e = s.plan().unwrap_err().to_string();
             assert!(e.contains("sample_rate_hz") && e.contains("must be in [50, 100000] samples/s"), "{rate}: {e}");
         }
-        for units in ["", "  ", "m\nV"] {
+        for units in ["", "  ", "m\nV", "x", "mv", " counts", "Myo\ncounts"] {
             let mut s = ModelSpec::table1();
             s.units = units.into();
             let e = s.plan().unwrap_err().to_string();
             assert!(e.contains("units") && e.contains("must name the input's unit"), "{units:?}: {e}");
+        }
+        for units in ["mV", "uV", "V", "counts", "Myo counts"] {
+            let mut s = ModelSpec::table1();
+            s.units = units.into();
+            assert!(s.plan().is_ok(), "{units:?}");
         }
         let mut s = ModelSpec::table1();
         s.sample_rate_hz = 200.0;

@@ -42,6 +42,12 @@ pub fn classical_features<'py>(py: Python<'py>, windows: PyReadonlyArrayDyn<'py,
     Ok(PyArray1::from_vec(py, out).reshape([n, d])?.into_any())
 }
 
+/// Whether `path` is a classical model file (from its safetensors header).
+#[pyfunction]
+pub fn is_classical_file(path: &str) -> PyResult<bool> {
+    emg_classical::file::is_classical_file(std::path::Path::new(path)).map_err(|e| model_err(format!("{path}: {e}")))
+}
+
 /// A classical model (window features + LDA / QDA): fitted here or read from a file that
 /// `daemon fit` wrote; the daemon runs either.
 #[derive(Debug)]
@@ -97,6 +103,20 @@ impl PyClassical {
     fn predict_proba<'py>(&self, py: Python<'py>, windows: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyAny>> {
         let (n, k, _, probs) = self.run(&windows)?;
         Ok(PyArray1::from_vec(py, probs).reshape([n, k])?.into_any())
+    }
+
+    /// Class posteriors as `Model.predict` gives them: one window `[T, C]` -> `[K]`, a batch
+    /// `[N, T, C]` -> `[N, K]`.
+    fn predict<'py>(&self, py: Python<'py>, windows: PyReadonlyArrayDyn<'py, f32>) -> PyResult<Bound<'py, PyAny>> {
+        let one = windows.shape().len() == 2;
+        let (n, k, _, probs) = self.run(&windows)?;
+        Ok(if one { PyArray1::from_vec(py, probs).into_any() } else { PyArray1::from_vec(py, probs).reshape([n, k])?.into_any() })
+    }
+
+    /// (frames, channels) per window, as `Model.input_shape`.
+    #[getter]
+    fn input_shape(&self) -> (usize, usize) {
+        (self.model.info.window, self.model.info.channels)
     }
 
     /// Discriminant scores (log-posteriors up to a constant per window): `[N, K]` float64;

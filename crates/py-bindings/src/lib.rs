@@ -462,6 +462,7 @@ fn _emg_hand(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyVoter>()?;
     m.add_class::<classical::PyClassical>()?;
     m.add_function(wrap_pyfunction!(classical::classical_features, m)?)?;
+    m.add_function(wrap_pyfunction!(classical::is_classical_file, m)?)?;
     m.add_function(wrap_pyfunction!(finger_table, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_session, m)?)?;

@@ -91,6 +91,10 @@ def test_a_model_fitted_in_python_is_the_daemon_s_file_and_scores_the_same(tmp_p
     back = emg_hand.ClassicalModel.load(str(path))
     assert back.class_names == NAMES and back.window == (200, 8) and back.classifier == "lda"
     np.testing.assert_array_equal(back.predict_proba(x), m.predict_proba(x))
+    # Model.load takes either family's file.
+    either = emg_hand.Model.load(str(path))
+    assert isinstance(either, emg_hand.ClassicalModel) and either.input_shape == (200, 8)
+    np.testing.assert_array_equal(either.predict(x[0]), m.predict_proba(x[:1])[0])
     # The daemon scores a later sitting with the Python-fitted file as with its own fit.
     later_data, later_labels, later_reps = emg_hand.simulate(subject_seed=102, session_seed=9, reps=1, hold_s=2.0, rest_s=0.3)
     later = tmp_path / "later.mcap"

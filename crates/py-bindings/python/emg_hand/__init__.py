@@ -138,13 +138,18 @@ class Model:
         self._m = native
 
     @classmethod
-    def load(cls, path: str, threads: int = 1, max_batch: int = 64, precision: str = "f32", kernel: str = "auto") -> "Model":
-        """Loads a weights file written by ``save`` (or by the Rust side). ``precision`` is
+    def load(cls, path: str, threads: int = 1, max_batch: int = 64, precision: str = "f32", kernel: str = "auto") -> "Model | ClassicalModel":
+        """Loads a model file of either family: a network's weights file written by ``save`` (or
+        by the Rust side), or a classical model (``daemon fit``, ``ClassicalModel.save``), which
+        comes back as a ``ClassicalModel`` with the same ``predict``, ``class_names``,
+        ``sample_rate_hz`` and ``input_shape``. For a network, ``precision`` is
         ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
         it, emulated otherwise), ``"int8"`` (u8 x int8 products on the layers the engine quantizes,
         bf16 on the others; CPUs with AVX512_VNNI) or ``"auto"`` (bf16 where an AVX-512 kernel runs);
         ``kernel`` is ``"auto"``, ``"faer"``, ``"avx2"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
         ``"avx512vnni"`` (a kernel this CPU cannot run raises ValueError)."""
+        if _emg_hand.is_classical_file(str(path)):
+            return ClassicalModel.load(str(path))
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
 
     @classmethod
