@@ -1470,6 +1470,9 @@ pub fn read_session_with(path: impl AsRef<Path>, limits: &ReadLimits) -> Result<
     r.finish(end)
 }
 
+/// The longest gap between two raw chunks that a replayed session may have, seconds.
+pub const MAX_GAP_S: f64 = 86_400.0;
+
 /// Replays a session's raw EMG as a [`Source`] (as fast as possible; wrap it in
 /// [`crate::pacing::Paced`] for the original pacing).
 #[derive(Debug, Clone)]
@@ -1512,6 +1515,7 @@ impl ReplaySource {
     fn from_chunks(chunks: Vec<RawChunkMsg>) -> Result<Self, ReplayError> {
         let first = chunks.first().ok_or(ReplayError::NoRaw)?;
         let (c, fs) = (first.channels, first.sample_rate_hz);
+        let mut end: Option<u64> = None;
         for ch in &chunks {
             let bad = |reason: String| Err(ReplayError::Inconsistent { seq: ch.seq, reason });
             // A session built by hand has not been through read_session's checks.
@@ -1521,6 +1525,15 @@ impl ReplaySource {
             if ch.channels != c || ch.sample_rate_hz != fs {
                 return bad(format!("{} channels at {} Hz, the first chunk has {c} at {fs}", ch.channels, ch.sample_rate_hz));
             }
+            // A gap longer than a day is not a pause in a recording but a broken or crafted
+            // sequence number; played, it would be reported as frames the observer lost.
+            if let Some(e) = end.filter(|e| ch.seq > *e) {
+                let gap_s = (ch.seq - e) as f64 / fs;
+                if gap_s > MAX_GAP_S {
+                    return bad(format!("{} frames ({:.1} days at {fs} Hz) missing after sample {e}: longer than any pause a recording has (at most a day)", ch.seq - e, gap_s / 86_400.0));
+                }
+            }
+            end = Some(ch.seq + u64::from(ch.frames));
         }
         let info = StreamInfo { channels: c as usize, sample_rate_hz: fs, units: "mV".into() };
         Ok(ReplaySource { info, chunks, next: 0, offset: 0 })

@@ -315,6 +315,25 @@ fn invalid_raw_messages_are_skipped_and_reported_never_allocated() {
         m.labels.clear();
     }
     assert!(ReplaySource::new(&hand).is_err());
+    // A sequence number 50 years on: refused naming the gap, not played as frames lost.
+    let mut gap = s.clone();
+    if let Some((_, emg_io::mcap_io::SessionMessage::Raw(m))) = gap.messages.first().cloned() {
+        let mut later = m.clone();
+        later.seq = m.seq + m.frames as u64 + (50.0 * 365.25 * 86_400.0 * m.sample_rate_hz) as u64;
+        gap.messages.push((0, emg_io::mcap_io::SessionMessage::Raw(later)));
+    }
+    match ReplaySource::new(&gap) {
+        Err(ReplayError::Inconsistent { reason, .. }) => assert!(reason.contains("days at") && reason.contains("longer than any pause"), "{reason}"),
+        other => panic!("a 50-year gap was accepted: {:?}", other.map(|_| ())),
+    }
+    // A pause of an hour is a recording's.
+    let mut hour = s.clone();
+    if let Some((_, emg_io::mcap_io::SessionMessage::Raw(m))) = hour.messages.first().cloned() {
+        let mut later = m.clone();
+        later.seq = m.seq + m.frames as u64 + (3600.0 * m.sample_rate_hz) as u64;
+        hour.messages.push((0, emg_io::mcap_io::SessionMessage::Raw(later)));
+    }
+    assert!(ReplaySource::new(&hour).is_ok());
 }
 
 #[test]
