@@ -36,6 +36,7 @@
 
 pub mod calibrate;
 pub mod collect;
+pub mod compare;
 pub mod config;
 pub mod decide;
 pub mod diag;

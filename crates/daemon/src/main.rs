@@ -145,6 +145,18 @@ enum Cmd {
     /// Prompted recording: tell the person which gesture to hold, record the live source
     /// labelled by the prompts (a session for training and calibration).
     Collect(emg_daemon::collect::CollectArgs),
+    /// Score model files of either family on one labelled session, side by side: window and
+    /// voted accuracy, the voter's n each needs, the switching delay and the cost of a window.
+    Compare {
+        /// The labelled session (a later sitting than the one fitted on).
+        session: PathBuf,
+        /// The model files.
+        #[arg(required = true)]
+        models: Vec<PathBuf>,
+        /// Largest odd n to evaluate.
+        #[arg(long, default_value_t = 15)]
+        max_n: usize,
+    },
     /// Fit a person's own classical model (features + LDA / QDA) to labelled sessions, in
     /// seconds: prints held-out-hold accuracy and, with --eval-session, a later session's.
     Fit(emg_daemon::fit::FitArgs),
@@ -251,6 +263,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 emg_daemon::ReloadOutcome::Refused => anyhow::bail!("the daemon on instance {} refused the model file (its log says why); the running model stays", cfg.ipc.instance),
             }
+        }
+        Some(Cmd::Compare { session, models, max_n }) => {
+            let cfg = config(&cli)?;
+            let rows = emg_daemon::compare::compare(&cfg, session, models, *max_n)?;
+            say!("{}", emg_daemon::compare::table(session, &rows).trim_end());
+            Ok(())
         }
         Some(Cmd::Fit(args)) => {
             let cfg = config(&cli)?;

@@ -76,6 +76,16 @@ fn a_person_s_minute_fits_in_seconds_drives_the_pipeline_and_replays_bit_for_bit
     let onto = Command::new(env!("CARGO_BIN_EXE_daemon")).args(["fit", me.to_str().unwrap(), "--out", me.to_str().unwrap(), "--overwrite"]).output().unwrap();
     assert!(!onto.status.success() && text(&onto).contains("it would be overwritten"), "{}", text(&onto));
 
+    // Both families on the later sitting, one table (at the paper's 100 ms hop, to keep the
+    // network's debug-build run short).
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
+    let cmp = text(&daemon(&["compare", later.to_str().unwrap(), model.to_str().unwrap(), shipped.to_str().unwrap(), "--hop", "200", "--max-n", "5"]));
+    let row = |what: &str| cmp.lines().find(|l| l.contains(what)).unwrap_or_else(|| panic!("no row for {what}:\n{cmp}")).to_string();
+    let classical_row = row("(classical lda on log_td_cov");
+    assert!(row("(network: ").contains("table1-sim.safetensors"), "{cmp}");
+    let window_pct: f64 = classical_row.split_whitespace().next().unwrap().parse().unwrap();
+    assert!(window_pct >= 100.0 * LATER_SESSION_FLOOR, "{cmp}");
+
     // Live, on the same person's next sitting, then replayed.
     let run_cfg = d.join("run.toml");
     std::fs::write(&run_cfg, "[source]\nsubject_seed = 101\nsession_seed = 9\n").unwrap();
