@@ -109,3 +109,51 @@ fn hostile_files_are_refused_naming_the_file_and_the_field() {
     assert!(matches!(e, LoadError::TooLarge { .. } | LoadError::Field { .. }), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Random damage to a good file (bytes flipped, cut, grown): every load returns, Ok or a
+/// refusal, never a panic, and what loads runs a window without one (whether its posteriors
+/// are finite is the daemon's probe to judge, `daemon::model`).
+#[test]
+fn damaged_files_are_refused_or_loaded_never_a_panic() {
+    let dir = std::env::temp_dir().join(format!("emg-classical-fuzz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (_, w, _) = data();
+    let mut s = 0x5eedu64;
+    let mut rnd = |n: usize| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s % n.max(1) as u64) as usize
+    };
+    for classifier in Classifier::ALL {
+        let good = fitted(classifier, FeatureSet::LogTdCov).to_bytes().unwrap();
+        let path = dir.join("f.safetensors");
+        for _ in 0..1500 {
+            let mut b = good.clone();
+            match rnd(3) {
+                0 => {
+                    for _ in 0..1 + rnd(8) {
+                        let i = rnd(b.len());
+                        b[i] ^= 1 << rnd(8);
+                    }
+                }
+                1 => b.truncate(rnd(b.len())),
+                _ => {
+                    let i = rnd(b.len());
+                    let extra: Vec<u8> = (0..1 + rnd(64)).map(|_| rnd(256) as u8).collect();
+                    b.splice(i..i, extra);
+                }
+            }
+            std::fs::write(&path, &b).unwrap();
+            if let Ok(m) = ClassicalModel::load(&path) {
+                let mut r = Runner::new(Arc::new(m));
+                let mut p = vec![0.0f32; r.model().info.class_names.len()];
+                let per = r.model().info.window * r.model().info.channels;
+                if per == 240 {
+                    r.run(&w[..240], &mut p);
+                }
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
