@@ -202,3 +202,33 @@ fn probe_classical(m: &emg_classical::ClassicalModel) -> Result<(), String> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A classical file whose parameters overflow a score is refused at load, naming the probe;
+    /// the same model with sane parameters loads, as the classical family.
+    #[test]
+    fn a_classical_file_whose_posteriors_overflow_is_refused_at_load() {
+        let (t, c) = (20, 2);
+        let windows: Vec<f32> = (0..4 * t * c).map(|i| ((i * 7919 % 101) as f32 / 101.0 - 0.5) * (1.0 + (i / (t * c)) as f32)).collect();
+        let info = emg_classical::ModelInfo { class_names: vec!["a".into(), "b".into()], sample_rate_hz: 200.0, units: "mV".into(), channels: c, window: t, hop: 5, sources: vec![] };
+        let fit = emg_classical::FitConfig { features: emg_classical::FeatureSet::HudginsTd, ..emg_classical::FitConfig::default() };
+        let good = emg_classical::ClassicalModel::fit(info, fit, &windows, &[0, 1, 0, 1]).unwrap();
+        let dir = std::env::temp_dir().join(format!("emg-daemon-model-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("m.safetensors");
+        good.save(&path).unwrap();
+        assert_eq!(AnyModel::load(&path).unwrap().family(), Family::Classical);
+        let mut d = good.discriminant.clone();
+        if let emg_classical::discriminant::Params::Lda { weight, .. } = &mut d.params {
+            weight.iter_mut().for_each(|w| *w = 1e300);
+        }
+        let bad = emg_classical::ClassicalModel::from_parts(good.info.clone(), good.fit, d).unwrap();
+        bad.save(&path).unwrap();
+        let e = format!("{:#}", AnyModel::load(&path).unwrap_err());
+        assert!(e.contains("m.safetensors") && e.contains("posteriors are not finite on a probe window"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
