@@ -112,6 +112,26 @@ def test_a_model_fitted_in_python_is_the_daemon_s_file_and_scores_the_same(tmp_p
         emg_hand.ClassicalModel.load(str(bad))
 
 
+def test_fit_classical_in_python_predicts_what_daemon_fit_does(tmp_path):
+    from test_write_session import daemon
+
+    data, labels, reps = emg_hand.simulate(subject_seed=101, session_seed=5, reps=2, hold_s=1.5, rest_s=0.3)
+    me = tmp_path / "me.mcap"
+    emg_hand.write_session(me, data, labels, 2000.0, reps=reps, class_names=NAMES)
+    later_data, later_labels, _ = emg_hand.simulate(subject_seed=101, session_seed=9, reps=1, hold_s=2.0, rest_s=0.3)
+    for clf in ("lda", "qda"):
+        rust_file, py_file = tmp_path / f"rust-{clf}.safetensors", tmp_path / f"py-{clf}.safetensors"
+        daemon("fit", str(me), "--out", str(rust_file), "--classifier", clf)
+        py = emg_hand.fit_classical([me], py_file, classifier=clf)
+        rust = emg_hand.ClassicalModel.load(str(rust_file))
+        x, _ = cut(later_data, later_labels.astype(np.int64), 200, 20)
+        a, b = rust.predict_proba(x), emg_hand.ClassicalModel.load(str(py_file)).predict_proba(x)
+        assert np.abs(a - b).max() <= 1e-6, f"{clf}: {np.abs(a - b).max()}"
+        assert (a.argmax(axis=1) == py.predict_proba(x).argmax(axis=1)).all()
+    with pytest.raises(emg_hand.RunError, match="exists"):
+        emg_hand.fit_classical([me], py_file)
+
+
 def test_libemg_myo_leave_one_repetition_out_through_import_and_fit(tmp_path):
     from test_import_real import GESTURES, myo_trials
     from test_write_session import daemon

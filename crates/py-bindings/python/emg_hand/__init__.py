@@ -39,6 +39,7 @@ __all__ = [
     "Model",
     "ClassicalModel",
     "classical_features",
+    "fit_classical",
     "Voter",
     "finger_table",
     "simulate",
@@ -213,3 +214,6 @@ class Model:
 
     def __repr__(self) -> str:
         return repr(self._m)
+
+
+from .classical import fit_classical  # noqa: E402  (it needs the names above)

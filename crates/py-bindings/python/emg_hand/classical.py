@@ -165,3 +165,46 @@ def features_of(windows, kind: str, batch: int = 2048, pick: Optional[np.ndarray
         x, _ = windows.batch(idx[i : i + batch])
         out.append(FEATURES[kind](x.numpy()))
     return np.concatenate(out) if out else np.zeros((0, 0))
+
+
+def fit_classical(sessions, out, features: str = "log_td_cov", classifier: str = "lda", shrinkage: float = 0.05,
+                  window_ms: float = 100.0, hop: int = 20, overwrite: bool = False):
+    """``daemon fit`` from Python: a person's classical model fitted to labelled sessions and
+    written to ``out``, the same windows (every ``hop`` frames, first and last frame of one
+    gesture, no frame lost between) and the same fit, so the file predicts what the daemon's
+    does. Class names come from each session's metadata (they must agree), else the look-up
+    table's. Returns the ``ClassicalModel``."""
+    import json
+    import os
+
+    from . import ClassicalModel, RunError, finger_table, read_session
+
+    if os.path.exists(out) and not overwrite:
+        raise RunError(f"{out}: the file exists (pass overwrite=True to replace it)")
+    xs, ys, names, stream = [], [], None, None
+    window = 0
+    for p in sessions:
+        s = read_session(str(p))
+        meta = s["metadata"].get("session", {})
+        these = json.loads(meta["class_names"]) if "class_names" in meta else [n for n, _ in finger_table()]
+        fs, c = float(s["sample_rate_hz"]), s["data"].shape[1]
+        if stream is None:
+            stream, names = (c, fs, str(p)), these
+            window = int(round(window_ms * fs / 1000.0))
+        elif (c, fs) != stream[:2] or these != names:
+            raise RunError(f"{p}: {c} channels at {fs} Hz with classes {these}; {stream[2]} has {stream[0]} at {stream[1]} Hz with {names}")
+        labels, seq, data = s["labels"].astype(np.int64), s["seq"].astype(np.int64), s["data"]
+        if (labels >= len(these)).any():
+            raise RunError(f"{p}: a frame is labelled class {int(labels.max())}; the session names {len(these)} classes")
+        starts = np.arange(0, len(labels) - window + 1, hop)
+        ok = (labels[starts] >= 0) & (labels[starts] == labels[starts + window - 1]) & (seq[starts + window - 1] - seq[starts] == window - 1)
+        starts = starts[ok]
+        xs.append(np.stack([data[a : a + window] for a in starts]).astype(np.float32) if len(starts) else np.zeros((0, window, c), np.float32))
+        ys.append(labels[starts])
+    x, y = np.ascontiguousarray(np.concatenate(xs)), np.concatenate(ys)
+    if len(y) == 0:
+        raise RunError(f"no labelled windows of {window} frames in {', '.join(map(str, sessions))}")
+    m = ClassicalModel.fit(x, y, names, stream[1], hop=hop, features=features, classifier=classifier, shrinkage=shrinkage,
+                           sources=[str(p) for p in sessions])
+    m.save(str(out))
+    return m
