@@ -1,14 +1,14 @@
 //! `daemon fit`: a person's own classical model from their labelled sessions, in seconds on the
-//! controller itself. Windows are cut as `emg_hand.train` cuts them (every hop, all frames of
-//! one gesture, no frame lost inside); of each gesture's holds every third is held out and
-//! scored, then the written model is fitted on every window.
+//! controller itself. Windows are cut as `emg_hand.train` cuts them (every hop, first and last
+//! frame of one gesture, no frame lost between) and held as their features, not as samples (a
+//! window's 68 features are a twelfth of its 1,600 samples); of each gesture's holds every
+//! third is held out and scored, then the written model is fitted on every window.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 use aggregator::FingerTable;
-use emg_classical::{ClassicalModel, Classifier, FeatureSet, FitConfig, ModelInfo, Runner};
+use emg_classical::{ClassicalModel, Classifier, FeatureSet, FitConfig, ModelInfo};
 use emg_io::mcap_io::{read_session, Session};
 
 use crate::config::Config;
@@ -42,13 +42,15 @@ pub struct FitArgs {
     pub eval_session: Vec<PathBuf>,
 }
 
-/// Labelled windows of some sessions, back to back.
+/// The features of labelled windows of some sessions, back to back.
 #[derive(Debug, Default)]
 struct Windows {
-    data: Vec<f32>,
+    features: Vec<f64>,
     labels: Vec<usize>,
     /// The hold each window belongs to (a run of windows one hop apart with one label).
     holds: Vec<usize>,
+    /// The sequence number of each window's first frame.
+    starts: Vec<u64>,
 }
 
 /// What a fit did.
@@ -118,16 +120,19 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
     let mut stream: Option<(usize, f64, Vec<String>, PathBuf)> = None;
     let mut all = Windows::default();
     let mut sources = Vec::new();
-    let mut window = 0;
+    let mut ex: Option<(emg_classical::Extractor, usize)> = None;
     let hop = cfg.window.hop;
     for p in &args.sessions {
         let (session, c, fs, names) = open(p, &table_names)?;
         match &stream {
             None => {
-                window = (args.window_ms * fs / 1000.0).round() as usize;
-                if window < 3 {
-                    anyhow::bail!("--window-ms {}: {window} frames at {fs} Hz; a window needs at least 3", args.window_ms);
+                if c > crate::payload::MAX_CHANNELS || names.len() > crate::payload::MAX_CLASSES {
+                    anyhow::bail!("{}: {c} channels and {} classes; the daemon runs at most {} channels and {} classes", p.display(), names.len(), crate::payload::MAX_CHANNELS, crate::payload::MAX_CLASSES);
                 }
+                let window = (args.window_ms * fs / 1000.0).round() as usize;
+                let probe = ModelInfo { class_names: names.clone(), sample_rate_hz: fs, units: "mV".into(), channels: c, window, hop, sources: vec![] };
+                let e = ClassicalModel::extractor_for(&probe, &fit).map_err(|e| anyhow::anyhow!("{}: --window-ms {} ({window} frames at {fs} Hz), --hop {hop}: {e}", p.display(), args.window_ms))?;
+                ex = Some((e, window));
                 stream = Some((c, fs, names.clone(), p.clone()));
             }
             Some((c0, fs0, names0, p0)) => {
@@ -139,35 +144,36 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
                 }
             }
         }
+        let Some((e, window)) = ex.as_mut() else { anyhow::bail!("no session given") };
         let holds_before = all.holds.iter().max().map_or(0, |h| h + 1);
-        windows_of(&session, p, c, window, hop, holds_before, names.len(), &mut all)?;
+        windows_of(&session, p, *window, hop, holds_before, names.len(), e, &mut all)?;
         sources.push(format!("{} ({})", p.display(), crate::file_fingerprint(p)));
     }
-    let Some((channels, rate, class_names, _)) = stream else { anyhow::bail!("no session given") };
+    let (Some((channels, rate, class_names, _)), Some((mut ex, window))) = (stream, ex) else { anyhow::bail!("no session given") };
     if all.labels.is_empty() {
         anyhow::bail!("no labelled windows of {window} frames in {}: fitting needs the gesture held in /emg/raw's labels", args.sessions.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
     }
     let info = ModelInfo { class_names: class_names.clone(), sample_rate_hz: rate, units: "mV".into(), channels, window, hop, sources };
-    let per = window * channels;
-    let (held, split) = held_out(&all, class_names.len());
-    let held_out = if held.iter().any(|h| *h) {
-        let pick = |keep: bool| {
-            let (mut d, mut l) = (Vec::new(), Vec::new());
-            for (i, _) in held.iter().enumerate().filter(|(_, h)| **h == keep) {
-                d.extend_from_slice(&all.data[i * per..(i + 1) * per]);
-                l.push(all.labels[i]);
-            }
-            (d, l)
-        };
-        let (td, tl) = pick(false);
-        let (vd, vl) = pick(true);
-        let m = ClassicalModel::fit(info.clone(), fit, &td, &tl).map_err(|e| anyhow::anyhow!("fitting on the holds kept for training: {e}"))?;
-        Some((split, score(&m, &vd, &vl)))
+    let d = ex.len();
+    let (held, split) = held_out(&all, class_names.len(), window as u64);
+    let pick = |which: Part| {
+        let (mut f, mut l) = (Vec::new(), Vec::new());
+        for (i, _) in held.iter().enumerate().filter(|(_, h)| **h == which) {
+            f.extend_from_slice(&all.features[i * d..(i + 1) * d]);
+            l.push(all.labels[i]);
+        }
+        (f, l)
+    };
+    let held_out = if held.contains(&Part::Held) {
+        let (tf, tl) = pick(Part::Train);
+        let (vf, vl) = pick(Part::Held);
+        let m = ClassicalModel::fit_features(info.clone(), fit, &tf, &tl).map_err(|e| anyhow::anyhow!("fitting on the windows kept for training: {e}"))?;
+        Some((split, score(&m, &vf, &vl)))
     } else {
         None
     };
     let t0 = Instant::now();
-    let model = ClassicalModel::fit(info, fit, &all.data, &all.labels)?;
+    let model = ClassicalModel::fit_features(info, fit, &all.features, &all.labels)?;
     let fit_s = t0.elapsed().as_secs_f64();
     let mut later = Vec::new();
     for p in &args.eval_session {
@@ -176,8 +182,8 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
             anyhow::bail!("--eval-session {}: {c} channels at {fs} Hz with classes {}; the model takes {channels} at {rate} Hz with {}", p.display(), names.join(", "), class_names.join(", "));
         }
         let mut w = Windows::default();
-        windows_of(&session, p, c, window, hop, 0, names.len(), &mut w)?;
-        let (r, n) = score(&model, &w.data, &w.labels);
+        windows_of(&session, p, window, hop, 0, names.len(), &mut ex, &mut w)?;
+        let (r, n) = score(&model, &w.features, &w.labels);
         later.push((p.clone(), r, n));
     }
     model.save(&args.out)?;
@@ -193,46 +199,56 @@ pub enum Split {
     Tails,
 }
 
+/// Which part of the held-out split a window is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Train,
+    Held,
+    /// Overlaps both (a window across a hold's cut): in neither.
+    Neither,
+}
+
 /// Which windows are held out: every third hold of each gesture where some gesture was held
-/// three times or more, else the last third of every hold.
-fn held_out(w: &Windows, classes: usize) -> (Vec<bool>, Split) {
-    let mut held = vec![false; w.labels.len()];
+/// three times or more; else the last third of every hold's frames, with the windows that
+/// straddle the cut in neither part (no held-out window shares a frame with a training one).
+fn held_out(w: &Windows, classes: usize, window: u64) -> (Vec<Part>, Split) {
+    let mut part = vec![Part::Train; w.labels.len()];
     let mut any = false;
     for k in 0..classes {
         let mut holds: Vec<usize> = w.labels.iter().zip(&w.holds).filter(|(l, _)| **l == k).map(|(_, h)| *h).collect();
         holds.dedup();
         for h in holds.iter().skip(2).step_by(3) {
             any = true;
-            w.holds.iter().zip(held.iter_mut()).filter(|(x, _)| *x == h).for_each(|(_, v)| *v = true);
+            w.holds.iter().zip(part.iter_mut()).filter(|(x, _)| *x == h).for_each(|(_, v)| *v = Part::Held);
         }
     }
     if any {
-        return (held, Split::Holds);
+        return (part, Split::Holds);
     }
     let mut i = 0;
     while i < w.holds.len() {
         let n = w.holds[i..].iter().take_while(|h| **h == w.holds[i]).count();
-        let keep = n - n / 3;
-        held[i + keep..i + n].iter_mut().for_each(|v| *v = true);
+        let (first, last) = (w.starts[i], w.starts[i + n - 1] + window);
+        let cut = first + (last - first) * 2 / 3;
+        for j in i..i + n {
+            part[j] = if w.starts[j] >= cut {
+                Part::Held
+            } else if w.starts[j] + window <= cut {
+                Part::Train
+            } else {
+                Part::Neither
+            };
+        }
         i += n;
     }
-    (held, Split::Tails)
+    (part, Split::Tails)
 }
 
-/// (windows whose arg-max is their label, windows).
-fn score(m: &ClassicalModel, data: &[f32], labels: &[usize]) -> (usize, usize) {
-    let mut r = Runner::new(Arc::new(m.clone()));
-    let mut p = vec![0.0f32; m.info.class_names.len()];
-    let per = m.info.window * m.info.channels;
-    let right = data
-        .chunks_exact(per)
-        .zip(labels)
-        .filter(|(w, l)| {
-            r.run(w, &mut p);
-            let best = p.iter().enumerate().fold(0, |b, (i, v)| if *v > p[b] { i } else { b });
-            best == **l
-        })
-        .count();
+/// (windows whose arg-max is their label, windows), from their features.
+fn score(m: &ClassicalModel, features: &[f64], labels: &[usize]) -> (usize, usize) {
+    let d = m.discriminant.features();
+    let mut scratch = vec![0.0; 2 * d + m.discriminant.classes()];
+    let right = features.chunks_exact(d).zip(labels).filter(|(f, l)| m.classify_features(f, &mut scratch) == **l).count();
     (right, labels.len())
 }
 
@@ -254,10 +270,12 @@ fn open(p: &Path, table_names: &[String]) -> anyhow::Result<(Session, usize, f64
     Ok((s, c, fs, names))
 }
 
-/// Appends the session's windows: every `hop` frames, `window` frames whose first and last
-/// carry one gesture label and with no frame lost between them (a sequence gap).
+/// Appends the features of the session's windows: every `hop` frames, `window` frames whose
+/// first and last carry one gesture label and with no frame lost between them (a sequence gap,
+/// or a sequence that goes back: a restarted source).
 #[allow(clippy::too_many_arguments)]
-fn windows_of(s: &Session, p: &Path, c: usize, window: usize, hop: usize, hold0: usize, classes: usize, out: &mut Windows) -> anyhow::Result<()> {
+fn windows_of(s: &Session, p: &Path, window: usize, hop: usize, hold0: usize, classes: usize, ex: &mut emg_classical::Extractor, out: &mut Windows) -> anyhow::Result<()> {
+    let c = ex.channels();
     let (mut data, mut labels, mut seqs) = (Vec::new(), Vec::new(), Vec::new());
     for r in s.raw() {
         data.extend_from_slice(&r.data);
@@ -267,20 +285,24 @@ fn windows_of(s: &Session, p: &Path, c: usize, window: usize, hop: usize, hold0:
     if let Some((i, l)) = labels.iter().enumerate().find(|(_, l)| **l >= 0 && **l as usize >= classes) {
         anyhow::bail!("{}: frame {} is labelled class {l}; the session names {classes} classes", p.display(), seqs[i]);
     }
+    let d = ex.len();
     let mut hold = hold0;
     let mut last: Option<(usize, i16)> = None;
     let mut start = 0;
     while start + window <= labels.len() {
         let end = start + window - 1;
         let (a, b) = (labels[start], labels[end]);
-        if a >= 0 && a == b && seqs[end] - seqs[start] == (window - 1) as u64 {
+        if a >= 0 && a == b && seqs[end].checked_sub(seqs[start]) == Some((window - 1) as u64) {
             if last.is_some_and(|(s0, l0)| s0 + hop != start || l0 != a) {
                 hold += 1;
             }
             last = Some((start, a));
-            out.data.extend_from_slice(&data[start * c..(end + 1) * c]);
+            let at = out.features.len();
+            out.features.resize(at + d, 0.0);
+            ex.compute(&data[start * c..(end + 1) * c], &mut out.features[at..]);
             out.labels.push(a as usize);
             out.holds.push(hold);
+            out.starts.push(seqs[start]);
         }
         start += hop;
     }
@@ -291,5 +313,53 @@ fn same_file(a: &Path, b: &Path) -> bool {
     match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
         (Ok(a), Ok(b)) => a == b,
         _ => false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With fewer than three holds a gesture, the last third of every hold is held out, and no
+    /// held-out window shares a frame with a training one (counting windows instead let the
+    /// training windows before the cut overlap the held-out ones by up to 180 of 200 frames).
+    #[test]
+    fn held_out_tails_share_no_frame_with_training_windows() {
+        let (window, hop) = (200u64, 20u64);
+        let mut w = Windows::default();
+        for (hold, base) in [(0usize, 0u64), (1, 10_000)] {
+            for i in 0..30 {
+                w.labels.push(hold);
+                w.holds.push(hold);
+                w.starts.push(base + i * hop);
+            }
+        }
+        let (part, split) = held_out(&w, 2, window);
+        assert_eq!(split, Split::Tails);
+        for (i, p) in part.iter().enumerate() {
+            for (j, q) in part.iter().enumerate() {
+                if (*p, *q) == (Part::Held, Part::Train) {
+                    let (a, b) = (w.starts[i], w.starts[j]);
+                    assert!(a >= b + window || b >= a + window, "held window {i} at {a} overlaps training window {j} at {b}");
+                }
+            }
+        }
+        // A 780-frame hold: the cut at frame 520; 4 windows start after it, 17 end before it.
+        assert_eq!((part.iter().filter(|p| **p == Part::Held).count(), part.iter().filter(|p| **p == Part::Train).count()), (8, 34), "{part:?}");
+    }
+
+    /// A session whose sequence numbers go back (a restarted source joined on) is cut without a
+    /// panic (a debug build overflowed the subtraction): no window spans the restart.
+    #[test]
+    fn a_sequence_that_restarts_cuts_no_window_across_it() {
+        use emg_io::mcap_io::{RawChunkMsg, Recovery, SessionMessage};
+        let chunk = |seq: u64| RawChunkMsg { seq, timestamp_ns: seq * 500_000, sample_rate_hz: 2000.0, channels: 1, frames: 100, data: (0..100).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.01).collect(), labels: vec![0; 100], mean_abs: vec![0.0] };
+        let s = Session { messages: vec![(0, SessionMessage::Raw(chunk(1000))), (0, SessionMessage::Raw(chunk(0)))], metadata: Default::default(), recovery: Recovery { file_bytes: 0, readable_bytes: 0, complete: true, finished: true, damaged: vec![] } };
+        let mut ex = emg_classical::Extractor::new(FeatureSet::HudginsTd, 50, 1, 0.005).unwrap();
+        let mut w = Windows::default();
+        windows_of(&s, Path::new("s.mcap"), 50, 10, 0, 1, &mut ex, &mut w).unwrap();
+        // 6 windows inside each chunk, none across the restart.
+        assert_eq!(w.labels.len(), 12);
+        assert!(w.starts.iter().all(|s| *s < 1000 - 50 + 1 || *s >= 1000) && w.starts.iter().all(|s| s % 10 == 0));
     }
 }

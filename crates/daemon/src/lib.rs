@@ -344,7 +344,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         }
         {
             let (cfg, counters, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&layout), Arc::clone(&gate));
-            let running = Running { desc: desc.clone(), ops: model.ops_per_window(), footprint: model.footprint_bytes(), engine: engine_time, watchdog };
+            let running = Running { desc: desc.clone(), family: model.family(), ops: model.ops_per_window(), footprint: model.footprint_bytes(), engine: engine_time, watchdog };
             handles.push(spawn_stage("reload", &sup, move |stop| {
                 layout.apply(os::Role::Observer);
                 reload_loop::<S>(&cfg, stop, &gate, &counters, &layout, &running, &reload_tx)
@@ -444,6 +444,8 @@ struct Running {
     /// Its description: what the source, the voter, the look-up table and the monitor were set
     /// up for.
     desc: model::ModelDesc,
+    /// Its family: a reload to the other one is timed, not scaled.
+    family: model::Family,
     /// Its multiply-adds per window.
     ops: u64,
     /// Its parameters and scratch, bytes.
@@ -586,8 +588,11 @@ fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, gate: &stage
         let limits = reload_limits(emg_io::memory::available_bytes(), running.footprint);
         let loaded = load_for_reload(&cfg.model.path, &limits).and_then(|m| {
             check_reload(&cfg.model.path, &running.desc, &m.desc())?;
-            let next = cfg.watchdog_for(rate, engine_time_after_reload(running, m.ops_per_window()));
-            Ok((layout.build_for_engine(|| m.classifier(&cfg.model)).context("starting the engine's threads")??, next))
+            let mut engine = layout.build_for_engine(|| m.classifier(&cfg.model)).context("starting the engine's threads")??;
+            // The same family: the start-up time scaled by the work. Another family: its own
+            // time here, beside the running engine (an overestimate: a longer watchdog).
+            let time = if m.family() == running.family { engine_time_after_reload(running, m.ops_per_window()) } else { model::time_engine(engine.as_mut(), &running.desc, 9) };
+            Ok((engine, cfg.watchdog_for(rate, time)))
         });
         let refused = match loaded {
             Ok((session, next)) => {
@@ -759,7 +764,7 @@ mod tests {
         let cfg = config::Config::default();
         let engine = Duration::from_millis(engine_ms);
         let spec = emg_cnn::ModelSpec::table1();
-        Running { desc: model::ModelDesc::from(&spec), ops: ops(&spec), footprint: spec.footprint().ok().and_then(|f| f.total_bytes(1)), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
+        Running { desc: model::ModelDesc::from(&spec), family: model::Family::Network, ops: ops(&spec), footprint: spec.footprint().ok().and_then(|f| f.total_bytes(1)), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
     }
 
     fn ops(spec: &emg_cnn::ModelSpec) -> u64 {

@@ -60,6 +60,24 @@ pub trait WindowClassifier: Send + std::fmt::Debug {
     fn engine(&self) -> String;
 }
 
+/// The median time of `runs` windows of zeros (`window x channels`) on the calling thread:
+/// what a reload that changes the family measures, since the work of a window does not carry
+/// over from one family's engine to the other's. It allocates the window and the times.
+pub fn time_engine(engine: &mut dyn WindowClassifier, desc: &ModelDesc, runs: usize) -> std::time::Duration {
+    let w = vec![0.0f32; desc.window * desc.channels];
+    let mut p = vec![0.0f32; desc.class_names.len()];
+    let _ = engine.classify(&w, &mut p);
+    let mut t: Vec<std::time::Duration> = (0..runs.max(1))
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            let _ = engine.classify(&w, &mut p);
+            t0.elapsed()
+        })
+        .collect();
+    t.sort_unstable();
+    t[t.len() / 2]
+}
+
 impl WindowClassifier for emg_cnn::Session {
     fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
         self.run_one(window, probabilities).is_ok()
@@ -115,8 +133,17 @@ impl AnyModel {
         let not_size = |error| Refused { size: false, error };
         if sniff(path).map_err(not_size)? == Family::Classical {
             let m = emg_classical::ClassicalModel::load(path).map_err(|e| Refused { size: matches!(e, emg_classical::LoadError::TooLarge { .. }), error: e.into() })?;
-            probe_classical(&m).map_err(|why| not_size(anyhow::anyhow!("{}: {why}", path.display())))?;
-            return Ok(AnyModel::Classical(Arc::new(m)));
+            // The probe's windows are what the file's window and channels ask for: bounded,
+            // with the parameters, by the same limit as a network's, before they are made.
+            let any = AnyModel::Classical(Arc::new(m));
+            let need = any.footprint_bytes().unwrap_or(u64::MAX);
+            if need > limits.max_bytes {
+                return Err(Refused { size: true, error: anyhow::anyhow!("{}: its parameters, scratch and probe windows take {need} bytes, above the limit of {} bytes", path.display(), limits.max_bytes) });
+            }
+            if let AnyModel::Classical(m) = &any {
+                probe_classical(m).map_err(|why| not_size(anyhow::anyhow!("{}: {why}", path.display())))?;
+            }
+            return Ok(any);
         }
         emg_cnn::Model::load_with_limits(path, limits)
             .map(|m| AnyModel::Network(Arc::new(m)))
@@ -150,7 +177,8 @@ impl AnyModel {
         }
     }
 
-    /// Bytes its parameters and one window's scratch take.
+    /// Bytes its parameters and one window's scratch take (for a classical model, with the
+    /// three windows its load probe runs).
     pub fn footprint_bytes(&self) -> Option<u64> {
         match self {
             AnyModel::Network(m) => m.footprint().total_bytes(1),
@@ -158,7 +186,8 @@ impl AnyModel {
                 let d = &m.discriminant;
                 let k = d.classes() as u64;
                 let f = d.features() as u64;
-                Some(8 * (2 * f + k * f * (f + 2) + 4 * f) + 4 * (m.info.window * m.info.channels) as u64)
+                let window = (m.info.window as u64).saturating_mul(m.info.channels as u64).saturating_mul(4);
+                Some((8 * (2 * f + k * f * (f + 2) + 4 * f)).saturating_add(window.saturating_mul(4)))
             }
         }
     }
@@ -230,5 +259,30 @@ mod tests {
         let e = format!("{:#}", AnyModel::load(&path).unwrap_err());
         assert!(e.contains("m.safetensors") && e.contains("posteriors are not finite on a probe window"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[cfg(test)]
+mod limit_tests {
+    use super::*;
+
+    /// A small classical file that declares a window of 2^20 frames x 256 channels asks the load
+    /// probe for 4 GB: refused by the limit (a reload's quarter of the free memory) before any
+    /// of it is allocated, as a size refusal.
+    #[test]
+    fn a_classical_file_whose_probe_windows_exceed_the_limit_is_refused_before_they_are_made() {
+        let (k, c) = (2usize, 256usize);
+        let d = 4 * c;
+        let info = emg_classical::ModelInfo { class_names: vec!["a".into(), "b".into()], sample_rate_hz: 2000.0, units: "mV".into(), channels: c, window: 1 << 20, hop: 20, sources: vec![] };
+        let fit = emg_classical::FitConfig { features: emg_classical::FeatureSet::HudginsTd, ..emg_classical::FitConfig::default() };
+        let disc = emg_classical::Discriminant { mean: vec![0.0; d], scale: vec![1.0; d], present: vec![true; k], params: emg_classical::discriminant::Params::Lda { weight: vec![0.0; k * d], bias: vec![0.0; k] } };
+        let m = emg_classical::ClassicalModel::from_parts(info, fit, disc).unwrap();
+        let path = std::env::temp_dir().join(format!("emg-daemon-bigwindow-{}.safetensors", std::process::id()));
+        m.save(&path).unwrap();
+        assert!(std::fs::metadata(&path).unwrap().len() < 100_000);
+        let limits = emg_cnn::LoadLimits { max_bytes: 100_000_000, ..emg_cnn::LoadLimits::DEFAULT };
+        let r = AnyModel::load_with_limits(&path, &limits).unwrap_err();
+        assert!(r.size && format!("{:#}", r.error).contains("probe windows take"), "{:#}", r.error);
+        let _ = std::fs::remove_file(&path);
     }
 }

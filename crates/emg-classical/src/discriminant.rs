@@ -9,6 +9,8 @@ use crate::error::FitError;
 
 /// Added to every covariance's diagonal after shrinkage (as `emg_hand.classical` does).
 const RIDGE: f64 = 1e-6;
+/// Most features a fit takes: its covariances are `d x d` f64 (4096: 134 MB each).
+pub const MAX_FEATURES: usize = 4096;
 /// Added to every feature's standard deviation.
 const SCALE_EPS: f64 = 1e-9;
 
@@ -89,6 +91,9 @@ impl Discriminant {
         let classes = class_names.len();
         if !(0.0..=1.0).contains(&shrinkage) {
             return Err(FitError::Range { field: "shrinkage", range: "in [0, 1]", value: shrinkage.to_string() });
+        }
+        if d > MAX_FEATURES {
+            return Err(FitError::Range { field: "features per window", range: "at most 4096 (a covariance of more is gigabytes: fewer channels, or hudgins_td)", value: d.to_string() });
         }
         if d == 0 || features.len() != labels.len() * d || labels.is_empty() {
             return Err(FitError::Shape(format!("{} feature values for {} windows of {d} features", features.len(), labels.len())));

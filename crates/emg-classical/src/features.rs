@@ -7,6 +7,10 @@ use serde::{Deserialize, Serialize};
 /// and a dry electrode's baseline noise is a few microvolts RMS).
 pub const THRESHOLD_MV: f64 = 0.005;
 
+/// Most channels a window may have (a 256-channel grid gives 33,920 log-TD + covariance
+/// features, the most a model file may hold).
+pub const MAX_CHANNELS: usize = 256;
+
 /// Added inside every logarithm, so that a silent channel gives a finite feature.
 const LOG_EPS: f64 = 1e-9;
 
@@ -71,12 +75,13 @@ impl PartialEq for Extractor {
 }
 
 impl Extractor {
-    /// For windows of `frames` x `channels` (at least 3 frames and 1 channel).
+    /// For windows of `frames` x `channels` (at least 3 frames, 1 to [`MAX_CHANNELS`] channels).
     pub fn new(set: FeatureSet, frames: usize, channels: usize, threshold: f64) -> Option<Extractor> {
-        if frames < 3 || channels == 0 || !(threshold.is_finite() && threshold >= 0.0) {
+        if frames < 3 || channels == 0 || channels > MAX_CHANNELS || !(threshold.is_finite() && threshold >= 0.0) {
             return None;
         }
-        Some(Extractor { set, channels, frames, threshold, mean: vec![0.0; channels], cov: vec![0.0; channels * channels], centred: vec![0.0; channels], scratch: vec![0.0; 6 * channels] })
+        let cov = if set == FeatureSet::LogTdCov { channels * channels } else { 0 };
+        Some(Extractor { set, channels, frames, threshold, mean: vec![0.0; channels], cov: vec![0.0; cov], centred: vec![0.0; channels], scratch: vec![0.0; 6 * channels] })
     }
 
     /// The feature set.

@@ -28,7 +28,7 @@ pub const MAX_FILE_BYTES: u64 = 64 << 20;
 /// Most classes a file may declare.
 pub const MAX_CLASSES: usize = 256;
 /// Most channels a file may declare.
-pub const MAX_CHANNELS: usize = 256;
+pub const MAX_CHANNELS: usize = crate::features::MAX_CHANNELS;
 /// Most frames per window a file may declare.
 pub const MAX_WINDOW: usize = 1 << 20;
 
@@ -169,7 +169,8 @@ impl ClassicalModel {
     }
 }
 
-fn check_info(info: &ModelInfo) -> Result<(), (&'static str, String)> {
+/// What a model file may declare (see the limits above); `Err` is (field, what is wrong).
+pub(crate) fn check_info(info: &ModelInfo) -> Result<(), (&'static str, String)> {
     if info.class_names.is_empty() || info.class_names.len() > MAX_CLASSES {
         return Err(("class_names", format!("{} classes (1 to {MAX_CLASSES})", info.class_names.len())));
     }

@@ -66,21 +66,45 @@ impl ClassicalModel {
     /// Fits to `windows` (each `info.window x info.channels`, channels-last, back to back) and
     /// their labels (indices into `info.class_names`).
     pub fn fit(info: ModelInfo, fit: FitConfig, windows: &[f32], labels: &[usize]) -> Result<ClassicalModel, FitError> {
-        let per = info.window.checked_mul(info.channels).filter(|n| *n > 0).ok_or_else(|| FitError::Shape(format!("windows of {} x {} frames", info.window, info.channels)))?;
+        let mut ex = Self::extractor_for(&info, &fit)?;
+        let per = info.window * info.channels;
         if windows.len() != labels.len() * per {
             return Err(FitError::Shape(format!("{} samples for {} windows of {} x {}", windows.len(), labels.len(), info.window, info.channels)));
         }
-        if !(fit.threshold.is_finite() && fit.threshold >= 0.0) {
-            return Err(FitError::Range { field: "threshold", range: "a finite value >= 0", value: fit.threshold.to_string() });
-        }
-        let mut ex = Extractor::new(fit.features, info.window, info.channels, fit.threshold).ok_or_else(|| FitError::Shape(format!("a window of {} frames (at least 3)", info.window)))?;
         let d = ex.len();
         let mut f = vec![0.0; labels.len() * d];
         for (w, out) in windows.chunks_exact(per).zip(f.chunks_exact_mut(d)) {
             ex.compute(w, out);
         }
-        let discriminant = Discriminant::fit(fit.classifier, &f, d, labels, &info.class_names, fit.shrinkage)?;
+        Self::fit_features(info, fit, &f, labels)
+    }
+
+    /// Fits to the features of windows already computed (`features` is `labels.len()` rows of
+    /// [`ClassicalModel::extractor_for`]'s length): a long recording is held as its features,
+    /// not as its windows.
+    pub fn fit_features(info: ModelInfo, fit: FitConfig, features: &[f64], labels: &[usize]) -> Result<ClassicalModel, FitError> {
+        let ex = Self::extractor_for(&info, &fit)?;
+        let discriminant = Discriminant::fit(fit.classifier, features, ex.len(), labels, &info.class_names, fit.shrinkage)?;
         Ok(ClassicalModel { info, fit, discriminant, extractor: ex })
+    }
+
+    /// The extractor a model of `info` and `fit` computes its features with; refused, naming
+    /// the field, where the description is not one a model file may hold.
+    pub fn extractor_for(info: &ModelInfo, fit: &FitConfig) -> Result<Extractor, FitError> {
+        crate::file::check_info(info).map_err(|(field, why)| FitError::Shape(format!("{field}: {why}")))?;
+        if !(fit.threshold.is_finite() && fit.threshold >= 0.0) {
+            return Err(FitError::Range { field: "threshold", range: "a finite value >= 0", value: fit.threshold.to_string() });
+        }
+        Extractor::new(fit.features, info.window, info.channels, fit.threshold).ok_or_else(|| FitError::Shape(format!("a window of {} x {} channels", info.window, info.channels)))
+    }
+
+    /// The index of the largest score of one feature row; `scratch` is 2 x features + classes.
+    pub fn classify_features(&self, f: &[f64], scratch: &mut [f64]) -> usize {
+        let d = self.discriminant.features();
+        let (z, rest) = scratch.split_at_mut(d);
+        let (tmp, scores) = rest.split_at_mut(d);
+        self.discriminant.scores(f, z, tmp, scores);
+        scores.iter().enumerate().fold(0, |b, (i, v)| if *v > scores[b] { i } else { b })
     }
 
     /// A model from its parts, as a file holds them; `Err` names what disagrees.
