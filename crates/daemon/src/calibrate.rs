@@ -70,7 +70,7 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     let classes = model.desc().class_names.len();
     let mut clf = Classifier::new(cfg, &model)?;
     let (c, fs) = (clf.channels(), clf.sample_rate_hz());
-    check_fits(&session, path, c, fs, &cfg.model.path)?;
+    check_fits(&session, path, &model.desc(), &cfg.model.path)?;
     if session.raw().next().is_none() {
         anyhow::bail!("{file}: no raw EMG (/emg/raw) to calibrate on");
     }

@@ -14,6 +14,7 @@ use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Chunk, Label, Source, StreamInfo};
 use hand_hal::linux::{open_bus, I2cdev};
 
+use crate::model::ModelDesc;
 use crate::config::{Bus, Config, SourceKind};
 
 /// A read that failed but may succeed next time.
@@ -84,11 +85,12 @@ impl LiveSource {
 
     /// As [`LiveSource::open`]; an LSL stream is checked against `model` (channels, rate) as it
     /// is resolved, so that a mismatch names the stream and both figures (without a model, the
-    /// shipped one's 8 channels at 2 kHz).
-    pub fn open_for_model(cfg: &Config, model: Option<(usize, f64)>) -> anyhow::Result<LiveSource> {
+    /// shipped one's 8 channels at 2 kHz), and a recorded session against the model's channels,
+    /// rate, units and class names ([`ModelDesc::check_session`]).
+    pub fn open_for_model(cfg: &Config, model: Option<&ModelDesc>) -> anyhow::Result<LiveSource> {
         Ok(match cfg.source.kind {
             SourceKind::Lsl => {
-                let (channels, sample_rate_hz) = model.unwrap_or((emg_cnn::ModelSpec::table1().input.channels, emg_cnn::ModelSpec::table1().sample_rate_hz));
+                let (channels, sample_rate_hz) = model.map(|m| (m.channels, m.sample_rate_hz)).unwrap_or((emg_cnn::ModelSpec::table1().input.channels, emg_cnn::ModelSpec::table1().sample_rate_hz));
                 let l = &cfg.source.lsl;
                 let lsl_cfg = LslSourceConfig {
                     query: LslQuery { name: l.name.clone(), stream_type: l.stream_type.clone(), source_id: l.source_id.clone(), hostname: None },
@@ -118,6 +120,9 @@ impl LiveSource {
             }
             SourceKind::File => {
                 let f = crate::file_source::FileSource::open(&cfg.source.file.path, cfg.source.file.repeat)?;
+                if let Some(m) = model {
+                    m.check_session(f.desc(), &cfg.source.file.path.display().to_string(), &cfg.model.path)?;
+                }
                 LiveSource::File(if cfg.source.realtime { Box::new(Paced::new(f)) } else { Box::new(f) })
             }
         })

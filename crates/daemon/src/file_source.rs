@@ -32,6 +32,7 @@ pub struct FileSource {
     /// The session's chunks, rewound at the end of each pass of a loop.
     pass: ReplaySource,
     info: StreamInfo,
+    desc: emg_io::session_desc::SessionDesc,
     looping: bool,
     /// Added to the recorded sequence numbers in this pass.
     seq_offset: u64,
@@ -52,9 +53,15 @@ impl FileSource {
         refuse_damaged(&session, path, "played")?;
         let first = session.raw().find(|r| r.frames > 0).map(|r| r.seq);
         let Some(first_seq) = first else { anyhow::bail!("{file}: the session has no raw EMG (/emg/raw) to play") };
+        let desc = emg_io::session_desc::SessionDesc::of(&session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         let original = ReplaySource::from_session(session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         let info = original.info().clone();
-        Ok(FileSource { pass: original, info, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
+        Ok(FileSource { pass: original, info, desc, looping, seq_offset: 0, end: None, play_frames: 0, first_seq, passes: 1, frames: 0 })
+    }
+
+    /// What the session says about its stream (its class names, units).
+    pub fn desc(&self) -> &emg_io::session_desc::SessionDesc {
+        &self.desc
     }
 
     /// Passes begun (1 on the first).

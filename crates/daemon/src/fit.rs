@@ -108,6 +108,9 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
     if args.out.exists() && !args.overwrite {
         anyhow::bail!("--out {}: the file exists (give --overwrite to replace it)", args.out.display());
     }
+    if let Some(p) = args.eval_session.iter().find(|e| args.sessions.iter().any(|t| same_file(e, t))) {
+        anyhow::bail!("--eval-session {} is also a training session: its score would be the training accuracy, not a later sitting's", p.display());
+    }
     if let Some(p) = args.sessions.iter().chain(&args.eval_session).find(|p| same_file(p, &args.out)) {
         anyhow::bail!("--out {} is the session {}: it would be overwritten", args.out.display(), p.display());
     }
@@ -253,21 +256,17 @@ fn score(m: &ClassicalModel, features: &[f64], labels: &[usize]) -> (usize, usiz
 }
 
 /// The session's channels, rate and class names (its `class_names` metadata, else the
-/// configured look-up table's), refused when damaged or when the channels or rate disagree
-/// inside it.
+/// configured look-up table's), refused when damaged, when the channels or rate disagree inside
+/// it, or when it holds other units than the model will take (mV).
 fn open(p: &Path, table_names: &[String]) -> anyhow::Result<(Session, usize, f64, Vec<String>)> {
     let s = read_session(p)?;
     crate::replay::refuse_damaged(&s, p, "fitted on")?;
-    let first = s.raw().next().ok_or_else(|| anyhow::anyhow!("{}: no raw EMG (/emg/raw) to fit on", p.display()))?;
-    let (c, fs) = (first.channels as usize, first.sample_rate_hz);
-    if let Some(r) = s.raw().find(|r| (r.channels as usize, r.sample_rate_hz) != (c, fs)) {
-        anyhow::bail!("{}: the raw chunk at sample {} has {} channels at {} Hz, the first has {c} at {fs} Hz", p.display(), r.seq, r.channels, r.sample_rate_hz);
-    }
-    let names = match s.metadata.get("session").and_then(|m| m.get("class_names")) {
-        Some(j) => serde_json::from_str::<Vec<String>>(j).map_err(|e| anyhow::anyhow!("{}: metadata session.class_names: {e}", p.display()))?,
-        None => table_names.to_vec(),
+    let d = match emg_io::session_desc::SessionDesc::of(&s) {
+        Err(emg_io::session_desc::DescError::NoRaw) => anyhow::bail!("{}: no raw EMG (/emg/raw) to fit on", p.display()),
+        r => r.map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
     };
-    Ok((s, c, fs, names))
+    let names = d.class_names.unwrap_or_else(|| table_names.to_vec());
+    Ok((s, d.channels, d.sample_rate_hz, names))
 }
 
 /// Appends the features of the session's windows: every `hop` frames, `window` frames whose

@@ -269,12 +269,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     };
     // The source and the LSL outlets are opened first: a missing device or liblsl stops the
     // start, naming it, before the hand is opened.
-    let source = emg_source::LiveSource::open_for_model(cfg, Some((desc.channels, desc.sample_rate_hz))).context("opening the EMG source (see [source] in the configuration)")?;
+    let source = emg_source::LiveSource::open_for_model(cfg, Some(&desc)).context("opening the EMG source (see [source] in the configuration)")?;
     if source.info().channels != desc.channels {
         anyhow::bail!("the source has {} channels, the model expects {}", source.info().channels, desc.channels);
     }
     if source.info().sample_rate_hz != desc.sample_rate_hz {
         anyhow::bail!("the source delivers {} samples/s, the model {} expects {}", source.info().sample_rate_hz, cfg.model.path.display(), desc.sample_rate_hz);
+    }
+    if source.info().units != desc.units {
+        anyhow::bail!("the source delivers {}, the model {} takes {}", source.info().units, cfg.model.path.display(), desc.units);
     }
     let source_name = source.describe();
     let lsl_source = source.lsl();
@@ -398,6 +401,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("config".to_string(), toml::to_string(cfg).unwrap_or_default()),
         ("model_path".to_string(), cfg.model.path.display().to_string()),
         ("model_fingerprint".to_string(), file_fingerprint(&cfg.model.path)),
+        ("class_names".to_string(), serde_json::to_string(&desc.class_names).unwrap_or_default()),
         ("hand".to_string(), hand_name.to_string()),
         ("engine".to_string(), engine.clone()),
         ("source".to_string(), source_name.to_string()),

@@ -7,7 +7,7 @@
 //! daemon record --out FILE.mcap [--duration S] [--instance NAME]
 //! daemon replay FILE.mcap [--config FILE] [--model FILE]
 //! daemon calibrate FILE.mcap [--config FILE] [--model FILE] [--hop N] [--max-n N] [--write-config FILE]
-//! daemon import-csv DIR --pattern "S{subject}_G{class}_R{rep}.csv" --rate HZ --out FILE.mcap
+//! daemon import-csv DIR --pattern "S{subject}_G{class}_R{rep}.csv" --gestures NAMES --units mV --rate HZ --out FILE.mcap
 //! daemon collect --out FILE.mcap [--gestures A,B,..] [--reps R] [--hold S] [--rest S] [--in-order] [--quiet]
 //! daemon control reload [--instance NAME]
 //! ```
@@ -241,10 +241,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let layout = emg_daemon::os::Layout::plan(&cfg.realtime);
             let _cpus = layout.observe_here();
             let node = emg_daemon::ipc::node::<ipc::Service>()?;
-            let meta = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
+            let mut meta: std::collections::BTreeMap<String, String> = [("software_version".to_string(), format!("emg-hand daemon record {}", env!("CARGO_PKG_VERSION")))].into();
             let stop = AtomicBool::new(false);
-            // Gesture names for the recording's label events: the configured model's.
-            let names = emg_daemon::model::AnyModel::load(&cfg.model.path).map(|m| m.desc().class_names).unwrap_or_else(|_| (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect());
+            // Gesture names for the recording's label events and its class names: the configured
+            // model's (a session that names no classes where the model cannot be read).
+            let names = match emg_daemon::model::AnyModel::load(&cfg.model.path) {
+                Ok(m) => {
+                    let names = m.desc().class_names;
+                    meta.insert("class_names".into(), serde_json::to_string(&names).unwrap_or_default());
+                    names
+                }
+                Err(_) => (0..emg_daemon::payload::MAX_CLASSES).map(|c| format!("class {c}")).collect(),
+            };
             let rec = emg_daemon::recording::Recording::create(out, *overwrite, &[&cfg.model.path], emg_daemon::recording::OnFailure::StopRun)?;
             let ports = emg_daemon::monitor::Ports::open(&node, &cfg.ipc.instance)?;
             let rep = observe::<ipc::Service>(&cfg, &names, ports, View::Silent, Some(rec), meta, seconds(*duration)?, &stop, None)?;

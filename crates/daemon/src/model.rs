@@ -51,6 +51,29 @@ impl From<&emg_cnn::ModelSpec> for ModelDesc {
     }
 }
 
+impl ModelDesc {
+    /// Refuses a session (or a stream) that is not this model's input, naming the first
+    /// difference and both sides: channels, rate, units, then the classes its labels name (a
+    /// session that names none is taken on its shape). `what` names the session, `model` the
+    /// model's file.
+    pub fn check_session(&self, s: &emg_io::session_desc::SessionDesc, what: &str, model: &std::path::Path) -> anyhow::Result<()> {
+        let m = format!("the model {}", model.display());
+        if s.channels != self.channels {
+            anyhow::bail!("{what} has {} channels, {m} takes {}", s.channels, self.channels);
+        }
+        if s.sample_rate_hz != self.sample_rate_hz {
+            anyhow::bail!("{what} was recorded at {} Hz, {m} expects {} Hz", s.sample_rate_hz, self.sample_rate_hz);
+        }
+        if s.units != self.units {
+            anyhow::bail!("{what} holds {}, {m} takes {}", s.units, self.units);
+        }
+        if let Some(d) = s.class_names.as_deref().and_then(|names| emg_io::session_desc::class_difference(names, &self.class_names, what, &m)) {
+            anyhow::bail!("{d}: its labels would be scored (or trained) as other gestures");
+        }
+        Ok(())
+    }
+}
+
 /// A window in, class probabilities out: what the inference stage runs.
 pub trait WindowClassifier: Send + std::fmt::Debug {
     /// The probabilities of one `window x channels` channels-last window into `probabilities`

@@ -277,7 +277,9 @@ pub fn observe<S: Service>(
     let realtime = session_meta.get("realtime").cloned().unwrap_or_default();
     let mut rec = record;
     if let Some(r) = rec.as_mut() {
-        r.write(|w| w.metadata("session", session_meta))?;
+        let mut meta = session_meta;
+        meta.entry("units".into()).or_insert_with(|| emg_io::session_desc::SESSION_UNITS.into());
+        r.write(|w| w.metadata("session", meta))?;
     }
     // The stream's frame period, from the rate every raw chunk carries (until the first one:
     // the shipped model's 2 kHz, used for nothing but the deadline of commands before it).

@@ -46,10 +46,16 @@ pub fn refuse_damaged(session: &Session, path: &Path, not: &str) -> anyhow::Resu
     Ok(())
 }
 
-/// Every raw chunk of `session` has `c` channels at `fs` Hz (the model's, named by `model_path`
-/// in the refusal) and as many samples as its frames need.
-pub fn check_fits(session: &Session, path: &Path, c: usize, fs: f64, model_path: &Path) -> anyhow::Result<()> {
+/// The session is the model's input ([`ModelDesc::check_session`](crate::model::ModelDesc::check_session):
+/// channels, rate, units, class names), and every raw chunk has the model's channels and rate
+/// and as many samples as its frames need.
+pub fn check_fits(session: &Session, path: &Path, desc: &crate::model::ModelDesc, model_path: &Path) -> anyhow::Result<()> {
     let file = path.display();
+    if session.raw().next().is_some() {
+        let sd = emg_io::session_desc::SessionDesc::of(session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
+        desc.check_session(&sd, &file.to_string(), model_path)?;
+    }
+    let (c, fs) = (desc.channels, desc.sample_rate_hz);
     for raw in session.raw() {
         let at = format!("{file}: raw chunk at sample {}", raw.seq);
         if raw.channels as usize != c {
@@ -81,8 +87,8 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let classes = desc.class_names.len();
     let mut clf = Classifier::new(cfg, &model)?;
     let mut dec = Decision::new(cfg, &desc.class_names)?;
-    let (c, fs) = (clf.channels(), clf.sample_rate_hz());
-    check_fits(&session, path, c, fs, &cfg.model.path)?;
+    let fs = clf.sample_rate_hz();
+    check_fits(&session, path, &desc, &cfg.model.path)?;
     let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session
         .messages
         .iter()
@@ -196,7 +202,7 @@ mod tests {
     #[test]
     fn sessions_that_do_not_fit_the_model_are_refused_naming_file_and_figures() {
         let e = refusal(&session("four.mcap", &[(4, 2000.0)]));
-        assert!(e.contains("raw chunk at sample 0 has 4 channels") && e.contains("takes 8"), "{e}");
+        assert!(e.contains("four.mcap has 4 channels") && e.contains("takes 8"), "{e}");
         let e = refusal(&session("rate.mcap", &[(8, 1000.0)]));
         assert!(e.contains("recorded at 1000 Hz") && e.contains("expects 2000 Hz"), "{e}");
         let e = refusal(&session("change.mcap", &[(8, 2000.0), (8, 2000.0), (3, 2000.0)]));

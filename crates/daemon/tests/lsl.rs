@@ -243,7 +243,7 @@ fn streams_of_the_wrong_shape_are_refused_naming_both_figures() {
     let open = |stream: &str, timeout: f64| {
         let mut c = lsl_cfg(&py, "shape", stream);
         c.source.lsl.resolve_timeout_s = timeout;
-        LiveSource::open_for_model(&c, Some((8, 2000.0))).map(|_| ()).unwrap_err().to_string()
+        LiveSource::open_for_model(&c, Some(&emg_daemon::model::ModelDesc::from(&emg_cnn::ModelSpec::table1()))).map(|_| ()).unwrap_err().to_string()
     };
     let e = open(&format!("{name}-16ch"), 30.0);
     assert!(e.contains(&format!("LSL stream \"{name}-16ch\" (source id \"{name}-16ch-id\") has 16 channels, the model expects 8")), "{e}");

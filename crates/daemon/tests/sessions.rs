@@ -120,7 +120,7 @@ fn a_looping_session_starts_again_after_a_gap() {
 #[test]
 fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
     let _g = serial();
-    for (name, channels, rate, want) in [("four.mcap", 4usize, 2000.0, ["4 channels", "expects 8"]), ("rate.mcap", 8, 1000.0, ["1000 samples/s", "expects 2000"])] {
+    for (name, channels, rate, want) in [("four.mcap", 4usize, 2000.0, ["four.mcap has 4 channels", "takes 8"]), ("rate.mcap", 8, 1000.0, ["rate.mcap was recorded at 1000 Hz", "expects 2000 Hz"])] {
         let p = tmp(name);
         let info = StreamInfo { channels, sample_rate_hz: rate, units: "mV".into() };
         let n = 2000;
@@ -230,7 +230,8 @@ fn csv_trials_import_calibrate_and_replay() {
     let dir = tmp("csv");
     csv_trials(&dir, &[0, 3, 7, 12], 2, 1.0);
     let out = tmp("imported.mcap");
-    let (o, e) = text(&daemon(&["import-csv", dir.to_str().unwrap(), "--pattern", "S{subject}_G{class}_R{rep}.csv", "--rate", "2000", "--delimiter", ";", "--header", "--scale", "1000", "--out", out.to_str().unwrap()]));
+    let gestures = names().join(",");
+    let (o, e) = text(&daemon(&["import-csv", dir.to_str().unwrap(), "--pattern", "S{subject}_G{class}_R{rep}.csv", "--rate", "2000", "--delimiter", ";", "--header", "--units", "V", "--gestures", &gestures, "--out", out.to_str().unwrap()]));
     assert!(o.contains("8 trials (4 classes, 2 repetitions), 16000 frames of 8 channels at 2000 Hz"), "{o}{e}");
     assert!(o.contains("ignored 1 file(s) that do not match the pattern: README.txt"), "{o}");
     let s = emg_io::mcap_io::read_session(&out).unwrap();
@@ -270,8 +271,15 @@ fn bad_input_is_refused_naming_file_field_and_value_never_a_panic() {
             std::fs::write(dir.join(n), t).unwrap();
         }
         let out = dir.join("s.mcap");
+        let gestures = names().join(",");
         let mut args = vec!["import-csv", dir.to_str().unwrap(), "--pattern", "S{subject}_G{class}_R{rep}.csv", "--rate", "2000", "--out", out.to_str().unwrap()];
-        args.extend_from_slice(extra);
+        if !extra.contains(&"--no-units") {
+            args.extend_from_slice(&["--units", "mV"]);
+        }
+        if !extra.contains(&"--no-gestures") {
+            args.extend_from_slice(&["--gestures", &gestures]);
+        }
+        args.extend(extra.iter().filter(|a| !a.starts_with("--no-")));
         let o = daemon(&args);
         let (so, se) = text(&o);
         assert!(!o.status.success() && !se.contains("panicked") && !out.exists(), "{so}{se}");
@@ -294,6 +302,17 @@ fn bad_input_is_refused_naming_file_field_and_value_never_a_panic() {
     assert!(e.contains("--delimiter: one ASCII character or `tab`, found \"::\""), "{e}");
     let e = run(&[("S1_G1_R1.csv", ok)], &["--decimate", "0"]);
     assert!(e.contains("decimate must be >= 1, found 0"), "{e}");
+    // Class names and units are stated, never assumed; whole numbers are counts, not mV.
+    let e = run(&[("S1_G1_R1.csv", ok)], &["--no-gestures"]);
+    assert!(e.contains("--gestures: name the classes in class order"), "{e}");
+    let e = run(&[("S1_G1_R1.csv", ok)], &["--no-units"]);
+    assert!(e.contains("--units: say what the samples are: mV, uV, V, or counts with --scale"), "{e}");
+    let e = run(&[("S1_G1_R1.csv", ok)], &["--no-units", "--units", "counts"]);
+    assert!(e.contains("--units counts: counts need the size of one count in mV"), "{e}");
+    let e = run(&[("S1_G1_R1.csv", ok)], &["--scale", "1000"]);
+    assert!(e.contains("--units mV: a scale (1000) is for counts only"), "{e}");
+    let e = run(&[("S1_G1_R1.csv", "12,-40\n7,3\n")], &[]);
+    assert!(e.contains("S1_G1_R1.csv: the file: every sample is a whole number, as ADC counts are, but the units are mV"), "{e}");
     // A damaged session: calibrate and replay refuse it naming the file and the offset.
     let (p, _) = session("bad-calibrate.mcap", 1);
     let mut b = std::fs::read(&p).unwrap();
@@ -322,5 +341,35 @@ fn replay_of_a_session_with_nothing_to_compare_fails_saying_so() {
     assert!(!out.status.success(), "{stdout}\n{stderr}");
     assert!(!stdout.contains("matches the recording"), "{stdout}");
     assert!(stderr.contains("nothing to compare") && stderr.contains(p.to_str().unwrap()), "{stderr}");
+    let _ = std::fs::remove_file(&p);
+}
+
+/// A session whose classes are not the model's, in name or order, is refused by every consumer
+/// naming the first difference and both sides; before, a session imported with other gestures
+/// (or none named, the paper's 15 assumed) was calibrated, replayed and played as the live
+/// source as if its labels were the model's classes.
+#[test]
+fn a_session_naming_other_classes_is_refused_by_every_consumer_naming_both() {
+    let (info, data, labels) = simulated(2);
+    let p = tmp("other-classes.mcap");
+    let mut other = names();
+    other.swap(1, 2);
+    write_session(&p, &info, &data, &labels, None, &WriteOptions { class_names: other, ..WriteOptions::default() }).unwrap();
+    let want = format!("class 1 is \"{}\" in {}, \"{}\" in the model", names()[2], p.display(), names()[1]);
+    for cmd in ["calibrate", "replay"] {
+        let o = daemon(&[cmd, p.to_str().unwrap(), "--hop", "200"]);
+        let (_, se) = text(&o);
+        assert!(!o.status.success() && se.contains(&want), "{cmd}: {se}");
+    }
+    let mut cfg = Config::default();
+    cfg.source.kind = SourceKind::File;
+    cfg.source.file.path = p.clone();
+    let e = emg_daemon::emg_source::LiveSource::open_for_model(&cfg, Some(&emg_daemon::model::ModelDesc::from(&emg_cnn::ModelSpec::table1()))).map(|_| ()).unwrap_err();
+    assert!(format!("{e:#}").contains(&want), "{e:#}");
+    let fewer: Vec<String> = names()[..7].to_vec();
+    let labels7: Vec<Label> = labels.iter().map(|l| l.map(|c| c % 7)).collect();
+    write_session(&p, &info, &data, &labels7, None, &WriteOptions { class_names: fewer, ..WriteOptions::default() }).unwrap();
+    let (_, se) = text(&daemon(&["calibrate", p.to_str().unwrap(), "--hop", "200"]));
+    assert!(se.contains(&format!("{} names 7 classes (", p.display())) && se.contains("has 15 ("), "{se}");
     let _ = std::fs::remove_file(&p);
 }

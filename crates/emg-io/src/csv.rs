@@ -7,6 +7,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::index_rule::IndexRule;
+
 use crate::stream::{Chunk, Label, Source, StreamInfo};
 
 /// How to read the files.
@@ -93,6 +95,7 @@ pub struct CsvSource {
     data: Vec<f32>,
     label: Label,
     pos: usize,
+    whole: bool,
 }
 
 /// The text of a CSV file, if it and the samples parsed from it fit `limits`: an f32 (four
@@ -146,6 +149,7 @@ impl CsvSource {
         let mut data = Vec::new();
         let mut kept_rows = 0usize;
         let mut row_index = 0usize;
+        let mut whole = true;
         for (i, line) in text.lines().enumerate() {
             let lineno = i + 1;
             let line = line.trim_end_matches('\r');
@@ -181,6 +185,7 @@ impl CsvSource {
                     value: f.trim().to_string(),
                 })?;
                 if keep {
+                    whole &= v.fract() == 0.0;
                     data.push((v * opts.scale_to_mv) as f32);
                 }
             }
@@ -197,7 +202,13 @@ impl CsvSource {
             data,
             label,
             pos: 0,
+            whole,
         })
+    }
+
+    /// Whether every sample read was a whole number as written (as ADC counts are).
+    pub fn all_whole_numbers(&self) -> bool {
+        self.whole
     }
 
     /// Frames in the file (after decimation).
@@ -233,10 +244,16 @@ impl Source for CsvSource {
 /// and `{*}` (any text, ignored), e.g. `R_{rep}_C_{class}_EMG.csv` or
 /// `S{subject}_G{class}_R{rep}.csv`. A placeholder's value runs up to the next literal character
 /// of the pattern (or the end of the name), so two placeholders need a literal between them.
+///
+/// A dataset that numbers its trials instead (`classe_13.dat`, gesture 13 % 7) uses `{index}`
+/// with rules that compute the class and, optionally, the repetition from it
+/// ([`TrialPattern::with_rules`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrialPattern {
     pattern: String,
     names: Vec<String>,
+    class_rule: Option<IndexRule>,
+    rep_rule: Option<IndexRule>,
 }
 
 /// A trial file found by [`TrialPattern::discover`].
@@ -278,20 +295,33 @@ impl std::fmt::Display for FieldError {
     }
 }
 
-const PLACEHOLDERS: [&str; 5] = ["class", "gesture", "rep", "subject", "*"];
+const PLACEHOLDERS: [&str; 6] = ["class", "gesture", "index", "rep", "subject", "*"];
 
 impl TrialPattern {
     /// A pattern; `gesture_names` resolves `{gesture}` to a class index. Refused: no `{class}` or
     /// `{gesture}`, an unknown or unclosed placeholder, two placeholders with no literal between
     /// them (their values could not be told apart), a placeholder used twice.
     pub fn new(pattern: &str, gesture_names: &[&str]) -> Result<Self, CsvError> {
+        Self::with_rules(pattern, gesture_names, None, None)
+    }
+
+    /// A pattern whose `{index}` gives the class through `class_rule` (instead of `{class}` or
+    /// `{gesture}`) and, optionally, the repetition through `rep_rule` (instead of `{rep}`).
+    pub fn with_rules(pattern: &str, gesture_names: &[&str], class_rule: Option<IndexRule>, rep_rule: Option<IndexRule>) -> Result<Self, CsvError> {
         let bad = |why: String| Err(CsvError::Options(format!("pattern {pattern:?}: {why}")));
-        let has_class = pattern.contains("{class}") || pattern.contains("{gesture}");
-        if !has_class {
-            return Err(CsvError::Options(format!("pattern {pattern:?} needs a {{class}} or {{gesture}} placeholder")));
+        let has = |p: &str| pattern.contains(p);
+        let classes = [has("{class}"), has("{gesture}"), class_rule.is_some()].iter().filter(|b| **b).count();
+        if classes == 0 {
+            return Err(CsvError::Options(format!("pattern {pattern:?} needs a {{class}} or {{gesture}} placeholder, or {{index}} with a class rule (e.g. index % 7)")));
         }
-        if pattern.contains("{class}") && pattern.contains("{gesture}") {
-            return bad("use {class} or {gesture}, not both".into());
+        if classes > 1 {
+            return bad("the class comes from one of {class}, {gesture} or a rule on {index}, not two".into());
+        }
+        if (class_rule.is_some() || rep_rule.is_some()) != has("{index}") {
+            return bad(if has("{index}") { "{index} needs a rule that gives the class (e.g. index % 7)".into() } else { "a rule on {index} needs {index} in the pattern".into() });
+        }
+        if rep_rule.is_some() && has("{rep}") {
+            return bad("the repetition comes from {rep} or a rule on {index}, not both".into());
         }
         let mut rest = pattern;
         let mut seen: Vec<&str> = Vec::new();
@@ -303,7 +333,7 @@ impl TrialPattern {
             }
             let key = &rest[open + 1..open + close];
             if !PLACEHOLDERS.contains(&key) {
-                return bad(format!("unknown placeholder {{{key}}} (known: {{class}}, {{gesture}}, {{rep}}, {{subject}}, {{*}})"));
+                return bad(format!("unknown placeholder {{{key}}} (known: {{class}}, {{gesture}}, {{index}}, {{rep}}, {{subject}}, {{*}})"));
             }
             if key != "*" && seen.contains(&key) {
                 return bad(format!("{{{key}}} appears twice"));
@@ -315,7 +345,7 @@ impl TrialPattern {
         if rest.contains('}') {
             return bad("a '}' without its '{'".into());
         }
-        Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect() })
+        Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect(), class_rule, rep_rule })
     }
 
     /// The pattern text.
@@ -368,6 +398,22 @@ impl TrialPattern {
                 "class" => t.class = number(u64::from(u8::MAX))? as u8,
                 "rep" => t.rep = number(u64::from(u32::MAX))? as u32,
                 "subject" => t.subject = Some(number(u64::from(u32::MAX))? as u32),
+                "index" => {
+                    let i = number(u64::MAX)?;
+                    let rule = |r: &IndexRule, max: u64, what: &str| -> Result<u64, FieldError> {
+                        let v = r.apply(i).map_err(&err)?;
+                        if v > max {
+                            return Err(err(format!("gives {what} {v} by {}, above {max}", r.as_str())));
+                        }
+                        Ok(v)
+                    };
+                    if let Some(r) = &self.class_rule {
+                        t.class = rule(r, u64::from(u8::MAX), "class")? as u8;
+                    }
+                    if let Some(r) = &self.rep_rule {
+                        t.rep = rule(r, u64::from(u32::MAX), "repetition")? as u32;
+                    }
+                }
                 "gesture" => {
                     let i = self.names.iter().position(|n| n == value).ok_or_else(|| err(format!("is not one of the gesture names {:?}", self.names)))?;
                     t.class = u8::try_from(i).map_err(|_| err("has an index above 255".into()))?;

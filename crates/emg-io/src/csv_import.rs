@@ -1,8 +1,11 @@
-//! CSV trials -> one session (`daemon import-csv`): every file of a directory whose name matches
-//! a [`TrialPattern`] is read with [`CsvSource`] (the layouts it knows: delimiter, header,
-//! columns, scale, decimation), labelled with the class its name gives, and written through
-//! [`SessionWriter`] as one trial (a `trial` event with repetition, subject and file, then the
-//! samples; a one-frame sequence gap between trials).
+//! Trial files -> one session (`daemon import-csv`): every file of a directory whose name
+//! matches a [`TrialPattern`] is read as CSV ([`CsvSource`]: delimiter, header, columns, scale,
+//! decimation) or raw binary ([`crate::binary`]: type, byte order, channels, layout), labelled
+//! with the class its name gives, and written through [`SessionWriter`] as one trial (a `trial`
+//! event with repetition, subject and file, then the samples; a one-frame sequence gap between
+//! trials). The units are stated ([`InputUnits`](crate::units::InputUnits) in
+//! [`WriteOptions::input_units`]), and a file of whole numbers in units that do not take them
+//! (mV, V: counts under the wrong name) is refused naming the file.
 //!
 //! Trials are written in the order a protocol records them: by subject, then repetition, then
 //! class. Files in the directory that do not have the pattern's shape are listed in
@@ -14,15 +17,25 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::binary::{read_trial, BinaryOptions};
 use crate::csv::{CsvError, CsvOptions, CsvSource, FieldError, TrialPattern};
 use crate::session_write::{SessionWriter, WriteError, WriteOptions, Written};
 use crate::stream::{Label, Source};
 
+/// How each trial file is read.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TrialFormat {
+    /// CSV text (its rate is the file's, before decimation).
+    Csv(CsvOptions),
+    /// Raw binary samples.
+    Binary(BinaryOptions),
+}
+
 /// How to import.
 #[derive(Debug, Clone)]
 pub struct ImportOptions {
-    /// How each file is read (its rate is the file's, before decimation).
-    pub csv: CsvOptions,
+    /// How each file is read; its scale to mV must be `write.input_units`'.
+    pub format: TrialFormat,
     /// File names -> class, repetition, subject.
     pub pattern: TrialPattern,
     /// Classes a label may name (`{class}` must be below it).
@@ -99,6 +112,9 @@ pub enum ImportError {
         /// ", e.g. NAME" when there were files.
         example: String,
     },
+    /// A refusal that names its file itself.
+    #[error("{0}")]
+    Message(String),
     /// Writing the session.
     #[error("{out}: {error}")]
     Write {
@@ -174,12 +190,41 @@ fn write_trials(part: &Path, out: &Path, trials: &mut [ImportedTrial], opts: &Im
     let werr = |error| ImportError::Write { out: out.display().to_string(), error };
     let mut writer: Option<SessionWriter> = None;
     let mut first = String::new();
-    let mut frames = Vec::new();
+    let mut frames: Vec<f32> = Vec::new();
     let mut labels: Vec<Label> = Vec::new();
+    let units = opts.write.input_units;
+    let scale = match &opts.format {
+        TrialFormat::Csv(c) => c.scale_to_mv,
+        TrialFormat::Binary(b) => b.scale_to_mv,
+    };
+    if scale != units.scale_to_mv() {
+        return Err(ImportError::File { file: out.display().to_string(), reason: format!("the files' scale to mV ({scale}) is not that of their units, {units} ({})", units.scale_to_mv()) });
+    }
     for t in trials.iter_mut() {
         let file = t.file.display().to_string();
-        let mut src = CsvSource::open(&t.file, &opts.csv, Some(t.class))?;
-        let info = src.info().clone();
+        let (info, whole) = match &opts.format {
+            TrialFormat::Csv(c) => {
+                let mut src = CsvSource::open(&t.file, c, Some(t.class))?;
+                let info = src.info().clone();
+                let n = src.frames();
+                frames.resize(n * info.channels, 0.0);
+                let mut at = 0;
+                let mut scratch = vec![None; n];
+                while let Some(c) = src.read(&mut frames[at * info.channels..], &mut scratch[at..]).unwrap_or_else(|e| match e {}) {
+                    at += c.frames;
+                }
+                frames.truncate(at * info.channels);
+                (info, src.all_whole_numbers())
+            }
+            TrialFormat::Binary(b) => {
+                let trial = read_trial(&t.file, b).map_err(ImportError::Message)?;
+                frames = trial.data;
+                (trial.info, b.dtype.is_integer())
+            }
+        };
+        if whole && !units.takes_integers() {
+            return Err(ImportError::File { file, reason: units.integer_refusal("the file") });
+        }
         if writer.is_none() {
             writer = Some(SessionWriter::create(part, &info, &opts.write).map_err(werr)?);
             first = file.clone();
@@ -188,13 +233,9 @@ fn write_trials(part: &Path, out: &Path, trials: &mut [ImportedTrial], opts: &Im
         if info.channels != w.info().channels {
             return Err(ImportError::File { file, reason: format!("{} channels, the first trial ({first}) has {}", info.channels, w.info().channels) });
         }
-        let n = src.frames();
-        frames.resize(n * info.channels, 0.0);
-        labels.resize(n, None);
-        let mut at = 0;
-        while let Some(c) = src.read(&mut frames[at * info.channels..], &mut labels[at..]).unwrap_or_else(|e| match e {}) {
-            at += c.frames;
-        }
+        let at = frames.len() / info.channels;
+        labels.clear();
+        labels.resize(at, Some(t.class));
         let detail = match t.subject {
             Some(s) => format!("subject {s}, class {}, {}", t.class, file),
             None => format!("class {}, {}", t.class, file),
@@ -231,7 +272,7 @@ mod tests {
     }
 
     fn opts(pattern: &str) -> ImportOptions {
-        ImportOptions { csv: CsvOptions { sample_rate_hz: 200.0, ..CsvOptions::default() }, pattern: TrialPattern::new(pattern, &[]).unwrap(), classes: 15, subject: None, write: WriteOptions::default() }
+        ImportOptions { format: TrialFormat::Csv(CsvOptions { sample_rate_hz: 200.0, ..CsvOptions::default() }), pattern: TrialPattern::new(pattern, &[]).unwrap(), classes: 15, subject: None, write: WriteOptions::default() }
     }
 
     #[test]
@@ -284,8 +325,48 @@ mod tests {
         assert!(e.contains("S1_G1_R1.csv: the same class 1 and repetition 1 as "), "{e}");
         let e = run("empty", &[("S1_G1_R1.csv", String::new())], &o);
         assert!(e.ends_with("S1_G1_R1.csv: no data rows"), "{e}");
-        let fast = ImportOptions { csv: CsvOptions { sample_rate_hz: 1e9, ..CsvOptions::default() }, ..o.clone() };
+        let fast = ImportOptions { format: TrialFormat::Csv(CsvOptions { sample_rate_hz: 1e9, ..CsvOptions::default() }), ..o.clone() };
         let e = run("rate", &[("S1_G1_R1.csv", trial(5, 2, 0.1))], &fast);
         assert!(e.ends_with("s.mcap: sample_rate_hz: must be a positive number of samples per second up to 1e6, found 1000000000"), "{e}");
+    }
+
+    #[test]
+    fn numbered_binary_trials_import_by_rule_and_whole_numbers_need_counts() {
+        use crate::binary::{Dtype, Layout};
+        use crate::index_rule::IndexRule;
+        use crate::units::InputUnits;
+        let d = dir("bin", &[]);
+        for i in 0..28i16 {
+            let samples: Vec<u8> = (0..10 * 2).flat_map(|k| (i * 100 + k).to_le_bytes()).collect();
+            std::fs::write(d.join(format!("classe_{i}.dat")), samples).unwrap();
+        }
+        let pattern = TrialPattern::with_rules("classe_{index}.dat", &[], Some(IndexRule::parse("index % 7").unwrap()), Some(IndexRule::parse("index / 7").unwrap())).unwrap();
+        let units = InputUnits::parse("counts", Some(0.01)).unwrap();
+        let bin = crate::binary::BinaryOptions { dtype: Dtype::I16, big_endian: false, channels: 2, layout: Layout::Frames, sample_rate_hz: 200.0, decimate: 1, scale_to_mv: units.scale_to_mv() };
+        let names: Vec<String> = (0..7).map(|c| format!("g{c}")).collect();
+        let o = ImportOptions { format: TrialFormat::Binary(bin.clone()), pattern, classes: 7, subject: None, write: WriteOptions { class_names: names, input_units: units, ..WriteOptions::default() } };
+        let out = d.join("s.mcap");
+        let r = import_csv(&d, &out, &o).unwrap();
+        assert_eq!(r.trials.len(), 28);
+        let t13 = r.trials.iter().find(|t| t.file.ends_with("classe_13.dat")).unwrap();
+        assert_eq!((t13.class, t13.rep, t13.frames), (6, 1, 10), "13 % 7 = 6, 13 / 7 = 1");
+        let s = read_session(&out).unwrap();
+        let meta = &s.metadata["session"];
+        assert_eq!((meta["input_units"].as_str(), meta["scale_to_mv"].as_str(), meta["units"].as_str()), ("counts", "0.01", "mV"));
+        let first = s.raw().next().unwrap();
+        assert_eq!(first.data[..3], [0.0, 0.01, 0.02], "counts x 0.01 mV");
+        // The same files said to be mV: whole numbers in mV are counts under the wrong name.
+        let mv = ImportOptions { format: TrialFormat::Binary(crate::binary::BinaryOptions { scale_to_mv: 1.0, ..bin }), write: WriteOptions { input_units: InputUnits::Millivolts, ..o.write.clone() }, ..o.clone() };
+        let _ = std::fs::remove_file(&out);
+        let e = import_csv(&d, &out, &mv).unwrap_err().to_string();
+        assert!(e.contains("classe_0.dat: the file: every sample is a whole number") && e.contains("the units are mV"), "{e}");
+        assert!(!out.exists());
+        // CSV of whole numbers in mV likewise; with a fraction, taken.
+        let c = dir("whole", &[("S1_G1_R1.csv", "1,2\n3,4\n".into()), ("S1_G2_R1.csv", "1.5,2\n3,4\n".into())]);
+        let e = import_csv(&c, c.join("s.mcap"), &opts("S{subject}_G{class}_R{rep}.csv")).unwrap_err().to_string();
+        assert!(e.contains("S1_G1_R1.csv: the file: every sample is a whole number"), "{e}");
+        // A scale that is not the units' is refused before anything is read.
+        let wrong = ImportOptions { write: WriteOptions { input_units: InputUnits::Volts, ..o.write.clone() }, ..o };
+        assert!(import_csv(&d, &out, &wrong).unwrap_err().to_string().contains("is not that of their units, V (1000)"));
     }
 }

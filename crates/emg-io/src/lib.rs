@@ -55,17 +55,21 @@
 
 #![warn(missing_docs)]
 
+pub mod binary;
 pub mod csv;
 pub mod csv_import;
 #[cfg(feature = "i2c")]
 pub mod i2c;
+pub mod index_rule;
 #[cfg(feature = "lsl")]
 pub mod lsl;
 pub mod mcap_io;
 pub mod memory;
 pub mod pacing;
+pub mod session_desc;
 pub mod session_write;
 pub mod sim;
+pub mod units;
 mod stream;
 mod window;
 

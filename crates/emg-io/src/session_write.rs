@@ -25,7 +25,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use crate::mcap_io::{Compression, EventMsg, McapIoError, Recorder, MAX_RAW_CHANNELS};
+use crate::session_desc::SESSION_UNITS;
 use crate::stream::{Chunk, Label, StreamInfo};
+use crate::units::InputUnits;
 
 /// How to write a session.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,11 +42,14 @@ pub struct WriteOptions {
     pub source: String,
     /// More `session` metadata entries.
     pub metadata: BTreeMap<String, String>,
+    /// What the data were in before they became mV (the `input_units` and `scale_to_mv`
+    /// metadata entries; samples given to the writer are mV).
+    pub input_units: InputUnits,
 }
 
 impl Default for WriteOptions {
     fn default() -> Self {
-        WriteOptions { chunk_frames: 20, compression: Compression::Zstd, class_names: Vec::new(), source: "emg_io::session_write".into(), metadata: BTreeMap::new() }
+        WriteOptions { chunk_frames: 20, compression: Compression::Zstd, class_names: Vec::new(), source: "emg_io::session_write".into(), metadata: BTreeMap::new(), input_units: InputUnits::Millivolts }
     }
 }
 
@@ -120,11 +125,14 @@ impl SessionWriter {
         meta.insert("source".into(), opts.source.clone());
         meta.insert("sample_rate_hz".into(), info.sample_rate_hz.to_string());
         meta.insert("channels".into(), info.channels.to_string());
+        meta.insert("units".into(), SESSION_UNITS.into());
+        meta.insert("input_units".into(), opts.input_units.name().into());
+        meta.insert("scale_to_mv".into(), opts.input_units.scale_to_mv().to_string());
         if !opts.class_names.is_empty() {
             meta.insert("class_names".into(), serde_json::to_string(&opts.class_names).unwrap_or_default());
         }
         rec.metadata("session", meta)?;
-        let info = StreamInfo { units: "mV".into(), ..info.clone() };
+        let info = StreamInfo { units: SESSION_UNITS.into(), ..info.clone() };
         Ok(SessionWriter { rec, info, chunk_frames: opts.chunk_frames, class_names: opts.class_names.clone(), next_seq: 0, last_label: None, written: Written::default() })
     }
 
@@ -216,10 +224,11 @@ fn check_frames(c: usize, data: &[f32], labels: &[Label], classes: usize) -> Res
     Ok(())
 }
 
-/// Writes one continuous recording: `data` channels-last (`info.channels` per frame), one label
-/// per frame; `reps` (one per frame, `None` for frames outside a repetition) adds a `trial` event
-/// wherever the repetition changes (its `label` the new repetition, none for frames outside
-/// one). One recording: no sequence gaps. Checked whole before the file is created.
+/// Writes a recording: `data` channels-last (`info.channels` per frame), one label per frame;
+/// `reps` (one per frame, `None` for frames outside a repetition) starts a trial wherever the
+/// repetition changes: a one-frame sequence gap (no window spans two trials, as in
+/// [`SessionWriter::trial`]) and a `trial` event (its `label` the new repetition, none for frames
+/// outside one). Without `reps`, one continuous trial. Checked whole before the file is created.
 pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], labels: &[Label], reps: Option<&[Option<u32>]>, opts: &WriteOptions) -> Result<Written, WriteError> {
     if let Some(r) = reps {
         if r.len() != labels.len() {
@@ -245,7 +254,13 @@ pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], la
             Some(r) => start + r[start..].iter().position(|x| *x != r[start]).unwrap_or(n - start),
             None => n,
         };
-        // A run outside any repetition after one inside: a `trial` event without a label.
+        // Each repetition is a trial of its own, after a one-frame gap as every writer leaves
+        // (no window spans two trials); a run outside any repetition after one inside: a
+        // `trial` event without a label.
+        if start > 0 {
+            w.next_seq += 1;
+            w.last_label = None;
+        }
         if rep.is_some() || start > 0 {
             let ts = w.timestamp(w.next_seq);
             let detail = rep.map_or_else(|| "no repetition".to_string(), |r| format!("rep {r}"));
@@ -308,7 +323,9 @@ mod tests {
         let w = write_session(&p, &info(3), &data, &labels, Some(&reps), &WriteOptions::default()).unwrap();
         assert_eq!((w.frames, w.trials), (60, 2));
         let s = read_session(&p).unwrap();
-        assert_eq!(s.raw().map(|r| r.seq).collect::<Vec<_>>(), [0, 20, 40], "one continuous recording: no gap");
+        assert_eq!(s.raw().map(|r| r.seq).collect::<Vec<_>>(), [0, 21, 42], "a one-frame gap where the repetition changes");
+        let meta = &s.metadata["session"];
+        assert_eq!((meta["units"].as_str(), meta["input_units"].as_str(), meta["scale_to_mv"].as_str()), ("mV", "mV", "1"));
         let trials: Vec<Option<i32>> = s.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { (e.kind == "trial").then_some(e.label) } else { None }).collect();
         assert_eq!(trials, [Some(0), Some(1)]);
     }

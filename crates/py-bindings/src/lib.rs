@@ -467,6 +467,7 @@ fn _emg_hand(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_function(wrap_pyfunction!(read_session, m)?)?;
     m.add_function(wrap_pyfunction!(session_write::write_session, m)?)?;
+    m.add_function(wrap_pyfunction!(session_write::input_units, m)?)?;
     m.add_function(wrap_pyfunction!(table1_spec_json, m)?)?;
     m.add_function(wrap_pyfunction!(torch_to_canonical, m)?)?;
     m.add_function(wrap_pyfunction!(canonical_to_torch, m)?)?;

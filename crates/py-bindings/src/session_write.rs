@@ -33,7 +33,7 @@ fn per_frame<T: TryFrom<i64>>(argument: &str, a: &PyReadonlyArrayDyn<'_, i64>, f
 /// and `chunks` written. Bad arguments raise `RunError` naming the argument; a file that cannot
 /// be written raises `SessionError`.
 #[pyfunction]
-#[pyo3(signature = (path, data, labels, sample_rate_hz, reps = None, class_names = None, metadata = None, chunk_frames = 20, compression = "zstd", source = None))]
+#[pyo3(signature = (path, data, labels, sample_rate_hz, reps = None, class_names = None, metadata = None, chunk_frames = 20, compression = "zstd", source = None, units = "mV", mv_per_count = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn write_session<'py>(
     py: Python<'py>,
@@ -47,7 +47,10 @@ pub fn write_session<'py>(
     chunk_frames: usize,
     compression: &str,
     source: Option<String>,
+    units: &str,
+    mv_per_count: Option<f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let input_units = emg_io::units::InputUnits::parse(units, mv_per_count).map_err(|e| arg_err("units", e))?;
     use emg_io::mcap_io::Compression;
     use emg_io::session_write::{write_session, WriteError, WriteOptions};
     if data.ndim() != 2 {
@@ -75,6 +78,7 @@ pub fn write_session<'py>(
         class_names: class_names.unwrap_or_default(),
         source: source.unwrap_or_else(|| "emg_hand.write_session (Python)".into()),
         metadata: metadata.unwrap_or_default().into_iter().collect::<BTreeMap<_, _>>(),
+        input_units,
     };
     let info = emg_io::StreamInfo { channels, sample_rate_hz, units: "mV".into() };
     let written = py
@@ -89,4 +93,14 @@ pub fn write_session<'py>(
     d.set_item("trials", written.trials)?;
     d.set_item("chunks", written.chunks)?;
     Ok(d)
+}
+
+/// The unit rule every import path applies (`emg_io::units`): `(scale_to_mv, takes_integers)`
+/// of `units` (`mV`, `uV`, `V`, or `counts` with `mv_per_count`); a bad pair raises `RunError`
+/// saying what is taken.
+#[pyfunction]
+#[pyo3(signature = (units, mv_per_count = None))]
+pub fn input_units(units: &str, mv_per_count: Option<f64>) -> PyResult<(f64, bool, String)> {
+    let u = emg_io::units::InputUnits::parse(units, mv_per_count).map_err(|e| arg_err("units", e))?;
+    Ok((u.scale_to_mv(), u.takes_integers(), u.integer_refusal("data")))
 }

@@ -133,7 +133,7 @@ def test_fit_classical_in_python_predicts_what_daemon_fit_does(tmp_path):
 
 
 def test_libemg_myo_leave_one_repetition_out_through_import_and_fit(tmp_path):
-    from test_import_real import GESTURES, myo_trials
+    from test_import_real import GESTURES, MYO_UNITS, myo_trials
     from test_write_session import daemon
 
     trials = myo_trials(tmp_path)
@@ -144,7 +144,7 @@ def test_libemg_myo_leave_one_repetition_out_through_import_and_fit(tmp_path):
         for f in trials.glob(f"R_{rep}_C_*_EMG.csv"):
             shutil.copy(f, d / f.name)
         out = tmp_path / f"rep{rep}.mcap"
-        daemon("import-csv", str(d), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200", "--gestures", ",".join(GESTURES), "--out", str(out))
+        daemon("import-csv", str(d), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200", "--gestures", ",".join(GESTURES), *MYO_UNITS, "--out", str(out))
         sessions[rep] = out
     accs = []
     for held in range(3):

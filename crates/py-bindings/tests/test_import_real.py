@@ -17,6 +17,9 @@ ROOT = Path(__file__).resolve().parents[3]
 CACHE = ROOT / "target" / "test-data"
 LIBEMG = "libemg==2.0.3"
 GESTURES = ["no motion", "hand close", "hand open", "wrist flexion", "wrist extension"]
+#: The Myo's raw EMG is int8 ADC counts with no published size in mV: one count is stated as
+#: 1 mV, which keeps the numbers as recorded (and every figure measured on them before).
+MYO_UNITS = ("--units", "counts", "--scale", "1")
 
 
 def myo_trials(dest: Path) -> Path:
@@ -46,8 +49,13 @@ def test_libemg_myo_recording_imports_and_reads_back(tmp_path):
 
     trials = myo_trials(tmp_path)
     out = tmp_path / "myo.mcap"
+    # The Myo's CSVs hold whole numbers (ADC counts): as mV they are refused, naming the file.
     r = daemon("import-csv", str(trials), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200",
-               "--gestures", ",".join(GESTURES), "--out", str(out))
+               "--gestures", ",".join(GESTURES), "--units", "mV", "--out", str(out), check=False)
+    assert r.returncode != 0 and "every sample is a whole number, as ADC counts are, but the units are mV" in r.stderr, r.stderr
+    assert not out.exists()
+    r = daemon("import-csv", str(trials), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200",
+               "--gestures", ",".join(GESTURES), *MYO_UNITS, "--out", str(out))
     print(r.stdout.strip())
     assert re.search(r"20 trials \(5 classes, 4 repetitions\), \d+ frames of 8 channels at 200 Hz", r.stdout), r.stdout
     s = emg_hand.read_session(str(out))
@@ -71,7 +79,7 @@ def test_libemg_myo_recording_imports_and_reads_back(tmp_path):
     assert r.returncode != 0 and "was recorded at 200 Hz" in r.stderr and "expects 2000 Hz" in r.stderr, r.stderr
 
 
-def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(tmp_path):
+def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(tmp_path, capsys):
     # The "real recording" loop: import -> train a spec of the armband's rate and width
     # from scratch, validating on the last repetition (windows the training never saw) -> the
     # exported file scored by the Rust engine.
@@ -85,12 +93,17 @@ def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(t
     trials = myo_trials(tmp_path)
     session = tmp_path / "myo.mcap"
     daemon("import-csv", str(trials), "--pattern", "R_{rep}_C_{class}_EMG.csv", "--rate", "200",
-           "--gestures", ",".join(GESTURES), "--out", str(session))
-    from test_train_spec import armband_spec
-
-    # The armband spec of the spec-training test, for this recording's units and gestures.
-    spec = armband_spec()
-    spec.update(units="Myo counts", class_names=GESTURES)
+           "--gestures", ",".join(GESTURES), *MYO_UNITS, "--out", str(session))
+    # The README's armband spec (examples/specs/armband-200hz.json), for this recording's
+    # gestures: a session whose classes are not the spec's is refused naming both.
+    spec = json.loads((ROOT / "examples" / "specs" / "armband-200hz.json").read_text())
+    spec_file = tmp_path / "armband.json"
+    spec_file.write_text(json.dumps(spec))
+    with pytest.raises(SystemExit):
+        main(["--spec", str(spec_file), "--session", str(session), "--split", "tail", "--out", str(tmp_path / "x.safetensors"), "--out-dir", str(tmp_path), "--epochs", "0"])
+    err = capsys.readouterr().err
+    assert "class 0 is 'no motion' in the session, 'Neutral' in the model spec" in err, err
+    spec.update(class_names=GESTURES)
     spec["layers"][-2]["units"] = len(GESTURES)
     spec_file = tmp_path / "myo.json"
     spec_file.write_text(json.dumps(spec))

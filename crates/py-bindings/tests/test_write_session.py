@@ -36,13 +36,50 @@ def test_round_trip_samples_labels_and_repetitions(tmp_path):
     np.testing.assert_array_equal(s["data"], data)  # float32 bit for bit
     np.testing.assert_array_equal(s["labels"], labels)
     np.testing.assert_array_equal(s["reps"], reps)
-    np.testing.assert_array_equal(s["seq"], np.arange(n, dtype=np.uint64))
+    # Each run of one repetition is a trial of its own, after a one-frame gap, so that no window
+    # spans two trials (two holds of one gesture in a row were windowed across the join).
+    change = np.concatenate([[0], (reps[1:] != reps[:-1]).astype(np.int64)])
+    np.testing.assert_array_equal(s["seq"], (np.arange(n) + np.cumsum(change)).astype(np.uint64))
+    assert meta_units(s) == ("mV", "mV", "1")
     meta = s["metadata"]["session"]
     assert meta["subject"] == "3" and json.loads(meta["class_names"]) == NAMES
     assert meta["channels"] == "8" and "write_session" in meta["source"]
     label_events = [e for e in s["events"] if e["kind"] == "label"]
     assert label_events[0]["label"] == int(labels[0])
     assert {e["detail"] for e in label_events if e["label"] >= 0} <= set(NAMES)
+
+
+def meta_units(s):
+    m = s["metadata"]["session"]
+    return m["units"], m["input_units"], m["scale_to_mv"]
+
+
+def test_counts_need_their_size_and_whole_numbers_are_never_mv(tmp_path):
+    counts = np.arange(-6, 6, dtype=np.int16).reshape(6, 2)
+    p = tmp_path / "counts.mcap"
+    emg_hand.write_session(p, counts, None, 200.0, units="counts", mv_per_count=0.5)
+    s = emg_hand.read_session(str(p))
+    np.testing.assert_array_equal(s["data"], counts.astype(np.float32) * 0.5)
+    assert meta_units(s) == ("mV", "counts", "0.5")
+    uv = tmp_path / "uv.mcap"
+    emg_hand.write_session(uv, counts, None, 200.0, units="uV")
+    np.testing.assert_allclose(emg_hand.read_session(str(uv))["data"], counts * 1e-3, rtol=1e-6)
+    v = tmp_path / "v.mcap"
+    emg_hand.write_session(v, np.full((4, 2), 0.002), None, 200.0, units="V")
+    np.testing.assert_allclose(emg_hand.read_session(str(v))["data"], 2.0, rtol=1e-6)
+    for kwargs, message in [
+        (dict(), "every sample is a whole number, as ADC counts are, but the units are mV"),
+        (dict(units="V"), "but the units are V"),
+        (dict(units="counts"), "counts need the size of one count in mV"),
+        (dict(units="counts", mv_per_count=-1.0), "positive number of mV, found -1"),
+        (dict(units="mV", mv_per_count=2.0), "a scale (2) is for counts only"),
+        (dict(units="mv"), "\"mv\" is not a unit samples are taken in"),
+    ]:
+        q = tmp_path / "refused.mcap"
+        with pytest.raises(RunError) as e:
+            emg_hand.write_session(q, counts, None, 200.0, **kwargs)
+        assert message in str(e.value), (kwargs, str(e.value))
+        assert not q.exists()
 
 
 def test_float64_and_unlabelled_data(tmp_path):
@@ -84,7 +121,8 @@ def test_the_mcap_package_reads_it(tmp_path):
     "kwargs, message",
     [
         (dict(data=np.zeros(10, np.float32)), "data: expected a 2-D array [frames, channels], found shape (10,)"),
-        (dict(data=np.zeros((10, 2), np.int16)), "data: dtype int16 is not a floating-point type"),
+        (dict(data=np.zeros((10, 2), np.int16)), "data: every sample is a whole number, as ADC counts are, but the units are mV"),
+        (dict(data=np.zeros((10, 2), np.bool_)), "data: dtype bool is not a number type"),
         (dict(data=np.zeros((0, 2), np.float32), labels=np.zeros(0, np.int64)), "data: needs at least one frame and one channel"),
         (dict(labels=np.zeros(9, np.int64)), "labels: expected shape (10,), one value per frame of data, found (9,)"),
         (dict(labels=np.zeros(10, np.float32)), "labels: dtype float32 is not an integer type"),

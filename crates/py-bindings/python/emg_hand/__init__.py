@@ -79,11 +79,16 @@ def write_session(
     chunk_frames: int = 20,
     compression: str = "zstd",
     source: Optional[str] = None,
+    units: str = "mV",
+    mv_per_count: Optional[float] = None,
 ) -> Dict[str, int]:
     """Writes EMG from any source as an MCAP session in the layout the daemon records.
 
-    ``data`` is [frames, channels] floating point in mV (float32 is written as is, float64 and
-    float16 are converted; integer ADC counts are refused: scale them to mV first); ``labels`` is
+    ``data`` is [frames, channels] in ``units``: ``"mV"`` (the default), ``"uV"``, ``"V"``, or
+    ``"counts"`` with ``mv_per_count`` (the size of one ADC count in mV); the session holds mV
+    and records what the data were in. Integer data are counts or microvolts, never mV or V (the
+    rule ``daemon import-csv`` applies: whole millivolts are counts under the wrong name), and a
+    count without its size is refused. float32 mV is written as is; ``labels`` is
     [frames] integers, the gesture class of each frame, -1 for none (``None``: all unlabelled);
     ``sample_rate_hz`` the rate; ``reps`` optionally [frames] repetition numbers (-1 for none),
     written as ``trial`` events that ``read_session`` returns as ``reps``; ``class_names``
@@ -97,10 +102,17 @@ def write_session(
     range). Returns the counts written: ``frames``, ``labelled``, ``trials``, ``chunks``.
     """
     arr = np.asarray(data)
-    if arr.dtype.kind != "f":
-        raise RunError(f"data: dtype {arr.dtype} is not a floating-point type (samples are float mV; scale integer ADC counts first)")
+    if not isinstance(units, str) or (mv_per_count is not None and (isinstance(mv_per_count, bool) or not isinstance(mv_per_count, (int, float, np.integer, np.floating)))):
+        raise RunError(f"units: expected a unit name and, for counts, a number of mV per count, found {units!r}, {mv_per_count!r}")
+    scale, takes_integers, integer_refusal = _emg_hand.input_units(units, None if mv_per_count is None else float(mv_per_count))
+    if arr.dtype == np.bool_ or arr.dtype.kind not in "fiu":
+        raise RunError(f"data: dtype {arr.dtype} is not a number type (floating point, or integer counts / microvolts)")
+    if arr.dtype.kind in "iu" and not takes_integers:
+        raise RunError(integer_refusal)
     if arr.ndim != 2:
         raise RunError(f"data: expected a 2-D array [frames, channels], found shape {arr.shape}")
+    if scale != 1.0 or arr.dtype.kind in "iu":
+        arr = arr.astype(np.float64) * scale
     if arr.dtype != np.float32 and arr.size:
         big = np.isfinite(arr) & (np.abs(arr) > np.finfo(np.float32).max)
         if big.any():
@@ -124,6 +136,8 @@ def write_session(
         int(chunk_frames),
         compression,
         source,
+        units,
+        None if mv_per_count is None else float(mv_per_count),
     )
 
 

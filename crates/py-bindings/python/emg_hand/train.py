@@ -585,12 +585,29 @@ def load_spec(path: str) -> Dict[str, Any]:
 
 
 def check_session_fits(path: str, s: Mapping[str, Any], spec: Mapping[str, Any]) -> None:
-    """Refuses a session whose rate or channel count is not the spec's, naming both figures."""
+    """Refuses a session that is not the spec's input, naming the first difference and both
+    sides: rate, channels, units, then the class names its labels index (a session that names
+    none is taken on its shape), as the daemon's consumers refuse it."""
     rate, channels = float(s["sample_rate_hz"]), int(s["data"].shape[1])
     if rate != float(spec["sample_rate_hz"]):
         raise ValueError(f"{path}: the session has {rate:g} samples/s, the model spec {float(spec['sample_rate_hz']):g}")
     if channels != int(spec["input"]["channels"]):
         raise ValueError(f"{path}: the session has {channels} channels, the model spec {spec['input']['channels']}")
+    meta = (s.get("metadata") or {}).get("session", {})
+    units, want = meta.get("units", "mV"), spec.get("units", "mV")
+    if units != want:
+        raise ValueError(f"{path}: the session holds {units}, the model spec takes {want}")
+    if "class_names" in meta:
+        try:
+            names = [str(n).strip() for n in json.loads(meta["class_names"])]
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{path}: metadata session.class_names is not a JSON list of names: {e}") from None
+        model = [str(n).strip() for n in spec["class_names"]]
+        for i, (a, b) in enumerate(zip(names, model)):
+            if a != b:
+                raise ValueError(f"{path}: class {i} is {a!r} in the session, {b!r} in the model spec: its labels would be trained as other gestures")
+        if len(names) != len(model):
+            raise ValueError(f"{path}: the session names {len(names)} classes ({', '.join(names)}), the model spec has {len(model)} ({', '.join(model)})")
 
 
 def session_windows(path: str, window: int, hop: int, spec: Optional[Mapping[str, Any]] = None, reps_out: Optional[list] = None) -> Windows:
@@ -659,6 +676,9 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
     ``rep`` (each session's last repetition validates) or by ``session`` (the last validates)."""
     reps: list = []
     ws = [session_windows(p, window, hop, spec, reps) for p in paths]
+    if how == "none":
+        w = concat(ws)
+        return {"train": w, "val": w.subset(np.zeros(len(w), dtype=bool))}
     if how == "hold":
         return session_splits(concat(ws))
     if how == "tail":
@@ -677,7 +697,7 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
             train.append(w.subset(~last))
             val.append(w.subset(last))
         return {"train": concat(train), "val": concat(val)}
-    raise ValueError(f"--split: hold, tail, rep or session, found {how!r}")
+    raise ValueError(f"--split: hold, tail, rep, session or none, found {how!r}")
 
 
 #: The splits scored at the end, in the report's order.
@@ -712,7 +732,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--from-checkpoint", help="start from a checkpoint.pt written by an earlier run (--epochs 0: only evaluate and export)")
     ap.add_argument("--session", nargs="+", help="fine-tune on these MCAP sessions (labels from /emg/raw)")
     ap.add_argument("--eval-session", nargs="+", help="with --session: also score these sessions (a later session of the same person: the report's new_session) before, after and every epoch of fine-tuning")
-    ap.add_argument("--split", default="hold", choices=["hold", "tail", "rep", "session"], help="with --session: validate on every third hold of each gesture, the last third of every hold, each session's last repetition, or the last session")
+    ap.add_argument("--split", default="hold", choices=["hold", "tail", "rep", "session", "none"], help="with --session: validate on every third hold of each gesture, the last third of every hold, each session's last repetition, the last session, or nothing (train on every session; --eval-session scores later sittings)")
     ap.add_argument("--spec", help="engine spec (JSON, the layout of emg_hand.table1_spec()) to train instead of Table I; with --finetune the file's own spec is used")
     ap.add_argument("--sessions-per-subject", type=int, default=1, help="simulated sittings per training subject (the paper's, and more whose every repetition trains)")
     ap.add_argument("--session-hold-s", type=float, default=6.0, help="hold length of the extra sittings, s")
@@ -778,6 +798,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                       augment_p=TrainConfig.augment_p if args.augment_p is None else args.augment_p, cpu_minutes=args.cpu_minutes, freeze=args.freeze, ema=args.ema)
     if args.eval_session and not args.session:
         ap.error("--eval-session needs --session")
+    if args.session:
+        seen: Dict[str, str] = {}
+        for p in list(args.session) + list(args.eval_session or []):
+            key = os.path.realpath(p)
+            if key in seen:
+                ap.error(f"{p} is given twice ({seen[key]} and {p}): a session trained and evaluated on, or trained twice, would score the training windows as a later sitting's")
+            seen[key] = p
     before: Dict[str, Any] = {}
     if args.session:
         T = spec["input"]["time"]
@@ -790,9 +817,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except ValueError as e:
             ap.error(str(e))
         data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "split": args.split, "hop": args.hop, "eval_hop": args.eval_hop}
-        net.eval()
-        start_engine = net.to_engine(threads=args.threads)
-        before = {name: evaluate(start_engine, splits[name]) for name in EVAL_SPLITS if name in splits and len(splits[name])}
+        if args.finetune or args.from_checkpoint:
+            # What the run starts from; a from-scratch run has no "before" (its random weights
+            # score chance, which says nothing).
+            net.eval()
+            start_engine = net.to_engine(threads=args.threads)
+            before = {name: evaluate(start_engine, splits[name]) for name in EVAL_SPLITS if name in splits and len(splits[name])}
     else:
         dc = DataConfig(train_subjects=args.train_subjects, test_subjects=args.test_subjects, hold_s=args.hold_s, hop=args.hop, eval_hop=args.eval_hop,
                         window=spec["input"]["time"], sample_rate_hz=float(spec["sample_rate_hz"]), channels=spec["input"]["channels"],
