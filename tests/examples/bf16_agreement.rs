@@ -19,16 +19,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 fn main() {
-    let mut plan = agreement::Plan {
-        subjects: vec![1, 2, 101, 102],
-        session_offset: 1000,
-        windows_per_subject: 6000,
-        hop: 20,
-        fifo: 5,
-        batch: 1,
-        break_bf16: false,
-        precision: emg_cnn::Precision::Bf16,
-    };
+    let mut plan =
+        agreement::Plan { subjects: vec![1, 2, 101, 102], session_offset: 1000, windows_per_subject: 6000, hop: 20, fifo: 5, batch: 1, break_bf16: false, precision: emg_cnn::Precision::Bf16 };
     let mut model_path = None;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {

@@ -110,10 +110,7 @@ impl Report {
         println!("window accuracy: f32 {a32:.2} %, {r} {a16:.2} %");
         println!("voted accuracy:  f32 {v32:.2} %, {r} {v16:.2} %");
         println!("max |p_f32 - p_{r}|: {:.3e}", self.max_prob_diff);
-        println!(
-            "largest f32 top-2 margin where the arg-maxes differ: {:.3e} (windows with a margin below 0.05: {})",
-            self.max_disagree_margin, self.near_ties
-        );
+        println!("largest f32 top-2 margin where the arg-maxes differ: {:.3e} (windows with a margin below 0.05: {})", self.max_disagree_margin, self.near_ties);
     }
 }
 
@@ -143,12 +140,7 @@ fn argmax(p: &[f32]) -> usize {
 
 /// The daemon's simulated subject (random holds of 3-6 s, no rest), 2 kHz, 8 channels.
 pub fn sim_config(subject: u64, session: u64) -> SimConfig {
-    SimConfig {
-        subject_seed: subject,
-        session_seed: session,
-        schedule: Schedule::Random { hold_s: (3.0, 6.0), rest_s: 0.0, count: None },
-        ..SimConfig::default()
-    }
+    SimConfig { subject_seed: subject, session_seed: session, schedule: Schedule::Random { hold_s: (3.0, 6.0), rest_s: 0.0, count: None }, ..SimConfig::default() }
 }
 
 /// Runs the plan on `model`.

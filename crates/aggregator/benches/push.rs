@@ -12,7 +12,11 @@ fn main() {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
-            if x % 10 == 0 { (x >> 8) as usize % 15 } else { 3 }
+            if x % 10 == 0 {
+                (x >> 8) as usize % 15
+            } else {
+                3
+            }
         })
         .collect();
     println!("{:>3} {:>14}", "n", "median ns/push");

@@ -141,10 +141,7 @@ pub fn calibrate_windows(streams: &[Vec<Window>], classes: usize, max_n: FifoSiz
         }
     }
     // A segment starts at every labelled window whose predecessor has another truth or none.
-    let segments = streams
-        .iter()
-        .map(|s| s.iter().enumerate().filter(|(i, w)| w.truth.is_some() && (*i == 0 || s[i - 1].truth != w.truth)).count())
-        .sum();
+    let segments = streams.iter().map(|s| s.iter().enumerate().filter(|(i, w)| w.truth.is_some() && (*i == 0 || s[i - 1].truth != w.truth)).count()).sum();
     let mut sizes = Vec::new();
     let mut minimum_stable = None;
     for n in (1..=max_n.get()).step_by(2) {
@@ -172,10 +169,7 @@ fn evaluate(streams: &[Vec<Window>], classes: usize, size: FifoSize, hop_ms: f64
         let mut reached: Option<usize> = None; // the output once the truth was reached
         let mut prev_out: Option<usize> = None;
         for (w, l) in stream.iter().enumerate() {
-            let out = voter
-                .push(l.predicted)
-                .map_err(|_| CalibrationError::ClassOutOfRange { stream: si, window: w, class: l.predicted, classes })?
-                .class;
+            let out = voter.push(l.predicted).map_err(|_| CalibrationError::ClassOutOfRange { stream: si, window: w, class: l.predicted, classes })?.class;
             let Some(truth) = l.truth else {
                 // Not scored; the segment it interrupts ends here.
                 if segment.take().is_some() && reached.is_none() {
@@ -285,10 +279,7 @@ mod tests {
     #[test]
     fn bad_input_is_refused() {
         let s = stream(&[(0, &[0, 7])]);
-        assert_eq!(
-            calibrate(&[s], 5, FifoSize::PAPER, 10.0).unwrap_err().to_string(),
-            "stream 0, window 1: class 7 is out of range: there are 5 classes"
-        );
+        assert_eq!(calibrate(&[s], 5, FifoSize::PAPER, 10.0).unwrap_err().to_string(), "stream 0, window 1: class 7 is out of range: there are 5 classes");
         assert_eq!(calibrate(&[], 5, FifoSize::PAPER, 10.0).unwrap_err(), CalibrationError::Empty);
         assert!(calibrate(&[stream(&[(0, &[0])])], 5, FifoSize::PAPER, 0.0).is_err());
     }

@@ -113,11 +113,7 @@ pub fn exact_error(n: usize, confusion: &Confusion) -> Result<f64, ConfusionErro
     let (q, t) = confusion.distribution()?;
     let m = n / 2 + 1;
     let p_true_majority = binom_tail(n, q[t], m);
-    let given_latest_true: f64 = q
-        .iter()
-        .enumerate()
-        .map(|(j, &qj)| if j == t { binom_tail(n - 1, qj, m - 1) } else { binom_tail(n - 1, qj, m) })
-        .sum();
+    let given_latest_true: f64 = q.iter().enumerate().map(|(j, &qj)| if j == t { binom_tail(n - 1, qj, m - 1) } else { binom_tail(n - 1, qj, m) }).sum();
     let p_correct = p_true_majority + q[t] * (1.0 - given_latest_true);
     Ok((1.0 - p_correct).clamp(0.0, 1.0))
 }

@@ -138,9 +138,7 @@ impl Default for FingerTable {
 impl FingerTable {
     /// Table VI exactly as printed, "Hand Close" = all zeros included.
     pub fn paper_verbatim() -> Self {
-        FingerTable {
-            rows: TABLE_VI.iter().map(|(n, v)| Gesture { name: n.to_string(), fingers: FingerCommand(*v) }).collect(),
-        }
+        FingerTable { rows: TABLE_VI.iter().map(|(n, v)| Gesture { name: n.to_string(), fingers: FingerCommand(*v) }).collect() }
     }
 
     /// Reads a table file (see `tables/default.toml` for the format).
@@ -154,11 +152,7 @@ impl FingerTable {
     /// Parses table TOML; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<Self, TableError> {
         let line_of = |span: Range<usize>| text[..span.start.min(text.len())].matches('\n').count() + 1;
-        let repr: FileRepr = toml::from_str(text).map_err(|e| TableError::Parse {
-            file: file.to_string(),
-            line: e.span().map_or(1, line_of),
-            reason: e.message().to_string(),
-        })?;
+        let repr: FileRepr = toml::from_str(text).map_err(|e| TableError::Parse { file: file.to_string(), line: e.span().map_or(1, line_of), reason: e.message().to_string() })?;
         if repr.class.is_empty() {
             return Err(TableError::Empty { file: file.to_string() });
         }
@@ -167,12 +161,7 @@ impl FingerTable {
         for (i, row) in repr.class.iter().enumerate() {
             let row = row.get_ref();
             let field = |f: &str| format!("class[{i}].{f}");
-            let bad = |span: Range<usize>, f: &str, reason: String| TableError::Field {
-                file: file.to_string(),
-                line: line_of(span),
-                field: field(f),
-                reason,
-            };
+            let bad = |span: Range<usize>, f: &str, reason: String| TableError::Field { file: file.to_string(), line: line_of(span), field: field(f), reason };
             let id = *row.id.get_ref();
             if id < 0 || id as usize >= n {
                 return Err(bad(row.id.span(), "id", format!("{id} is out of range: {n} classes means ids 0..{n}")));
@@ -190,21 +179,13 @@ impl FingerTable {
             }
             let vals = row.fingers.get_ref();
             if vals.len() != 5 {
-                return Err(bad(
-                    row.fingers.span(),
-                    "fingers",
-                    format!("expected 5 values (thumb, index, middle, ring, little), found {}", vals.len()),
-                ));
+                return Err(bad(row.fingers.span(), "fingers", format!("expected 5 values (thumb, index, middle, ring, little), found {}", vals.len())));
             }
             let mut v = [0.0f32; 5];
             for (j, x) in vals.iter().enumerate() {
                 let val = *x.get_ref();
                 if !(0.0..=1.0).contains(&val) {
-                    return Err(bad(
-                        x.span(),
-                        &format!("fingers[{j}]"),
-                        format!("{} command {val} is outside [0, 1]", FINGERS[j]),
-                    ));
+                    return Err(bad(x.span(), &format!("fingers[{j}]"), format!("{} command {val} is outside [0, 1]", FINGERS[j])));
                 }
                 v[j] = val as f32;
             }
@@ -221,10 +202,7 @@ impl FingerTable {
         let mut s = String::from("# Class id -> finger commands in [0, 1] (0 relaxed, 1 fully contracted).\n# fingers = [thumb, index, middle, ring, little]\n");
         for (i, g) in self.rows.iter().enumerate() {
             let v = g.fingers.values();
-            s.push_str(&format!(
-                "\n[[class]]\nid = {i}\nname = {:?}\nfingers = [{:?}, {:?}, {:?}, {:?}, {:?}]\n",
-                g.name, v[0], v[1], v[2], v[3], v[4]
-            ));
+            s.push_str(&format!("\n[[class]]\nid = {i}\nname = {:?}\nfingers = [{:?}, {:?}, {:?}, {:?}, {:?}]\n", g.name, v[0], v[1], v[2], v[3], v[4]));
         }
         s
     }
@@ -292,27 +270,12 @@ mod tests {
     fn errors_name_file_line_and_field() {
         let row = |id: &str, name: &str, f: &str| format!("[[class]]\nid = {id}\nname = \"{name}\"\nfingers = {f}\n");
         let ok0 = row("0", "Rest", "[0, 0, 0, 0, 0]");
-        assert_eq!(
-            err(&format!("{ok0}{}", row("1", "Fist", "[1, 1, 1.5, 1, 1]"))),
-            "hand.toml:8: field `class[1].fingers[2]`: middle command 1.5 is outside [0, 1]"
-        );
+        assert_eq!(err(&format!("{ok0}{}", row("1", "Fist", "[1, 1, 1.5, 1, 1]"))), "hand.toml:8: field `class[1].fingers[2]`: middle command 1.5 is outside [0, 1]");
         assert_eq!(err(&format!("{ok0}{}", row("0", "Fist", "[1, 1, 1, 1, 1]"))), "hand.toml:6: field `class[1].id`: class 0 appears twice");
-        assert_eq!(
-            err(&format!("{ok0}{}", row("1", "Rest", "[1, 1, 1, 1, 1]"))),
-            "hand.toml:7: field `class[1].name`: \"Rest\" is already used by another class"
-        );
-        assert_eq!(
-            err(&format!("{ok0}{}", row("5", "Fist", "[1, 1, 1, 1, 1]"))),
-            "hand.toml:6: field `class[1].id`: 5 is out of range: 2 classes means ids 0..2"
-        );
-        assert_eq!(
-            err(&row("0", "Rest", "[0, 0, 0, 0]")),
-            "hand.toml:4: field `class[0].fingers`: expected 5 values (thumb, index, middle, ring, little), found 4"
-        );
-        assert_eq!(
-            err(&row("0", "Rest", "[0, 0, -0.1, 0, 0]")),
-            "hand.toml:4: field `class[0].fingers[2]`: middle command -0.1 is outside [0, 1]"
-        );
+        assert_eq!(err(&format!("{ok0}{}", row("1", "Rest", "[1, 1, 1, 1, 1]"))), "hand.toml:7: field `class[1].name`: \"Rest\" is already used by another class");
+        assert_eq!(err(&format!("{ok0}{}", row("5", "Fist", "[1, 1, 1, 1, 1]"))), "hand.toml:6: field `class[1].id`: 5 is out of range: 2 classes means ids 0..2");
+        assert_eq!(err(&row("0", "Rest", "[0, 0, 0, 0]")), "hand.toml:4: field `class[0].fingers`: expected 5 values (thumb, index, middle, ring, little), found 4");
+        assert_eq!(err(&row("0", "Rest", "[0, 0, -0.1, 0, 0]")), "hand.toml:4: field `class[0].fingers[2]`: middle command -0.1 is outside [0, 1]");
         assert_eq!(err(&row("0", "Rest", "[0, 0, nan, 0, 0]")), "hand.toml:4: field `class[0].fingers[2]`: middle command NaN is outside [0, 1]");
         let unknown = err(&format!("{ok0}speed = 3\n"));
         assert!(unknown.starts_with("hand.toml:5: unknown field `speed`"), "{unknown}");

@@ -185,16 +185,7 @@ impl Voter {
         if classes == 0 {
             return Err(VoterError::NoClasses);
         }
-        Ok(Voter {
-            size,
-            ring: vec![0; size.get()].into_boxed_slice(),
-            head: 0,
-            len: 0,
-            counts: vec![0; classes].into_boxed_slice(),
-            majority: None,
-            latest: None,
-            rejection: None,
-        })
+        Ok(Voter { size, ring: vec![0; size.get()].into_boxed_slice(), head: 0, len: 0, counts: vec![0; classes].into_boxed_slice(), majority: None, latest: None, rejection: None })
     }
 
     /// Enables rejection for [`Voter::push_probabilities`].
@@ -288,11 +279,7 @@ impl Voter {
         // Only `class` gained a vote, so the only new majority can be `class`; otherwise the old
         // majority holds if it kept enough votes (it may have been the one evicted).
         let need = self.size.majority() as u32;
-        self.majority = if self.counts[class] >= need {
-            Some(class)
-        } else {
-            self.majority.filter(|&m| self.counts[m] >= need)
-        };
+        self.majority = if self.counts[class] >= need { Some(class) } else { self.majority.filter(|&m| self.counts[m] >= need) };
         match self.majority {
             Some(m) => Vote { class: m, source: VoteSource::Majority, pushed: class, rejected, uncertain: false },
             None => Vote { class, source: VoteSource::Latest, pushed: class, rejected, uncertain: false },
@@ -316,10 +303,7 @@ mod tests {
     #[test]
     fn bad_sizes_are_refused_with_the_reason() {
         assert_eq!(FifoSize::new(0).unwrap_err().to_string(), "FIFO size must be an odd number >= 1, found 0");
-        assert_eq!(
-            FifoSize::new(4).unwrap_err().to_string(),
-            "FIFO size must be odd so that a majority (more than n/2) is well defined, found 4"
-        );
+        assert_eq!(FifoSize::new(4).unwrap_err().to_string(), "FIFO size must be odd so that a majority (more than n/2) is well defined, found 4");
         assert_eq!(FifoSize::new(5).unwrap(), FifoSize::PAPER);
         assert_eq!(FifoSize::PAPER.majority(), 3);
         assert!(Voter::new(FifoSize::PAPER, 0).is_err());
@@ -329,13 +313,9 @@ mod tests {
     fn paper_fig4_example() {
         // n = 5: a class needs 3 of the last 5.
         let mut v = Voter::new(FifoSize::PAPER, 15).unwrap();
-        let outs: Vec<(usize, VoteSource)> =
-            [2, 2, 7, 2, 7, 7, 9].iter().map(|&c| v.push(c).map(|o| (o.class, o.source)).unwrap()).collect();
+        let outs: Vec<(usize, VoteSource)> = [2, 2, 7, 2, 7, 7, 9].iter().map(|&c| v.push(c).map(|o| (o.class, o.source)).unwrap()).collect();
         use VoteSource::*;
-        assert_eq!(
-            outs,
-            [(2, Latest), (2, Latest), (7, Latest), (2, Majority), (2, Majority), (7, Majority), (7, Majority)]
-        );
+        assert_eq!(outs, [(2, Latest), (2, Latest), (7, Latest), (2, Majority), (2, Majority), (7, Majority), (7, Majority)]);
         // FIFO now [7, 2, 7, 7, 9]: 7 holds 3.
         assert_eq!(v.count(7), 3);
         // Push 1, evicting a 7: [2, 7, 7, 9, 1], no class holds 3, so the latest wins.

@@ -282,7 +282,19 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
     };
     let class_names: Vec<String> = (0..table.len()).filter_map(|c| table.get(c).map(|g| g.name.clone())).collect();
     let meta = std::collections::BTreeMap::from([
-        ("protocol".to_string(), format!("{} gestures x {} repetitions, hold {} s, rest {} s, ready {} s, reaction {} s, {}", protocol.gestures, args.reps, args.hold, args.rest, args.ready, args.reaction, if args.in_order { "in order".to_string() } else { format!("shuffled (seed {})", args.seed) })),
+        (
+            "protocol".to_string(),
+            format!(
+                "{} gestures x {} repetitions, hold {} s, rest {} s, ready {} s, reaction {} s, {}",
+                protocol.gestures,
+                args.reps,
+                args.hold,
+                args.rest,
+                args.ready,
+                args.reaction,
+                if args.in_order { "in order".to_string() } else { format!("shuffled (seed {})", args.seed) }
+            ),
+        ),
         ("prompted".to_string(), "true".to_string()),
     ]);
     let opts = WriteOptions { class_names, source: format!("daemon collect: {}", source.describe()), metadata: meta, ..WriteOptions::default() };
@@ -336,7 +348,9 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
                 let (text, class) = prompt_text(&protocol, &table, step);
                 writer.event("prompt", &text, class).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
                 if protocol.reaction > 0 && !matches!(step.ask, Ask::Ready) {
-                    writer.event("transition", &format!("{:.2} s after the prompt, unlabelled", protocol.reaction as f64 / protocol.rate), None).map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
+                    writer
+                        .event("transition", &format!("{:.2} s after the prompt, unlabelled", protocol.reaction as f64 / protocol.rate), None)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", args.out.display()))?;
                 }
                 if !live {
                     crate::diag::out_line(format_args!("[{:7.1} s] {text}", f as f64 / protocol.rate));
@@ -396,9 +410,16 @@ mod tests {
         assert_eq!(p.label_at(199), Some(class));
         assert_eq!(p.label_at(200), None); // rest
         assert_eq!(p.label_at(10_000), None); // past the end
-        // Every gesture once per repetition.
+                                              // Every gesture once per repetition.
         for rep in 0..2 {
-            let mut got: Vec<u8> = p.steps().iter().filter_map(|s| match s.ask { Ask::Hold { class, rep: r, .. } if r == rep => Some(class), _ => None }).collect();
+            let mut got: Vec<u8> = p
+                .steps()
+                .iter()
+                .filter_map(|s| match s.ask {
+                    Ask::Hold { class, rep: r, .. } if r == rep => Some(class),
+                    _ => None,
+                })
+                .collect();
             got.sort();
             assert_eq!(got, vec![1, 2]);
         }
@@ -428,7 +449,8 @@ mod tests {
     #[test]
     fn the_shuffle_is_seeded_and_in_order_keeps_the_table_order() {
         let table = FingerTable::default();
-        let holds = |a: &CollectArgs| -> Vec<u8> { Protocol::new(a, &table, 100.0).unwrap().steps().iter().filter_map(|s| if let Ask::Hold { class, .. } = s.ask { Some(class) } else { None }).collect() };
+        let holds =
+            |a: &CollectArgs| -> Vec<u8> { Protocol::new(a, &table, 100.0).unwrap().steps().iter().filter_map(|s| if let Ask::Hold { class, .. } = s.ask { Some(class) } else { None }).collect() };
         assert_eq!(holds(&args()), holds(&args()));
         assert_ne!(holds(&args()), holds(&CollectArgs { seed: 4, ..args() }));
         assert_eq!(holds(&CollectArgs { in_order: true, reps: 1, ..args() }), (0..15).collect::<Vec<u8>>());

@@ -161,7 +161,17 @@ impl Default for I2cSourceConfig {
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { kind: SourceKind::Sim, subject_seed: 1, session_seed: 7, hold_s: [3.0, 6.0], rest_s: 0.0, realtime: true, file: FileSourceConfig::default(), i2c: I2cSourceConfig::default(), lsl: LslSourceConfig::default() }
+        SourceConfig {
+            kind: SourceKind::Sim,
+            subject_seed: 1,
+            session_seed: 7,
+            hold_s: [3.0, 6.0],
+            rest_s: 0.0,
+            realtime: true,
+            file: FileSourceConfig::default(),
+            i2c: I2cSourceConfig::default(),
+            lsl: LslSourceConfig::default(),
+        }
     }
 }
 
@@ -300,7 +310,11 @@ impl<'de> Deserialize<'de> for Threads {
                 usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(n), &self))
             }
             fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Threads, E> {
-                if s.eq_ignore_ascii_case("auto") { Ok(Threads::Auto) } else { Err(E::invalid_value(serde::de::Unexpected::Str(s), &self)) }
+                if s.eq_ignore_ascii_case("auto") {
+                    Ok(Threads::Auto)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(s), &self))
+                }
             }
         }
         d.deserialize_any(V)
@@ -762,11 +776,7 @@ where
     if values.len() != N {
         return Err(D::Error::custom(format!("expected {N} values, found {}", values.len())));
     }
-    let parsed = values
-        .into_iter()
-        .enumerate()
-        .map(|(i, v)| T::deserialize(v).map_err(|e| D::Error::custom(format!("value {i}: {}", e.message()))))
-        .collect::<Result<Vec<T>, D::Error>>()?;
+    let parsed = values.into_iter().enumerate().map(|(i, v)| T::deserialize(v).map_err(|e| D::Error::custom(format!("value {i}: {}", e.message())))).collect::<Result<Vec<T>, D::Error>>()?;
     parsed.try_into().map_err(|_| D::Error::custom(format!("expected {N} values")))
 }
 
@@ -932,9 +942,7 @@ impl Config {
         // At cadence == hop this is two hops + 5 ms: the keeping-up case needs no branch.
         let auto = (2.0 * cadence_ms + 5.0).min(Self::AUTO_WATCHDOG_MAX_MS).max(2.0 * hop_ms + 5.0);
         let ms = if self.safety.watchdog_ms > 0.0 { self.safety.watchdog_ms } else { auto };
-        std::time::Duration::try_from_secs_f64(ms / 1000.0)
-            .or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0))
-            .unwrap_or(std::time::Duration::from_secs(1))
+        std::time::Duration::try_from_secs_f64(ms / 1000.0).or_else(|_| std::time::Duration::try_from_secs_f64(auto / 1000.0)).unwrap_or(std::time::Duration::from_secs(1))
     }
 
     /// The time between two windows: a window's command is late when it reaches the hand after
@@ -972,11 +980,7 @@ impl Config {
     /// invalid elsewhere must not keep the hand where it was left. A safe state that does not
     /// parse is taken as `relax` (the second value says so).
     pub fn for_safe_state(text: &str, file: &str) -> Result<(SafeStateCall, Option<String>), ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.into(),
-            line: e.span().map_or(1, |s| line_of(text, s.start)),
-            reason: e.message().to_string(),
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), line: e.span().map_or(1, |s| line_of(text, s.start)), reason: e.message().to_string() })?;
         let bad = |field: &'static str, e: toml::de::Error| ConfigError::Value { file: file.into(), field, reason: e.message().to_string() };
         let hal = match table.get("hal") {
             Some(v) => HalConfig::deserialize(v.clone()).map_err(|e| bad("hal", e))?,
@@ -1174,7 +1178,10 @@ impl Config {
         if !(self.safety.rail_mv >= lo && self.safety.rail_mv <= hi) {
             return bad(
                 "safety.rail_mv",
-                format!("must be in [{lo}, {hi}] mV at the electrode, found {}: below, surface EMG itself reads as saturated; above, no front end reaches it and saturation is never seen", self.safety.rail_mv),
+                format!(
+                    "must be in [{lo}, {hi}] mV at the electrode, found {}: below, surface EMG itself reads as saturated; above, no front end reaches it and saturation is never seen",
+                    self.safety.rail_mv
+                ),
             );
         }
         // The paper's ADC step at the electrode is 0.09 uV (16 bits over 4.096 V, gain 660):
@@ -1263,7 +1270,10 @@ mod tests {
         let ok = Config::parse("[hal]\nkind = \"i2c\"\nbus = \"/dev/i2c-3\"\n[hal.dac]\naddress = 0x12\nchannels = [\"H\", \"G\", \"F\", \"E\", \"D\"]\n", "h.toml").unwrap();
         assert_eq!((ok.hal.bus.to_string(), ok.hal.dac.address, ok.hal.dac.channels[0]), ("/dev/i2c-3".to_string(), 0x12, DacChannel::H));
         let err = |t: &str| Config::parse(&format!("[hal]\nkind = \"i2c\"\n{t}"), "h.toml").unwrap_err().to_string();
-        assert_eq!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"), "h.toml:4: field `hal.dac.channels`: value 4: unknown variant `Q`, expected one of `A`, `B`, `C`, `D`, `E`, `F`, `G`, `H`");
+        assert_eq!(
+            err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"Q\"]\n"),
+            "h.toml:4: field `hal.dac.channels`: value 4: unknown variant `Q`, expected one of `A`, `B`, `C`, `D`, `E`, `F`, `G`, `H`"
+        );
         assert!(err("[hal.dac]\nchannels = [\"A\", \"B\", \"C\", \"D\", \"A\"]\n").contains("field `hal.dac.channels`"));
         assert_eq!(err("[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x4B, 0x10]\n"), "h.toml: field `hal.flex.addresses`: value 4: address 0x10 is hal.dac.address too");
         assert_eq!(err("[hal.dac]\naddress = 0x7f\n"), "h.toml: field `hal.dac.address`: 0x7f is not a 7-bit device address (0x08..=0x77)");
@@ -1356,7 +1366,10 @@ mod tests {
             let e = err(&format!("[hal]\nkind = \"{kind}\"\n[hal.flex]\naddresses = [0x48, 0x49, 0x4A, 0x49, 0x4C]\n"));
             assert_eq!(e, "c.toml: field `hal.flex.addresses`: values 1 and 3 are both address 0x49");
         }
-        assert_eq!(err("[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x78]\n"), "c.toml: field `source.i2c.addresses`: value 7: 0x78 is not a 7-bit device address (0x08..=0x77)");
+        assert_eq!(
+            err("[source.i2c]\naddresses = [0x40, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x78]\n"),
+            "c.toml: field `source.i2c.addresses`: value 7: 0x78 is not a 7-bit device address (0x08..=0x77)"
+        );
         // The EMG board and the hand on one bus.
         let e = err("[source]\nkind = \"i2c\"\n[source.i2c]\naddresses = [0x48, 0x41, 0x42, 0x43, 0x44, 0x45, 0x46, 0x47]\n[hal]\nkind = \"i2c\"\n");
         assert_eq!(e, "c.toml: field `source.i2c.addresses`: value 0: address 0x48 is hal.flex.addresses value 0 too, on the same bus /dev/i2c-1");
@@ -1480,7 +1493,8 @@ mod tests {
 
     #[test]
     fn lsl_settings_are_checked() {
-        let ok = Config::parse("[source]\nkind = \"lsl\"\n[source.lsl]\nname = \"EMG amp\"\ntype = \"EMG\"\n[lsl]\nlibrary = \"/opt/liblsl.so\"\noutlets = [\"vote\", \"command\"]\n", "l.toml").unwrap();
+        let ok =
+            Config::parse("[source]\nkind = \"lsl\"\n[source.lsl]\nname = \"EMG amp\"\ntype = \"EMG\"\n[lsl]\nlibrary = \"/opt/liblsl.so\"\noutlets = [\"vote\", \"command\"]\n", "l.toml").unwrap();
         assert_eq!((ok.source.kind, ok.source.lsl.name.as_deref(), ok.source.lsl.stream_type.as_deref()), (SourceKind::Lsl, Some("EMG amp"), Some("EMG")));
         assert_eq!(ok.lsl.outlets, vec![LslOutlet::Vote, LslOutlet::Command]);
         assert_eq!(Config::parse(&Config::generate(), "g.toml").unwrap().lsl, LslConfig::default(), "the defaults round-trip");

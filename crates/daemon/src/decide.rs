@@ -111,7 +111,18 @@ impl Classifier {
         let model_rate = desc.sample_rate_hz;
         let engine = model.classifier(&cfg.model)?;
         let info = StreamInfo { channels, sample_rate_hz: model_rate, units: "mV".into() };
-        Ok(Classifier { windower, engine, sample_rate_hz: model_rate, check: SignalCheck::new(cfg), channels, window: vec![0.0; w * channels], window_seq: 0, hop: cfg.window.hop as u64, probs: vec![0.0; classes], sequence: SequenceCheck::new(&info) })
+        Ok(Classifier {
+            windower,
+            engine,
+            sample_rate_hz: model_rate,
+            check: SignalCheck::new(cfg),
+            channels,
+            window: vec![0.0; w * channels],
+            window_seq: 0,
+            hop: cfg.window.hop as u64,
+            probs: vec![0.0; classes],
+            sequence: SequenceCheck::new(&info),
+        })
     }
 
     /// Channels per frame.
@@ -259,9 +270,12 @@ impl Decision {
         // configuration written for another model.
         let rest = match &cfg.voter.rest_class {
             None => None,
-            Some(name) => Some(class_names.iter().position(|c| c.trim() == name.trim()).ok_or_else(|| {
-                anyhow::anyhow!("voter.rest_class is {name:?}; the model {} has no such class (its classes: {})", cfg.model.path.display(), class_names.join(", "))
-            })?),
+            Some(name) => Some(
+                class_names
+                    .iter()
+                    .position(|c| c.trim() == name.trim())
+                    .ok_or_else(|| anyhow::anyhow!("voter.rest_class is {name:?}; the model {} has no such class (its classes: {})", cfg.model.path.display(), class_names.join(", ")))?,
+            ),
         };
         let mut voter = Voter::new(FifoSize::new(cfg.voter.fifo)?, classes)?;
         if cfg.voter.reject_below > 0.0 {

@@ -14,8 +14,8 @@ use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Chunk, Label, Source, StreamInfo};
 use hand_hal::linux::{open_bus, I2cdev};
 
-use crate::model::ModelDesc;
 use crate::config::{Bus, Config, SourceKind};
+use crate::model::ModelDesc;
 
 /// A read that failed but may succeed next time.
 #[derive(Debug, thiserror::Error)]

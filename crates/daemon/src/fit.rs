@@ -98,7 +98,8 @@ impl FitReport {
 /// Fits, scores and writes the model (see the module).
 pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
     let features = FeatureSet::parse(&args.features).ok_or_else(|| anyhow::anyhow!("--features: {:?} is not a feature set ({})", args.features, FeatureSet::ALL.map(FeatureSet::name).join(", ")))?;
-    let classifier = Classifier::parse(&args.classifier).ok_or_else(|| anyhow::anyhow!("--classifier: {:?} is not a classifier ({})", args.classifier, Classifier::ALL.map(Classifier::name).join(", ")))?;
+    let classifier =
+        Classifier::parse(&args.classifier).ok_or_else(|| anyhow::anyhow!("--classifier: {:?} is not a classifier ({})", args.classifier, Classifier::ALL.map(Classifier::name).join(", ")))?;
     if !(0.0..=1.0).contains(&args.shrinkage) {
         anyhow::bail!("--shrinkage: must be in [0, 1], found {}", args.shrinkage);
     }
@@ -130,7 +131,13 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
         match &stream {
             None => {
                 if c > crate::payload::MAX_CHANNELS || names.len() > crate::payload::MAX_CLASSES {
-                    anyhow::bail!("{}: {c} channels and {} classes; the daemon runs at most {} channels and {} classes", p.display(), names.len(), crate::payload::MAX_CHANNELS, crate::payload::MAX_CLASSES);
+                    anyhow::bail!(
+                        "{}: {c} channels and {} classes; the daemon runs at most {} channels and {} classes",
+                        p.display(),
+                        names.len(),
+                        crate::payload::MAX_CHANNELS,
+                        crate::payload::MAX_CLASSES
+                    );
                 }
                 let window = (args.window_ms * fs / 1000.0).round() as usize;
                 let probe = ModelInfo { class_names: names.clone(), sample_rate_hz: fs, units: "mV".into(), channels: c, window, hop, sources: vec![] };
@@ -154,7 +161,10 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
     }
     let (Some((channels, rate, class_names, _)), Some((mut ex, window))) = (stream, ex) else { anyhow::bail!("no session given") };
     if all.labels.is_empty() {
-        anyhow::bail!("no labelled windows of {window} frames in {}: fitting needs the gesture held in /emg/raw's labels", args.sessions.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "));
+        anyhow::bail!(
+            "no labelled windows of {window} frames in {}: fitting needs the gesture held in /emg/raw's labels",
+            args.sessions.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
     }
     let info = ModelInfo { class_names: class_names.clone(), sample_rate_hz: rate, units: "mV".into(), channels, window, hop, sources };
     let d = ex.len();
@@ -352,8 +362,21 @@ mod tests {
     #[test]
     fn a_sequence_that_restarts_cuts_no_window_across_it() {
         use emg_io::mcap_io::{RawChunkMsg, Recovery, SessionMessage};
-        let chunk = |seq: u64| RawChunkMsg { seq, timestamp_ns: seq * 500_000, sample_rate_hz: 2000.0, channels: 1, frames: 100, data: (0..100).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.01).collect(), labels: vec![0; 100], mean_abs: vec![0.0] };
-        let s = Session { messages: vec![(0, SessionMessage::Raw(chunk(1000))), (0, SessionMessage::Raw(chunk(0)))], metadata: Default::default(), recovery: Recovery { file_bytes: 0, readable_bytes: 0, complete: true, finished: true, damaged: vec![] } };
+        let chunk = |seq: u64| RawChunkMsg {
+            seq,
+            timestamp_ns: seq * 500_000,
+            sample_rate_hz: 2000.0,
+            channels: 1,
+            frames: 100,
+            data: (0..100).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.01).collect(),
+            labels: vec![0; 100],
+            mean_abs: vec![0.0],
+        };
+        let s = Session {
+            messages: vec![(0, SessionMessage::Raw(chunk(1000))), (0, SessionMessage::Raw(chunk(0)))],
+            metadata: Default::default(),
+            recovery: Recovery { file_bytes: 0, readable_bytes: 0, complete: true, finished: true, damaged: vec![] },
+        };
         let mut ex = emg_classical::Extractor::new(FeatureSet::HudginsTd, 50, 1, 0.005).unwrap();
         let mut w = Windows::default();
         windows_of(&s, Path::new("s.mcap"), 50, 10, 0, 1, &mut ex, &mut w).unwrap();

@@ -93,7 +93,9 @@ impl ImportArgs {
     pub fn run(&self) -> anyhow::Result<String> {
         let names: Vec<String> = match &self.gestures {
             Some(g) => g.iter().map(|s| s.trim().to_string()).collect(),
-            None => anyhow::bail!("--gestures: name the classes in class order (e.g. --gestures \"Rest,Fist,Open\"): models and look-up tables are checked against a session's names, so none is assumed"),
+            None => {
+                anyhow::bail!("--gestures: name the classes in class order (e.g. --gestures \"Rest,Fist,Open\"): models and look-up tables are checked against a session's names, so none is assumed")
+            }
         };
         if names.is_empty() || names.len() > 256 || names.iter().any(String::is_empty) {
             anyhow::bail!("--gestures: 1 to 256 non-empty names, found {:?}", names);
@@ -101,9 +103,7 @@ impl ImportArgs {
         if let Some(n) = names.iter().enumerate().find_map(|(i, n)| names[..i].contains(n).then_some(n)) {
             anyhow::bail!("--gestures: {n:?} is named twice");
         }
-        let Some(units) = &self.units else {
-            anyhow::bail!("--units: say what the samples are: mV, uV, V, or counts with --scale (the size of one count in mV); sessions hold mV")
-        };
+        let Some(units) = &self.units else { anyhow::bail!("--units: say what the samples are: mV, uV, V, or counts with --scale (the size of one count in mV); sessions hold mV") };
         let units = InputUnits::parse(units, self.scale).map_err(|e| anyhow::anyhow!("--units {units}: {e}"))?;
         let rule = |flag: &str, r: &Option<String>| r.as_deref().map(IndexRule::parse).transpose().map_err(|e| anyhow::anyhow!("{flag}: {e}"));
         let (class_rule, rep_rule) = (rule("--class", &self.class_rule)?, rule("--rep", &self.rep_rule)?);

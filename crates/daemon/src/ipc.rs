@@ -12,11 +12,11 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
 use std::time::Duration;
 
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
@@ -45,11 +45,7 @@ pub fn iceoryx2_config() -> anyhow::Result<iceoryx2::config::Config> {
 pub fn node<S: Service>() -> anyhow::Result<Node<S>> {
     let cfg = iceoryx2_config()?;
     crate::shm::check_management_segment()?;
-    NodeBuilder::new()
-        .config(&cfg)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<S>()
-        .map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}{}", crate::shm::management_segments_note()))
+    NodeBuilder::new().config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<S>().map_err(|e| anyhow::anyhow!("iceoryx2 node: {e:?}{}", crate::shm::management_segments_note()))
 }
 
 /// Service name `emg_hand/<instance>/<leaf>`.
@@ -71,13 +67,7 @@ pub enum Open {
 /// Creates a service for this daemon: it must not exist yet (another daemon holds the instance
 /// otherwise), with `publishers` publisher slots, 8 subscribers (recorders, monitors) and room
 /// for `buffer` messages per subscriber (each subscriber asks for its own, up to that).
-pub fn create<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<S>,
-    instance: &str,
-    leaf: &str,
-    buffer: usize,
-    publishers: usize,
-) -> anyhow::Result<PortFactory<S, T, ()>> {
+pub fn create<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, instance: &str, leaf: &str, buffer: usize, publishers: usize) -> anyhow::Result<PortFactory<S, T, ()>> {
     use iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError;
     node.service_builder(&service_name(instance, leaf)?)
         .publish_subscribe::<T>()
@@ -87,21 +77,15 @@ pub fn create<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
         .enable_safe_overflow(true)
         .create()
         .map_err(|e| match e {
-            PublishSubscribeCreateError::AlreadyExists => anyhow::anyhow!(
-                "service emg_hand/{instance}/{leaf} already exists: another daemon holds instance {instance:?} (stop it, or start this one with --instance NAME)"
-            ),
+            PublishSubscribeCreateError::AlreadyExists => {
+                anyhow::anyhow!("service emg_hand/{instance}/{leaf} already exists: another daemon holds instance {instance:?} (stop it, or start this one with --instance NAME)")
+            }
             e => anyhow::anyhow!("creating service emg_hand/{instance}/{leaf}: {e:?}"),
         })
 }
 
 /// Opens a service of a running daemon (a stage of it, or another process).
-pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(
-    node: &Node<S>,
-    instance: &str,
-    leaf: &str,
-    buffer: usize,
-    how: Open,
-) -> anyhow::Result<PortFactory<S, T, ()>> {
+pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, instance: &str, leaf: &str, buffer: usize, how: Open) -> anyhow::Result<PortFactory<S, T, ()>> {
     match how {
         Open::Create => create(node, instance, leaf, buffer, 1),
         Open::Existing => node
@@ -122,7 +106,9 @@ pub fn open_event<S: Service>(node: &Node<S>, instance: &str, leaf: &str, how: O
     match how {
         // One notifier: the stage that publishes the paired data (a second one would let
         // another process wake the stages behind it at will, the hand stage's loop included).
-        Open::Create => b.max_notifiers(1).max_listeners(8).create().map_err(|e| anyhow::anyhow!("creating event service emg_hand/{instance}/{leaf}_ready (another daemon on instance {instance:?}?): {e:?}")),
+        Open::Create => {
+            b.max_notifiers(1).max_listeners(8).create().map_err(|e| anyhow::anyhow!("creating event service emg_hand/{instance}/{leaf}_ready (another daemon on instance {instance:?}?): {e:?}"))
+        }
         Open::Existing => b.open().map_err(|e| anyhow::anyhow!("event service emg_hand/{instance}/{leaf}_ready (is a daemon running on instance {instance:?}?): {e:?}")),
     }
 }

@@ -52,8 +52,8 @@ pub mod monitor;
 pub mod os;
 pub mod payload;
 pub mod recording;
-pub mod shm;
 pub mod replay;
+pub mod shm;
 pub mod stage;
 pub mod tui;
 
@@ -235,10 +235,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // Threads, cores and priorities (DESIGN.md, "Real time on two cores"); the engine's worker
     // threads start where the layout puts them.
     let layout = Arc::new(os::Layout::plan(&cfg.realtime));
-    let mut classifier = layout
-        .build_for_engine(|| decide::Classifier::new(cfg, &model))
-        .context("starting the engine's threads")?
-        .context("the classifier (model and [window])")?;
+    let mut classifier = layout.build_for_engine(|| decide::Classifier::new(cfg, &model)).context("starting the engine's threads")?.context("the classifier (model and [window])")?;
     cfg.validate_for_rate(desc.sample_rate_hz, "<configuration>")?;
     let decision = decide::Decision::new(cfg, &desc.class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
@@ -510,7 +507,10 @@ fn reload_limits(mem_available: Option<u64>, running_footprint: Option<u64>) -> 
     let known = running_footprint.unwrap_or(start.max_bytes);
     let (room, why) = match mem_available {
         Some(m) => (m / 4, format!("a model loaded while the hand runs may take at most a quarter of the memory free now ({} of {} available)", mb(m / 4), mb(m))),
-        None => (known.saturating_mul(2), format!("the free memory is unknown (/proc/meminfo): a model loaded while the hand runs may take at most twice the running one ({})", mb(known.saturating_mul(2)))),
+        None => (
+            known.saturating_mul(2),
+            format!("the free memory is unknown (/proc/meminfo): a model loaded while the hand runs may take at most twice the running one ({})", mb(known.saturating_mul(2))),
+        ),
     };
     if room >= start.max_bytes {
         return (start, format!("above the start-up limit ({}): no daemon loads it", mb(start.max_bytes)));
@@ -548,7 +548,15 @@ fn load_for_reload(path: &Path, (limits, why): &(emg_cnn::LoadLimits, String)) -
 /// checked against the running model (`check_reload`) and turned into a session here. Where
 /// its work per window differs, the automatic watchdog follows it (`Config::watchdog_for`):
 /// lengthened before the slower model runs, shortened once the faster one is in.
-fn reload_loop<S: Service>(cfg: &config::Config, stop: &AtomicBool, gate: &stage::Gate, counters: &stage::Counters, layout: &os::Layout, running: &Running, reload_tx: &std::sync::mpsc::Sender<Box<dyn model::WindowClassifier>>) -> anyhow::Result<()> {
+fn reload_loop<S: Service>(
+    cfg: &config::Config,
+    stop: &AtomicBool,
+    gate: &stage::Gate,
+    counters: &stage::Counters,
+    layout: &os::Layout,
+    running: &Running,
+    reload_tx: &std::sync::mpsc::Sender<Box<dyn model::WindowClassifier>>,
+) -> anyhow::Result<()> {
     let rate = running.desc.sample_rate_hz;
     let mut watchdog = running.watchdog;
     // Control commands, when enabled, arrive here.
@@ -768,7 +776,14 @@ mod tests {
         let cfg = config::Config::default();
         let engine = Duration::from_millis(engine_ms);
         let spec = emg_cnn::ModelSpec::table1();
-        Running { desc: model::ModelDesc::from(&spec), family: model::Family::Network, ops: ops(&spec), footprint: spec.footprint().ok().and_then(|f| f.total_bytes(1)), engine, watchdog: cfg.watchdog_for(2000.0, engine) }
+        Running {
+            desc: model::ModelDesc::from(&spec),
+            family: model::Family::Network,
+            ops: ops(&spec),
+            footprint: spec.footprint().ok().and_then(|f| f.total_bytes(1)),
+            engine,
+            watchdog: cfg.watchdog_for(2000.0, engine),
+        }
     }
 
     fn ops(spec: &emg_cnn::ModelSpec) -> u64 {
@@ -826,7 +841,10 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
         assert!(load_for_reload(&path, &reload_limits(Some(600_000_000), spec)).is_ok());
         let e = format!("{:#}", load_for_reload(&path, &reload_limits(Some(100_000_000), spec)).unwrap_err());
-        assert!(e.starts_with("a model loaded while the hand runs may take at most a quarter of the memory free now (25.0 MB of 100.0 MB available); restart") && e.contains("table1-sim.safetensors"), "{e}");
+        assert!(
+            e.starts_with("a model loaded while the hand runs may take at most a quarter of the memory free now (25.0 MB of 100.0 MB available); restart") && e.contains("table1-sim.safetensors"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -218,8 +218,7 @@ fn config(cli: &Cli) -> anyhow::Result<Config> {
 }
 
 fn seconds(s: Option<f64>) -> anyhow::Result<Option<Duration>> {
-    s.map(|v| Duration::try_from_secs_f64(v).map_err(|_| anyhow::anyhow!("--duration must be a non-negative number of seconds, found {v}")))
-        .transpose()
+    s.map(|v| Duration::try_from_secs_f64(v).map_err(|_| anyhow::anyhow!("--duration must be a non-negative number of seconds, found {v}"))).transpose()
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -336,7 +335,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let r = emg_daemon::collect::collect(&cfg, a)?;
             say!(
                 "{}: {} frames, {} labelled by the prompts, {} repetitions{}{}{}",
-                a.out.display(), r.written.frames, r.written.labelled, r.written.trials,
+                a.out.display(),
+                r.written.frames,
+                r.written.labelled,
+                r.written.trials,
                 if r.complete { "" } else { " (stopped before the end of the protocol)" },
                 if r.lost_frames > 0 { format!(", {} frames lost by the source (recorded as gaps)", r.lost_frames) } else { String::new() },
                 r.agreement.map_or(String::new(), |a| format!("; labels agree with what the simulated subject did on {:.2} % of the labelled frames", 100.0 * a))
@@ -348,7 +350,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let r = replay::replay(&cfg, file)?;
             say!(
                 "{}: {} predictions and {} votes compared{}; {} windows not classified live",
-                file.display(), r.predictions, r.votes, if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" }, r.skipped_live
+                file.display(),
+                r.predictions,
+                r.votes,
+                if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" },
+                r.skipped_live
             );
             match r.first_mismatch {
                 None if r.predictions == 0 => {
@@ -389,14 +395,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 None => say!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
                 Some(w) => say!(
                     "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {} windows classified, {} dropped, {} late commands",
-                    rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(), rep.minutes.len(), w.index + 1, w.counts.windows, w.counts.dropped, w.counts.late
+                    rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(),
+                    rep.minutes.len(),
+                    w.index + 1,
+                    w.counts.windows,
+                    w.counts.dropped,
+                    w.counts.late
                 ),
             }
             if let Some(p) = &cli.latency_out {
-                emg_daemon::latency::write_csv(p, &[
-                    ("to_hand", &rep.to_hand), ("command", &rep.latency), ("inference_wake", &rep.inference_wake), ("engine", &rep.engine),
-                    ("inference", &rep.inference_stage), ("decision", &rep.decision_stage), ("hand", &rep.hand_stage), ("ipc_hop", &rep.ipc_hop),
-                ])?;
+                emg_daemon::latency::write_csv(
+                    p,
+                    &[
+                        ("to_hand", &rep.to_hand),
+                        ("command", &rep.latency),
+                        ("inference_wake", &rep.inference_wake),
+                        ("engine", &rep.engine),
+                        ("inference", &rep.inference_stage),
+                        ("decision", &rep.decision_stage),
+                        ("hand", &rep.hand_stage),
+                        ("ipc_hop", &rep.ipc_hop),
+                    ],
+                )?;
             }
             if let Some(lsl) = &rep.lsl {
                 say!("{}", lsl.summary());

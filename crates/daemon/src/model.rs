@@ -161,7 +161,10 @@ impl AnyModel {
             let any = AnyModel::Classical(Arc::new(m));
             let need = any.footprint_bytes().unwrap_or(u64::MAX);
             if need > limits.max_bytes {
-                return Err(Refused { size: true, error: anyhow::anyhow!("{}: its parameters, scratch and probe windows take {need} bytes, above the limit of {} bytes", path.display(), limits.max_bytes) });
+                return Err(Refused {
+                    size: true,
+                    error: anyhow::anyhow!("{}: its parameters, scratch and probe windows take {need} bytes, above the limit of {} bytes", path.display(), limits.max_bytes),
+                });
             }
             if let AnyModel::Classical(m) = &any {
                 probe_classical(m).map_err(|why| not_size(anyhow::anyhow!("{}: {why}", path.display())))?;
@@ -298,7 +301,12 @@ mod limit_tests {
         let d = 4 * c;
         let info = emg_classical::ModelInfo { class_names: vec!["a".into(), "b".into()], sample_rate_hz: 2000.0, units: "mV".into(), channels: c, window: 1 << 20, hop: 20, sources: vec![] };
         let fit = emg_classical::FitConfig { features: emg_classical::FeatureSet::HudginsTd, ..emg_classical::FitConfig::default() };
-        let disc = emg_classical::Discriminant { mean: vec![0.0; d], scale: vec![1.0; d], present: vec![true; k], params: emg_classical::discriminant::Params::Lda { weight: vec![0.0; k * d], bias: vec![0.0; k] } };
+        let disc = emg_classical::Discriminant {
+            mean: vec![0.0; d],
+            scale: vec![1.0; d],
+            present: vec![true; k],
+            params: emg_classical::discriminant::Params::Lda { weight: vec![0.0; k * d], bias: vec![0.0; k] },
+        };
         let m = emg_classical::ClassicalModel::from_parts(info, fit, disc).unwrap();
         let path = std::env::temp_dir().join(format!("emg-daemon-bigwindow-{}.safetensors", std::process::id()));
         m.save(&path).unwrap();

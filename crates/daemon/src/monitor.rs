@@ -13,11 +13,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
 use crate::config::Config;
+use crate::ipc::{open, Open, Trust};
 pub use crate::latency::Histogram;
 use crate::now_ns;
-use crate::recording::Recording;
 use crate::payload::*;
-use crate::ipc::{open, Open, Trust};
+use crate::recording::Recording;
 use crate::stage::deadlines::{Minute, Totals};
 use crate::stage::Counters;
 
@@ -204,7 +204,11 @@ pub enum View {
 impl View {
     /// Live on a terminal unless quiet.
     pub fn auto(quiet: bool) -> View {
-        if !quiet && std::io::stdout().is_terminal() { View::Live } else { View::Log }
+        if !quiet && std::io::stdout().is_terminal() {
+            View::Live
+        } else {
+            View::Log
+        }
     }
 }
 
@@ -569,8 +573,8 @@ pub fn observe<S: Service>(
         }
     }
     drop(screen.take()); // the terminal back before the closing lines
-    // The run's last, incomplete minute, as the counters stood when the run was to end (the
-    // daemon closes it again once its stages have stopped; the recording keeps this one).
+                         // The run's last, incomplete minute, as the counters stood when the run was to end (the
+                         // daemon closes it again once its stages have stopped; the recording keeps this one).
     if let Some(t) = observed {
         last_totals = t;
     }
@@ -578,7 +582,14 @@ pub fn observe<S: Service>(
     rep.close_minutes(last_totals);
     rep.windows_observed = last_totals.windows;
     if let (Some(rec), Some(m)) = (rec.as_mut(), rep.minutes.get(minutes)) {
-        let detail = format!("minute {} (the last, {:.0} s): {} windows classified, {} dropped, {} late commands", m.index + 1, ((now_ns() - start) as f64 / 1e9) % 60.0, m.counts.windows, m.counts.dropped, m.counts.late);
+        let detail = format!(
+            "minute {} (the last, {:.0} s): {} windows classified, {} dropped, {} late commands",
+            m.index + 1,
+            ((now_ns() - start) as f64 / 1e9) % 60.0,
+            m.counts.windows,
+            m.counts.dropped,
+            m.counts.late
+        );
         rec.write(|w| w.event(&EventMsg { timestamp_ns: to_stream(wall_minus_stream, now_ns()), kind: "deadlines".into(), detail, label: None }))?;
     }
     if let Some(r) = rec {

@@ -87,9 +87,7 @@ pub fn uid() -> u32 {
 pub fn private_runtime_dir() -> anyhow::Result<PathBuf> {
     use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
     let uid = uid();
-    let base = std::env::var_os("XDG_RUNTIME_DIR")
-        .map(PathBuf::from)
-        .filter(|d| std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0));
+    let base = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from).filter(|d| std::fs::symlink_metadata(d).is_ok_and(|m| m.is_dir() && m.uid() == uid && m.permissions().mode() & 0o077 == 0));
     let dir = match base {
         Some(b) => b.join("emg-hand"),
         None => std::env::temp_dir().join(format!("emg-hand-{uid}")),
@@ -171,7 +169,11 @@ fn thread_affinity() -> Option<CpuSet> {
 
 fn set_thread_affinity(set: &CpuSet) -> std::io::Result<()> {
     // SAFETY: plain syscall on the calling thread with a valid set.
-    if unsafe { libc::sched_setaffinity(0, std::mem::size_of::<CpuSet>(), set) } == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+    if unsafe { libc::sched_setaffinity(0, std::mem::size_of::<CpuSet>(), set) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }
 
 /// The pipeline's threads, cores and priorities (DESIGN.md, "Real time on two cores"), planned
@@ -286,10 +288,7 @@ impl Layout {
         if scope == LockScope::NowAndLater {
             // SAFETY: plain syscall.
             if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-                log::warn!(
-                    "real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (set realtime.mlockall = false to silence this)",
-                    std::io::Error::last_os_error()
-                );
+                log::warn!("real time: mlockall refused ({}); memory is not locked and the hot path may page-fault (set realtime.mlockall = false to silence this)", std::io::Error::last_os_error());
             }
         }
         MemoryLock(Some(scope))

@@ -36,12 +36,7 @@ pub fn refuse_damaged(session: &Session, path: &Path, not: &str) -> anyhow::Resu
         let offsets: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.offset.to_string()).collect();
         let details: Vec<String> = damaged.iter().take(SHOWN).map(|d| d.to_string()).collect();
         let more = if damaged.len() > SHOWN { format!(" and {} more", damaged.len() - SHOWN) } else { String::new() };
-        anyhow::bail!(
-            "{file}: damaged, not {not}: {} damaged part(s) skipped at offsets {}{more} ({}{more})",
-            damaged.len(),
-            offsets.join(", "),
-            details.join("; ")
-        );
+        anyhow::bail!("{file}: damaged, not {not}: {} damaged part(s) skipped at offsets {}{more} ({}{more})", damaged.len(), offsets.join(", "), details.join("; "));
     }
     Ok(())
 }
@@ -89,11 +84,8 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let mut dec = Decision::new(cfg, &desc.class_names)?;
     let fs = clf.sample_rate_hz();
     check_fits(&session, path, &desc, &cfg.model.path)?;
-    let recorded: BTreeMap<u64, (u32, Vec<f32>)> = session
-        .messages
-        .iter()
-        .filter_map(|(_, m)| if let SessionMessage::Prediction(p) = m { Some((p.window_seq, (p.class, p.probabilities.clone()))) } else { None })
-        .collect();
+    let recorded: BTreeMap<u64, (u32, Vec<f32>)> =
+        session.messages.iter().filter_map(|(_, m)| if let SessionMessage::Prediction(p) = m { Some((p.window_seq, (p.class, p.probabilities.clone()))) } else { None }).collect();
     // Votes are stamped with their window's stream time; the raw chunks give the time base.
     let frame_ns = 1e9 / fs;
     let votes: BTreeMap<u64, (u32, bool, bool)> = session

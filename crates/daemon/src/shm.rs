@@ -116,7 +116,8 @@ pub fn hand_opening() {
 
 extern "C" fn on_sigbus_at_start(_: libc::c_int) {
     const BEFORE: &[u8] = b"Error: SIGBUS: /dev/shm filled up while iceoryx2 created shared memory in it (df -h /dev/shm); the process ends here, it had opened no hand\n";
-    const AFTER: &[u8] = b"Error: SIGBUS: /dev/shm filled up under shared memory iceoryx2 was writing (df -h /dev/shm), after the hand was opened; the process ends here; `daemon safe-state` relaxes the hand\n";
+    const AFTER: &[u8] =
+        b"Error: SIGBUS: /dev/shm filled up under shared memory iceoryx2 was writing (df -h /dev/shm), after the hand was opened; the process ends here; `daemon safe-state` relaxes the hand\n";
     let msg = if HAND_OPENING.load(Ordering::SeqCst) { AFTER } else { BEFORE };
     // SAFETY: an atomic load, write(2) and _exit(2) are async-signal-safe.
     unsafe {

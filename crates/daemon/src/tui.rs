@@ -92,7 +92,8 @@ pub fn render_live(f: &mut Frame, v: &LiveView) {
     f.render_widget(outer, f.area());
     let channels = v.activity.len().max(1) as u16;
     let warn = if v.behind.is_some() { 4 } else { 0 };
-    let [head, body, stats, warning, help] = Layout::vertical([Constraint::Length(2), Constraint::Length(channels.max(7) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
+    let [head, body, stats, warning, help] =
+        Layout::vertical([Constraint::Length(2), Constraint::Length(channels.max(7) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
     f.render_widget(Paragraph::new(vec![Line::from(format!("{} -> {}", v.source, v.hand)), Line::from(format!("engine: {}", v.engine))]), head);
     let [left, right] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(body);
     render_activity(f, left, &v.activity);
@@ -108,7 +109,12 @@ pub fn render_live(f: &mut Frame, v: &LiveView) {
     let s = vec![
         Line::from(format!(
             "accuracy  window {:5.1} %  voted {:5.1} %  ({} windows)   latency p50 {:.2} p99 {:.2} max {:.2} ms",
-            100.0 * v.accuracy.0, 100.0 * v.accuracy.1, v.accuracy.2, v.latency_ms.0, v.latency_ms.1, v.latency_ms.2
+            100.0 * v.accuracy.0,
+            100.0 * v.accuracy.1,
+            v.accuracy.2,
+            v.latency_ms.0,
+            v.latency_ms.1,
+            v.latency_ms.2
         )),
         Line::from(format!("late commands {}  dropped windows {}  lost chunks {}  rejected IPC messages {}", v.misses.0, v.misses.1, v.misses.2, v.rejected)),
         Line::from(format!("hand {}   signal fault: {}", v.hand_state, v.fault)),

@@ -75,6 +75,10 @@ fn a_person_s_minute_fits_in_seconds_drives_the_pipeline_and_replays_bit_for_bit
     assert!(!again.status.success() && text(&again).contains("the file exists (give --overwrite"), "{}", text(&again));
     let onto = Command::new(env!("CARGO_BIN_EXE_daemon")).args(["fit", me.to_str().unwrap(), "--out", me.to_str().unwrap(), "--overwrite"]).output().unwrap();
     assert!(!onto.status.success() && text(&onto).contains("it would be overwritten"), "{}", text(&onto));
+    // A later sitting that is the training session would score the training windows.
+    let same =
+        Command::new(env!("CARGO_BIN_EXE_daemon")).args(["fit", me.to_str().unwrap(), "--out", d.join("same.safetensors").to_str().unwrap(), "--eval-session", me.to_str().unwrap()]).output().unwrap();
+    assert!(!same.status.success() && text(&same).contains("is also a training session"), "{}", text(&same));
 
     // Both families on the later sitting, one table (at the paper's 100 ms hop, to keep the
     // network's debug-build run short).
@@ -91,7 +95,8 @@ fn a_person_s_minute_fits_in_seconds_drives_the_pipeline_and_replays_bit_for_bit
     std::fs::write(&run_cfg, "[source]\nsubject_seed = 101\nsession_seed = 9\n").unwrap();
     let rec = d.join("run.mcap");
     let inst = format!("classical_{}", std::process::id());
-    let live = text(&daemon(&["--config", run_cfg.to_str().unwrap(), "--sim", "--quiet", "--model", model.to_str().unwrap(), "--duration", "4", "--instance", &inst, "--record", rec.to_str().unwrap()]));
+    let live =
+        text(&daemon(&["--config", run_cfg.to_str().unwrap(), "--sim", "--quiet", "--model", model.to_str().unwrap(), "--duration", "4", "--instance", &inst, "--record", rec.to_str().unwrap()]));
     assert!(live.contains("engine: classical lda on log_td_cov (68 features), 1 thread"), "{live}");
     assert!(live.contains("hand left in its safe state"), "{live}");
     let replay = text(&daemon(&["--model", model.to_str().unwrap(), "replay", rec.to_str().unwrap()]));

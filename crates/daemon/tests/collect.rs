@@ -12,18 +12,7 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn args(out: PathBuf) -> CollectArgs {
-    CollectArgs {
-        out,
-        gestures: vec!["Thumb".into(), "Index-Middle".into(), "Hand Close".into()],
-        reps: 2,
-        hold: 1.5,
-        rest: 0.5,
-        ready: 0.5,
-        reaction: 0.5,
-        in_order: false,
-        seed: 7,
-        quiet: true,
-    }
+    CollectArgs { out, gestures: vec!["Thumb".into(), "Index-Middle".into(), "Hand Close".into()], reps: 2, hold: 1.5, rest: 0.5, ready: 0.5, reaction: 0.5, in_order: false, seed: 7, quiet: true }
 }
 
 #[test]

@@ -54,10 +54,32 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
     let mut clf = Classifier::new(&cfg, &emg_daemon::model::AnyModel::Network(Arc::clone(&model))).unwrap();
     let mut dec = Decision::new(&cfg, &model.spec().class_names).unwrap();
     let mut sup = Supervisor::new(Limiter::new(LimiterConfig::default(), [0.0; 5]).unwrap(), SafeState::Relax, Duration::from_millis(25));
-    let raw0 = RawFrames { seq: 0, stream_ns: 0, published_ns: 0, sample_rate_hz: model.spec().sample_rate_hz, frames: CHUNK_FRAMES as u32, channels: channels as u32, data: [0.01; CHUNK_FRAMES * MAX_CHANNELS], labels: [-1; CHUNK_FRAMES] };
+    let raw0 = RawFrames {
+        seq: 0,
+        stream_ns: 0,
+        published_ns: 0,
+        sample_rate_hz: model.spec().sample_rate_hz,
+        frames: CHUNK_FRAMES as u32,
+        channels: channels as u32,
+        data: [0.01; CHUNK_FRAMES * MAX_CHANNELS],
+        labels: [-1; CHUNK_FRAMES],
+    };
     let mut probs = [0.0f32; MAX_CLASSES];
     probs[..classes].fill(1.0 / classes as f32);
-    let pred0 = Prediction { window_seq: 0, stream_ns: 0, ingest_ns: 0, received_ns: 0, compute_ns: 0, published_ns: 0, class: 0, classes: classes as u32, truth: -1, fault: 0, fault_channel: -1, probabilities: probs };
+    let pred0 = Prediction {
+        window_seq: 0,
+        stream_ns: 0,
+        ingest_ns: 0,
+        received_ns: 0,
+        compute_ns: 0,
+        published_ns: 0,
+        class: 0,
+        classes: classes as u32,
+        truth: -1,
+        fault: 0,
+        fault_channel: -1,
+        probabilities: probs,
+    };
     let cmd0 = Command { window_seq: 0, ingest_ns: 0, published_ns: 0, stream_ns: 0, fingers: [0.5; 5], fault: 0 };
     let (mut raw_ok, mut pred_ok, mut cmd_ok) = (0usize, 0usize, 0usize);
     let mut seq = 0u64;
@@ -111,7 +133,20 @@ fn the_payloads_of_the_hostile_probe_are_refused() {
     assert!(RawFrames { frames: 20, channels: 200, ..r }.check(8, 2000.0).is_err());
     assert!(RawFrames { frames: 20, channels: 4, ..r }.check(8, 2000.0).is_err());
     assert!(RawFrames { frames: 20, channels: 8, ..r }.check(8, 2000.0).is_ok());
-    let p = Prediction { window_seq: 0, stream_ns: 0, ingest_ns: 0, received_ns: 0, compute_ns: 0, published_ns: 0, class: 0, classes: 1000, truth: -1, fault: 0, fault_channel: -1, probabilities: [0.0; MAX_CLASSES] };
+    let p = Prediction {
+        window_seq: 0,
+        stream_ns: 0,
+        ingest_ns: 0,
+        received_ns: 0,
+        compute_ns: 0,
+        published_ns: 0,
+        class: 0,
+        classes: 1000,
+        truth: -1,
+        fault: 0,
+        fault_channel: -1,
+        probabilities: [0.0; MAX_CLASSES],
+    };
     assert!(p.check(15).is_err());
     assert!(Prediction { classes: 15, class: 15, ..p }.check(15).is_err());
     let mut nan = [0.0; MAX_CLASSES];

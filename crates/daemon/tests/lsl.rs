@@ -137,7 +137,11 @@ fn emg_over_lsl_is_classified_an_outlet_restart_is_a_stall_and_votes_go_back_out
     let labels = simulated_session(45, &data);
     let start_file = tmp("start.txt");
     let (pause_at, pause_for) = (14.0, 3.0);
-    let _outlet = peer(&py, "outlet.log", &["outlet", "--name", &name, "--data", data.to_str().unwrap(), "--duration", "45", "--start-out", start_file.to_str().unwrap(), "--pause-at", "14", "--pause-for", "3"]);
+    let _outlet = peer(
+        &py,
+        "outlet.log",
+        &["outlet", "--name", &name, "--data", data.to_str().unwrap(), "--duration", "45", "--start-out", start_file.to_str().unwrap(), "--pause-at", "14", "--pause-for", "3"],
+    );
     let start: f64 = first_line(&start_file, Duration::from_secs(60)).parse().unwrap();
     let mut c = lsl_cfg(&py, "lslrun", &name);
     c.lsl.outlets = vec![LslOutlet::Prediction, LslOutlet::Vote, LslOutlet::Command];

@@ -113,6 +113,9 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     assert_eq!(deadlines.len(), 1, "{deadlines:?}");
     assert!(deadlines[0].starts_with("minute 1 (the last, ") && deadlines[0].contains("windows classified"), "{deadlines:?}");
     assert!(session.metadata["session"]["realtime"].contains("SCHED_FIFO"), "{:?}", session.metadata["session"].get("realtime"));
+    // The recording names its classes and units, so every consumer can check them.
+    let desc = emg_io::session_desc::SessionDesc::of(&session).unwrap();
+    assert_eq!((desc.class_names, desc.units.as_str()), (Some(emg_cnn::ModelSpec::table1().class_names), "mV"));
     // The recording replays to the same decisions.
     let rep = replay::replay(&c, &rec).unwrap();
     assert!(rep.predictions > 100 && rep.votes > 100, "{rep:?}");
@@ -273,10 +276,7 @@ fn daemon_and_a_separate_recorder_process() {
     let exe = env!("CARGO_BIN_EXE_daemon");
     // Joins a running daemon once it has classified windows.
     let mut daemon = sim_daemon_classifying(&inst, 10);
-    let rec = std::process::Command::new(exe)
-        .args(["record", "--out", out.to_str().unwrap(), "--duration", "3", "--instance", &inst])
-        .output()
-        .unwrap();
+    let rec = std::process::Command::new(exe).args(["record", "--out", out.to_str().unwrap(), "--duration", "3", "--instance", &inst]).output().unwrap();
     assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
     assert!(daemon.wait().unwrap().success());
     let s = emg_io::mcap_io::read_session(&out).unwrap();
@@ -312,11 +312,7 @@ fn a_recorder_stopped_for_a_second_loses_no_frame() {
     let _ = std::fs::remove_file(&out);
     let exe = env!("CARGO_BIN_EXE_daemon");
     let mut daemon = sim_daemon_classifying(&inst, 12);
-    let mut rec = std::process::Command::new(exe)
-        .args(["record", "--out", out.to_str().unwrap(), "--duration", "5", "--instance", &inst])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut rec = std::process::Command::new(exe).args(["record", "--out", out.to_str().unwrap(), "--duration", "5", "--instance", &inst]).stdout(std::process::Stdio::null()).spawn().unwrap();
     // The recorder subscribes before it creates its file.
     let t0 = std::time::Instant::now();
     while !out.exists() && t0.elapsed() < Duration::from_secs(20) {
@@ -399,7 +395,8 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
                 let f = emg_daemon::ipc::open::<local::Service, emg_daemon::payload::Control>(&node, &inst, "control", 4, emg_daemon::ipc::Open::Existing)?;
                 let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                let delivered = s.write_payload(emg_daemon::payload::Control { sent_ns: u64::MAX, kind: emg_daemon::payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let delivered =
+                    s.write_payload(emg_daemon::payload::Control { sent_ns: u64::MAX, kind: emg_daemon::payload::Control::RELOAD_MODEL, _pad: 0 }).send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 assert_eq!(delivered, 1, "the daemon's control subscriber took the forged request");
                 Some((node, f, p))
             } else {

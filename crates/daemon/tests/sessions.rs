@@ -87,7 +87,11 @@ fn a_session_file_plays_through_the_pipeline_to_its_end_with_accuracy() {
     let windows = frames / 200;
     eprintln!(
         "played {played_s:.1} s in {:.1} s: {} of {windows} windows, accuracy {:.3} (voted {:.3}), hand safe {}",
-        took.as_secs_f64(), r.predictions, r.accuracy(), r.voted_accuracy(), r.stopped_safe
+        took.as_secs_f64(),
+        r.predictions,
+        r.accuracy(),
+        r.voted_accuracy(),
+        r.stopped_safe
     );
     assert!(took < Duration::from_secs(100), "the end of the file ended the run ({took:?}), not the 120 s bound");
     assert!(took.as_secs_f64() >= 0.9 * played_s, "paced in real time: {played_s:.1} s of EMG took {took:?}");
@@ -126,7 +130,14 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
         let n = 2000;
         let data: Vec<f32> = (0..n * channels).map(|i| ((i * 7919) % 200) as f32 * 0.001).collect();
         write_session(&p, &info, &data, &vec![Some(1); n], None, &WriteOptions::default()).unwrap();
-        let e = format!("{:#}", run_pipeline::<local::Service>(&cfg(name.trim_end_matches(".mcap"), &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err());
+        let e = format!(
+            "{:#}",
+            run_pipeline::<local::Service>(
+                &cfg(name.trim_end_matches(".mcap"), &p),
+                &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }
+            )
+            .unwrap_err()
+        );
         assert!(want.iter().all(|w| e.contains(w)), "{e}");
     }
     // A damaged file and a file that is not a session are refused, naming the file.
@@ -135,7 +146,10 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
     let mid = b.len() / 2;
     b[mid] ^= 0xff;
     std::fs::write(&p, &b).unwrap();
-    let e = format!("{:#}", run_pipeline::<local::Service>(&cfg("damaged", &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err());
+    let e = format!(
+        "{:#}",
+        run_pipeline::<local::Service>(&cfg("damaged", &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err()
+    );
     assert!(e.contains("damaged.mcap: damaged, not played"), "{e}");
     let e = Config::parse("[source]\nkind = \"file\"\n", "f.toml").unwrap_err().to_string();
     assert_eq!(e, "f.toml: field `source.file.path`: must name the session to play (an MCAP file)");
@@ -231,7 +245,23 @@ fn csv_trials_import_calibrate_and_replay() {
     csv_trials(&dir, &[0, 3, 7, 12], 2, 1.0);
     let out = tmp("imported.mcap");
     let gestures = names().join(",");
-    let (o, e) = text(&daemon(&["import-csv", dir.to_str().unwrap(), "--pattern", "S{subject}_G{class}_R{rep}.csv", "--rate", "2000", "--delimiter", ";", "--header", "--units", "V", "--gestures", &gestures, "--out", out.to_str().unwrap()]));
+    let (o, e) = text(&daemon(&[
+        "import-csv",
+        dir.to_str().unwrap(),
+        "--pattern",
+        "S{subject}_G{class}_R{rep}.csv",
+        "--rate",
+        "2000",
+        "--delimiter",
+        ";",
+        "--header",
+        "--units",
+        "V",
+        "--gestures",
+        &gestures,
+        "--out",
+        out.to_str().unwrap(),
+    ]));
     assert!(o.contains("8 trials (4 classes, 2 repetitions), 16000 frames of 8 channels at 2000 Hz"), "{o}{e}");
     assert!(o.contains("ignored 1 file(s) that do not match the pattern: README.txt"), "{o}");
     let s = emg_io::mcap_io::read_session(&out).unwrap();
@@ -372,4 +402,68 @@ fn a_session_naming_other_classes_is_refused_by_every_consumer_naming_both() {
     let (_, se) = text(&daemon(&["calibrate", p.to_str().unwrap(), "--hop", "200"]));
     assert!(se.contains(&format!("{} names 7 classes (", p.display())) && se.contains("has 15 ("), "{se}");
     let _ = std::fs::remove_file(&p);
+}
+
+/// The dataset: numbered raw binary trials (`classe_0.dat` .. `classe_27.dat`: int16
+/// counts, 8 channels, 200 Hz, gesture = index % 7) imported with one command and no renaming,
+/// then fitted; the same files said to be mV are refused as counts.
+#[test]
+fn numbered_binary_trials_import_with_one_command_and_fit() {
+    let dir = tmp("classe");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut seed = 7u64;
+    let mut noise = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((seed >> 33) as f64 / (1u64 << 31) as f64) - 0.5
+    };
+    for i in 0..28usize {
+        let class = i % 7;
+        let mut bytes = Vec::new();
+        for _ in 0..400 {
+            for ch in 0..8 {
+                let amp = if ch == class { 3000.0 } else { 300.0 };
+                bytes.extend_from_slice(&((noise() * amp) as i16).to_le_bytes());
+            }
+        }
+        std::fs::write(dir.join(format!("classe_{i}.dat")), bytes).unwrap();
+    }
+    let out = tmp("classe.mcap");
+    let gestures = "Neutral,Radial deviation,Wrist flexion,Ulnar deviation,Wrist extension,Hand close,Hand open";
+    let base = [
+        "import-csv",
+        dir.to_str().unwrap(),
+        "--pattern",
+        "classe_{index}.dat",
+        "--class",
+        "index % 7",
+        "--rep",
+        "index / 7",
+        "--format",
+        "binary",
+        "--dtype",
+        "int16",
+        "--channels",
+        "8",
+        "--gestures",
+        gestures,
+        "--rate",
+        "200",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let o = daemon(&[&base[..], &["--units", "mV"]].concat());
+    assert!(!o.status.success() && text(&o).1.contains("classe_0.dat: the file: every sample is a whole number"), "{:?}", text(&o));
+    let o = daemon(&[&base[..], &["--units", "counts", "--scale", "0.001"]].concat());
+    let (so, se) = text(&o);
+    assert!(o.status.success() && so.contains("28 trials (7 classes, 4 repetitions), 11200 frames of 8 channels at 200 Hz"), "{so}{se}");
+    let s = emg_io::mcap_io::read_session(&out).unwrap();
+    let d = emg_io::session_desc::SessionDesc::of(&s).unwrap();
+    assert_eq!(d.class_names.unwrap().join(","), gestures);
+    let model = tmp("classe.safetensors");
+    let _ = std::fs::remove_file(&model);
+    let o = daemon(&["fit", out.to_str().unwrap(), "--out", model.to_str().unwrap(), "--hop", "5"]);
+    let (so, se) = text(&o);
+    assert!(o.status.success() && model.exists(), "{so}{se}");
+    let _ = (std::fs::remove_dir_all(&dir), std::fs::remove_file(&out), std::fs::remove_file(&model));
 }

@@ -27,7 +27,8 @@ fn data() -> (ModelInfo, Vec<f32>, Vec<usize>) {
         }
         y.push(k);
     }
-    let info = ModelInfo { class_names: vec!["rest".into(), "close".into(), "open".into()], sample_rate_hz: 2000.0, units: "mV".into(), channels: c, window: t, hop: 20, sources: vec!["session a".into()] };
+    let info =
+        ModelInfo { class_names: vec!["rest".into(), "close".into(), "open".into()], sample_rate_hz: 2000.0, units: "mV".into(), channels: c, window: t, hop: 20, sources: vec!["session a".into()] };
     (info, w, y)
 }
 

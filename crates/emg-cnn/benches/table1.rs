@@ -44,10 +44,7 @@ fn main() {
     let n = model.window_len();
     let iters1: usize = std::env::var("EMG_BENCH_ITERS").ok().and_then(|v| v.parse().ok()).unwrap_or(200);
     println!("Table I, {:.4} GFLOP per window; kernels here: {:?}", flops / 1e9, Kernel::available());
-    println!(
-        "{:>7} {:>5} {:>7} {:>5} {:>10} {:>10} {:>9}",
-        "kernel", "prec", "threads", "batch", "median ms", "p99 ms", "GFLOP/s"
-    );
+    println!("{:>7} {:>5} {:>7} {:>5} {:>10} {:>10} {:>9}", "kernel", "prec", "threads", "batch", "median ms", "p99 ms", "GFLOP/s");
     for threads in [1usize, 2] {
         for batch in [1usize, 16] {
             for (kernel, precision) in paths() {
@@ -67,12 +64,7 @@ fn main() {
                     })
                     .collect();
                 let (m, p99) = (pct(&mut ms, 0.5), pct(&mut ms, 0.99));
-                println!(
-                    "{:>7} {:>5} {threads:>7} {batch:>5} {m:>10.3} {p99:>10.3} {:>9.1}",
-                    kernel.to_string(),
-                    format!("{precision:?}").to_lowercase(),
-                    flops / (m * 1e-3) / 1e9
-                );
+                println!("{:>7} {:>5} {threads:>7} {batch:>5} {m:>10.3} {p99:>10.3} {:>9.1}", kernel.to_string(), format!("{precision:?}").to_lowercase(), flops / (m * 1e-3) / 1e9);
             }
         }
     }

@@ -47,10 +47,7 @@ pub(crate) struct PackedAmx {
 
 impl std::fmt::Debug for PackedAmx {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PackedAmx")
-            .field("k", &self.k)
-            .field("n", &self.n)
-            .finish()
+        f.debug_struct("PackedAmx").field("k", &self.k).field("n", &self.n).finish()
     }
 }
 
@@ -69,8 +66,7 @@ impl PackedAmx {
             let (tk, r, pair) = (kk / KT, (kk % KT) / 2, kk % 2);
             for col in 0..n {
                 let (tn, j) = (col / NT, col % NT);
-                data[(tn * kb + tk) * ROWS + r].0[2 * j + pair] =
-                    crate::cpu::bf16_bits(weight[kk * n + col]);
+                data[(tn * kb + tk) * ROWS + r].0[2 * j + pair] = crate::cpu::bf16_bits(weight[kk * n + col]);
             }
         }
         Some(PackedAmx { k, n, kb, data })
@@ -142,13 +138,7 @@ impl TileConfig {
     /// C tiles 0..mt (the last one `last` rows), A tiles 4 and 5 full, B tile 6, A tile 7 of
     /// `last` rows.
     fn new(mt: usize, last: usize) -> TileConfig {
-        let mut c = TileConfig {
-            palette: 1,
-            start_row: 0,
-            _reserved: [0; 14],
-            colsb: [0; 16],
-            rows: [0; 16],
-        };
+        let mut c = TileConfig { palette: 1, start_row: 0, _reserved: [0; 14], colsb: [0; 16], rows: [0; 16] };
         for i in 0..mt {
             c.colsb[i] = 64;
             c.rows[i] = if i + 1 == mt { last as u8 } else { ROWS as u8 };
@@ -185,9 +175,7 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedAmx, b0: usize, b1: usize) {
         let last = mc - (mt - 1) * ROWS;
         let cfg = TileConfig::new(mt, last);
         // SAFETY: AMX is usable; the configuration is valid for palette 1.
-        unsafe {
-            asm!("ldtilecfg [{}]", in(reg) &cfg as *const TileConfig, options(nostack, readonly))
-        };
+        unsafe { asm!("ldtilecfg [{}]", in(reg) &cfg as *const TileConfig, options(nostack, readonly)) };
         // SAFETY: the pointers stay within the buffers the caller vouched for.
         let a_at = |t: usize| unsafe { a.src.add((m0 + t * ROWS) * a.src_row) } as *const u8;
         for blk in b0..b1 {
@@ -218,29 +206,17 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedAmx, b0: usize, b1: usize) {
 unsafe fn finish(a: &ConvArgs, acc: &Acc, m0: usize, mc: usize, blk: usize, n: usize) {
     let col0 = blk * NT;
     let valid = (n - col0).min(NT);
-    let mask: u16 = if valid >= 16 {
-        0xFFFF
-    } else {
-        ((1u32 << valid) - 1) as u16
-    };
+    let mask: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
     // SAFETY: masked to the valid columns; rows within `m`.
     unsafe {
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));
         for r in 0..mc {
             let v = _mm512_add_ps(_mm512_load_ps(acc.0.as_ptr().add(r * NT)), bias);
-            let v = if a.relu {
-                _mm512_max_ps(v, _mm512_setzero_ps())
-            } else {
-                v
-            };
+            let v = if a.relu { _mm512_max_ps(v, _mm512_setzero_ps()) } else { v };
             let at = (m0 + r) * a.dst_row + col0;
             match a.dst {
                 Dst::F32(d) => _mm512_mask_storeu_ps(d.add(at), mask, v),
-                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(
-                    d.add(at) as *mut i16,
-                    mask,
-                    crate::avx512::bf16_bits16(v),
-                ),
+                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(d.add(at) as *mut i16, mask, crate::avx512::bf16_bits16(v)),
             }
         }
     }
@@ -306,15 +282,7 @@ unsafe fn kloop2(a0: *const u8, a1: *const u8, lda: usize, b: *const u8, kb: usi
 }
 
 #[allow(clippy::too_many_arguments)]
-unsafe fn kloop3(
-    a0: *const u8,
-    a1: *const u8,
-    a2: *const u8,
-    lda: usize,
-    b: *const u8,
-    kb: usize,
-    c: *mut u8,
-) {
+unsafe fn kloop3(a0: *const u8, a1: *const u8, a2: *const u8, lda: usize, b: *const u8, kb: usize, c: *mut u8) {
     // SAFETY: see `conv`.
     unsafe {
         asm!(
@@ -352,16 +320,7 @@ unsafe fn kloop3(
 }
 
 #[allow(clippy::too_many_arguments)]
-unsafe fn kloop4(
-    a0: *const u8,
-    a1: *const u8,
-    a2: *const u8,
-    a3: *const u8,
-    lda: usize,
-    b: *const u8,
-    kb: usize,
-    c: *mut u8,
-) {
+unsafe fn kloop4(a0: *const u8, a1: *const u8, a2: *const u8, a3: *const u8, lda: usize, b: *const u8, kb: usize, c: *mut u8) {
     // SAFETY: see `conv`.
     unsafe {
         asm!(

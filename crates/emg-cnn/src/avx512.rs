@@ -55,10 +55,7 @@ pub(crate) struct PackedF32 {
 
 impl std::fmt::Debug for PackedF32 {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PackedF32")
-            .field("k", &self.k)
-            .field("n", &self.n)
-            .finish()
+        f.debug_struct("PackedF32").field("k", &self.k).field("n", &self.n).finish()
     }
 }
 
@@ -107,12 +104,20 @@ impl PackedF32 {
 
     /// Bytes of one panel's weights per K step (two steps share a pair's lines when bf16).
     pub(crate) fn step_bytes(&self) -> usize {
-        if self.bf16 { NR * 2 } else { NR * 4 }
+        if self.bf16 {
+            NR * 2
+        } else {
+            NR * 4
+        }
     }
 
     /// Bytes of one panel.
     pub(crate) fn panel_bytes(&self) -> usize {
-        if self.bf16 { self.k.div_ceil(2) * NR * 4 } else { self.k * NR * 4 }
+        if self.bf16 {
+            self.k.div_ceil(2) * NR * 4
+        } else {
+            self.k * NR * 4
+        }
     }
 
     pub(crate) fn panels(&self) -> usize {
@@ -396,11 +401,7 @@ unsafe fn store<const MR: usize>(t: &Tile, c0: &mut [__m512; MR], c1: &mut [__m5
 #[inline]
 #[target_feature(enable = "avx512f")]
 pub(crate) fn finish(v: __m512, relu: bool, round: bool) -> __m512 {
-    let v = if relu {
-        _mm512_max_ps(v, _mm512_setzero_ps())
-    } else {
-        v
-    };
+    let v = if relu { _mm512_max_ps(v, _mm512_setzero_ps()) } else { v };
     if round {
         _mm512_castsi512_ps(_mm512_slli_epi32::<16>(bf16_bits16(v)))
     } else {
@@ -417,10 +418,6 @@ pub(crate) fn bf16_bits16(v: __m512) -> __m512i {
     let lsb = _mm512_and_si512(_mm512_srli_epi32::<16>(bits), _mm512_set1_epi32(1));
     let rounded = _mm512_add_epi32(bits, _mm512_add_epi32(lsb, _mm512_set1_epi32(0x7FFF)));
     let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
-    let rounded = _mm512_mask_mov_epi32(
-        rounded,
-        nan,
-        _mm512_or_si512(bits, _mm512_set1_epi32(0x0040_0000)),
-    );
+    let rounded = _mm512_mask_mov_epi32(rounded, nan, _mm512_or_si512(bits, _mm512_set1_epi32(0x0040_0000)));
     _mm512_srli_epi32::<16>(rounded)
 }

@@ -38,8 +38,7 @@ pub struct LoadLimits {
 
 impl LoadLimits {
     /// 4 GiB, 32 GFLOP per window, 16 MiB of header.
-    pub const DEFAULT: LoadLimits =
-        LoadLimits { max_bytes: DEFAULT_MAX_BYTES, max_flops: DEFAULT_MAX_FLOPS, max_header_bytes: DEFAULT_MAX_HEADER_BYTES };
+    pub const DEFAULT: LoadLimits = LoadLimits { max_bytes: DEFAULT_MAX_BYTES, max_flops: DEFAULT_MAX_FLOPS, max_header_bytes: DEFAULT_MAX_HEADER_BYTES };
 }
 
 impl Default for LoadLimits {
@@ -99,16 +98,13 @@ pub(crate) fn footprint_of(spec: &ModelSpec, plan: &[crate::spec::LayerPlan]) ->
     for (i, slot) in slots.iter().enumerate() {
         // Slot i is the input of step i (the last one is the output).
         let layer = steps.get(i).map(|s| s.layer());
-        floats = floats.checked_add(slot.window_stride as u64).ok_or_else(|| SpecError {
-            layer,
-            field: "layers",
-            reason: "session scratch per window overflows".into(),
-        })?;
+        floats = floats.checked_add(slot.window_stride as u64).ok_or_else(|| SpecError { layer, field: "layers", reason: "session scratch per window overflows".into() })?;
     }
-    let scratch_bytes_per_window = floats
-        .checked_mul(4)
-        .filter(|b| b.checked_add(param_bytes).is_some())
-        .ok_or_else(|| SpecError { layer: None, field: "layers", reason: format!("session scratch per window ({floats} floats) in bytes overflows") })?;
+    let scratch_bytes_per_window = floats.checked_mul(4).filter(|b| b.checked_add(param_bytes).is_some()).ok_or_else(|| SpecError {
+        layer: None,
+        field: "layers",
+        reason: format!("session scratch per window ({floats} floats) in bytes overflows"),
+    })?;
     Ok(Footprint { param_bytes, scratch_bytes_per_window, flops_per_window })
 }
 

@@ -160,15 +160,7 @@ fn check_peak(spec: &ModelSpec, fp: &Footprint, limits: &LoadLimits, file: &str,
 fn check_limits(fp: &Footprint, limits: &LoadLimits, file: &str) -> Result<(), LoadError> {
     match fp.total_bytes(1) {
         Some(total) if total <= limits.max_bytes => {}
-        _ => {
-            return Err(LoadError::TooLarge {
-                file: file.to_string(),
-                param_bytes: fp.param_bytes,
-                scratch_bytes_per_window: fp.scratch_bytes_per_window,
-                max_batch: 1,
-                limit: limits.max_bytes,
-            })
-        }
+        _ => return Err(LoadError::TooLarge { file: file.to_string(), param_bytes: fp.param_bytes, scratch_bytes_per_window: fp.scratch_bytes_per_window, max_batch: 1, limit: limits.max_bytes }),
     }
     if fp.flops_per_window > limits.max_flops {
         return Err(LoadError::TooManyFlops { file: file.to_string(), flops: fp.flops_per_window, limit: limits.max_flops });
@@ -289,22 +281,17 @@ impl Model {
                 return Err(LoadError::HeaderTooLarge { file: file_s(), bytes: n, limit: limits.max_header_bytes });
             }
         }
-        let (header_len, header) = SafeTensors::read_metadata(bytes)
-            .map_err(|e| LoadError::Format { file: file_s(), reason: e.to_string() })?;
+        let (header_len, header) = SafeTensors::read_metadata(bytes).map_err(|e| LoadError::Format { file: file_s(), reason: e.to_string() })?;
         let data = bytes.get(8 + header_len..).unwrap_or_default();
-        let meta: BTreeMap<String, String> =
-            header.metadata().clone().unwrap_or_default().into_iter().collect();
+        let meta: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
         let meta_err = |field: &str, reason: String| LoadError::Metadata { file: file_s(), field: field.to_string(), reason };
         match meta.get(META_FORMAT) {
             None => return Err(meta_err(META_FORMAT, "missing: this is not an emg-cnn model file".into())),
-            Some(v) if v != FORMAT_VERSION => {
-                return Err(meta_err(META_FORMAT, format!("unsupported version {v:?}, expected {FORMAT_VERSION:?}")))
-            }
+            Some(v) if v != FORMAT_VERSION => return Err(meta_err(META_FORMAT, format!("unsupported version {v:?}, expected {FORMAT_VERSION:?}"))),
             Some(_) => {}
         }
         let spec_json = meta.get(META_SPEC).ok_or_else(|| meta_err(META_SPEC, "missing".into()))?;
-        let spec: ModelSpec =
-            serde_json::from_str(spec_json).map_err(|e| meta_err(META_SPEC, format!("invalid JSON model description: {e}")))?;
+        let spec: ModelSpec = serde_json::from_str(spec_json).map_err(|e| meta_err(META_SPEC, format!("invalid JSON model description: {e}")))?;
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: file_s(), source })?;
         let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: file_s(), source })?;
         // Before a single tensor is decoded: does the architecture fit at all?
@@ -327,15 +314,8 @@ impl Model {
                 return Ok(Some((info.shape.clone(), Cow::Owned(Vec::new()))));
             }
             let (start, end) = info.data_offsets;
-            let raw = data.get(start..end).ok_or_else(|| LoadError::Format {
-                file: file_s(),
-                reason: format!("tensor {name}: data offsets [{start}, {end}) outside the data"),
-            })?;
-            let values = decode(info.dtype, raw).ok_or_else(|| LoadError::Dtype {
-                file: file_s(),
-                tensor: name.to_string(),
-                found: format!("{:?}", info.dtype),
-            })?;
+            let raw = data.get(start..end).ok_or_else(|| LoadError::Format { file: file_s(), reason: format!("tensor {name}: data offsets [{start}, {end}) outside the data") })?;
+            let values = decode(info.dtype, raw).ok_or_else(|| LoadError::Dtype { file: file_s(), tensor: name.to_string(), found: format!("{:?}", info.dtype) })?;
             Ok(Some((info.shape.clone(), Cow::Owned(values))))
         };
         let mut model = Self::build(spec, plan, footprint, *limits, tensor, file)?;
@@ -346,19 +326,12 @@ impl Model {
     /// Builds a model from canonical tensors in memory (`layers.{i}.weight`, `layers.{i}.bias`),
     /// with the same checks as [`Model::load`] (limits [`LoadLimits::DEFAULT`], probe
     /// included); errors name the file `<memory>`.
-    pub fn from_tensors<'a>(
-        spec: ModelSpec,
-        tensors: impl Fn(&str) -> Option<TensorRef<'a>>,
-    ) -> Result<Model, LoadError> {
+    pub fn from_tensors<'a>(spec: ModelSpec, tensors: impl Fn(&str) -> Option<TensorRef<'a>>) -> Result<Model, LoadError> {
         Self::from_tensors_with_limits(spec, tensors, &LoadLimits::DEFAULT)
     }
 
     /// [`Model::from_tensors`] within `limits`.
-    pub fn from_tensors_with_limits<'a>(
-        spec: ModelSpec,
-        tensors: impl Fn(&str) -> Option<TensorRef<'a>>,
-        limits: &LoadLimits,
-    ) -> Result<Model, LoadError> {
+    pub fn from_tensors_with_limits<'a>(spec: ModelSpec, tensors: impl Fn(&str) -> Option<TensorRef<'a>>, limits: &LoadLimits) -> Result<Model, LoadError> {
         let plan = spec.plan().map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
         let footprint = footprint_of(&spec, &plan).map_err(|source| LoadError::Spec { file: MEMORY.into(), source })?;
         check_limits(&footprint, limits, MEMORY)?;
@@ -377,23 +350,14 @@ impl Model {
     ) -> Result<Model, LoadError> {
         let mut params: Vec<Option<Params>> = vec![None; plan.len()];
         let take = |name: String, shape: Vec<usize>| -> Result<Vec<f32>, LoadError> {
-            let (found, data) = tensors(&name)?.ok_or_else(|| LoadError::MissingTensor {
-                file: file.to_string(),
-                tensor: name.clone(),
-                expected: shape.clone(),
-            })?;
+            let (found, data) = tensors(&name)?.ok_or_else(|| LoadError::MissingTensor { file: file.to_string(), tensor: name.clone(), expected: shape.clone() })?;
             if found != shape {
                 return Err(LoadError::Shape { file: file.to_string(), tensor: name, expected: shape, found });
             }
             // `plan` checked that this product fits.
             let n: usize = shape.iter().product();
             if data.len() != n {
-                return Err(LoadError::Shape {
-                    file: file.to_string(),
-                    tensor: name,
-                    expected: shape,
-                    found: vec![data.len()],
-                });
+                return Err(LoadError::Shape { file: file.to_string(), tensor: name, expected: shape, found: vec![data.len()] });
             }
             if let Some(index) = data.iter().position(|v| !v.is_finite()) {
                 return Err(LoadError::NonFinite { file: file.to_string(), tensor: name, index, value: data[index] });
@@ -423,10 +387,7 @@ impl Model {
         let model = Arc::new(self);
         let verdict = (|| {
             let mut session = Session::build(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 1, ..SessionConfig::default() }, false)
-                .map_err(|e| LoadError::Io {
-                    file: file.to_string(),
-                    source: std::io::Error::new(std::io::ErrorKind::OutOfMemory, e.to_string()),
-                })?;
+                .map_err(|e| LoadError::Io { file: file.to_string(), source: std::io::Error::new(std::io::ErrorKind::OutOfMemory, e.to_string()) })?;
             let mut window = vec![0.0f32; model.window_len()];
             let mut out = vec![0.0f32; model.num_classes()];
             let mut rng = SplitMix64(PROBE_SEED);
@@ -491,11 +452,7 @@ impl Model {
         }
         let mut meta: HashMap<String, String> = self.metadata.clone().into_iter().collect();
         meta.insert(META_FORMAT.into(), FORMAT_VERSION.into());
-        let spec = serde_json::to_string(&self.spec).map_err(|e| LoadError::Metadata {
-            file: MEMORY.into(),
-            field: META_SPEC.into(),
-            reason: e.to_string(),
-        })?;
+        let spec = serde_json::to_string(&self.spec).map_err(|e| LoadError::Metadata { file: MEMORY.into(), field: META_SPEC.into(), reason: e.to_string() })?;
         meta.insert(META_SPEC.into(), spec);
         safetensors::serialize(views, Some(meta)).map_err(|e| LoadError::Format { file: MEMORY.into(), reason: e.to_string() })
     }
@@ -565,17 +522,12 @@ impl Model {
     }
 
     /// One entry per layer, `Some(make(k, n, weight))` for convolutions.
-    fn per_conv<T>(
-        &self,
-        make: impl Fn(usize, usize, &[f32]) -> Option<T>,
-    ) -> Option<Vec<Option<T>>> {
+    fn per_conv<T>(&self, make: impl Fn(usize, usize, &[f32]) -> Option<T>) -> Option<Vec<Option<T>>> {
         let mut out = Vec::new();
         out.try_reserve_exact(self.plan.len()).ok()?;
         for (i, p) in self.plan.iter().enumerate() {
             match (p, self.params(i)) {
-                (LayerPlan::Conv(c), Some(w)) => {
-                    out.push(Some(make(c.kernel * c.in_channels, c.filters, &w.weight)?))
-                }
+                (LayerPlan::Conv(c), Some(w)) => out.push(Some(make(c.kernel * c.in_channels, c.filters, &w.weight)?)),
                 _ => out.push(None),
             }
         }
@@ -585,24 +537,14 @@ impl Model {
     /// The conv weights as AVX-512 panels (`round`: rounded to bf16 first), packed on first use.
     #[cfg(target_arch = "x86_64")]
     pub(crate) fn packed_f32(&self, round: bool) -> Option<&[Option<crate::avx512::PackedF32>]> {
-        let cell = if round {
-            &self.packed.f32_bf16
-        } else {
-            &self.packed.f32
-        };
-        fill(cell, || {
-            self.per_conv(|k, n, w| crate::avx512::PackedF32::pack(w, k, n, round))
-        })
-        .map(Vec::as_slice)
+        let cell = if round { &self.packed.f32_bf16 } else { &self.packed.f32 };
+        fill(cell, || self.per_conv(|k, n, w| crate::avx512::PackedF32::pack(w, k, n, round))).map(Vec::as_slice)
     }
 
     /// The conv weights as AMX bf16 B tiles, packed on first use.
     #[cfg(target_arch = "x86_64")]
     pub(crate) fn packed_amx(&self) -> Option<&[Option<crate::amx::PackedAmx>]> {
-        fill(&self.packed.amx, || {
-            self.per_conv(crate::amx::PackedAmx::pack_kn)
-        })
-        .map(Vec::as_slice)
+        fill(&self.packed.amx, || self.per_conv(crate::amx::PackedAmx::pack_kn)).map(Vec::as_slice)
     }
 
     /// The int8 weights of the layers `Precision::Int8` quantizes ([`crate::vnni::int8_layer`]:
@@ -618,11 +560,7 @@ impl Model {
             for (i, p) in self.plan.iter().enumerate() {
                 match (p, self.params(i)) {
                     (LayerPlan::Conv(c), Some(w)) => {
-                        out.push(if crate::vnni::int8_layer(c, relu_conv_before) {
-                            Some(crate::vnni::PackedI8::pack(c.kernel * c.in_channels, c.filters, &w.weight)?)
-                        } else {
-                            None
-                        });
+                        out.push(if crate::vnni::int8_layer(c, relu_conv_before) { Some(crate::vnni::PackedI8::pack(c.kernel * c.in_channels, c.filters, &w.weight)?) } else { None });
                         relu_conv_before = c.activation == crate::spec::Activation::Relu;
                     }
                     (LayerPlan::Dense(_), _) => {

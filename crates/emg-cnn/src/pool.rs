@@ -73,10 +73,7 @@ impl Pool {
         let workers = (1..threads.max(1))
             .filter_map(|index| {
                 let shared = Arc::clone(&shared);
-                std::thread::Builder::new()
-                    .name(format!("emg-cnn-{index}"))
-                    .spawn(move || worker(&shared, index))
-                    .ok()
+                std::thread::Builder::new().name(format!("emg-cnn-{index}")).spawn(move || worker(&shared, index)).ok()
             })
             .collect();
         Pool { shared, workers }

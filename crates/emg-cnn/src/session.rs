@@ -44,9 +44,7 @@ impl std::str::FromStr for Precision {
             "bf16" => Ok(Precision::Bf16),
             "auto" => Ok(Precision::Auto),
             "int8" => Ok(Precision::Int8),
-            _ => Err(format!(
-                "unknown precision {s:?}: expected f32, bf16, int8 or auto"
-            )),
+            _ => Err(format!("unknown precision {s:?}: expected f32, bf16, int8 or auto")),
         }
     }
 }
@@ -98,9 +96,7 @@ impl std::str::FromStr for Kernel {
             "avx512bf16" | "avx512-bf16" => Ok(Kernel::Avx512Bf16),
             "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
             "avx512vnni" | "avx512-vnni" | "vnni" => Ok(Kernel::Avx512Vnni),
-            _ => Err(format!(
-                "unknown kernel {s:?}: expected faer, avx2, avx512, avx512bf16, amx, avx512vnni or auto"
-            )),
+            _ => Err(format!("unknown kernel {s:?}: expected faer, avx2, avx512, avx512bf16, amx, avx512vnni or auto")),
         }
     }
 }
@@ -134,10 +130,7 @@ impl Kernel {
 
     /// The kernels this machine runs (not `Auto`), portable first.
     pub fn available() -> Vec<Kernel> {
-        [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni]
-            .into_iter()
-            .filter(|k| k.is_supported())
-            .collect()
+        [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni].into_iter().filter(|k| k.is_supported()).collect()
     }
 
     /// Whether the kernel computes at `precision` (`Auto` resolved): the AMX and AVX512_BF16
@@ -184,12 +177,7 @@ pub struct SessionConfig {
 
 impl Default for SessionConfig {
     fn default() -> Self {
-        SessionConfig {
-            threads: 1,
-            max_batch: 1,
-            precision: Precision::F32,
-            kernel: Kernel::Auto,
-        }
+        SessionConfig { threads: 1, max_batch: 1, precision: Precision::F32, kernel: Kernel::Auto }
     }
 }
 
@@ -197,11 +185,7 @@ impl SessionConfig {
     /// The kernel and precision this configuration runs with here (neither `Auto`), or why it
     /// cannot run.
     pub fn resolve(&self) -> Result<(Kernel, Precision), SessionError> {
-        let err = |reason| SessionError::Kernel {
-            kernel: self.kernel,
-            precision: self.precision,
-            reason,
-        };
+        let err = |reason| SessionError::Kernel { kernel: self.kernel, precision: self.precision, reason };
         match self.kernel {
             Kernel::Auto => {
                 let precision = match self.precision {
@@ -224,14 +208,7 @@ impl SessionConfig {
                     })?,
                     Err(_) => Kernel::Auto,
                 };
-                let kernel = if wanted != Kernel::Auto
-                    && wanted.is_supported()
-                    && wanted.computes(precision)
-                {
-                    wanted
-                } else {
-                    Kernel::fastest(precision)
-                };
+                let kernel = if wanted != Kernel::Auto && wanted.is_supported() && wanted.computes(precision) { wanted } else { Kernel::fastest(precision) };
                 Ok((kernel, precision))
             }
             k => {
@@ -406,39 +383,19 @@ impl Session {
     /// whose size overflows), more than [`crate::MAX_THREADS`] threads, a kernel this CPU
     /// cannot run, or an allocation the system refuses; none of them aborts the process.
     pub fn try_new(model: Arc<Model>, config: SessionConfig) -> Result<Session, SessionError> {
-        let config = SessionConfig {
-            threads: config.threads.max(1),
-            max_batch: config.max_batch.max(1),
-            ..config
-        };
+        let config = SessionConfig { threads: config.threads.max(1), max_batch: config.max_batch.max(1), ..config };
         if config.threads > MAX_THREADS {
-            return Err(SessionError::Threads {
-                threads: config.threads,
-                max: MAX_THREADS,
-            });
+            return Err(SessionError::Threads { threads: config.threads, max: MAX_THREADS });
         }
         let fp = *model.footprint();
         let limit = model.limits().max_bytes;
-        let too_large = || SessionError::TooLarge {
-            max_batch: config.max_batch,
-            param_bytes: fp.param_bytes,
-            scratch_bytes_per_window: fp.scratch_bytes_per_window,
-            limit,
-        };
+        let too_large = || SessionError::TooLarge { max_batch: config.max_batch, param_bytes: fp.param_bytes, scratch_bytes_per_window: fp.scratch_bytes_per_window, limit };
         match fp.total_bytes(config.max_batch) {
             Some(total) if total <= limit => {}
             _ => return Err(too_large()),
         }
         let (kernel, precision) = config.resolve()?;
-        Self::build(
-            model,
-            SessionConfig {
-                kernel,
-                precision,
-                ..config
-            },
-            true,
-        )
+        Self::build(model, SessionConfig { kernel, precision, ..config }, true)
     }
 
     /// Like [`Session::try_new`], but never fails and never aborts on a large `max_batch`: a
@@ -449,94 +406,42 @@ impl Session {
     /// what is in force, and a batch above it is a [`RunError::BatchTooLarge`]. Prefer
     /// [`Session::try_new`] for sizes from outside.
     pub fn new(model: Arc<Model>, config: SessionConfig) -> Session {
-        let fits = model
-            .footprint()
-            .max_batch_within(model.limits().max_bytes)
-            .max(1);
-        let config = SessionConfig {
-            threads: config.threads.clamp(1, MAX_THREADS),
-            max_batch: config.max_batch.clamp(1, fits),
-            ..config
-        };
+        let fits = model.footprint().max_batch_within(model.limits().max_bytes).max(1);
+        let config = SessionConfig { threads: config.threads.clamp(1, MAX_THREADS), max_batch: config.max_batch.clamp(1, fits), ..config };
         let (kernel, precision) = config
             .resolve()
             .or_else(|_| {
-                let p = if matches!(config.precision, Precision::Bf16 | Precision::Int8) {
-                    Precision::Bf16
-                } else {
-                    Precision::F32
-                };
-                SessionConfig {
-                    kernel: Kernel::Auto,
-                    precision: p,
-                    ..config
-                }
-                .resolve()
+                let p = if matches!(config.precision, Precision::Bf16 | Precision::Int8) { Precision::Bf16 } else { Precision::F32 };
+                SessionConfig { kernel: Kernel::Auto, precision: p, ..config }.resolve()
             })
             .unwrap_or((Kernel::Faer, Precision::F32));
-        let config = SessionConfig {
-            kernel,
-            precision,
-            ..config
-        };
+        let config = SessionConfig { kernel, precision, ..config };
         if let Ok(s) = Self::build(Arc::clone(&model), config, true) {
             return s;
         }
         // The system refused the scratch or the packing: fall back to one window on faer in
         // f32, allocated the ordinary way (that fits the limits, and failing it is
         // out-of-memory like any allocation).
-        let config = SessionConfig {
-            max_batch: 1,
-            kernel: Kernel::Faer,
-            precision: Precision::F32,
-            ..config
-        };
+        let config = SessionConfig { max_batch: 1, kernel: Kernel::Faer, precision: Precision::F32, ..config };
         let (steps, slots, softmax) = layout(model.spec(), model.plan());
-        let bufs = slots
-            .iter()
-            .map(|s| vec![0.0f32; s.window_stride])
-            .collect();
+        let bufs = slots.iter().map(|s| vec![0.0f32; s.window_stride]).collect();
         let pool = (config.threads > 1).then(|| Pool::new(config.threads));
-        let mut session = Session {
-            model,
-            config,
-            exec: Exec::Faer,
-            bf16: false,
-            pool,
-            steps,
-            slots,
-            bufs,
-            bufs16: Vec::new(),
-            bufs8: Vec::new(),
-            scales: Vec::new(),
-            softmax,
-        };
+        let mut session = Session { model, config, exec: Exec::Faer, bf16: false, pool, steps, slots, bufs, bufs16: Vec::new(), bufs8: Vec::new(), scales: Vec::new(), softmax };
         session.forward(1, None);
         session
     }
 
     /// Allocates (fallibly), packs the weights the kernel needs, and optionally runs the
     /// warm-up pass (on zero windows). `config.kernel` and `config.precision` are resolved.
-    pub(crate) fn build(
-        model: Arc<Model>,
-        config: SessionConfig,
-        warm: bool,
-    ) -> Result<Session, SessionError> {
+    pub(crate) fn build(model: Arc<Model>, config: SessionConfig, warm: bool) -> Result<Session, SessionError> {
         let (kernel, precision) = match (config.kernel, config.precision) {
             (Kernel::Auto, _) | (_, Precision::Auto) => SessionConfig { ..config }.resolve()?,
             kp => kp,
         };
-        let config = SessionConfig {
-            kernel,
-            precision,
-            ..config
-        };
+        let config = SessionConfig { kernel, precision, ..config };
         // Int8 computes its other layers as bf16 does.
         let bf16 = matches!(precision, Precision::Bf16 | Precision::Int8);
-        let packing = || SessionError::Alloc {
-            max_batch: config.max_batch,
-            bytes: model.footprint().param_bytes,
-        };
+        let packing = || SessionError::Alloc { max_batch: config.max_batch, bytes: model.footprint().param_bytes };
         let exec = match kernel {
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512F32 => {
@@ -584,10 +489,7 @@ impl Session {
                 false
             }
         };
-        let alloc_err = |n: Option<usize>, size: u64| SessionError::Alloc {
-            max_batch: config.max_batch,
-            bytes: n.map_or(u64::MAX, |n| (n as u64).saturating_mul(size)),
-        };
+        let alloc_err = |n: Option<usize>, size: u64| SessionError::Alloc { max_batch: config.max_batch, bytes: n.map_or(u64::MAX, |n| (n as u64).saturating_mul(size)) };
         let mut bufs = Vec::with_capacity(slots.len());
         let mut bufs16 = Vec::new();
         for (i, s) in slots.iter().enumerate() {
@@ -618,8 +520,7 @@ impl Session {
                 if quantized {
                     let n = (s.window_stride + crate::vnni::SLACK).checked_mul(config.max_batch);
                     let mut v = Vec::new();
-                    n.and_then(|n| v.try_reserve_exact(n).ok().map(|_| v.resize(n, 0u8)))
-                        .ok_or_else(|| alloc_err(n, 1))?;
+                    n.and_then(|n| v.try_reserve_exact(n).ok().map(|_| v.resize(n, 0u8))).ok_or_else(|| alloc_err(n, 1))?;
                     bufs8.push(v);
                 } else {
                     bufs8.push(Vec::new());
@@ -629,20 +530,7 @@ impl Session {
             scales.resize(config.max_batch, 0.0f32);
         }
         let pool = (config.threads > 1).then(|| Pool::new(config.threads));
-        let mut session = Session {
-            model,
-            config,
-            exec,
-            bf16,
-            pool,
-            steps,
-            slots,
-            bufs,
-            bufs16,
-            bufs8,
-            scales,
-            softmax,
-        };
+        let mut session = Session { model, config, exec, bf16, pool, steps, slots, bufs, bufs16, bufs8, scales, softmax };
         if warm {
             session.forward(1, None);
         }
@@ -678,13 +566,7 @@ impl Session {
         self.run_inner(input, batch, output, None)
     }
 
-    fn run_inner(
-        &mut self,
-        input: &[f32],
-        batch: usize,
-        output: &mut [f32],
-        times: Option<&mut [std::time::Duration]>,
-    ) -> Result<(), RunError> {
+    fn run_inner(&mut self, input: &[f32], batch: usize, output: &mut [f32], times: Option<&mut [std::time::Duration]>) -> Result<(), RunError> {
         let spec = self.model.spec();
         let (time, channels) = (spec.input.time, spec.input.channels);
         let classes = spec.class_names.len();
@@ -744,13 +626,7 @@ impl Session {
 
     /// Like [`Session::run`], and also writes the wall time of each compute step into `times`
     /// (`times.len()` must be [`Session::num_steps`]). For profiling; allocates nothing either.
-    pub fn run_timed(
-        &mut self,
-        input: &[f32],
-        batch: usize,
-        output: &mut [f32],
-        times: &mut [std::time::Duration],
-    ) -> Result<(), RunError> {
+    pub fn run_timed(&mut self, input: &[f32], batch: usize, output: &mut [f32], times: &mut [std::time::Duration]) -> Result<(), RunError> {
         if times.len() != self.steps.len() {
             return Err(RunError::TimesLength { found: times.len(), expected: self.steps.len() });
         }
@@ -767,20 +643,13 @@ impl Session {
             let dst = &mut tail[0];
             match *step {
                 Step::Conv { layer } => {
-                    let LayerPlan::Conv(c) = model.plan()[layer] else {
-                        unreachable!()
-                    };
-                    let Some(p) = model.params(layer) else {
-                        unreachable!()
-                    };
+                    let LayerPlan::Conv(c) = model.plan()[layer] else { unreachable!() };
+                    let Some(p) = model.params(layer) else { unreachable!() };
                     let next_conv = matches!(self.steps.get(si + 1), Some(Step::Conv { .. }));
                     match self.exec {
                         Exec::Faer => {
                             let weight = if self.bf16 {
-                                let Some(Some(w)) = model.rounded_weights().map(|r| &r[layer])
-                                else {
-                                    unreachable!()
-                                };
+                                let Some(Some(w)) = model.rounded_weights().map(|r| &r[layer]) else { unreachable!() };
                                 w.as_slice()
                             } else {
                                 &p.weight
@@ -831,9 +700,7 @@ impl Session {
                                 for b in 0..batch {
                                     // SAFETY: this kernel runs only where AVX512_VNNI (and so
                                     // AVX-512F) is present.
-                                    self.scales[b] = unsafe {
-                                        crate::vnni::quantize(&src[b * ws..(b + 1) * ws], &mut q[b * ws8..b * ws8 + ws])
-                                    };
+                                    self.scales[b] = unsafe { crate::vnni::quantize(&src[b * ws..(b + 1) * ws], &mut q[b * ws8..b * ws8 + ws]) };
                                 }
                                 let job = VnniJob {
                                     conv: c,
@@ -854,10 +721,7 @@ impl Session {
                                 }
                                 continue;
                             }
-                            let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer])
-                            else {
-                                unreachable!()
-                            };
+                            let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer]) else { unreachable!() };
                             let job = AvxJob {
                                 conv: c,
                                 weight: w,
@@ -876,24 +740,14 @@ impl Session {
                         }
                         #[cfg(target_arch = "x86_64")]
                         Exec::Amx | Exec::Avx512Bf16 => {
-                            let Some(Some(w)) = model.packed_amx().map(|v| &v[layer]) else {
-                                unreachable!()
-                            };
+                            let Some(Some(w)) = model.packed_amx().map(|v| &v[layer]) else { unreachable!() };
                             let (h16, t16) = self.bufs16.split_at_mut(si + 1);
                             let src16 = &h16[si];
                             let (dst, dst_len, dst_stride) = if next_conv {
                                 let d = &mut t16[0];
-                                (
-                                    crate::amx::Dst::Bf16(d.as_mut_ptr()),
-                                    d.len(),
-                                    stride16(&dst_slot),
-                                )
+                                (crate::amx::Dst::Bf16(d.as_mut_ptr()), d.len(), stride16(&dst_slot))
                             } else {
-                                (
-                                    crate::amx::Dst::F32(dst.as_mut_ptr()),
-                                    dst.len(),
-                                    dst_slot.window_stride,
-                                )
+                                (crate::amx::Dst::F32(dst.as_mut_ptr()), dst.len(), dst_slot.window_stride)
                             };
                             let job = Bf16Job {
                                 tiles: self.exec == Exec::Amx,
@@ -916,12 +770,7 @@ impl Session {
                     let LayerPlan::Dense(d) = model.plan()[layer] else { unreachable!() };
                     let Some(p) = model.params(layer) else { unreachable!() };
                     let w = MatRef::from_row_major_slice(&p.weight, d.inputs, d.units);
-                    let x = MatRef::from_row_major_slice_with_stride(
-                        &src[..(batch - 1) * src_slot.window_stride + d.inputs],
-                        batch,
-                        d.inputs,
-                        src_slot.window_stride,
-                    );
+                    let x = MatRef::from_row_major_slice_with_stride(&src[..(batch - 1) * src_slot.window_stride + d.inputs], batch, d.inputs, src_slot.window_stride);
                     let out = &mut dst[..batch * dst_slot.window_stride];
                     let out_m = MatMut::from_row_major_slice_mut(out, batch, d.units);
                     // Dense layers are small (Table I: 2048 x 64 and 64 x 15): one thread.
@@ -998,14 +847,8 @@ impl AvxJob<'_> {
         assert!((c.out_time - 1) * src_row + k <= self.src_stride && self.bias.len() == c.filters);
         for b in 0..self.batch {
             let out_at = b * self.dst_stride + self.dst_offset;
-            assert!(
-                out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len,
-                "conv output out of bounds"
-            );
-            assert!(
-                (b + 1) * self.src_stride <= self.src.len(),
-                "conv input out of bounds"
-            );
+            assert!(out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len, "conv output out of bounds");
+            assert!((b + 1) * self.src_stride <= self.src.len(), "conv input out of bounds");
             let args = crate::avx512::ConvArgs {
                 // SAFETY: in bounds (checked above).
                 src: unsafe { self.src.as_ptr().add(b * self.src_stride) },
@@ -1064,20 +907,11 @@ impl Bf16Job<'_> {
         }
         let k = c.kernel * c.in_channels;
         let src_row = c.stride * c.in_channels;
-        assert!(
-            (c.out_time - 1) * src_row + k.div_ceil(KT) * KT <= self.src_stride
-                && self.bias.len() == c.filters
-        );
+        assert!((c.out_time - 1) * src_row + k.div_ceil(KT) * KT <= self.src_stride && self.bias.len() == c.filters);
         for b in 0..self.batch {
             let out_at = b * self.dst_stride + self.dst_offset;
-            assert!(
-                out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len,
-                "conv output out of bounds"
-            );
-            assert!(
-                (b + 1) * self.src_stride <= self.src.len(),
-                "conv input out of bounds"
-            );
+            assert!(out_at + (c.out_time - 1) * c.filters + c.filters <= self.dst_len, "conv output out of bounds");
+            assert!((b + 1) * self.src_stride <= self.src.len(), "conv input out of bounds");
             // SAFETY: in bounds (checked above).
             let dst = unsafe {
                 match self.dst {
@@ -1197,48 +1031,24 @@ impl ConvJob<'_> {
         let k = c.kernel * c.in_channels;
         let nf = n1 - n0;
         // Weights as the N x K matrix W^T over [K, N] row-major memory; this part's rows.
-        let w = MatRef::from_row_major_slice(self.weight, k, c.filters)
-            .transpose()
-            .subrows(n0, nf);
+        let w = MatRef::from_row_major_slice(self.weight, k, c.filters).transpose().subrows(n0, nf);
         for b in 0..self.batch {
             // The patch matrix is a strided view of the padded input: row i starts at
             // i * stride * C and spans kernel * C contiguous floats. No im2col copy.
             let base = b * self.src_stride;
-            let patches = MatRef::from_row_major_slice_with_stride(
-                &self.src[base..base + self.src_stride],
-                c.out_time,
-                k,
-                c.stride * c.in_channels,
-            );
+            let patches = MatRef::from_row_major_slice_with_stride(&self.src[base..base + self.src_stride], c.out_time, k, c.stride * c.in_channels);
             let out_at = b * self.dst_stride + self.dst_offset + n0;
             let span = (c.out_time - 1) * c.filters + nf;
             assert!(out_at + span <= self.dst_len, "conv output out of bounds");
             // SAFETY: in bounds (checked above); parts write disjoint channel ranges, and the
             // caller waits for all of them before touching the buffer again.
-            let out_t = unsafe {
-                MatMut::from_raw_parts_mut(
-                    self.dst.add(out_at),
-                    nf,
-                    c.out_time,
-                    1,
-                    c.filters as isize,
-                )
-            };
+            let out_t = unsafe { MatMut::from_raw_parts_mut(self.dst.add(out_at), nf, c.out_time, 1, c.filters as isize) };
             // out^T [N, M] = W^T [N, K] * patches^T [K, M]; out^T is column-major, which is
             // the channels-last [M, N] output the next layer reads.
-            matmul(
-                out_t,
-                Accum::Replace,
-                w,
-                patches.transpose(),
-                1.0f32,
-                Par::Seq,
-            );
+            matmul(out_t, Accum::Replace, w, patches.transpose(), 1.0f32, Par::Seq);
             for t in 0..c.out_time {
                 // SAFETY: the same in-bounds, disjoint range, one output time step at a time.
-                let row = unsafe {
-                    std::slice::from_raw_parts_mut(self.dst.add(out_at + t * c.filters), nf)
-                };
+                let row = unsafe { std::slice::from_raw_parts_mut(self.dst.add(out_at + t * c.filters), nf) };
                 bias_activation(row, &self.bias[n0..n1], c.activation);
                 if self.round {
                     row.iter_mut().for_each(|v| *v = crate::cpu::round_bf16(*v));

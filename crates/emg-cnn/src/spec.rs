@@ -125,13 +125,7 @@ impl ModelSpec {
     pub fn table1() -> Self {
         let mut layers = Vec::new();
         for kernel in [64, 32, 16, 8, 4, 2] {
-            layers.push(Layer::Conv1d {
-                filters: 512,
-                kernel,
-                stride: 2,
-                padding: Padding::Same,
-                activation: Activation::Relu,
-            });
+            layers.push(Layer::Conv1d { filters: 512, kernel, stride: 2, padding: Padding::Same, activation: Activation::Relu });
         }
         layers.extend([
             Layer::Flatten,
@@ -141,13 +135,7 @@ impl ModelSpec {
             Layer::Dense { units: 15, activation: Activation::None },
             Layer::Softmax,
         ]);
-        ModelSpec {
-            input: InputShape { time: 200, channels: 8 },
-            sample_rate_hz: 2000.0,
-            units: "mV".to_string(),
-            class_names: PAPER_CLASSES.iter().map(|s| s.to_string()).collect(),
-            layers,
-        }
+        ModelSpec { input: InputShape { time: 200, channels: 8 }, sample_rate_hz: 2000.0, units: "mV".to_string(), class_names: PAPER_CLASSES.iter().map(|s| s.to_string()).collect(), layers }
     }
 
     /// Checks the stack and computes every layer's shapes.
@@ -160,18 +148,10 @@ impl ModelSpec {
     pub fn plan(&self) -> Result<Vec<LayerPlan>, SpecError> {
         let err = |layer: Option<usize>, field: &'static str, reason: String| SpecError { layer, field, reason };
         if self.input.time == 0 || self.input.channels == 0 {
-            return Err(err(
-                None,
-                "input",
-                format!("time and channels must be >= 1, found {} x {}", self.input.time, self.input.channels),
-            ));
+            return Err(err(None, "input", format!("time and channels must be >= 1, found {} x {}", self.input.time, self.input.channels)));
         }
         if self.input.time.checked_mul(self.input.channels).is_none() {
-            return Err(err(
-                None,
-                "input",
-                format!("time x channels overflows: {} x {}", self.input.time, self.input.channels),
-            ));
+            return Err(err(None, "input", format!("time x channels overflows: {} x {}", self.input.time, self.input.channels)));
         }
         let (lo, hi) = SAMPLE_RATE_HZ;
         if !(self.sample_rate_hz >= lo && self.sample_rate_hz <= hi) {
@@ -209,11 +189,7 @@ impl ModelSpec {
                         }
                         Padding::Valid => {
                             if time < kernel {
-                                return Err(err(
-                                    at,
-                                    "kernel",
-                                    format!("valid padding needs input length >= kernel, found input {time} < kernel {kernel}"),
-                                ));
+                                return Err(err(at, "kernel", format!("valid padding needs input length >= kernel, found input {time} < kernel {kernel}")));
                             }
                             ((time - kernel) / stride + 1, 0, 0)
                         }
@@ -222,61 +198,32 @@ impl ModelSpec {
                         return Err(err(at, "stride", format!("the output has length 0 (input {time}, kernel {kernel}, stride {stride})")));
                     }
                     // Padded input buffer, patch matrix, weights, output, operations: all checked.
-                    (time + pad_left + pad_right)
-                        .checked_mul(channels)
-                        .ok_or_else(|| overflow("padding", format!("padded input ({pad_left} + {time} + {pad_right}) x {channels} channels")))?;
-                    let weights = kernel
-                        .checked_mul(channels)
-                        .and_then(|v| v.checked_mul(filters))
-                        .ok_or_else(|| overflow("filters", format!("weight [{kernel}, {channels}, {filters}] element count")))?;
-                    out.checked_mul(filters)
-                        .ok_or_else(|| overflow("filters", format!("output {out} x {filters} filters")))?;
-                    let layer_params = weights
-                        .checked_add(filters)
-                        .ok_or_else(|| overflow("filters", "parameter count".to_string()))?;
-                    let layer_flops = (out as u64)
-                        .checked_mul(weights as u64)
-                        .and_then(|v| v.checked_mul(2))
-                        .ok_or_else(|| overflow("filters", format!("operations per window (2 x {out} x {weights})")))?;
+                    (time + pad_left + pad_right).checked_mul(channels).ok_or_else(|| overflow("padding", format!("padded input ({pad_left} + {time} + {pad_right}) x {channels} channels")))?;
+                    let weights =
+                        kernel.checked_mul(channels).and_then(|v| v.checked_mul(filters)).ok_or_else(|| overflow("filters", format!("weight [{kernel}, {channels}, {filters}] element count")))?;
+                    out.checked_mul(filters).ok_or_else(|| overflow("filters", format!("output {out} x {filters} filters")))?;
+                    let layer_params = weights.checked_add(filters).ok_or_else(|| overflow("filters", "parameter count".to_string()))?;
+                    let layer_flops =
+                        (out as u64).checked_mul(weights as u64).and_then(|v| v.checked_mul(2)).ok_or_else(|| overflow("filters", format!("operations per window (2 x {out} x {weights})")))?;
                     params = params.checked_add(layer_params).ok_or_else(|| overflow("filters", "total parameter count".into()))?;
                     flops = flops.checked_add(layer_flops).ok_or_else(|| overflow("filters", "total operations per window".into()))?;
-                    LayerPlan::Conv(ConvPlan {
-                        in_time: time,
-                        in_channels: channels,
-                        out_time: out,
-                        filters,
-                        kernel,
-                        stride,
-                        pad_left,
-                        pad_right,
-                        activation,
-                    })
+                    LayerPlan::Conv(ConvPlan { in_time: time, in_channels: channels, out_time: out, filters, kernel, stride, pad_left, pad_right, activation })
                 }
-                (Layer::Conv1d { .. }, Shape::Flat(_)) => {
-                    return Err(err(at, "type", "conv1d needs a [time, channels] input, found a flat vector".into()))
-                }
-                (Layer::Flatten, Shape::Seq { time, channels }) => LayerPlan::Flatten {
-                    len: time.checked_mul(channels).ok_or_else(|| overflow("type", format!("flatten of {time} x {channels}")))?,
-                },
+                (Layer::Conv1d { .. }, Shape::Flat(_)) => return Err(err(at, "type", "conv1d needs a [time, channels] input, found a flat vector".into())),
+                (Layer::Flatten, Shape::Seq { time, channels }) => LayerPlan::Flatten { len: time.checked_mul(channels).ok_or_else(|| overflow("type", format!("flatten of {time} x {channels}")))? },
                 (Layer::Flatten, Shape::Flat(len)) => LayerPlan::Flatten { len },
                 (Layer::Dense { units, activation }, Shape::Flat(inputs)) => {
                     if units == 0 {
                         return Err(err(at, "units", "must be >= 1, found 0".into()));
                     }
-                    let weights = inputs
-                        .checked_mul(units)
-                        .ok_or_else(|| overflow("units", format!("weight [{inputs}, {units}] element count")))?;
+                    let weights = inputs.checked_mul(units).ok_or_else(|| overflow("units", format!("weight [{inputs}, {units}] element count")))?;
                     let layer_params = weights.checked_add(units).ok_or_else(|| overflow("units", "parameter count".into()))?;
-                    let layer_flops = (weights as u64)
-                        .checked_mul(2)
-                        .ok_or_else(|| overflow("units", format!("operations per window (2 x {weights})")))?;
+                    let layer_flops = (weights as u64).checked_mul(2).ok_or_else(|| overflow("units", format!("operations per window (2 x {weights})")))?;
                     params = params.checked_add(layer_params).ok_or_else(|| overflow("units", "total parameter count".into()))?;
                     flops = flops.checked_add(layer_flops).ok_or_else(|| overflow("units", "total operations per window".into()))?;
                     LayerPlan::Dense(DensePlan { inputs, units, activation })
                 }
-                (Layer::Dense { .. }, Shape::Seq { .. }) => {
-                    return Err(err(at, "type", "dense needs a flat input: put a flatten layer before it".into()))
-                }
+                (Layer::Dense { .. }, Shape::Seq { .. }) => return Err(err(at, "type", "dense needs a flat input: put a flatten layer before it".into())),
                 (Layer::Dropout, _) => LayerPlan::Identity,
                 (Layer::Softmax, s) => {
                     if i + 1 != self.layers.len() {
@@ -302,11 +249,7 @@ impl ModelSpec {
         }
         match shape {
             Shape::Flat(n) if n == self.class_names.len() => Ok(plans),
-            Shape::Flat(n) => Err(err(
-                None,
-                "class_names",
-                format!("the network has {n} outputs but {} class names are given", self.class_names.len()),
-            )),
+            Shape::Flat(n) => Err(err(None, "class_names", format!("the network has {n} outputs but {} class names are given", self.class_names.len()))),
             Shape::Seq { .. } => Err(err(None, "layers", "the stack must end in a flat vector (add flatten/dense)".into())),
         }
     }
@@ -429,10 +372,7 @@ mod tests {
     fn table1_matches_the_paper() {
         let spec = ModelSpec::table1();
         let plan = spec.plan().unwrap();
-        let outs: Vec<usize> = plan
-            .iter()
-            .filter_map(|p| if let LayerPlan::Conv(c) = p { Some(c.out_time) } else { None })
-            .collect();
+        let outs: Vec<usize> = plan.iter().filter_map(|p| if let LayerPlan::Conv(c) = p { Some(c.out_time) } else { None }).collect();
         assert_eq!(outs, [100, 50, 25, 13, 7, 4]);
         let per_layer: Vec<usize> = plan.iter().map(LayerPlan::param_count).filter(|&n| n > 0).collect();
         assert_eq!(per_layer, [262656, 8389120, 4194816, 2097664, 1049088, 524800, 131136, 975]);

@@ -45,12 +45,7 @@ fn steady_state_runs_allocate_nothing() {
     }
     for (kernel, precision) in paths {
         for (threads, batch) in [(1usize, 1usize), (1, 4), (2, 1), (2, 4)] {
-            let cfg = SessionConfig {
-                threads,
-                max_batch: 4,
-                kernel,
-                precision,
-            };
+            let cfg = SessionConfig { threads, max_batch: 4, kernel, precision };
             let mut session = Session::try_new(Arc::clone(&model), cfg).unwrap();
             let threads_txt = format!("{kernel} {precision:?} {threads}");
             let threads_label = &threads_txt;

@@ -49,10 +49,7 @@ fn f32_raw(shape: Vec<usize>, fill: f32) -> Raw {
 /// A valid file's tensors and metadata, to break one thing at a time.
 fn parts(spec: &ModelSpec) -> (Vec<(String, Raw)>, HashMap<String, String>) {
     let tensors = expected_tensors(&spec.plan().unwrap()).into_iter().map(|(n, s)| (n, f32_raw(s, 0.01))).collect();
-    let meta = HashMap::from([
-        (META_FORMAT.to_string(), "1".to_string()),
-        (META_SPEC.to_string(), serde_json::to_string(spec).unwrap()),
-    ]);
+    let meta = HashMap::from([(META_FORMAT.to_string(), "1".to_string()), (META_SPEC.to_string(), serde_json::to_string(spec).unwrap())]);
     (tensors, meta)
 }
 
@@ -147,13 +144,7 @@ fn inconsistent_metadata() {
     // The spec says 5 filters, the tensors were made for 4.
     let (t, _) = parts(&small_spec());
     let mut other = small_spec();
-    other.layers[0] = emg_cnn::Layer::Conv1d {
-        filters: 5,
-        kernel: 3,
-        stride: 2,
-        padding: emg_cnn::Padding::Same,
-        activation: emg_cnn::Activation::Relu,
-    };
+    other.layers[0] = emg_cnn::Layer::Conv1d { filters: 5, kernel: 3, stride: 2, padding: emg_cnn::Padding::Same, activation: emg_cnn::Activation::Relu };
     let (_, m) = parts(&other);
     let msg = load_err(&write("inconsistent.safetensors", t, m));
     assert!(msg.ends_with("tensor layers.0.weight has shape [3, 2, 4], expected [3, 2, 5]"), "{msg}");
@@ -174,10 +165,7 @@ fn inconsistent_metadata() {
 }
 
 fn parts_unchecked(spec: &ModelSpec) -> ((), HashMap<String, String>) {
-    let meta = HashMap::from([
-        (META_FORMAT.to_string(), "1".to_string()),
-        (META_SPEC.to_string(), serde_json::to_string(spec).unwrap()),
-    ]);
+    let meta = HashMap::from([(META_FORMAT.to_string(), "1".to_string()), (META_SPEC.to_string(), serde_json::to_string(spec).unwrap())]);
     ((), meta)
 }
 

@@ -7,10 +7,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use emg_cnn::{
-    LoadError, LoadLimits, Model, ModelSpec, Session, SessionConfig, SessionError, DEFAULT_MAX_BYTES, MAX_THREADS, META_FORMAT,
-    META_SPEC,
-};
+use emg_cnn::{LoadError, LoadLimits, Model, ModelSpec, Session, SessionConfig, SessionError, DEFAULT_MAX_BYTES, MAX_THREADS, META_FORMAT, META_SPEC};
 
 const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/tiny.safetensors");
 
@@ -87,14 +84,7 @@ fn the_tiny_fixture_loads_and_its_footprint_is_small() {
 fn huge_tensor_shape_in_the_header_is_a_format_error() {
     // Shapes whose element count overflows, or does not match the few bytes present.
     let spec = small_spec(9, 3, serde_json::json!([{"type": "flatten"}, {"type": "dense", "units": 2}, {"type": "softmax"}]), 2);
-    for (i, shape) in [
-        serde_json::json!([1u64 << 40, 1u64 << 40]),
-        serde_json::json!([u64::MAX, 2]),
-        serde_json::json!([1u64 << 35, 2]),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (i, shape) in [serde_json::json!([1u64 << 40, 1u64 << 40]), serde_json::json!([u64::MAX, 2]), serde_json::json!([1u64 << 35, 2])].into_iter().enumerate() {
         let bytes = crafted(&spec, &[("layers.1.weight", shape, 54), ("layers.1.bias", serde_json::json!([2]), 2)], 0.1);
         let (e, msg) = load_err(&format!("hugeshape-{i}.safetensors"), &bytes, &LoadLimits::DEFAULT);
         assert!(matches!(e, LoadError::Format { .. }), "{msg}");
@@ -156,32 +146,17 @@ fn overflowing_specs_name_the_layer_and_field() {
         (small_spec(1 << 32, 1 << 32, flat.clone(), 2), "model: field `input`: time x channels overflows: 4294967296 x 4294967296"),
         // A convolution whose output (time x filters) overflows.
         (
-            small_spec(
-                1 << 33,
-                1,
-                serde_json::json!([{"type": "conv1d", "filters": 1u64 << 31, "kernel": 1, "stride": 1, "padding": "valid"}, {"type": "flatten"}, {"type": "dense", "units": 2}]),
-                2,
-            ),
+            small_spec(1 << 33, 1, serde_json::json!([{"type": "conv1d", "filters": 1u64 << 31, "kernel": 1, "stride": 1, "padding": "valid"}, {"type": "flatten"}, {"type": "dense", "units": 2}]), 2),
             "layer 0: field `filters`: ",
         ),
         // Weight element count overflows (kernel x in x filters).
         (
-            small_spec(
-                8,
-                1 << 32,
-                serde_json::json!([{"type": "conv1d", "filters": 1u64 << 32, "kernel": 1, "stride": 1, "padding": "same"}, {"type": "flatten"}, {"type": "dense", "units": 2}]),
-                2,
-            ),
+            small_spec(8, 1 << 32, serde_json::json!([{"type": "conv1d", "filters": 1u64 << 32, "kernel": 1, "stride": 1, "padding": "same"}, {"type": "flatten"}, {"type": "dense", "units": 2}]), 2),
             "layer 0: field `filters`: weight [1, 4294967296, 4294967296] element count overflows",
         ),
         // "same" padding span (out - 1) x stride + kernel overflows.
         (
-            small_spec(
-                8,
-                1,
-                serde_json::json!([{"type": "conv1d", "filters": 1, "kernel": u64::MAX, "stride": 1, "padding": "same"}, {"type": "flatten"}, {"type": "dense", "units": 2}]),
-                2,
-            ),
+            small_spec(8, 1, serde_json::json!([{"type": "conv1d", "filters": 1, "kernel": u64::MAX, "stride": 1, "padding": "same"}, {"type": "flatten"}, {"type": "dense", "units": 2}]), 2),
             "layer 0: field `kernel`: (output 8 - 1) x stride 1 + kernel 18446744073709551615 overflows",
         ),
         // Dense inputs x units overflows to a 0-element weight in release.
@@ -310,10 +285,7 @@ fn finite_weights_with_non_finite_outputs_are_refused_at_load() {
     // The same through from_tensors, which names <memory>.
     let model = Model::load(TINY).unwrap();
     let spec = model.spec().clone();
-    let big: Vec<Vec<f32>> = emg_cnn::expected_tensors(model.plan())
-        .iter()
-        .map(|(_, s)| vec![3e38f32; s.iter().product()])
-        .collect();
+    let big: Vec<Vec<f32>> = emg_cnn::expected_tensors(model.plan()).iter().map(|(_, s)| vec![3e38f32; s.iter().product()]).collect();
     let shapes: Vec<(String, Vec<usize>)> = emg_cnn::expected_tensors(model.plan());
     let e = Model::from_tensors(spec, |name| {
         let i = shapes.iter().position(|(n, _)| n == name)?;

@@ -4,26 +4,17 @@ mod reference;
 
 use std::sync::Arc;
 
-use emg_cnn::{
-    bias_name, weight_name, Activation, InputShape, Kernel, Layer, LayerPlan, Model, ModelSpec,
-    Padding, Precision, Session, SessionConfig, TensorRef,
-};
+use emg_cnn::{bias_name, weight_name, Activation, InputShape, Kernel, Layer, LayerPlan, Model, ModelSpec, Padding, Precision, Session, SessionConfig, TensorRef};
 use proptest::prelude::*;
 
 /// The f32 kernels this machine runs (faer always; AVX-512 where present).
 fn f32_kernels() -> Vec<Kernel> {
-    Kernel::available()
-        .into_iter()
-        .filter(|k| k.computes(Precision::F32))
-        .collect()
+    Kernel::available().into_iter().filter(|k| k.computes(Precision::F32)).collect()
 }
 
 /// The kernels here that compute bf16 only (AVX512_BF16, AMX).
 fn bf16_only_kernels() -> Vec<Kernel> {
-    Kernel::available()
-        .into_iter()
-        .filter(|k| k.computes(Precision::Bf16) && !k.computes(Precision::F32))
-        .collect()
+    Kernel::available().into_iter().filter(|k| k.computes(Precision::Bf16) && !k.computes(Precision::F32)).collect()
 }
 
 /// Every kernel this machine runs at bf16 precision (faer and AVX-512 emulate it).
@@ -37,12 +28,7 @@ fn int8_kernels() -> Vec<Kernel> {
 }
 
 fn config(threads: usize, max_batch: usize, kernel: Kernel, precision: Precision) -> SessionConfig {
-    SessionConfig {
-        threads,
-        max_batch,
-        kernel,
-        precision,
-    }
+    SessionConfig { threads, max_batch, kernel, precision }
 }
 
 /// Compares the engine's probabilities and the logits implied by them with the reference, on
@@ -50,22 +36,12 @@ fn config(threads: usize, max_batch: usize, kernel: Kernel, precision: Precision
 fn check(model: Model, batch: usize, threads: usize, seed: u64) -> Result<(), TestCaseError> {
     let model = Arc::new(model);
     for kernel in f32_kernels() {
-        check_kernel(
-            &model,
-            batch,
-            config(threads, batch, kernel, Precision::F32),
-            seed,
-        )?;
+        check_kernel(&model, batch, config(threads, batch, kernel, Precision::F32), seed)?;
     }
     Ok(())
 }
 
-fn check_kernel(
-    model: &Arc<Model>,
-    batch: usize,
-    cfg: SessionConfig,
-    seed: u64,
-) -> Result<(), TestCaseError> {
+fn check_kernel(model: &Arc<Model>, batch: usize, cfg: SessionConfig, seed: u64) -> Result<(), TestCaseError> {
     let model = Arc::clone(model);
     let n = model.window_len();
     let k = model.num_classes();
@@ -73,19 +49,13 @@ fn check_kernel(
     let input = reference::input(n * batch, seed);
     let mut out = vec![0.0f32; k * batch];
     let mut session = Session::try_new(Arc::clone(&model), cfg).unwrap();
-    assert_eq!(
-        (session.config().kernel, session.config().precision),
-        (cfg.kernel, cfg.precision)
-    );
+    assert_eq!((session.config().kernel, session.config().precision), (cfg.kernel, cfg.precision));
     session.run(&input, batch, &mut out).unwrap();
     for b in 0..batch {
         let (logits, probs) = reference::forward(&model, &input[b * n..(b + 1) * n]);
         let got = &out[b * k..(b + 1) * k];
         for (g, p) in got.iter().zip(&probs) {
-            prop_assert!(
-                (*g as f64 - p).abs() <= 1e-5,
-                "{cfg:?} window {b}: prob {g} vs reference {p}"
-            );
+            prop_assert!((*g as f64 - p).abs() <= 1e-5, "{cfg:?} window {b}: prob {g} vs reference {p}");
         }
         if has_softmax {
             // Logits are recovered up to a constant: compare log-prob differences to class 0.
@@ -94,19 +64,13 @@ fn check_kernel(
                 let g = (got[j] as f64).ln() - (got[0] as f64).ln();
                 let r = logits[j] - logits[0];
                 if got[j] > 1e-30 && got[0] > 1e-30 {
-                    prop_assert!(
-                        (g - r).abs() <= 1e-4 * scale,
-                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r} (scale {scale})"
-                    );
+                    prop_assert!((g - r).abs() <= 1e-4 * scale, "{cfg:?} window {b} class {j}: logit diff {g} vs {r} (scale {scale})");
                 }
             }
         } else {
             let scale = logits.iter().map(|v| v.abs()).fold(1e-3, f64::max);
             for (g, r) in got.iter().zip(&logits) {
-                prop_assert!(
-                    (*g as f64 - r).abs() <= 1e-4 * scale,
-                    "{cfg:?} window {b}: output {g} vs {r}"
-                );
+                prop_assert!((*g as f64 - r).abs() <= 1e-4 * scale, "{cfg:?} window {b}: output {g} vs {r}");
             }
         }
     }
@@ -125,12 +89,7 @@ fn table1_matches_reference_batch1_and_batch2_two_threads() {
 /// `forward_int8_bound`): the rigorous worst case (probabilities and logit differences), and
 /// logit differences within 6 of the propagated standard deviations. Returns the largest error
 /// / (6 sigma) ratio seen.
-fn check_bf16(
-    model: &Arc<Model>,
-    batch: usize,
-    cfg: SessionConfig,
-    seed: u64,
-) -> Result<f64, TestCaseError> {
+fn check_bf16(model: &Arc<Model>, batch: usize, cfg: SessionConfig, seed: u64) -> Result<f64, TestCaseError> {
     check_bf16_on(model, &reference::input(model.window_len() * batch, seed), batch, cfg)
 }
 
@@ -142,36 +101,22 @@ fn check_bf16_on(model: &Arc<Model>, input: &[f32], batch: usize, cfg: SessionCo
     let mut out = vec![0.0f32; k * batch];
     let mut session = Session::try_new(Arc::clone(model), cfg).unwrap();
     let int8 = cfg.precision == Precision::Int8;
-    assert_eq!(
-        (session.config().kernel, session.config().precision),
-        (cfg.kernel, if int8 { Precision::Int8 } else { Precision::Bf16 })
-    );
+    assert_eq!((session.config().kernel, session.config().precision), (cfg.kernel, if int8 { Precision::Int8 } else { Precision::Bf16 }));
     // The layers the engine quantizes are the ones the reference quantizes (and some are).
-    let expected: Vec<usize> = if int8 {
-        reference::int8_layers(model).iter().enumerate().filter(|(_, q)| **q).map(|(i, _)| i).collect()
-    } else {
-        Vec::new()
-    };
+    let expected: Vec<usize> = if int8 { reference::int8_layers(model).iter().enumerate().filter(|(_, q)| **q).map(|(i, _)| i).collect() } else { Vec::new() };
     prop_assert_eq!(session.int8_layers(), expected.clone());
     prop_assert!(!int8 || !expected.is_empty(), "{cfg:?}: no layer of this model is int8");
     session.run(input, batch, &mut out).unwrap();
     let mut worst = 0.0f64;
     for b in 0..batch {
         let window = &input[b * n..(b + 1) * n];
-        let (logits, probs, logit_err, prob_err, sigma) = if int8 {
-            reference::forward_int8_bound(model, window)
-        } else {
-            reference::forward_bf16_bound(model, window)
-        };
+        let (logits, probs, logit_err, prob_err, sigma) = if int8 { reference::forward_int8_bound(model, window) } else { reference::forward_bf16_bound(model, window) };
         let got = &out[b * k..(b + 1) * k];
         for ((g, p), e) in got.iter().zip(&probs).zip(&prob_err) {
             // f32 output rounding and softmax arithmetic on top of the bound.
             let bound = e + 2e-6 * p.abs().max(1e-3) + 1e-30;
             let d = (*g as f64 - p).abs();
-            prop_assert!(
-                d <= bound,
-                "{cfg:?} window {b}: output {g} vs reference {p}, bound {bound}"
-            );
+            prop_assert!(d <= bound, "{cfg:?} window {b}: output {g} vs reference {p}, bound {bound}");
         }
         if has_softmax {
             let l = logit_err.iter().cloned().fold(0.0, f64::max);
@@ -180,18 +125,11 @@ fn check_bf16_on(model: &Arc<Model>, input: &[f32], batch: usize, cfg: SessionCo
                     let g = (got[j] as f64).ln() - (got[0] as f64).ln();
                     let r = logits[j] - logits[0];
                     let bound = 2.0 * l + 1e-5 * (1.0 + r.abs());
-                    prop_assert!(
-                        (g - r).abs() <= bound,
-                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, bound {bound}"
-                    );
+                    prop_assert!((g - r).abs() <= bound, "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, bound {bound}");
                     // f32 softmax / log round trip: a few ulps of the logit scale.
-                    let six = 6.0 * (sigma[j] * sigma[j] + sigma[0] * sigma[0]).sqrt()
-                        + 1e-5 * (1.0 + r.abs());
+                    let six = 6.0 * (sigma[j] * sigma[j] + sigma[0] * sigma[0]).sqrt() + 1e-5 * (1.0 + r.abs());
                     worst = worst.max((g - r).abs() / six);
-                    prop_assert!(
-                        (g - r).abs() <= six,
-                        "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, 6 sigma {six}"
-                    );
+                    prop_assert!((g - r).abs() <= six, "{cfg:?} window {b} class {j}: logit diff {g} vs {r}, 6 sigma {six}");
                 }
             }
         }
@@ -207,33 +145,18 @@ fn he_table1(seed: u64) -> Model {
     let mut tensors = std::collections::HashMap::new();
     for (i, p) in plan.iter().enumerate() {
         let (shape, fan_in, n) = match p {
-            LayerPlan::Conv(c) => (
-                c.weight_shape().to_vec(),
-                c.kernel * c.in_channels,
-                c.filters,
-            ),
+            LayerPlan::Conv(c) => (c.weight_shape().to_vec(), c.kernel * c.in_channels, c.filters),
             LayerPlan::Dense(d) => (vec![d.inputs, d.units], d.inputs, d.units),
             _ => continue,
         };
         let len: usize = shape.iter().product();
         let limit = (6.0 / fan_in as f64).sqrt() as f32;
-        let w: Vec<f32> = reference::input(len, seed ^ (i as u64 * 7919))
-            .iter()
-            .map(|v| v * limit)
-            .collect();
-        let b: Vec<f32> = reference::input(n, seed ^ (i as u64 * 104729))
-            .iter()
-            .map(|v| v * 0.01)
-            .collect();
+        let w: Vec<f32> = reference::input(len, seed ^ (i as u64 * 7919)).iter().map(|v| v * limit).collect();
+        let b: Vec<f32> = reference::input(n, seed ^ (i as u64 * 104729)).iter().map(|v| v * 0.01).collect();
         tensors.insert(weight_name(i), (shape, w));
         tensors.insert(bias_name(i), (vec![n], b));
     }
-    Model::from_tensors(spec, |name| {
-        tensors
-            .get(name)
-            .map(|(s, d)| TensorRef { shape: s, data: d })
-    })
-    .unwrap()
+    Model::from_tensors(spec, |name| tensors.get(name).map(|(s, d)| TensorRef { shape: s, data: d })).unwrap()
 }
 
 #[test]
@@ -264,10 +187,7 @@ fn table1_f32_kernels_give_the_same_bits_on_1_and_2_threads() {
         let mut outs = Vec::new();
         for threads in [1, 2] {
             let mut out = [0.0f32; 15];
-            Session::try_new(Arc::clone(&model), config(threads, 1, kernel, precision))
-                .unwrap()
-                .run_one(&input, &mut out)
-                .unwrap();
+            Session::try_new(Arc::clone(&model), config(threads, 1, kernel, precision)).unwrap().run_one(&input, &mut out).unwrap();
             outs.push(out);
         }
         assert_eq!(outs[0], outs[1], "{kernel}: 1 vs 2 threads");
@@ -286,10 +206,7 @@ fn avx2_and_avx512_kernels_give_the_same_bits() {
     for precision in [Precision::F32, Precision::Bf16] {
         let run = |kernel| {
             let mut out = [0.0f32; 30];
-            Session::try_new(Arc::clone(&model), config(2, 2, kernel, precision))
-                .unwrap()
-                .run(&input, 2, &mut out)
-                .unwrap();
+            Session::try_new(Arc::clone(&model), config(2, 2, kernel, precision)).unwrap().run(&input, 2, &mut out).unwrap();
             out
         };
         assert_eq!(run(Kernel::Avx2F32), run(Kernel::Avx512F32), "{precision:?}");
@@ -303,8 +220,7 @@ fn table1_bf16_within_derived_bound_every_kernel() {
     for kernel in bf16_kernels() {
         for threads in [1, 2] {
             for (name, m) in [("he", &he), ("glorot", &glorot)] {
-                let worst =
-                    check_bf16(m, 2, config(threads, 2, kernel, Precision::Bf16), 13).unwrap();
+                let worst = check_bf16(m, 2, config(threads, 2, kernel, Precision::Bf16), 13).unwrap();
                 println!("bf16 {kernel} {threads} thread(s) {name}: largest logit error / (6 sigma) {worst:.3}");
             }
         }
@@ -386,19 +302,13 @@ fn bf16_kernels_match_emulated_bf16_closely() {
     let input = reference::input(model.window_len(), 3);
     let run = |kernel| {
         let mut out = [0.0f32; 15];
-        Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::Bf16))
-            .unwrap()
-            .run_one(&input, &mut out)
-            .unwrap();
+        Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::Bf16)).unwrap().run_one(&input, &mut out).unwrap();
         out
     };
     let emulated = run(Kernel::Faer);
     for kernel in bf16_only_kernels() {
         for (a, b) in run(kernel).iter().zip(&emulated) {
-            assert!(
-                (a - b).abs() <= 1e-2 * a.abs().max(b.abs()).max(1e-3),
-                "{kernel} {a} vs emulated {b}"
-            );
+            assert!((a - b).abs() <= 1e-2 * a.abs().max(b.abs()).max(1e-3), "{kernel} {a} vs emulated {b}");
         }
     }
 }
@@ -412,10 +322,7 @@ fn kernels_resolve_and_refuse() {
         assert!(matches!(e, emg_cnn::SessionError::Kernel { .. }), "{e}");
     }
     // Session::new falls back to a kernel that runs.
-    let s = Session::new(
-        Arc::clone(&model),
-        config(1, 1, Kernel::AmxBf16, Precision::F32),
-    );
+    let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::AmxBf16, Precision::F32));
     assert_eq!(s.config().precision, Precision::F32);
     assert_ne!(s.config().kernel, Kernel::AmxBf16);
     // Defaults: f32, a resolved kernel.
@@ -424,16 +331,10 @@ fn kernels_resolve_and_refuse() {
     assert_ne!(s.config().kernel, Kernel::Auto);
     // Precision::Auto is bf16 exactly where an AVX-512 kernel runs (AMX, AVX512_BF16, or
     // AVX-512F with bf16 weights); f32 on faer; on AMX where it runs.
-    let s = Session::new(
-        Arc::clone(&model),
-        config(1, 1, Kernel::Auto, Precision::Auto),
-    );
+    let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Auto));
     let amx = Kernel::AmxBf16.is_supported();
     let bf16_cpu = amx || Kernel::Avx512Bf16.is_supported() || Kernel::Avx512F32.is_supported();
-    assert_eq!(
-        s.config().precision,
-        if bf16_cpu { Precision::Bf16 } else { Precision::F32 }
-    );
+    assert_eq!(s.config().precision, if bf16_cpu { Precision::Bf16 } else { Precision::F32 });
     // Which kernel `Auto` takes (unless EMG_CNN_KERNEL steers it, as when the suite is run
     // with a forced path).
     let steered = std::env::var(emg_cnn::KERNEL_ENV).is_ok();
@@ -502,48 +403,25 @@ fn table1_batch_equals_single_windows() {
     let n = model.window_len();
     let input = reference::input(n * 4, 9);
     let mut batched = vec![0.0f32; 15 * 4];
-    Session::new(
-        Arc::clone(&model),
-        SessionConfig {
-            threads: 1,
-            max_batch: 4,
-            ..Default::default()
-        },
-    )
-    .run(&input, 4, &mut batched)
-    .unwrap();
+    Session::new(Arc::clone(&model), SessionConfig { threads: 1, max_batch: 4, ..Default::default() }).run(&input, 4, &mut batched).unwrap();
     let mut one = Session::new(model, SessionConfig::default());
     for b in 0..4 {
         let mut out = [0.0f32; 15];
         one.run_one(&input[b * n..(b + 1) * n], &mut out).unwrap();
         for (a, c) in out.iter().zip(&batched[b * 15..(b + 1) * 15]) {
-            assert!(
-                (a - c).abs() <= 1e-6,
-                "window {b}: single {a} vs batched {c}"
-            );
+            assert!((a - c).abs() <= 1e-6, "window {b}: single {a} vs batched {c}");
         }
     }
 }
 
 fn arb_conv() -> impl Strategy<Value = Layer> {
-    (
-        1usize..12,
-        1usize..9,
-        1usize..4,
-        prop::bool::ANY,
-        prop::bool::ANY,
-    )
-        .prop_map(|(filters, kernel, stride, same, relu)| Layer::Conv1d {
-            filters,
-            kernel,
-            stride,
-            padding: if same { Padding::Same } else { Padding::Valid },
-            activation: if relu {
-                Activation::Relu
-            } else {
-                Activation::None
-            },
-        })
+    (1usize..12, 1usize..9, 1usize..4, prop::bool::ANY, prop::bool::ANY).prop_map(|(filters, kernel, stride, same, relu)| Layer::Conv1d {
+        filters,
+        kernel,
+        stride,
+        padding: if same { Padding::Same } else { Padding::Valid },
+        activation: if relu { Activation::Relu } else { Activation::None },
+    })
 }
 
 prop_compose! {
@@ -609,13 +487,7 @@ fn wide_odd_shapes_match_reference_on_every_kernel() {
             sample_rate_hz: 200.0,
             units: "mV".into(),
             class_names: (0..5).map(|i| format!("c{i}")).collect(),
-            layers: vec![
-                conv(filters1, 37, 1, Padding::Same),
-                conv(filters2, 7, 3, Padding::Valid),
-                Layer::Flatten,
-                Layer::Dense { units: 5, activation: Activation::None },
-                Layer::Softmax,
-            ],
+            layers: vec![conv(filters1, 37, 1, Padding::Same), conv(filters2, 7, 3, Padding::Valid), Layer::Flatten, Layer::Dense { units: 5, activation: Activation::None }, Layer::Softmax],
         };
         let model = Arc::new(Model::random(spec, 9).unwrap());
         for threads in [1, 2] {

@@ -128,10 +128,7 @@ fn gamma(n: usize) -> f64 {
 ///
 /// Returns (logits, output, logit error bound, output error bound, logit standard deviation),
 /// each per class.
-pub fn forward_bf16_bound(
-    model: &Model,
-    window: &[f32],
-) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+pub fn forward_bf16_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     forward_bound(model, window, &vec![false; model.plan().len()])
 }
 
@@ -163,18 +160,11 @@ pub fn int8_layers(model: &Model) -> Vec<bool> {
 /// a^2 / 12), and their weights to int8 with one scale per filter, `s = max |w| / 127` (|error|
 /// <= s / 2, variance s^2 / 12); the i32 sums are exact, the scaling back a few f32 roundings.
 /// Every other convolution is bf16, as above.
-pub fn forward_int8_bound(
-    model: &Model,
-    window: &[f32],
-) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+pub fn forward_int8_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     forward_bound(model, window, &int8_layers(model))
 }
 
-fn forward_bound(
-    model: &Model,
-    window: &[f32],
-    int8: &[bool],
-) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+fn forward_bound(model: &Model, window: &[f32], int8: &[bool]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let u3 = U_BF16 * U_BF16 / 3.0;
     let f3 = (1.0f64 / 16_777_216.0).powi(2) / 3.0;
     let u = U_BF16;
@@ -252,16 +242,8 @@ fn forward_bound(
             LayerPlan::Conv(cv) => {
                 let w = model.tensor(&weight_name(i)).unwrap();
                 let b = model.tensor(&bias_name(i)).unwrap();
-                let er: Vec<f64> = x
-                    .iter()
-                    .zip(&e)
-                    .map(|(xv, ev)| ev + u * (xv.abs() + ev))
-                    .collect();
-                let vr: Vec<f64> = x
-                    .iter()
-                    .zip(&var)
-                    .map(|(xv, vv)| vv + u3 * (xv * xv + vv))
-                    .collect();
+                let er: Vec<f64> = x.iter().zip(&e).map(|(xv, ev)| ev + u * (xv.abs() + ev)).collect();
+                let vr: Vec<f64> = x.iter().zip(&var).map(|(xv, vv)| vv + u3 * (xv * xv + vv)).collect();
                 let mut vy = vec![0.0f64; cv.out_time * cv.filters];
                 let mut mag = vec![0.0f64; cv.filters];
                 let g = gamma(cv.kernel * cv.in_channels + 2);
@@ -284,8 +266,7 @@ fn forward_bound(
                         for ci in 0..c {
                             let at = pos as usize * c + ci;
                             let (xv, ev) = (x[at], er[at]);
-                            let coef =
-                                (1.0 + u) * ev + u * xv.abs() + g * (1.0 + u) * (xv.abs() + ev);
+                            let coef = (1.0 + u) * ev + u * xv.abs() + g * (1.0 + u) * (xv.abs() + ev);
                             let vcoef = vr[at] * (1.0 + u) * (1.0 + u) + u3 * xv * xv;
                             let row = &w[(k * cv.in_channels + ci) * cv.filters..][..cv.filters];
                             for (f, wv) in row.iter().enumerate() {
@@ -362,11 +343,5 @@ fn forward_bound(
         logit_err = e.clone();
         logit_var = var.clone();
     }
-    (
-        logits,
-        x,
-        logit_err,
-        e,
-        logit_var.iter().map(|v| v.sqrt()).collect(),
-    )
+    (logits, x, logit_err, e, logit_var.iter().map(|v| v.sqrt()).collect())
 }

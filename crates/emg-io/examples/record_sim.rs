@@ -40,11 +40,7 @@ fn run() -> Result<(), Box<dyn std::error::Error>> {
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
-    let cfg = SimConfig {
-        subject_seed: subject,
-        schedule: Schedule::Paper { reps, hold_s: seconds / 15.0, rest_s: 0.0 },
-        ..SimConfig::default()
-    };
+    let cfg = SimConfig { subject_seed: subject, schedule: Schedule::Paper { reps, hold_s: seconds / 15.0, rest_s: 0.0 }, ..SimConfig::default() };
     let cfg = SimConfig { session_seed: session.unwrap_or(cfg.session_seed), ..cfg };
     let session_seed = cfg.session_seed;
     let mut sim = Simulator::new(cfg)?;

@@ -7,19 +7,28 @@ use emg_io::sim::{Schedule, SimConfig, Simulator, GESTURES};
 use emg_io::Source;
 
 const NAMES: [&str; 15] = [
-    "Thumb", "Index", "Middle", "Ring", "Little", "Thumb-Index", "Thumb-Middle", "Thumb-Ring", "Thumb-Little",
-    "Hand Close", "Index-Middle", "Middle-Ring", "Ring-Little", "Index-Middle-Ring", "Middle-Ring-Little",
+    "Thumb",
+    "Index",
+    "Middle",
+    "Ring",
+    "Little",
+    "Thumb-Index",
+    "Thumb-Middle",
+    "Thumb-Ring",
+    "Thumb-Little",
+    "Hand Close",
+    "Index-Middle",
+    "Middle-Ring",
+    "Ring-Little",
+    "Index-Middle-Ring",
+    "Middle-Ring-Little",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seeds: Vec<u64> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
     let seeds = if seeds.is_empty() { vec![1, 2] } else { seeds };
     for subject in seeds {
-        let cfg = SimConfig {
-            subject_seed: subject,
-            schedule: Schedule::Paper { reps: 1, hold_s: 4.0, rest_s: 2.0 },
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { subject_seed: subject, schedule: Schedule::Paper { reps: 1, hold_s: 4.0, rest_s: 2.0 }, ..SimConfig::default() };
         let mut sim = Simulator::new(cfg)?;
         let c = sim.info().channels;
         let mut sums = vec![vec![0.0f64; c]; GESTURES + 1];

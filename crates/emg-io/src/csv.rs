@@ -110,12 +110,7 @@ fn read_text(path: &Path, limits: &crate::mcap_io::ReadLimits) -> Result<String,
     f.take(most.saturating_add(1)).read_to_end(&mut bytes).map_err(|e| e.to_string())?;
     if bytes.len() as u64 > most {
         let mb = crate::memory::mb;
-        return Err(format!(
-            "more than {}: with the samples parsed from it, more than the {} a read may take ({}); not read",
-            mb(most),
-            mb(limits.max_bytes),
-            limits.basis
-        ));
+        return Err(format!("more than {}: with the samples parsed from it, more than the {} a read may take ({}); not read", mb(most), mb(limits.max_bytes), limits.basis));
     }
     String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()))
 }
@@ -159,9 +154,7 @@ impl CsvSource {
             let fields: Vec<&str> = line.split(delim).collect();
             match width {
                 None => width = Some(fields.len()),
-                Some(w) if w != fields.len() => {
-                    return Err(CsvError::Columns { file: file.into(), line: lineno, found: fields.len(), expected: w })
-                }
+                Some(w) if w != fields.len() => return Err(CsvError::Columns { file: file.into(), line: lineno, found: fields.len(), expected: w }),
                 _ => {}
             }
             if opts.header && i == 0 {
@@ -197,13 +190,7 @@ impl CsvSource {
             return Err(CsvError::Empty { file: file.into() });
         }
         let channels = data.len() / kept_rows;
-        Ok(CsvSource {
-            info: StreamInfo { channels, sample_rate_hz: opts.sample_rate_hz / opts.decimate as f64, units: "mV".into() },
-            data,
-            label,
-            pos: 0,
-            whole,
-        })
+        Ok(CsvSource { info: StreamInfo { channels, sample_rate_hz: opts.sample_rate_hz / opts.decimate as f64, units: "mV".into() }, data, label, pos: 0, whole })
     }
 
     /// Whether every sample read was a whole number as written (as ADC counts are).

@@ -272,12 +272,19 @@ mod tests {
     }
 
     fn opts(pattern: &str) -> ImportOptions {
-        ImportOptions { format: TrialFormat::Csv(CsvOptions { sample_rate_hz: 200.0, ..CsvOptions::default() }), pattern: TrialPattern::new(pattern, &[]).unwrap(), classes: 15, subject: None, write: WriteOptions::default() }
+        ImportOptions {
+            format: TrialFormat::Csv(CsvOptions { sample_rate_hz: 200.0, ..CsvOptions::default() }),
+            pattern: TrialPattern::new(pattern, &[]).unwrap(),
+            classes: 15,
+            subject: None,
+            write: WriteOptions::default(),
+        }
     }
 
     #[test]
     fn trials_become_one_labelled_session_in_protocol_order() {
-        let d = dir("ok", &[("S1_G2_R1.csv", trial(30, 3, 0.1)), ("S1_G0_R1.csv", trial(25, 3, 0.2)), ("S1_G0_R2.csv", trial(10, 3, 0.3)), ("S2_G0_R1.csv", trial(5, 3, 0.4)), ("notes.txt", "x".into())]);
+        let d =
+            dir("ok", &[("S1_G2_R1.csv", trial(30, 3, 0.1)), ("S1_G0_R1.csv", trial(25, 3, 0.2)), ("S1_G0_R2.csv", trial(10, 3, 0.3)), ("S2_G0_R1.csv", trial(5, 3, 0.4)), ("notes.txt", "x".into())]);
         let out = d.join("s.mcap");
         let mut o = opts("S{subject}_G{class}_R{rep}.csv");
         o.subject = Some(1);
@@ -344,7 +351,8 @@ mod tests {
         let units = InputUnits::parse("counts", Some(0.01)).unwrap();
         let bin = crate::binary::BinaryOptions { dtype: Dtype::I16, big_endian: false, channels: 2, layout: Layout::Frames, sample_rate_hz: 200.0, decimate: 1, scale_to_mv: units.scale_to_mv() };
         let names: Vec<String> = (0..7).map(|c| format!("g{c}")).collect();
-        let o = ImportOptions { format: TrialFormat::Binary(bin.clone()), pattern, classes: 7, subject: None, write: WriteOptions { class_names: names, input_units: units, ..WriteOptions::default() } };
+        let o =
+            ImportOptions { format: TrialFormat::Binary(bin.clone()), pattern, classes: 7, subject: None, write: WriteOptions { class_names: names, input_units: units, ..WriteOptions::default() } };
         let out = d.join("s.mcap");
         let r = import_csv(&d, &out, &o).unwrap();
         assert_eq!(r.trials.len(), 28);
@@ -356,7 +364,11 @@ mod tests {
         let first = s.raw().next().unwrap();
         assert_eq!(first.data[..3], [0.0, 0.01, 0.02], "counts x 0.01 mV");
         // The same files said to be mV: whole numbers in mV are counts under the wrong name.
-        let mv = ImportOptions { format: TrialFormat::Binary(crate::binary::BinaryOptions { scale_to_mv: 1.0, ..bin }), write: WriteOptions { input_units: InputUnits::Millivolts, ..o.write.clone() }, ..o.clone() };
+        let mv = ImportOptions {
+            format: TrialFormat::Binary(crate::binary::BinaryOptions { scale_to_mv: 1.0, ..bin }),
+            write: WriteOptions { input_units: InputUnits::Millivolts, ..o.write.clone() },
+            ..o.clone()
+        };
         let _ = std::fs::remove_file(&out);
         let e = import_csv(&d, &out, &mv).unwrap_err().to_string();
         assert!(e.contains("classe_0.dat: the file: every sample is a whole number") && e.contains("the units are mV"), "{e}");

@@ -69,8 +69,8 @@ pub mod pacing;
 pub mod session_desc;
 pub mod session_write;
 pub mod sim;
-pub mod units;
 mod stream;
+pub mod units;
 mod window;
 
 pub use stream::{Chunk, Continuity, Label, SequenceCheck, Source, StreamInfo};

@@ -95,7 +95,9 @@ pub enum LslError {
         timeout_s: f64,
     },
     /// More than one stream matched: which one is read would depend on which answered first.
-    #[error("LSL streams with {query}: {count} answer ({streams}); the daemon would read whichever answered first, so it reads none: name one by source.lsl.source_id (or a name or type only it has)")]
+    #[error(
+        "LSL streams with {query}: {count} answer ({streams}); the daemon would read whichever answered first, so it reads none: name one by source.lsl.source_id (or a name or type only it has)"
+    )]
     Ambiguous {
         /// What was asked for.
         query: String,
@@ -386,10 +388,7 @@ pub struct LslQuery {
 
 impl LslQuery {
     fn props(&self) -> Vec<(&'static str, &str)> {
-        [("name", &self.name), ("type", &self.stream_type), ("source_id", &self.source_id), ("hostname", &self.hostname)]
-            .into_iter()
-            .filter_map(|(k, v)| v.as_deref().map(|v| (k, v)))
-            .collect()
+        [("name", &self.name), ("type", &self.stream_type), ("source_id", &self.source_id), ("hostname", &self.hostname)].into_iter().filter_map(|(k, v)| v.as_deref().map(|v| (k, v))).collect()
     }
 
     /// This query narrowed to `info`'s host, and its source id where it has one: a lost stream
@@ -399,11 +398,7 @@ impl LslQuery {
         // A value an XPath predicate cannot quote is not pinned (it would make every
         // reconnection fail); nor is an empty one.
         let usable = |v: String| (!v.is_empty() && !v.contains('\'')).then_some(v);
-        LslQuery {
-            source_id: self.source_id.clone().or_else(|| usable(info.source_id())),
-            hostname: self.hostname.clone().or_else(|| usable(info.hostname())),
-            ..self.clone()
-        }
+        LslQuery { source_id: self.source_id.clone().or_else(|| usable(info.source_id())), hostname: self.hostname.clone().or_else(|| usable(info.hostname())), ..self.clone() }
     }
 }
 

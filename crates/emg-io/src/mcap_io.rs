@@ -743,19 +743,12 @@ fn decompress(record: &[u8], h: &ChunkHeader<'_>) -> Result<Vec<u8>, String> {
     let compressed = h.records.len() as u64;
     let most = believable_size(h);
     if h.uncompressed_size > most {
-        return Err(format!(
-            "chunk record: uncompressed_size {} is not believable for {compressed} bytes of {} (at most {most} accepted)",
-            h.uncompressed_size, h.compression
-        ));
+        return Err(format!("chunk record: uncompressed_size {} is not believable for {compressed} bytes of {} (at most {most} accepted)", h.uncompressed_size, h.compression));
     }
     // Both sizes were checked against the bytes present and the bounds above.
     let size = h.uncompressed_size as usize;
     let limit = size.max(h.records.len()).saturating_add(1 << 16);
-    let opts = LinearReaderOptions::default()
-        .with_skip_start_magic(true)
-        .with_skip_end_magic(true)
-        .with_prevalidate_chunk_crcs(true)
-        .with_record_length_limit(limit);
+    let opts = LinearReaderOptions::default().with_skip_start_magic(true).with_skip_end_magic(true).with_prevalidate_chunk_crcs(true).with_record_length_limit(limit);
     let mut reader = LinearReader::new_with_options(opts);
     let mut out = Vec::with_capacity(size);
     let mut input = record;
@@ -910,13 +903,7 @@ impl<'a> Reader<'a> {
     fn hold(&mut self, bytes: u64, keep: bool, what: impl FnOnce() -> String) -> Result<(), McapIoError> {
         let needed = self.held.saturating_add(bytes);
         if needed > self.limits.max_bytes {
-            return Err(McapIoError::TooLarge {
-                file: self.file.to_owned(),
-                needed,
-                allowed: self.limits.max_bytes,
-                what: what(),
-                basis: self.limits.basis.clone(),
-            });
+            return Err(McapIoError::TooLarge { file: self.file.to_owned(), needed, allowed: self.limits.max_bytes, what: what(), basis: self.limits.basis.clone() });
         }
         if keep {
             self.held = needed;
@@ -1016,11 +1003,7 @@ impl<'a> Reader<'a> {
                 if torn && next.is_none() {
                     return Ok(End { readable, finished: false });
                 }
-                let why = format!(
-                    "{} record length {record_len} runs past the end of the file ({body_left} bytes left); {}",
-                    op_name(opcode),
-                    self.skipped(p, next)
-                );
+                let why = format!("{} record length {record_len} runs past the end of the file ({body_left} bytes left); {}", op_name(opcode), self.skipped(p, next));
                 self.damage(p, why);
                 match next {
                     Some(q) => {
@@ -1088,8 +1071,7 @@ impl<'a> Reader<'a> {
         if let Ok((start, offsets, _, ())) = fields {
             // The summary offsets, when named, start with a summary offset record inside the
             // summary (also uncovered by a zero CRC).
-            let offsets_ok = offsets == 0
-                || usize::try_from(offsets).is_ok_and(|o| o >= start as usize && o < p && buf.get(o) == Some(&op::SUMMARY_OFFSET));
+            let offsets_ok = offsets == 0 || usize::try_from(offsets).is_ok_and(|o| o >= start as usize && o < p && buf.get(o) == Some(&op::SUMMARY_OFFSET));
             let why = match self.data_end {
                 None => Some("footer: no data end record before it".to_string()),
                 Some(e) if start == 0 && e != p => Some(format!("footer: no summary (summary_start 0), yet {} bytes lie between the data end record and the footer", p - e)),
@@ -1272,12 +1254,7 @@ impl<'a> Reader<'a> {
             }
         };
         if name != CHANNELS[k].1 || ch.encoding != "json" {
-            return Err(McapIoError::Schema {
-                file: self.file.to_owned(),
-                topic: ch.topic.clone(),
-                found: format!("{name} ({})", ch.encoding),
-                expected: CHANNELS[k].1.into(),
-            });
+            return Err(McapIoError::Schema { file: self.file.to_owned(), topic: ch.topic.clone(), found: format!("{name} ({})", ch.encoding), expected: CHANNELS[k].1.into() });
         }
         self.topics.insert(id, Some(k));
         Ok(Some(Some(k)))
@@ -1323,13 +1300,8 @@ impl<'a> Reader<'a> {
             };
             self.damage(offset, why);
         }
-        let recovery = Recovery {
-            file_bytes: self.buf.len() as u64,
-            readable_bytes: end.readable as u64,
-            complete: end.finished && self.damaged.is_empty(),
-            finished: end.finished,
-            damaged: self.damaged,
-        };
+        let recovery =
+            Recovery { file_bytes: self.buf.len() as u64, readable_bytes: end.readable as u64, complete: end.finished && self.damaged.is_empty(), finished: end.finished, damaged: self.damaged };
         Ok(Session { messages, metadata: self.metadata, recovery })
     }
 }

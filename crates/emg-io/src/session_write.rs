@@ -49,7 +49,14 @@ pub struct WriteOptions {
 
 impl Default for WriteOptions {
     fn default() -> Self {
-        WriteOptions { chunk_frames: 20, compression: Compression::Zstd, class_names: Vec::new(), source: "emg_io::session_write".into(), metadata: BTreeMap::new(), input_units: InputUnits::Millivolts }
+        WriteOptions {
+            chunk_frames: 20,
+            compression: Compression::Zstd,
+            class_names: Vec::new(),
+            source: "emg_io::session_write".into(),
+            metadata: BTreeMap::new(),
+            input_units: InputUnits::Millivolts,
+        }
     }
 }
 
@@ -306,7 +313,8 @@ mod tests {
         let data: Vec<f32> = raw[..3].iter().flat_map(|r| r.data.clone()).collect();
         assert_eq!(data, a);
         assert!(raw[..3].iter().all(|r| r.labels.iter().all(|l| *l == 1)) && raw[3..].iter().all(|r| r.labels.iter().all(|l| *l == -1)));
-        let events: Vec<(String, String, Option<i32>)> = s.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { Some((e.kind.clone(), e.detail.clone(), e.label)) } else { None }).collect();
+        let events: Vec<(String, String, Option<i32>)> =
+            s.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { Some((e.kind.clone(), e.detail.clone(), e.label)) } else { None }).collect();
         assert_eq!(events[0], ("trial".into(), "rep 1, a.csv".into(), Some(1)));
         assert_eq!(events[1], ("label".into(), "thumb".into(), Some(1)));
         assert_eq!(events[2], ("trial".into(), "rep 2, b.csv".into(), Some(2)));
@@ -319,7 +327,17 @@ mod tests {
         let p = tmp("reps.mcap");
         let data = vec![0.01f32; 60 * 3];
         let labels: Vec<Label> = (0..60).map(|i| if i < 20 { None } else { Some(4) }).collect();
-        let reps: Vec<Option<u32>> = (0..60).map(|i| if i < 20 { None } else if i < 40 { Some(0) } else { Some(1) }).collect();
+        let reps: Vec<Option<u32>> = (0..60)
+            .map(|i| {
+                if i < 20 {
+                    None
+                } else if i < 40 {
+                    Some(0)
+                } else {
+                    Some(1)
+                }
+            })
+            .collect();
         let w = write_session(&p, &info(3), &data, &labels, Some(&reps), &WriteOptions::default()).unwrap();
         assert_eq!((w.frames, w.trials), (60, 2));
         let s = read_session(&p).unwrap();

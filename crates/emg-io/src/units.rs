@@ -70,7 +70,10 @@ impl InputUnits {
 
     /// The refusal for integer data in units that do not take them; `what` names the data.
     pub fn integer_refusal(self, what: &str) -> String {
-        format!("{what}: every sample is a whole number, as ADC counts are, but the units are {self}; say counts and the size of one count in mV, or write the values as {} with their fraction", self.name())
+        format!(
+            "{what}: every sample is a whole number, as ADC counts are, but the units are {self}; say counts and the size of one count in mV, or write the values as {} with their fraction",
+            self.name()
+        )
     }
 }
 

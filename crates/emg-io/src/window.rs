@@ -78,16 +78,7 @@ impl Windower {
         if channels == 0 {
             return Err(WindowError::NoChannels);
         }
-        Ok(Windower {
-            cfg,
-            channels,
-            buf: vec![0.0; 2 * cfg.window * channels],
-            seqs: vec![0; 2 * cfg.window],
-            pos: 0,
-            accepted: 0,
-            phase: 0,
-            emitted: 0,
-        })
+        Ok(Windower { cfg, channels, buf: vec![0.0; 2 * cfg.window * channels], seqs: vec![0; 2 * cfg.window], pos: 0, accepted: 0, phase: 0, emitted: 0 })
     }
 
     /// The configuration.
@@ -130,12 +121,7 @@ impl Windower {
         let start = p + 1;
         let index = self.emitted;
         self.emitted += 1;
-        Ok(Some(Window {
-            data: &self.buf[start * c..(start + w) * c],
-            first_seq: self.seqs[start],
-            last_seq: self.seqs[start + w - 1],
-            index,
-        }))
+        Ok(Some(Window { data: &self.buf[start * c..(start + w) * c], first_seq: self.seqs[start], last_seq: self.seqs[start + w - 1], index }))
     }
 }
 

@@ -140,10 +140,12 @@ fn contraction_power_is_in_the_emg_band_and_rest_shows_mains() {
     let (a, labels) = run(cfg);
     // Channel with the most power during "Hand Close" (gesture 9): its hold, skipping the ramp.
     let start = labels.iter().position(|l| *l == Some(9)).unwrap() + 400;
-    let e = (0..8).max_by(|&i, &j| {
-        let p = |e: usize| (start..start + 1024).map(|k| (a[k * 8 + e] as f64).powi(2)).sum::<f64>();
-        p(i).total_cmp(&p(j))
-    }).unwrap();
+    let e = (0..8)
+        .max_by(|&i, &j| {
+            let p = |e: usize| (start..start + 1024).map(|k| (a[k * 8 + e] as f64).powi(2)).sum::<f64>();
+            p(i).total_cmp(&p(j))
+        })
+        .unwrap();
     let x: Vec<f64> = (start..start + 1024).map(|k| a[k * 8 + e] as f64).collect();
     assert!(band_fraction(&x, 2000.0, 20.0, 450.0) > 0.9);
     // During rest the 50 Hz line stands out.

@@ -123,10 +123,7 @@ impl<const N: usize> EmgBoard<N> {
 
     /// The paper's board: eight ADS112C04 at 0x40..0x47, AIN0-AIN1 at gain 1, 2000 SPS, 660x.
     pub fn paper() -> EmgBoard<8> {
-        let ch = |i: u8| AdcChannel {
-            address: 0x40 + i,
-            config: ads112c04::Config::emg_2000sps(ads112c04::Mux::Ain0Ain1, ads112c04::Gain::G1),
-        };
+        let ch = |i: u8| AdcChannel { address: 0x40 + i, config: ads112c04::Config::emg_2000sps(ads112c04::Mux::Ain0Ain1, ads112c04::Gain::G1) };
         EmgBoard { channels: [ch(0), ch(1), ch(2), ch(3), ch(4), ch(5), ch(6), ch(7)], front_end_gain: 660.0 }
     }
 
@@ -178,10 +175,7 @@ impl PositionBoard {
     pub fn new(channels: [AdcChannel; 5], calibration: [FlexCalibration; 5], tolerance: f32) -> Result<Self, BoardError> {
         for (i, c) in calibration.iter().enumerate() {
             if !(c.relaxed_mv.is_finite() && c.contracted_mv.is_finite()) || (c.contracted_mv - c.relaxed_mv).abs() < 1e-3 {
-                return Err(BoardError::Config(format!(
-                    "finger {i} flex calibration needs two distinct readings, found {} and {} mV",
-                    c.relaxed_mv, c.contracted_mv
-                )));
+                return Err(BoardError::Config(format!("finger {i} flex calibration needs two distinct readings, found {} and {} mV", c.relaxed_mv, c.contracted_mv)));
             }
         }
         if !(0.0..=0.5).contains(&tolerance) {
@@ -201,13 +195,7 @@ impl PositionBoard {
             let mv = read_adc(i2c, bus, ch)?;
             let p = (mv - cal.relaxed_mv) / (cal.contracted_mv - cal.relaxed_mv);
             if !(-self.tolerance..=1.0 + self.tolerance).contains(&p) {
-                return Err(BoardError::FlexRange {
-                    bus: bus.to_string(),
-                    finger: i,
-                    mv,
-                    lo: cal.relaxed_mv,
-                    hi: cal.contracted_mv,
-                });
+                return Err(BoardError::FlexRange { bus: bus.to_string(), finger: i, mv, lo: cal.relaxed_mv, hi: cal.contracted_mv });
             }
             out[i] = p.clamp(0.0, 1.0);
         }

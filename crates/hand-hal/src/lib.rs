@@ -30,12 +30,12 @@ pub mod drivers;
 pub mod boards;
 #[cfg(feature = "std")]
 mod hand;
+#[cfg(all(feature = "std", feature = "linux"))]
+pub mod linux;
 #[cfg(feature = "std")]
 pub mod safety;
 #[cfg(feature = "std")]
 pub mod sim;
-#[cfg(all(feature = "std", feature = "linux"))]
-pub mod linux;
 
 #[cfg(feature = "std")]
 pub use hand::{first_out_of_range, Fingers, Hand};

@@ -126,9 +126,7 @@ impl SimHand {
                 let err = self.command[i] - self.pos[i];
                 let v = match self.cfg.dynamics {
                     Dynamics::FirstOrder { tau } => err / tau.as_secs_f32().max(1e-4),
-                    Dynamics::SecondOrder { omega, zeta } => {
-                        self.vel[i] + h * (omega * omega * err - 2.0 * zeta * omega * self.vel[i])
-                    }
+                    Dynamics::SecondOrder { omega, zeta } => self.vel[i] + h * (omega * omega * err - 2.0 * zeta * omega * self.vel[i]),
                 };
                 let v = v.clamp(-self.cfg.max_rate, self.cfg.max_rate);
                 self.vel[i] = v;

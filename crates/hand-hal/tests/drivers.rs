@@ -4,7 +4,7 @@
 
 use embedded_hal::i2c::{ErrorKind, NoAcknowledgeSource};
 use embedded_hal_mock::eh1::i2c::{Mock, Transaction as T};
-use hand_hal::drivers::ads112c04::{self, Ads112c04, AddrPin, Config, ConversionMode, DataRate, Gain, Mux, OperatingMode, Reference};
+use hand_hal::drivers::ads112c04::{self, AddrPin, Ads112c04, Config, ConversionMode, DataRate, Gain, Mux, OperatingMode, Reference};
 use hand_hal::drivers::ltc2605::{self, Channel, Ltc2605, Tri, VoltageRange};
 use hand_hal::drivers::{BusFault, Op};
 
@@ -33,8 +33,8 @@ fn ads112c04_single_byte_commands() {
 #[test]
 fn ads112c04_rreg_wreg_and_rdata() {
     let mut bus = Mock::new(&[
-        T::write(ADC, vec![0x44, 0xD8]),            // WREG reg 1: 0100 01xx, data
-        T::write_read(ADC, vec![0x28], vec![0x80]), // RREG reg 2: 0010 10xx -> DRDY set
+        T::write(ADC, vec![0x44, 0xD8]),                  // WREG reg 1: 0100 01xx, data
+        T::write_read(ADC, vec![0x28], vec![0x80]),       // RREG reg 2: 0010 10xx -> DRDY set
         T::write_read(ADC, vec![0x10], vec![0x7F, 0xFF]), // RDATA: MSB first
         T::write_read(ADC, vec![0x10], vec![0x80, 0x00]),
     ]);

@@ -47,15 +47,7 @@ const RELAXED_MV: f32 = 200.0;
 const CONTRACTED_MV: f32 = 1800.0;
 
 fn wiring() -> SimWiring {
-    SimWiring {
-        dac_address: 0x10,
-        dac_channels: [0, 1, 2, 3, 4],
-        vref_volts: 4.0,
-        full_scale_volts: 4.0,
-        flex_addresses: FLEX,
-        relaxed_mv: [RELAXED_MV; 5],
-        contracted_mv: [CONTRACTED_MV; 5],
-    }
+    SimWiring { dac_address: 0x10, dac_channels: [0, 1, 2, 3, 4], vref_volts: 4.0, full_scale_volts: 4.0, flex_addresses: FLEX, relaxed_mv: [RELAXED_MV; 5], contracted_mv: [CONTRACTED_MV; 5] }
 }
 
 /// The paper's boards on a simulated bus, with the simulated hand wired between the DAC
@@ -63,12 +55,7 @@ fn wiring() -> SimWiring {
 fn i2c_hand() -> (I2cHand<SimBus>, WiredHand) {
     let wired = WiredHand::new(wiring(), SimHand::new(SimHandConfig { sensor_noise: 0.0, ..SimHandConfig::default() }));
     let ch = |address| AdcChannel { address, config: Config::emg_2000sps(Mux::Ain0Avss, Gain::G1) };
-    let positions = PositionBoard::new(
-        FLEX.map(ch),
-        [FlexCalibration { relaxed_mv: RELAXED_MV, contracted_mv: CONTRACTED_MV }; 5],
-        0.05,
-    )
-    .unwrap();
+    let positions = PositionBoard::new(FLEX.map(ch), [FlexCalibration { relaxed_mv: RELAXED_MV, contracted_mv: CONTRACTED_MV }; 5], 0.05).unwrap();
     (I2cHand::new(wired.bus(), "sim-i2c", ActuatorBoard::paper(), positions).unwrap(), wired)
 }
 
@@ -127,10 +114,7 @@ fn sim_hand_faults() {
 
 #[test]
 fn second_order_dynamics_settle() {
-    let mut hand = SimHand::new(SimHandConfig {
-        dynamics: hand_hal::sim::Dynamics::SecondOrder { omega: 30.0, zeta: 0.8 },
-        ..SimHandConfig::default()
-    });
+    let mut hand = SimHand::new(SimHandConfig { dynamics: hand_hal::sim::Dynamics::SecondOrder { omega: 30.0, zeta: 0.8 }, ..SimHandConfig::default() });
     hand.set_command(&[0.6; 5]).unwrap();
     hand.advance(Duration::from_secs(2));
     assert!(hand.true_positions().iter().all(|p| (p - 0.6).abs() < 0.01));

@@ -76,7 +76,8 @@ impl PyClassical {
         sources: Vec<String>,
     ) -> PyResult<Self> {
         let set = feature_set(features)?;
-        let clf = Classifier::parse(classifier).ok_or_else(|| PyValueError::new_err(format!("classifier must be one of {}, found {classifier:?}", Classifier::ALL.map(Classifier::name).join(", "))))?;
+        let clf =
+            Classifier::parse(classifier).ok_or_else(|| PyValueError::new_err(format!("classifier must be one of {}, found {classifier:?}", Classifier::ALL.map(Classifier::name).join(", "))))?;
         let (n, t, c, data) = self::windows(&windows)?;
         let labels = labels.as_slice().map_err(|_| run_err("labels must be a C-contiguous int64 array"))?;
         if labels.len() != n {

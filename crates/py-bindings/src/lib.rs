@@ -84,13 +84,10 @@ impl PyModel {
     /// [`PyModel::wrap`] with a full session configuration (precision, kernel).
     fn wrap_with(model: emg_cnn::Model, config: emg_cnn::SessionConfig) -> PyResult<Self> {
         let model = Arc::new(model);
-        let session = emg_cnn::Session::try_new(Arc::clone(&model), config)
-            .map_err(|e| match e {
-                emg_cnn::SessionError::TooLarge { .. }
-                | emg_cnn::SessionError::Threads { .. }
-                | emg_cnn::SessionError::Kernel { .. } => PyValueError::new_err(e.to_string()),
-                emg_cnn::SessionError::Alloc { .. } => PyMemoryError::new_err(e.to_string()),
-            })?;
+        let session = emg_cnn::Session::try_new(Arc::clone(&model), config).map_err(|e| match e {
+            emg_cnn::SessionError::TooLarge { .. } | emg_cnn::SessionError::Threads { .. } | emg_cnn::SessionError::Kernel { .. } => PyValueError::new_err(e.to_string()),
+            emg_cnn::SessionError::Alloc { .. } => PyMemoryError::new_err(e.to_string()),
+        })?;
         let max_batch = session.config().max_batch;
         Ok(PyModel { model, session: Mutex::new(session), max_batch })
     }
@@ -116,21 +113,12 @@ impl PyModel {
     /// Builds a model from an architecture (JSON text) and named float32 arrays.
     #[staticmethod]
     #[pyo3(signature = (spec_json, arrays, layout = "canonical", threads = 1, max_batch = 64))]
-    fn from_arrays(
-        spec_json: &str,
-        arrays: &Bound<'_, PyDict>,
-        layout: &str,
-        threads: usize,
-        max_batch: usize,
-    ) -> PyResult<Self> {
-        let spec: emg_cnn::ModelSpec =
-            serde_json::from_str(spec_json).map_err(|e| model_err(format!("architecture: invalid JSON model description: {e}")))?;
+    fn from_arrays(spec_json: &str, arrays: &Bound<'_, PyDict>, layout: &str, threads: usize, max_batch: usize) -> PyResult<Self> {
+        let spec: emg_cnn::ModelSpec = serde_json::from_str(spec_json).map_err(|e| model_err(format!("architecture: invalid JSON model description: {e}")))?;
         let mut tensors: HashMap<String, (Vec<usize>, Vec<f32>)> = HashMap::new();
         for (k, v) in arrays.iter() {
             let name: String = k.extract()?;
-            let arr: PyReadonlyArrayDyn<'_, f32> = v
-                .extract()
-                .map_err(|_| model_err(format!("tensor {name}: expected a float32 NumPy array")))?;
+            let arr: PyReadonlyArrayDyn<'_, f32> = v.extract().map_err(|_| model_err(format!("tensor {name}: expected a float32 NumPy array")))?;
             let shape = arr.shape().to_vec();
             let data: Vec<f32> = arr.as_array().iter().copied().collect();
             let (shape, data) = to_canonical(&spec, &name, &shape, &data, layout)?;
@@ -140,10 +128,7 @@ impl PyModel {
         if let Some(extra) = tensors.keys().find(|k| !expected.iter().any(|(n, _)| n == *k)) {
             return Err(model_err(format!("<memory>: tensor {extra} is not used by the architecture")));
         }
-        let model = emg_cnn::Model::from_tensors(spec, |name| {
-            tensors.get(name).map(|(s, d)| emg_cnn::TensorRef { shape: s, data: d })
-        })
-        .map_err(model_err)?;
+        let model = emg_cnn::Model::from_tensors(spec, |name| tensors.get(name).map(|(s, d)| emg_cnn::TensorRef { shape: s, data: d })).map_err(model_err)?;
         Self::wrap(model, threads, max_batch)
     }
 
@@ -238,11 +223,7 @@ impl PyModel {
     /// A canonical tensor as a float32 array.
     fn tensor<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
         let data = self.model.tensor(name).ok_or_else(|| model_err(format!("no tensor {name}")))?;
-        let shape = emg_cnn::expected_tensors(self.model.plan())
-            .into_iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, s)| s)
-            .ok_or_else(|| model_err(format!("no tensor {name}")))?;
+        let shape = emg_cnn::expected_tensors(self.model.plan()).into_iter().find(|(n, _)| n == name).map(|(_, s)| s).ok_or_else(|| model_err(format!("no tensor {name}")))?;
         Ok(PyArray1::from_slice(py, data).reshape(shape)?.into_any())
     }
 
@@ -342,28 +323,29 @@ fn simulate<'py>(
         artefact_rate_hz,
         ..emg_io::sim::SimConfig::default()
     };
-    let (data, labels, rep_of) = py.detach(|| -> Result<_, String> {
-        let mut sim = emg_io::sim::Simulator::new(cfg).map_err(|e| e.to_string())?;
-        let total = sim.total_frames().unwrap_or(0) as usize;
-        let segs = sim.segments().to_vec();
-        let mut data = vec![0.0f32; total * channels];
-        let mut labels = vec![None; total];
-        let mut at = 0;
-        while at < total {
-            let end = (at + 4096).min(total);
-            let Ok(Some(c)) = sim.read(&mut data[at * channels..end * channels], &mut labels[at..end]) else { break };
-            at += c.frames;
-        }
-        let mut rep_of = vec![-1i16; total];
-        for s in segs {
-            if s.gesture.is_some() {
-                rep_of[s.start as usize..(s.start + s.frames) as usize].fill(s.rep as i16);
+    let (data, labels, rep_of) = py
+        .detach(|| -> Result<_, String> {
+            let mut sim = emg_io::sim::Simulator::new(cfg).map_err(|e| e.to_string())?;
+            let total = sim.total_frames().unwrap_or(0) as usize;
+            let segs = sim.segments().to_vec();
+            let mut data = vec![0.0f32; total * channels];
+            let mut labels = vec![None; total];
+            let mut at = 0;
+            while at < total {
+                let end = (at + 4096).min(total);
+                let Ok(Some(c)) = sim.read(&mut data[at * channels..end * channels], &mut labels[at..end]) else { break };
+                at += c.frames;
             }
-        }
-        let labels: Vec<i16> = labels.into_iter().map(|l| l.map_or(-1, i16::from)).collect();
-        Ok((data, labels, rep_of))
-    })
-    .map_err(SimError::new_err)?;
+            let mut rep_of = vec![-1i16; total];
+            for s in segs {
+                if s.gesture.is_some() {
+                    rep_of[s.start as usize..(s.start + s.frames) as usize].fill(s.rep as i16);
+                }
+            }
+            let labels: Vec<i16> = labels.into_iter().map(|l| l.map_or(-1, i16::from)).collect();
+            Ok((data, labels, rep_of))
+        })
+        .map_err(SimError::new_err)?;
     let n = labels.len();
     let arr = PyArray1::from_vec(py, data).reshape([n, channels])?.into_any();
     Ok((arr, PyArray1::from_vec(py, labels), PyArray1::from_vec(py, rep_of)))
@@ -430,7 +412,11 @@ fn read_session<'py>(py: Python<'py>, path: &str) -> PyResult<Bound<'py, PyDict>
             M::Command(f) | M::Position(f) => {
                 item.set_item("timestamp_ns", f.timestamp_ns)?;
                 item.set_item("fingers", f.values())?;
-                if matches!(m, M::Command(_)) { cmds.push(item) } else { pos.push(item) }
+                if matches!(m, M::Command(_)) {
+                    cmds.push(item)
+                } else {
+                    pos.push(item)
+                }
             }
             M::Event(e) => {
                 item.set_item("timestamp_ns", e.timestamp_ns)?;

@@ -81,12 +81,10 @@ pub fn write_session<'py>(
         input_units,
     };
     let info = emg_io::StreamInfo { channels, sample_rate_hz, units: "mV".into() };
-    let written = py
-        .detach(|| write_session(path, &info, samples, &labels, reps.as_deref(), &opts))
-        .map_err(|e| match e {
-            WriteError::Argument { .. } => RunError::new_err(e.to_string()),
-            WriteError::Mcap(e) => SessionError::new_err(e.to_string()),
-        })?;
+    let written = py.detach(|| write_session(path, &info, samples, &labels, reps.as_deref(), &opts)).map_err(|e| match e {
+        WriteError::Argument { .. } => RunError::new_err(e.to_string()),
+        WriteError::Mcap(e) => SessionError::new_err(e.to_string()),
+    })?;
     let d = PyDict::new(py);
     d.set_item("frames", written.frames)?;
     d.set_item("labelled", written.labelled)?;

@@ -157,7 +157,10 @@ fn assert_installed() {
     if !INSTALLED.load(Ordering::Relaxed) {
         drop(std::hint::black_box(Box::new(0u64)));
     }
-    assert!(INSTALLED.load(Ordering::Relaxed), "test_support::alloc::CountingAlloc is not the #[global_allocator] of this binary: `#[global_allocator] static GLOBAL: CountingAlloc = CountingAlloc::new();`");
+    assert!(
+        INSTALLED.load(Ordering::Relaxed),
+        "test_support::alloc::CountingAlloc is not the #[global_allocator] of this binary: `#[global_allocator] static GLOBAL: CountingAlloc = CountingAlloc::new();`"
+    );
 }
 
 /// Allocations counted on the calling thread so far (since it started), while it counted.

@@ -56,7 +56,18 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
             continue;
         }
         let (v, fingers) = d.decide(&p.probabilities[..classes])?;
-        send(&vote, Vote { window_seq: p.window_seq, stream_ns: p.stream_ns, ingest_ns: p.ingest_ns, class: v.class as u32, majority: u32::from(v.source == aggregator::VoteSource::Majority), truth: p.truth, uncertain: u32::from(v.uncertain) })?;
+        send(
+            &vote,
+            Vote {
+                window_seq: p.window_seq,
+                stream_ns: p.stream_ns,
+                ingest_ns: p.ingest_ns,
+                class: v.class as u32,
+                majority: u32::from(v.source == aggregator::VoteSource::Majority),
+                truth: p.truth,
+                uncertain: u32::from(v.uncertain),
+            },
+        )?;
         let t = now_ns();
         send(&cmd, Command { window_seq: p.window_seq, ingest_ns: p.ingest_ns, published_ns: t, stream_ns: p.stream_ns, fingers, fault: 0 })?;
         notify(&cmd_ready)?;
@@ -64,4 +75,3 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
     }
     Ok(())
 }
-

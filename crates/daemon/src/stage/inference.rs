@@ -162,4 +162,3 @@ pub fn inference_stage<S: Service>(
     }
     Ok(())
 }
-

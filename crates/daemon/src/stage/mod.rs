@@ -83,4 +83,3 @@ pub fn stalled_stage(counters: &Counters, now: u64, watchdog_ns: u64) -> (FaultK
         (FaultKind::StageStall, Stage::Decision)
     }
 }
-

@@ -93,11 +93,27 @@ pub(crate) fn nominal_activation(gesture: usize) -> [f64; 18] {
                 } else {
                     // Enslaving: a compartment next to a flexed finger (not the thumb) co-activates.
                     let near = f != THUMB && ((f > 1 && fingers[f - 1]) || (f < 4 && fingers[f + 1]));
-                    if near { 0.12 * strength } else { 0.02 }
+                    if near {
+                        0.12 * strength
+                    } else {
+                        0.02
+                    }
                 }
             }
-            Role::Extensor(f) => if fingers[f] { 0.02 } else { 0.10 },
-            Role::Wrist => if n_flexed == 5 { 0.35 } else { 0.04 },
+            Role::Extensor(f) => {
+                if fingers[f] {
+                    0.02
+                } else {
+                    0.10
+                }
+            }
+            Role::Wrist => {
+                if n_flexed == 5 {
+                    0.35
+                } else {
+                    0.04
+                }
+            }
         };
     }
     a

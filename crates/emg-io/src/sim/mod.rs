@@ -169,10 +169,7 @@ impl Subject {
         let c = cfg.channels;
         let rotation = r.range(-cfg.rotation_range_deg, cfg.rotation_range_deg) + 4.0 * s.normal();
         let girth = r.lognormal(0.12); // a thicker forearm spreads signals wider
-        let muscles: Vec<(f64, f64, f64)> = MUSCLES
-            .iter()
-            .map(|m| (m.angle + 8.0 * r.normal(), m.depth * r.lognormal(0.15), m.spread * girth * r.lognormal(0.12)))
-            .collect();
+        let muscles: Vec<(f64, f64, f64)> = MUSCLES.iter().map(|m| (m.angle + 8.0 * r.normal(), m.depth * r.lognormal(0.15), m.spread * girth * r.lognormal(0.12))).collect();
         let mixing = (0..c)
             .map(|e| {
                 let phi = 360.0 * e as f64 / c as f64 + rotation;
@@ -321,14 +318,7 @@ impl Simulator {
                     }
                 }
                 let k = (n - n / 4 - 1) as f64;
-                MuscleState {
-                    band,
-                    shape,
-                    norm: 1.0 / (e1 / k).sqrt().max(1e-12),
-                    fluct,
-                    fluct_norm: 1.0 / (e2 / k).sqrt().max(1e-12),
-                    act: 0.0,
-                }
+                MuscleState { band, shape, norm: 1.0 / (e1 / k).sqrt().max(1e-12), fluct, fluct_norm: 1.0 / (e2 / k).sqrt().max(1e-12), act: 0.0 }
             })
             .collect();
         let sched_rng = Rng::derive(cfg.session_seed, 0x5C4ED);
@@ -385,23 +375,7 @@ impl Simulator {
             1.0 / (e / (n - n / 4 - 1) as f64).sqrt().max(1e-12)
         };
         let alpha = 1.0 - (-1.0 / (0.12 * fs)).exp();
-        Ok(Simulator {
-            cfg,
-            info,
-            subject,
-            muscles,
-            noise_rng,
-            sched_rng,
-            segments,
-            seg_index: 0,
-            current: None,
-            seq: 0,
-            reps: [0; GESTURES],
-            artefacts: Vec::new(),
-            drift,
-            drift_norm,
-            alpha,
-        })
+        Ok(Simulator { cfg, info, subject, muscles, noise_rng, sched_rng, segments, seg_index: 0, current: None, seq: 0, reps: [0; GESTURES], artefacts: Vec::new(), drift, drift_norm, alpha })
     }
 
     /// The configuration.

@@ -182,15 +182,7 @@ pub struct Config {
 impl Config {
     /// 2000 SPS continuous (turbo, `Dr6`) on one input pair: the paper's EMG channel.
     pub fn emg_2000sps(mux: Mux, gain: Gain) -> Config {
-        Config {
-            mux,
-            gain,
-            pga_bypass: mux.single_ended(),
-            data_rate: DataRate::Dr6,
-            mode: OperatingMode::Turbo,
-            conversion: ConversionMode::Continuous,
-            reference: Reference::Internal,
-        }
+        Config { mux, gain, pga_bypass: mux.single_ended(), data_rate: DataRate::Dr6, mode: OperatingMode::Turbo, conversion: ConversionMode::Continuous, reference: Reference::Internal }
     }
 
     /// Checks the datasheet's constraints.
@@ -225,10 +217,7 @@ impl Config {
 
     /// Register 1 (temperature sensor off).
     pub fn reg1(&self) -> u8 {
-        ((self.data_rate as u8) << 5)
-            | (u8::from(self.mode == OperatingMode::Turbo) << 4)
-            | (u8::from(self.conversion == ConversionMode::Continuous) << 3)
-            | (self.reference.bits() << 1)
+        ((self.data_rate as u8) << 5) | (u8::from(self.mode == OperatingMode::Turbo) << 4) | (u8::from(self.conversion == ConversionMode::Continuous) << 3) | (self.reference.bits() << 1)
     }
 
     /// Millivolts of a signed 16-bit result: `code * VREF / gain / 2^15`.
@@ -296,10 +285,7 @@ impl<E: core::fmt::Debug> core::fmt::Display for Error<E> {
         match self {
             Error::Bus(b) => write!(f, "ADS112C04: {b}"),
             Error::Config(c) => write!(f, "ADS112C04 configuration: {c}"),
-            Error::Verify { address, register, wrote, read } => write!(
-                f,
-                "ADS112C04 0x{address:02x}: register {register} reads back 0x{read:02x}, wrote 0x{wrote:02x}"
-            ),
+            Error::Verify { address, register, wrote, read } => write!(f, "ADS112C04 0x{address:02x}: register {register} reads back 0x{read:02x}, wrote 0x{wrote:02x}"),
             Error::NotReady { address } => write!(f, "ADS112C04 0x{address:02x}: no conversion ready (DRDY stayed 0)"),
             Error::Pin => write!(f, "ADS112C04: DRDY pin read failed"),
         }
@@ -360,18 +346,14 @@ impl<I2C: I2c> Ads112c04<I2C> {
     pub fn read_register(&mut self, register: u8) -> Result<u8, Error<I2C::Error>> {
         let mut buf = [0u8; 1];
         let r = register & 0x03;
-        self.i2c
-            .write_read(self.address, &[CMD_RREG | (r << 2)], &mut buf)
-            .map_err(bus_err(self.address, Op::ReadRegister(r)))?;
+        self.i2c.write_read(self.address, &[CMD_RREG | (r << 2)], &mut buf).map_err(bus_err(self.address, Op::ReadRegister(r)))?;
         Ok(buf[0])
     }
 
     /// WREG of register 0..3.
     pub fn write_register(&mut self, register: u8, value: u8) -> Result<(), Error<I2C::Error>> {
         let r = register & 0x03;
-        self.i2c
-            .write(self.address, &[CMD_WREG | (r << 2), value])
-            .map_err(bus_err(self.address, Op::WriteRegister(r)))?;
+        self.i2c.write(self.address, &[CMD_WREG | (r << 2), value]).map_err(bus_err(self.address, Op::WriteRegister(r)))?;
         Ok(())
     }
 

@@ -55,8 +55,7 @@ pub enum Channel {
 
 impl Channel {
     /// The eight single channels in order.
-    pub const EACH: [Channel; 8] =
-        [Channel::A, Channel::B, Channel::C, Channel::D, Channel::E, Channel::F, Channel::G, Channel::H];
+    pub const EACH: [Channel; 8] = [Channel::A, Channel::B, Channel::C, Channel::D, Channel::E, Channel::F, Channel::G, Channel::H];
 }
 
 const WRITE_INPUT: u8 = 0x0;
@@ -160,9 +159,7 @@ impl<I2C: I2c> Ltc2605<I2C> {
     fn send(&mut self, command: u8, channel: Channel, code: u16) -> Result<(), BusError<I2C::Error>> {
         let [hi, lo] = code.to_be_bytes();
         let ch = channel as u8;
-        self.i2c
-            .write(self.address, &[(command << 4) | ch, hi, lo])
-            .map_err(bus_err(self.address, Op::Dac { command, channel: ch }))
+        self.i2c.write(self.address, &[(command << 4) | ch, hi, lo]).map_err(bus_err(self.address, Op::Dac { command, channel: ch }))
     }
 
     /// Write the input register of `channel` (output unchanged until an update).

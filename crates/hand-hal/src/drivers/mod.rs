@@ -76,13 +76,7 @@ impl<E: core::fmt::Debug> core::fmt::Display for BusError<E> {
             Op::ReadRegister(r) => ("reading register", r),
             Op::WriteRegister(r) => ("writing register", r),
             Op::ReadData => return write!(f, "I2C device 0x{:02x}: RDATA: {:?} ({:?})", self.address, self.fault, self.source),
-            Op::Dac { command, channel } => {
-                return write!(
-                    f,
-                    "I2C device 0x{:02x}: DAC command 0x{command:x} channel 0x{channel:x}: {:?} ({:?})",
-                    self.address, self.fault, self.source
-                )
-            }
+            Op::Dac { command, channel } => return write!(f, "I2C device 0x{:02x}: DAC command 0x{command:x} channel 0x{channel:x}: {:?} ({:?})", self.address, self.fault, self.source),
         };
         write!(f, "I2C device 0x{:02x}: {} 0x{:02x}: {:?} ({:?})", self.address, what.0, what.1, self.fault, self.source)
     }

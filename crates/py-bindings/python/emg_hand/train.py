@@ -408,6 +408,21 @@ def _progress(it, total: int, desc: str):
         return gen()
 
 
+def training_threads(asked: int) -> int:
+    """PyTorch's threads for `asked`: at most the cores this process may run on (more only
+    contend for them), and one inter-op thread (the network is one chain of layers); said on
+    stderr when fewer than asked."""
+    if asked < 1:
+        raise ValueError(f"threads: at least 1, found {asked}")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    use = min(asked, cores)
+    if use < asked:
+        print(json.dumps({"threads": use, "asked": asked, "why": f"this process may run on {cores} core(s)"}), file=sys.stderr)
+    with contextlib.suppress(RuntimeError):  # set once per process, before any parallel work
+        torch.set_num_interop_threads(1)
+    return use
+
+
 def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=print,
           opt_state: Optional[Mapping[str, Any]] = None, first_epoch: int = 0,
           ema_state: Optional[Sequence[torch.Tensor]] = None) -> List[Dict[str, Any]]:
@@ -417,7 +432,7 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     With ``cfg.ema`` the weight average is scored (the trained weights' scores beside it, as
     ``trained_*``) and left in `net` at the end; `ema_state` resumes it."""
     torch.manual_seed(cfg.seed + first_epoch)
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(training_threads(cfg.threads))
     rng = np.random.default_rng(cfg.seed + first_epoch)
     gen = torch.Generator().manual_seed(cfg.seed + first_epoch)
     if not 0.0 <= cfg.augment_p <= 1.0:
