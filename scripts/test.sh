@@ -16,6 +16,10 @@ fi
 # takes (3.7 GB of 10 GB measured), and a machine with little free disk fails to link.
 export CARGO_INCREMENTAL=${CARGO_INCREMENTAL:-0}
 
+echo "== rustfmt and clippy (library and binary code; warnings are errors)"
+cargo fmt --all --check
+cargo clippy --workspace --locked -- -D warnings
+
 echo "== cargo test (workspace; the Python bindings are tested through pytest below)"
 cargo test --workspace --locked --exclude py-bindings
 echo "== the bindings' own Rust unit tests (layout mapping)"

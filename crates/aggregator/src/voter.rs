@@ -18,7 +18,7 @@ impl FifoSize {
     pub fn new(n: usize) -> Result<FifoSize, VoterError> {
         match NonZeroUsize::new(n) {
             None => Err(VoterError::FifoSizeZero),
-            Some(_) if n % 2 == 0 => Err(VoterError::FifoSizeEven { n }),
+            Some(_) if n.is_multiple_of(2) => Err(VoterError::FifoSizeEven { n }),
             Some(nz) => Ok(FifoSize(nz)),
         }
     }

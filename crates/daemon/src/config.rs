@@ -7,7 +7,7 @@ use serde::de::{DeserializeOwned, DeserializeSeed, Error as _, IgnoredAny, MapAc
 use serde::{Deserialize, Deserializer, Serialize};
 
 /// Everything the daemon needs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     /// Where samples come from.
@@ -698,24 +698,6 @@ impl I2cSourceConfig {
         use hand_hal::drivers::ads112c04::{Config as AdcConfig, Gain, Mux};
         let ch = |address| AdcChannel { address, config: AdcConfig::emg_2000sps(Mux::Ain0Ain1, Gain::G1) };
         EmgBoard::new(self.addresses.map(ch), self.front_end_gain).map_err(|e| BoardConfigError { field: "source.i2c", reason: e.to_string() })
-    }
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            source: SourceConfig::default(),
-            window: WindowConfig::default(),
-            model: ModelConfig::default(),
-            voter: VoterConfig::default(),
-            table: TableConfig::default(),
-            limiter: LimiterConfig::default(),
-            safety: SafetyConfig::default(),
-            hal: HalConfig::default(),
-            ipc: IpcConfig::default(),
-            realtime: RealtimeConfig::default(),
-            lsl: LslConfig::default(),
-        }
     }
 }
 

@@ -41,6 +41,7 @@ pub enum ReadError {
 }
 
 /// The configured source.
+#[allow(clippy::large_enum_variant)] // one per run, never moved on the hot path
 pub enum LiveSource {
     /// The simulated subject (paced, or as fast as read).
     Sim(Box<dyn Source<Error = std::convert::Infallible> + Send>),

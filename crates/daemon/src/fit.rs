@@ -243,10 +243,10 @@ fn held_out(w: &Windows, classes: usize, window: u64) -> (Vec<Part>, Split) {
         let n = w.holds[i..].iter().take_while(|h| **h == w.holds[i]).count();
         let (first, last) = (w.starts[i], w.starts[i + n - 1] + window);
         let cut = first + (last - first) * 2 / 3;
-        for j in i..i + n {
-            part[j] = if w.starts[j] >= cut {
+        for (p, &start) in part[i..i + n].iter_mut().zip(&w.starts[i..i + n]) {
+            *p = if start >= cut {
                 Part::Held
-            } else if w.starts[j] + window <= cut {
+            } else if start + window <= cut {
                 Part::Train
             } else {
                 Part::Neither

@@ -100,6 +100,7 @@ enum HalArg {
 }
 
 #[derive(Debug, Subcommand)]
+#[allow(clippy::large_enum_variant)] // parsed once per run
 enum Cmd {
     /// Configuration helpers.
     Config {

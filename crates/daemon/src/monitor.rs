@@ -359,9 +359,9 @@ pub fn observe<S: Service>(
             wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + ((r.frames.max(1) - 1) as f64 * frame_ns) as u64));
             let c = r.channels as usize;
             rate_channels = c;
-            for ch in 0..c {
+            for (ch, a) in activity.iter_mut().enumerate().take(c) {
                 let ms: f32 = (0..r.frames as usize).map(|i| r.data[i * c + ch].powi(2)).sum::<f32>() / r.frames.max(1) as f32;
-                activity[ch] = 0.9 * activity[ch] + 0.1 * ms.sqrt();
+                *a = 0.9 * *a + 0.1 * ms.sqrt();
             }
             if let Some(rec) = rec.as_mut() {
                 let info = StreamInfo { channels: c, sample_rate_hz: r.sample_rate_hz, units: "mV".into() };

@@ -375,6 +375,7 @@ fn memlock_limit() -> Option<u64> {
     if unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) } != 0 {
         return Some(0); // unknown: as if the smallest limit applied
     }
+    #[allow(clippy::unnecessary_cast)] // rlim_t is u64 here, not on every libc
     (r.rlim_cur != libc::RLIM_INFINITY).then_some(r.rlim_cur as u64)
 }
 

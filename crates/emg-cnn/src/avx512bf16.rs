@@ -79,9 +79,9 @@ unsafe fn micro<const MR: usize, const TWO: bool>(t: &Tile) {
         }
         for kp in 0..pairs {
             let w0: __m512bh = core::mem::transmute(_mm512_load_si512(b0));
-            let w1: __m512bh = if TWO { core::mem::transmute(_mm512_load_si512(b1)) } else { w0 };
+            let w1: __m512bh = if TWO { core::mem::transmute::<__m512i, __m512bh>(_mm512_load_si512(b1)) } else { w0 };
             for i in 0..MR {
-                let x: __m512bh = core::mem::transmute(_mm512_set1_epi32(rows[i].add(kp).read_unaligned() as i32));
+                let x: __m512bh = core::mem::transmute::<__m512i, __m512bh>(_mm512_set1_epi32(rows[i].add(kp).read_unaligned() as i32));
                 c0[i] = _mm512_dpbf16_ps(c0[i], x, w0);
                 if TWO {
                     c1[i] = _mm512_dpbf16_ps(c1[i], x, w1);

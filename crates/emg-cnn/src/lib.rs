@@ -152,9 +152,9 @@
 //!
 //! This worst case holds whatever the summation order, and `tests/numerics.rs` checks it, but
 //! it is loose for long sums. Taking every rounding error as an independent zero-mean variable
-//! of variance (u |x|)^2 / 3 instead, variances add through the layers (var_z = sum w^2 var'
-//! + (K + 1) (2^-24)^2 / 3 (sum |w x|)^2); the tests also hold logit differences within 6 such
-//! standard deviations (measured on He- and Glorot-initialised Table I: errors below 0.06 of
+//! of variance (u |x|)^2 / 3 instead, variances add through the layers
+//! (var_z = sum w^2 var' + (K + 1) (2^-24)^2 / 3 (sum |w x|)^2); the tests also hold logit
+//! differences within 6 such standard deviations (measured on He- and Glorot-initialised Table I: errors below 0.06 of
 //! that, on every bf16 kernel).
 
 #![warn(missing_docs)]

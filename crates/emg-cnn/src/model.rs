@@ -397,7 +397,7 @@ impl Model {
                     "zeros" => {}
                     "pseudo-random" => window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32),
                     "pseudo-random at the largest amplitude" => window.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32 * PROBE_AMPLITUDE_MV),
-                    _ => window.iter_mut().enumerate().for_each(|(i, v)| *v = if (i % channels) % 2 == 0 { PROBE_AMPLITUDE_MV } else { -PROBE_AMPLITUDE_MV }),
+                    _ => window.iter_mut().enumerate().for_each(|(i, v)| *v = if (i % channels).is_multiple_of(2) { PROBE_AMPLITUDE_MV } else { -PROBE_AMPLITUDE_MV }),
                 }
                 // Lengths match the model by construction; a mismatch would be a bug here.
                 if let Err(e) = session.run_one(&window, &mut out) {

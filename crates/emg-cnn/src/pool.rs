@@ -123,7 +123,7 @@ impl Drop for WaitGuard<'_> {
         while s.remaining.load(Ordering::Acquire) != 0 {
             std::hint::spin_loop();
             spins += 1;
-            if spins % 64 == 0 && t0.elapsed() > SPIN {
+            if spins.is_multiple_of(64) && t0.elapsed() > SPIN {
                 let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
                 while s.remaining.load(Ordering::Acquire) != 0 {
                     g = s.done.wait(g).unwrap_or_else(|e| e.into_inner());
@@ -145,7 +145,7 @@ fn worker(s: &Shared, index: usize) {
         while s.generation.load(Ordering::Acquire) == seen && !s.shutdown.load(Ordering::Acquire) {
             std::hint::spin_loop();
             spins += 1;
-            if spins % 64 == 0 && t0.elapsed() > SPIN {
+            if spins.is_multiple_of(64) && t0.elapsed() > SPIN {
                 let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
                 while s.generation.load(Ordering::Acquire) == seen && !s.shutdown.load(Ordering::Acquire) {
                     g = s.wake.wait(g).unwrap_or_else(|e| e.into_inner());

@@ -160,7 +160,7 @@ impl CsvSource {
             if opts.header && i == 0 {
                 continue;
             }
-            let keep = row_index % opts.decimate == 0;
+            let keep = row_index.is_multiple_of(opts.decimate);
             row_index += 1;
             let cols: Vec<usize> = match &opts.columns {
                 Some(c) => c.clone(),

@@ -114,7 +114,7 @@ impl Windower {
         self.pos = if p + 1 == w { 0 } else { p + 1 };
         self.accepted += 1;
         let n = self.accepted;
-        if n < w as u64 || (n - w as u64) % self.cfg.hop as u64 != 0 {
+        if n < w as u64 || !(n - w as u64).is_multiple_of(self.cfg.hop as u64) {
             return Ok(None);
         }
         // The last `w` frames end at physical position p + w (the second copy).

@@ -92,8 +92,8 @@ impl Limiter {
             return Err(LimitError::BadStep(dt));
         }
         let (r, a) = (self.cfg.max_rate, self.cfg.max_accel);
-        for i in 0..5 {
-            let d = target[i].clamp(0.0, 1.0) - self.pos[i];
+        for (i, t) in target.iter().enumerate() {
+            let d = t.clamp(0.0, 1.0) - self.pos[i];
             // The speed that reaches the target in one step, capped by the rate limit and by
             // the speed from which the acceleration limit can still stop at the target.
             let want = d.signum() * (d.abs() / h).min(r).min((2.0 * a * d.abs()).sqrt());
@@ -274,7 +274,7 @@ mod tests {
         let l = Limiter::new(LimiterConfig { max_rate: 100.0, max_accel: 1e5 }, [0.0; 5]).unwrap();
         let mut s = Supervisor::new(l, SafeState::Relax, MS * 50);
         assert_eq!(s.safe(), Some(SafeReason::Startup));
-        s.command([1.0; 5], MS * 0).unwrap();
+        s.command([1.0; 5], Duration::ZERO).unwrap();
         assert_eq!(s.safe(), None);
         let mut t = 0;
         for _ in 0..20 {

@@ -168,11 +168,11 @@ impl Hand for SimHand {
         if self.faults.sensor_dropout {
             return Err(SimHandError::SensorDropout);
         }
-        for i in 0..5 {
+        for (i, o) in out.iter_mut().enumerate() {
             // Box-Muller; the sensor saturates at its ends, so readings stay in [0, 1].
             let (u1, u2) = (self.uniform().max(1e-12), self.uniform());
             let n = ((-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()) as f32;
-            out[i] = (self.pos[i] + n * self.cfg.sensor_noise).clamp(0.0, 1.0);
+            *o = (self.pos[i] + n * self.cfg.sensor_noise).clamp(0.0, 1.0);
         }
         Ok(())
     }

@@ -293,6 +293,9 @@ fn finger_table(path: Option<&str>, verbatim: bool) -> PyResult<Vec<(String, [f3
     Ok(t.rows().iter().map(|g| (g.name.clone(), g.fingers.values())).collect())
 }
 
+/// `simulate`'s (data, labels, reps).
+type SimulatedSession<'py> = (Bound<'py, PyAny>, Bound<'py, PyArray1<i16>>, Bound<'py, PyArray1<i16>>);
+
 /// Simulates a session: returns (data [N, channels] float32 mV, labels [N] int16 with -1 for
 /// rest, reps [N] int16 repetition index with -1 for rest).
 #[pyfunction]
@@ -310,7 +313,7 @@ fn simulate<'py>(
     rotation_range_deg: f64,
     artefact_rate_hz: f64,
     powerline_hz: f64,
-) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyArray1<i16>>, Bound<'py, PyArray1<i16>>)> {
+) -> PyResult<SimulatedSession<'py>> {
     use emg_io::Source;
     let cfg = emg_io::sim::SimConfig {
         sample_rate_hz,

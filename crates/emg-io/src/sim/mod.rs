@@ -254,6 +254,8 @@ struct Artefact {
 
 impl Simulator {
     /// A simulator; checks the configuration.
+    // `!(x > 0.0)` on purpose: it refuses NaN too, which `x <= 0.0` would let through.
+    #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
     pub fn new(cfg: SimConfig) -> Result<Self, SimError> {
         let bad = |field, reason: String| Err(SimError::Field { field, reason });
         if !(cfg.sample_rate_hz.is_finite() && cfg.sample_rate_hz >= 100.0) {
