@@ -50,6 +50,10 @@ pub struct ImportArgs {
     /// With --units counts: the size of one count in mV.
     #[arg(long)]
     pub scale: Option<f64>,
+    /// A CSV file of `text,class name` lines: the {gesture} texts of the file names that are
+    /// not the class names themselves (`fist,Hand close`).
+    #[arg(long)]
+    pub class_map: Option<PathBuf>,
     /// The class from {index}, e.g. "index % 7".
     #[arg(long = "class")]
     pub class_rule: Option<String>,
@@ -108,7 +112,19 @@ impl ImportArgs {
         let rule = |flag: &str, r: &Option<String>| r.as_deref().map(IndexRule::parse).transpose().map_err(|e| anyhow::anyhow!("{flag}: {e}"));
         let (class_rule, rep_rule) = (rule("--class", &self.class_rule)?, rule("--rep", &self.rep_rule)?);
         let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-        let pattern = TrialPattern::with_rules(&self.pattern, &refs, class_rule, rep_rule).map_err(|e| anyhow::anyhow!("--pattern: {e}"))?;
+        let mut pattern = TrialPattern::with_rules(&self.pattern, &refs, class_rule, rep_rule).map_err(|e| anyhow::anyhow!("--pattern: {e}"))?;
+        if let Some(p) = &self.class_map {
+            if !self.pattern.contains("{gesture}") {
+                anyhow::bail!("--class-map {}: maps {{gesture}} texts, and the pattern has no {{gesture}}", p.display());
+            }
+            let text = aggregator::text_file::read_settings(p).map_err(|e| anyhow::anyhow!("--class-map {}: {e}", p.display()))?;
+            let mut map = Vec::new();
+            for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#')) {
+                let Some((t, n)) = line.split_once(',') else { anyhow::bail!("{}:{}: expected `text,class name`, found {line:?}", p.display(), i + 1) };
+                map.push((t.trim().to_string(), n.trim().to_string()));
+            }
+            pattern = pattern.with_class_map(&map).map_err(|e| anyhow::anyhow!("--class-map {}: {e}", p.display()))?;
+        }
         let scale_to_mv = units.scale_to_mv();
         let format = match self.format.as_str() {
             "csv" => {

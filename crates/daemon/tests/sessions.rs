@@ -302,7 +302,10 @@ fn bad_input_is_refused_naming_file_field_and_value_never_a_panic() {
         }
         let out = dir.join("s.mcap");
         let gestures = names().join(",");
-        let mut args = vec!["import-csv", dir.to_str().unwrap(), "--pattern", "S{subject}_G{class}_R{rep}.csv", "--rate", "2000", "--out", out.to_str().unwrap()];
+        let mut args = vec!["import-csv", dir.to_str().unwrap(), "--rate", "2000", "--out", out.to_str().unwrap()];
+        if !extra.contains(&"--pattern") {
+            args.extend_from_slice(&["--pattern", "S{subject}_G{class}_R{rep}.csv"]);
+        }
         if !extra.contains(&"--no-units") {
             args.extend_from_slice(&["--units", "mV"]);
         }
@@ -341,6 +344,13 @@ fn bad_input_is_refused_naming_file_field_and_value_never_a_panic() {
     assert!(e.contains("--units counts: counts need the size of one count in mV"), "{e}");
     let e = run(&[("S1_G1_R1.csv", ok)], &["--scale", "1000"]);
     assert!(e.contains("--units mV: a scale (1000) is for counts only"), "{e}");
+    let map = dir.with_extension("map.csv");
+    std::fs::write(&map, format!("# file text,class name\nfist,{}\n", names()[3])).unwrap();
+    let e = run(&[("S1_Gfist_R1.csv", ok), ("S1_Gopen_R1.csv", ok)], &["--pattern", "S{subject}_G{gesture}_R{rep}.csv", "--class-map", map.to_str().unwrap()]);
+    assert!(e.contains("S1_Gopen_R1.csv: field {gesture}: \"open\" is not one of the gesture names") && e.contains("nor in the class map"), "{e}");
+    std::fs::write(&map, "fist,Fist\n").unwrap();
+    let e = run(&[("S1_Gfist_R1.csv", ok)], &["--pattern", "S{subject}_G{gesture}_R{rep}.csv", "--class-map", map.to_str().unwrap()]);
+    assert!(e.contains("\"fist\" -> \"Fist\", which is not one of the gesture names"), "{e}");
     let e = run(&[("S1_G1_R1.csv", "12,-40\n7,3\n")], &[]);
     assert!(e.contains("S1_G1_R1.csv: the file: every sample is a whole number, as ADC counts are, but the units are mV"), "{e}");
     // A damaged session: calibrate and replay refuse it naming the file and the offset.

@@ -239,6 +239,8 @@ impl Source for CsvSource {
 pub struct TrialPattern {
     pattern: String,
     names: Vec<String>,
+    /// `{gesture}` texts of the files -> class, where they are not the class names themselves.
+    aliases: Vec<(String, u8)>,
     class_rule: Option<IndexRule>,
     rep_rule: Option<IndexRule>,
 }
@@ -332,7 +334,21 @@ impl TrialPattern {
         if rest.contains('}') {
             return bad("a '}' without its '{'".into());
         }
-        Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect(), class_rule, rep_rule })
+        Ok(TrialPattern { pattern: pattern.to_string(), names: gesture_names.iter().map(|s| s.to_string()).collect(), aliases: Vec::new(), class_rule, rep_rule })
+    }
+
+    /// Resolves `{gesture}` texts through `map` (text -> class name, e.g. `fist` -> `Hand
+    /// close`) before the class names themselves; a class name not among the gesture names is
+    /// refused naming it.
+    pub fn with_class_map(mut self, map: &[(String, String)]) -> Result<Self, CsvError> {
+        for (text, name) in map {
+            let i = self.names.iter().position(|n| n == name).ok_or_else(|| CsvError::Options(format!("class map: {text:?} -> {name:?}, which is not one of the gesture names {:?}", self.names)))?;
+            if self.aliases.iter().any(|(t, _)| t == text) {
+                return Err(CsvError::Options(format!("class map: {text:?} is mapped twice")));
+            }
+            self.aliases.push((text.clone(), u8::try_from(i).map_err(|_| CsvError::Options("class map: a class index above 255".into()))?));
+        }
+        Ok(self)
     }
 
     /// The pattern text.
@@ -402,8 +418,17 @@ impl TrialPattern {
                     }
                 }
                 "gesture" => {
-                    let i = self.names.iter().position(|n| n == value).ok_or_else(|| err(format!("is not one of the gesture names {:?}", self.names)))?;
-                    t.class = u8::try_from(i).map_err(|_| err("has an index above 255".into()))?;
+                    t.class = match self.aliases.iter().find(|(a, _)| a == value) {
+                        Some((_, c)) => *c,
+                        None => {
+                            let i = self
+                                .names
+                                .iter()
+                                .position(|n| n == value)
+                                .ok_or_else(|| err(format!("is not one of the gesture names {:?}{}", self.names, if self.aliases.is_empty() { "" } else { " nor in the class map" })))?;
+                            u8::try_from(i).map_err(|_| err("has an index above 255".into()))?
+                        }
+                    };
                 }
                 _ => {} // {*}
             }
@@ -511,5 +536,17 @@ mod tests {
         }
         let p = TrialPattern::new("{gesture}_{rep}.csv", &["Thumb", "Index"]).unwrap();
         assert!(p.fields("Ring_1.csv").unwrap_err().to_string().starts_with("field {gesture}: \"Ring\" is not one of"));
+    }
+
+    #[test]
+    fn a_class_map_resolves_file_texts_to_class_names() {
+        let p = TrialPattern::new("{gesture}_{rep}.csv", &["Rest", "Hand close", "Hand open"]).unwrap();
+        let p = p.with_class_map(&[("fist".into(), "Hand close".into()), ("spread".into(), "Hand open".into())]).unwrap();
+        assert_eq!(p.parse("fist_2.csv"), Some((1, 2)));
+        assert_eq!(p.parse("Rest_1.csv"), Some((0, 1)), "a class name is taken as itself");
+        assert!(p.fields("wave_1.csv").unwrap_err().to_string().contains("nor in the class map"));
+        let base = TrialPattern::new("{gesture}_{rep}.csv", &["Rest"]).unwrap();
+        assert!(base.clone().with_class_map(&[("fist".into(), "Fist".into())]).unwrap_err().to_string().contains("\"fist\" -> \"Fist\", which is not one of the gesture names"));
+        assert!(base.with_class_map(&[("a".into(), "Rest".into()), ("a".into(), "Rest".into())]).unwrap_err().to_string().contains("mapped twice"));
     }
 }

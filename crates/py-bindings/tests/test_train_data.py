@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("torch")
 
 from emg_hand import read_session, simulate, table1_spec, write_session  # noqa: E402
-from emg_hand.train import check_session_fits, main, session_windows, split_sessions, training_threads  # noqa: E402
+from emg_hand.train import check_session_fits, input_scale_of, main, session_windows, split_sessions, training_threads  # noqa: E402
 
 RATE = 200.0
 
@@ -67,6 +67,13 @@ def test_split_none_trains_on_every_session_and_a_session_twice_is_refused(tmp_p
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["data"]["split"] == "none" and "new_session" in report and "val" not in report
     assert "before" not in report, "a run from scratch has nothing to compare against"
+    # No --input-scale: 1 / the RMS of the training windows, recorded in the file.
+    from safetensors import safe_open
+
+    with safe_open(str(out), "np") as f:
+        meta = f.metadata()
+    want = input_scale_of(split_sessions([a], "none", 40, 5, spec())["train"])
+    assert float(meta["input_scale"]) == want == report["input_scale"] and 1.0 < want < 100.0, (meta["input_scale"], want)
 
 
 def test_threads_are_bounded_by_the_cores_the_process_may_use(capsys):

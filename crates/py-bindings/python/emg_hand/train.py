@@ -408,6 +408,23 @@ def _progress(it, total: int, desc: str):
         return gen()
 
 
+#: The input scale of a run that starts from a file or a checkpoint (the shipped model's).
+STARTING_INPUT_SCALE = 10.0
+
+
+def input_scale_of(w: Windows, most: int = 4000, seed: int = 0) -> float:
+    """1 / the RMS of the samples of (up to `most`) training windows, to three significant
+    digits: the network then sees inputs of unit size whatever the units' scale (mV, counts)."""
+    if len(w) == 0:
+        raise ValueError("no training windows to choose an input scale from (give --input-scale)")
+    idx = np.random.default_rng(seed).choice(len(w), size=min(most, len(w)), replace=False)
+    rows = w.starts[idx][:, None] + np.arange(w.window)[None, :]
+    rms = float(np.sqrt(np.mean(np.square(w.data[rows], dtype=np.float64))))
+    if not (math.isfinite(rms) and rms > 0):
+        raise ValueError(f"the training windows' RMS is {rms}: no input scale follows from it (give --input-scale)")
+    return float(f"{1.0 / rms:.3g}")
+
+
 def training_threads(asked: int) -> int:
     """PyTorch's threads for `asked`: at most the cores this process may run on (more only
     contend for them), and one inter-op thread (the network is one chain of layers); said on
@@ -727,7 +744,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--windows-per-epoch", type=int, default=30000)
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--lr", type=float, default=1e-4)
-    ap.add_argument("--input-scale", type=float, default=10.0, help="training-time input scale, folded into the first layer on export")
+    ap.add_argument("--input-scale", type=float, default=None, help="training-time input scale, folded into the first layer on export (default: 1 / the RMS of the training windows from scratch, 10 from a file or checkpoint)")
     ap.add_argument("--val-windows", type=int, default=1500)
     ap.add_argument("--beta1", type=float, default=0.9)
     ap.add_argument("--beta2", type=float, default=0.999)
@@ -790,7 +807,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         spec = Model.load(args.finetune).spec if args.finetune else (load_spec(args.spec) if args.spec else table1_spec())
     except (ValueError, OSError, RuntimeError) as e:
         ap.error(str(e))
-    net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale)
+    if args.input_scale is not None and not (math.isfinite(args.input_scale) and args.input_scale > 0):
+        ap.error(f"--input-scale must be a positive number, found {args.input_scale}")
+    net = SpecNet(spec, dropout=args.dropout, input_scale=args.input_scale or STARTING_INPUT_SCALE)
     if args.freeze and not args.finetune:
         ap.error(f"--freeze {args.freeze} keeps layers as loaded: it needs --finetune (a file to start from)")
     if args.freeze and args.from_checkpoint:
@@ -845,11 +864,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         new_session_hold_s=args.new_session_hold_s)
         splits = simulated_splits(dc)
         data_cfg = asdict(dc)
-    print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"])}), file=sys.stderr)
+    if args.input_scale is None and not (args.finetune or args.from_checkpoint):
+        try:
+            net.input_scale = input_scale_of(splits["train"])
+        except ValueError as e:
+            ap.error(str(e))
+    print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"]), "input_scale": net.input_scale}), file=sys.stderr)
     history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch, ema_state=ema_state)
     net.eval()
-    report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg)}
-    meta = {"input_scale": str(args.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
+    report: Dict[str, Any] = {"history": history, "data": data_cfg, "train": asdict(cfg), "input_scale": net.input_scale}
+    meta = {"input_scale": str(net.input_scale), "trained_by": "emg_hand.train", "train_config": json.dumps(asdict(cfg)), "data": json.dumps(data_cfg)}
     # Written before it is scored, so nothing trained is lost if scoring fails; scored as the
     # daemon will run it: the exported file (its storage rounding included), loaded back.
     net.to_engine(threads=args.threads).save(args.out, args.dtype, meta)
