@@ -6,25 +6,9 @@
 use emg_io::sim::{Schedule, SimConfig, Simulator, GESTURES};
 use emg_io::Source;
 
-const NAMES: [&str; 15] = [
-    "Thumb",
-    "Index",
-    "Middle",
-    "Ring",
-    "Little",
-    "Thumb-Index",
-    "Thumb-Middle",
-    "Thumb-Ring",
-    "Thumb-Little",
-    "Hand Close",
-    "Index-Middle",
-    "Middle-Ring",
-    "Ring-Little",
-    "Index-Middle-Ring",
-    "Middle-Ring-Little",
-];
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    // The simulator's gestures are the paper's Table VI, in the shipped model's order.
+    let names = emg_cnn::ModelSpec::table1().class_names;
     let seeds: Vec<u64> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
     let seeds = if seeds.is_empty() { vec![1, 2] } else { seeds };
     for subject in seeds {
@@ -50,7 +34,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         println!();
         for k in 0..=GESTURES {
-            print!("{:<20}", if k < GESTURES { NAMES[k] } else { "(rest)" });
+            print!("{:<20}", if k < GESTURES { names[k].as_str() } else { "(rest)" });
             for e in 0..c {
                 print!("{:>7.0}", (sums[k][e] / counts[k].max(1) as f64).sqrt() * 1000.0);
             }
