@@ -232,10 +232,11 @@ fn check_frames(c: usize, data: &[f32], labels: &[Label], classes: usize) -> Res
 }
 
 /// Writes a recording: `data` channels-last (`info.channels` per frame), one label per frame;
-/// `reps` (one per frame, `None` for frames outside a repetition) starts a trial wherever the
-/// repetition changes: a one-frame sequence gap (no window spans two trials, as in
-/// [`SessionWriter::trial`]) and a `trial` event (its `label` the new repetition, none for frames
-/// outside one). Without `reps`, one continuous trial. Checked whole before the file is created.
+/// `reps` (one per frame, `None` for frames outside a repetition) adds a `trial` event wherever
+/// the repetition changes (its `label` the new repetition, none for frames outside one), and
+/// where one repetition follows another with no frame between them (trials laid end to end) a
+/// one-frame sequence gap, as [`SessionWriter::trial`] leaves, so no window spans the two.
+/// Checked whole before the file is created.
 pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], labels: &[Label], reps: Option<&[Option<u32>]>, opts: &WriteOptions) -> Result<Written, WriteError> {
     if let Some(r) = reps {
         if r.len() != labels.len() {
@@ -261,10 +262,11 @@ pub fn write_session(path: impl AsRef<Path>, info: &StreamInfo, data: &[f32], la
             Some(r) => start + r[start..].iter().position(|x| *x != r[start]).unwrap_or(n - start),
             None => n,
         };
-        // Each repetition is a trial of its own, after a one-frame gap as every writer leaves
-        // (no window spans two trials); a run outside any repetition after one inside: a
-        // `trial` event without a label.
-        if start > 0 {
+        // A repetition that follows another directly (trials laid end to end) starts after a
+        // one-frame gap, as every writer leaves between trials, so no window spans the two; a
+        // rest between them (frames outside any repetition) is one recording, kept whole. A run
+        // outside any repetition after one inside: a `trial` event without a label.
+        if start > 0 && rep.is_some() && reps.and_then(|r| r[start - 1]).is_some() {
             w.next_seq += 1;
             w.last_label = None;
         }
@@ -341,7 +343,7 @@ mod tests {
         let w = write_session(&p, &info(3), &data, &labels, Some(&reps), &WriteOptions::default()).unwrap();
         assert_eq!((w.frames, w.trials), (60, 2));
         let s = read_session(&p).unwrap();
-        assert_eq!(s.raw().map(|r| r.seq).collect::<Vec<_>>(), [0, 21, 42], "a one-frame gap where the repetition changes");
+        assert_eq!(s.raw().map(|r| r.seq).collect::<Vec<_>>(), [0, 20, 41], "a gap where repetition 1 follows repetition 0 directly, none after the rest");
         let meta = &s.metadata["session"];
         assert_eq!((meta["units"].as_str(), meta["input_units"].as_str(), meta["scale_to_mv"].as_str()), ("mV", "mV", "1"));
         let trials: Vec<Option<i32>> = s.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { (e.kind == "trial").then_some(e.label) } else { None }).collect();

@@ -47,8 +47,11 @@ def test_session_split_is_by_hold_and_never_overlaps(session):
 
 def test_finetune_cli_writes_a_loadable_model_and_reports_before_and_after(session, tmp_path, capsys):
     out = tmp_path / "mine.safetensors"
+    # The same person's next sitting (a session trained on cannot be its own later one).
+    later = tmp_path / "subject101-later.mcap"
+    subprocess.run([str(RECORD_SIM), str(later), "--seconds", "5", "--reps", "1", "--subject", "101", "--session", "6"], check=True)
     rc = main([
-        "--finetune", str(SHIPPED), "--session", str(session), "--eval-session", str(session),
+        "--finetune", str(SHIPPED), "--session", str(session), "--eval-session", str(later),
         "--out", str(out), "--out-dir", str(tmp_path), "--epochs", "1", "--windows-per-epoch", "128",
         "--batch", "32", "--lr", "1e-4", "--val-windows", "64", "--threads", "2", "--dropout", "0.3", "--baselines",
     ])

@@ -36,10 +36,9 @@ def test_round_trip_samples_labels_and_repetitions(tmp_path):
     np.testing.assert_array_equal(s["data"], data)  # float32 bit for bit
     np.testing.assert_array_equal(s["labels"], labels)
     np.testing.assert_array_equal(s["reps"], reps)
-    # Each run of one repetition is a trial of its own, after a one-frame gap, so that no window
-    # spans two trials (two holds of one gesture in a row were windowed across the join).
-    change = np.concatenate([[0], (reps[1:] != reps[:-1]).astype(np.int64)])
-    np.testing.assert_array_equal(s["seq"], (np.arange(n) + np.cumsum(change)).astype(np.uint64))
+    # Rest lies between every two holds here: one continuous recording, no gap (a repetition
+    # that follows another directly gets one: test_train_data.py).
+    np.testing.assert_array_equal(s["seq"], np.arange(n, dtype=np.uint64))
     assert meta_units(s) == ("mV", "mV", "1")
     meta = s["metadata"]["session"]
     assert meta["subject"] == "3" and json.loads(meta["class_names"]) == NAMES
