@@ -42,25 +42,19 @@ pub fn refuse_damaged(session: &Session, path: &Path, not: &str) -> anyhow::Resu
 }
 
 /// The session is the model's input ([`ModelDesc::check_session`](crate::model::ModelDesc::check_session):
-/// channels, rate, units, class names), and every raw chunk has the model's channels and rate
-/// and as many samples as its frames need.
+/// channels, rate, units, class names, every raw chunk of one shape), and every raw chunk has as
+/// many samples as its frames need.
 pub fn check_fits(session: &Session, path: &Path, desc: &crate::model::ModelDesc, model_path: &Path) -> anyhow::Result<()> {
     let file = path.display();
     if session.raw().next().is_some() {
         let sd = emg_io::session_desc::SessionDesc::of(session).map_err(|e| anyhow::anyhow!("{file}: {e}"))?;
         desc.check_session(&sd, &file.to_string(), model_path)?;
     }
-    let (c, fs) = (desc.channels, desc.sample_rate_hz);
+    // Every chunk has the first one's shape (SessionDesc), which is the model's.
+    let c = desc.channels;
     for raw in session.raw() {
-        let at = format!("{file}: raw chunk at sample {}", raw.seq);
-        if raw.channels as usize != c {
-            anyhow::bail!("{at} has {} channels, the model {} takes {c}", raw.channels, model_path.display());
-        }
-        if raw.sample_rate_hz != fs {
-            anyhow::bail!("{at} was recorded at {} Hz, the model {} expects {fs} Hz", raw.sample_rate_hz, model_path.display());
-        }
         if raw.data.len() as u64 != u64::from(raw.frames) * c as u64 {
-            anyhow::bail!("{at} has {} samples, {} frames x {c} channels need {}", raw.data.len(), raw.frames, u64::from(raw.frames) * c as u64);
+            anyhow::bail!("{file}: raw chunk at sample {} has {} samples, {} frames x {c} channels need {}", raw.seq, raw.data.len(), raw.frames, u64::from(raw.frames) * c as u64);
         }
     }
     Ok(())

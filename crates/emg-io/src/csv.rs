@@ -193,6 +193,11 @@ impl CsvSource {
         Ok(CsvSource { info: StreamInfo { channels, sample_rate_hz: opts.sample_rate_hz / opts.decimate as f64, units: "mV".into() }, data, label, pos: 0, whole })
     }
 
+    /// The whole trial's samples (channels-last, mV), for a reader that takes it at once.
+    pub fn into_samples(self) -> Vec<f32> {
+        self.data
+    }
+
     /// Whether every sample read was a whole number as written (as ADC counts are).
     pub fn all_whole_numbers(&self) -> bool {
         self.whole

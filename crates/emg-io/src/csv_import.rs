@@ -190,7 +190,6 @@ fn write_trials(part: &Path, out: &Path, trials: &mut [ImportedTrial], opts: &Im
     let werr = |error| ImportError::Write { out: out.display().to_string(), error };
     let mut writer: Option<SessionWriter> = None;
     let mut first = String::new();
-    let mut frames: Vec<f32> = Vec::new();
     let mut labels: Vec<Label> = Vec::new();
     let units = opts.write.input_units;
     let scale = match &opts.format {
@@ -202,24 +201,15 @@ fn write_trials(part: &Path, out: &Path, trials: &mut [ImportedTrial], opts: &Im
     }
     for t in trials.iter_mut() {
         let file = t.file.display().to_string();
-        let (info, whole) = match &opts.format {
+        let (info, whole, frames) = match &opts.format {
             TrialFormat::Csv(c) => {
-                let mut src = CsvSource::open(&t.file, c, Some(t.class))?;
-                let info = src.info().clone();
-                let n = src.frames();
-                frames.resize(n * info.channels, 0.0);
-                let mut at = 0;
-                let mut scratch = vec![None; n];
-                while let Some(c) = src.read(&mut frames[at * info.channels..], &mut scratch[at..]).unwrap_or_else(|e| match e {}) {
-                    at += c.frames;
-                }
-                frames.truncate(at * info.channels);
-                (info, src.all_whole_numbers())
+                let src = CsvSource::open(&t.file, c, Some(t.class))?;
+                let (info, whole) = (src.info().clone(), src.all_whole_numbers());
+                (info, whole, src.into_samples())
             }
             TrialFormat::Binary(b) => {
                 let trial = read_trial(&t.file, b).map_err(ImportError::Message)?;
-                frames = trial.data;
-                (trial.info, b.dtype.is_integer())
+                (trial.info, b.dtype.is_integer(), trial.data)
             }
         };
         if whole && !units.takes_integers() {
