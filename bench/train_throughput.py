@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from emg_hand import Model
-from emg_hand.train import SpecNet
+from emg_hand.training.net import SpecNet
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

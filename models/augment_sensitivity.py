@@ -9,7 +9,8 @@ import sys
 
 import numpy as np, torch
 from emg_hand import Model, simulate
-from emg_hand.train import SpecNet, windows_of
+from emg_hand.training.net import SpecNet
+from emg_hand.training.windows import windows_of
 from emg_hand.augment import SessionAugment
 torch.set_num_threads(1)
 m = Model.load(sys.argv[1] if len(sys.argv) > 1 else "models/table1-sim.safetensors")

@@ -16,7 +16,8 @@ import numpy as np
 from safetensors.numpy import load_file
 
 from emg_hand import Model, simulate
-from emg_hand.train import evaluate, windows_of
+from emg_hand.training.scoring import evaluate
+from emg_hand.training.windows import windows_of
 
 path = sys.argv[1] if len(sys.argv) > 1 else "models/table1-sim.safetensors"
 spec = Model.load(path).spec

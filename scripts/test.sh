@@ -29,8 +29,8 @@ echo "== hand-hal builds without std (drivers only) and with the Linux backend"
 cargo build --locked -p hand-hal --no-default-features
 cargo build --locked -p hand-hal --features linux --examples
 
-echo "== build the emg_hand Python package into .venv"
-VIRTUAL_ENV="$root/.venv" .venv/bin/maturin develop --quiet --locked -m crates/py-bindings/Cargo.toml
+echo "== build the emg_hand Python package into .venv (cargo says when it waits for another build of target/)"
+VIRTUAL_ENV="$root/.venv" .venv/bin/maturin develop --locked -m crates/py-bindings/Cargo.toml
 
 echo "== pytest"
 .venv/bin/python -m pytest -q tests/python crates/py-bindings/tests

@@ -9,7 +9,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from emg_hand import Model  # noqa: E402
-from emg_hand.train import main, segments, session_splits, session_windows  # noqa: E402
+from emg_hand.train import main  # noqa: E402
+from emg_hand.training.sessions import segments, session_splits, session_windows  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 RECORD_SIM = ROOT / "target" / "debug" / "examples" / "record_sim"
@@ -78,7 +79,7 @@ def test_finetune_cli_writes_a_loadable_model_and_reports_before_and_after(sessi
 
 def test_a_session_without_labels_is_refused_by_name(tmp_path, monkeypatch):
     # What a recording without a prompted schedule looks like: no true gesture on any frame.
-    import emg_hand.train as t
+    import emg_hand.training.sessions as t
 
     path = tmp_path / "unlabelled.mcap"
     subprocess.run([str(RECORD_SIM), str(path), "--seconds", "1"], check=True)

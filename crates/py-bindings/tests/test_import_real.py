@@ -125,7 +125,7 @@ def test_a_small_spec_trains_on_the_libemg_recording_and_scores_within_session(t
     # (gesture 0 strongest on channel 0 in repetition 1, on channel 6 in repetition 4).
     assert report["val"]["segments"] == 20 and report["val"]["windows"] > 1000
     assert acc >= 0.8, report["val"]
-    from emg_hand.train import session_windows, tail_splits
+    from emg_hand.training.sessions import session_windows, tail_splits
 
     sp = tail_splits(session_windows(str(session), 40, 5))
     used = np.zeros(12000 + 40, dtype=bool)

@@ -12,7 +12,9 @@ torch = pytest.importorskip("torch")
 from emg_hand import Model, simulate  # noqa: E402
 from emg_hand import classical  # noqa: E402
 from emg_hand.augment import SessionAugment  # noqa: E402
-from emg_hand.train import TrainConfig, lr_at, main, windows_of  # noqa: E402
+from emg_hand.training.loop import TrainConfig, lr_at  # noqa: E402
+from emg_hand.train import main  # noqa: E402
+from emg_hand.training.windows import windows_of  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 SHIPPED = ROOT / "models" / "table1-sim.safetensors"
@@ -252,7 +254,7 @@ def test_cli_refuses_freeze_without_a_file_or_past_the_last_layer(tmp_path, caps
 
 
 def test_the_weight_average_follows_the_trained_weights_and_swaps_back():
-    from emg_hand.train import WeightAverage
+    from emg_hand.training.loop import WeightAverage
 
     net = torch.nn.Linear(3, 2)
     with torch.no_grad():
@@ -275,7 +277,7 @@ def test_the_weight_average_follows_the_trained_weights_and_swaps_back():
 
 
 def test_with_ema_the_run_exports_the_average_and_checkpoints_both(tmp_path):
-    from emg_hand.train import SpecNet
+    from emg_hand.training.net import SpecNet
 
     out = tmp_path / "avg.safetensors"
     rc = main(["--finetune", str(SHIPPED), "--out", str(out), "--out-dir", str(tmp_path), "--dtype", "f32", "--ema", "0.5", "--input-scale", "10",

@@ -6,7 +6,7 @@ import pytest
 torch = pytest.importorskip("torch", reason="PyTorch is installed by scripts/test.sh; this skip only applies outside it")
 
 from emg_hand import Model, export, table1_spec  # noqa: E402
-from emg_hand.train import SpecNet  # noqa: E402
+from emg_hand.training.net import SpecNet  # noqa: E402
 
 from test_bindings import SMALL  # noqa: E402
 

@@ -10,7 +10,10 @@ import pytest
 pytest.importorskip("torch")
 
 from emg_hand import read_session, simulate, table1_spec, write_session  # noqa: E402
-from emg_hand.train import check_session_fits, input_scale_of, main, session_windows, split_sessions, training_threads  # noqa: E402
+from emg_hand.training.sessions import check_session_fits, session_windows, split_sessions  # noqa: E402
+from emg_hand.training.windows import input_scale_of  # noqa: E402
+from emg_hand.train import main  # noqa: E402
+from emg_hand.training.loop import training_threads  # noqa: E402
 
 RATE = 200.0
 

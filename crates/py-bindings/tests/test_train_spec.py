@@ -12,7 +12,9 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from emg_hand import Model, simulate, table1_spec, write_session  # noqa: E402
-from emg_hand.train import load_spec, main, split_sessions  # noqa: E402
+from emg_hand.training.net import load_spec  # noqa: E402
+from emg_hand.train import main  # noqa: E402
+from emg_hand.training.sessions import split_sessions  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 DAEMON = ROOT / "target" / "debug" / "daemon"
@@ -122,7 +124,7 @@ def test_a_session_of_another_rate_or_width_is_refused_naming_both(trained, tmp_
 def test_autocast_follows_the_cpu(tmp_path, capsys):
     """bf16 autocast only where the CPU multiplies bf16 in hardware (emulated bf16 trains about
     3x slower than float32); `--bf16 on|off` overrides, and contradicting switches are refused."""
-    from emg_hand.train import cpu_has_native_bf16
+    from emg_hand.training.net import cpu_has_native_bf16
 
     flags = set()
     cpuinfo = pathlib.Path("/proc/cpuinfo")

@@ -156,7 +156,7 @@ MODELS = {"lda": Lda, "qda": Qda}
 
 
 def features_of(windows, kind: str, batch: int = 2048, pick: Optional[np.ndarray] = None) -> np.ndarray:
-    """Features of ``emg_hand.train.Windows`` (all of them, or the indices ``pick``)."""
+    """Features of ``emg_hand.training.windows.Windows`` (all of them, or the indices ``pick``)."""
     if kind not in FEATURES:
         raise ValueError(f"unknown feature set {kind!r} (known: {', '.join(FEATURES)})")
     idx = np.arange(len(windows)) if pick is None else np.asarray(pick)
