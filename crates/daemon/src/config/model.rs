@@ -1,0 +1,174 @@
+//! `[model]`: the file, the engine's threads, precision and kernel.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// The CNN.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Weights file.
+    pub path: PathBuf,
+    /// Engine threads: `auto` (the default: one on AMX, two elsewhere, see [`Threads`] and
+    /// DESIGN.md "Real time on two cores") or a count (1 = no pool).
+    pub threads: Threads,
+    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32`, `bf16` or `int8` (AVX512_VNNI; see DESIGN.md).
+    pub precision: Precision,
+    /// `auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx` or `avx512vnni`; the environment variable `EMG_CNN_KERNEL` steers
+    /// `auto` (to compare paths without editing the configuration).
+    pub kernel: Kernel,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig { path: default_model_path(), threads: Threads::Auto, precision: Precision(emg_cnn::Precision::Auto), kernel: Kernel(emg_cnn::Kernel::Auto) }
+    }
+}
+
+impl ModelConfig {
+    /// The engine session the daemon runs: one window at a time, `threads = "auto"` resolved
+    /// for the kernel this CPU runs and the CPUs the calling thread may use.
+    pub fn session_config(&self) -> emg_cnn::SessionConfig {
+        let one = emg_cnn::SessionConfig { threads: 1, max_batch: 1, precision: self.precision.0, kernel: self.kernel.0 };
+        // A configuration that cannot run keeps one thread; the session refuses it, naming why.
+        let kernel = one.resolve().map_or(emg_cnn::Kernel::Auto, |(k, _)| k);
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        emg_cnn::SessionConfig { threads: self.threads.resolve(kernel, cpus), ..one }
+    }
+
+    /// Fixes `threads = "auto"` to its count here, from a thread not yet pinned (a pinned
+    /// thread sees only its own CPUs): the pipeline does this before it lays its threads out.
+    pub fn fix_threads(&mut self) {
+        self.threads = Threads::Count(self.session_config().threads);
+    }
+}
+
+/// How many threads run the engine, as written in the configuration: `"auto"` or a count.
+///
+/// `Auto` is one thread where the kernel is AMX (a Table I window in 2-6 ms on one core: the
+/// engine keeps a core to itself and nothing shares it) and two elsewhere, where one core needs
+/// about 9-11 ms a window on AVX-512F, more than the 10 ms hop: the second thread runs on the
+/// other core at the lowest real-time priority, below the source, decision and hand stages
+/// (DESIGN.md "Real time on two cores"). One thread where the process may use one CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Threads {
+    /// Chosen from the kernel and the CPUs (the default).
+    Auto,
+    /// This many (1..=64).
+    Count(usize),
+}
+
+impl Threads {
+    /// The thread count for a session on `kernel` (resolved, not `Auto`) with `cpus` usable CPUs.
+    pub fn resolve(self, kernel: emg_cnn::Kernel, cpus: usize) -> usize {
+        match self {
+            Threads::Count(n) => n,
+            Threads::Auto if kernel == emg_cnn::Kernel::AmxBf16 => 1,
+            Threads::Auto => cpus.clamp(1, 2),
+        }
+    }
+}
+
+impl From<usize> for Threads {
+    fn from(n: usize) -> Threads {
+        Threads::Count(n)
+    }
+}
+
+impl std::str::FromStr for Threads {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Threads, String> {
+        if s.eq_ignore_ascii_case("auto") {
+            return Ok(Threads::Auto);
+        }
+        s.parse().map(Threads::Count).map_err(|_| format!("expected a thread count or \"auto\", found {s:?}"))
+    }
+}
+
+impl Serialize for Threads {
+    fn serialize<Z: serde::Serializer>(&self, z: Z) -> Result<Z::Ok, Z::Error> {
+        match self {
+            Threads::Auto => z.serialize_str("auto"),
+            Threads::Count(n) => z.serialize_u64(*n as u64),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Threads {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Threads, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Threads;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a thread count or \"auto\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<Threads, E> {
+                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(n), &self))
+            }
+            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<Threads, E> {
+                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(n), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Threads, E> {
+                if s.eq_ignore_ascii_case("auto") {
+                    Ok(Threads::Auto)
+                } else {
+                    Err(E::invalid_value(serde::de::Unexpected::Str(s), &self))
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+/// The engine's precision, as written in the configuration (`auto`, `f32`, `bf16`, `int8`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Precision(pub emg_cnn::Precision);
+
+impl TryFrom<String> for Precision {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse().map(Precision)
+    }
+}
+
+impl From<Precision> for String {
+    fn from(p: Precision) -> String {
+        match p.0 {
+            emg_cnn::Precision::F32 => "f32",
+            emg_cnn::Precision::Bf16 => "bf16",
+            emg_cnn::Precision::Auto => "auto",
+            emg_cnn::Precision::Int8 => "int8",
+        }
+        .into()
+    }
+}
+
+/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Kernel(pub emg_cnn::Kernel);
+
+impl TryFrom<String> for Kernel {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse().map(Kernel)
+    }
+}
+
+impl From<Kernel> for String {
+    fn from(k: Kernel) -> String {
+        k.0.to_string()
+    }
+}
+
+/// The shipped model, found relative to the workspace (for `cargo run`) or the current directory.
+pub fn default_model_path() -> PathBuf {
+    let in_repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/table1-sim.safetensors");
+    if in_repo.exists() {
+        in_repo
+    } else {
+        PathBuf::from("models/table1-sim.safetensors")
+    }
+}
