@@ -157,7 +157,7 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
         let Some((e, window)) = ex.as_mut() else { anyhow::bail!("no session given") };
         let holds_before = all.holds.iter().max().map_or(0, |h| h + 1);
         windows_of(&session, p, *window, hop, holds_before, names.len(), e, &mut all)?;
-        sources.push(format!("{} ({})", p.display(), crate::file_fingerprint(p)));
+        sources.push(format!("{} ({})", p.display(), crate::fingerprint::file_fingerprint(p)));
     }
     let (Some((channels, rate, class_names, _)), Some((mut ex, window))) = (stream, ex) else { anyhow::bail!("no session given") };
     if all.labels.is_empty() {

@@ -321,3 +321,24 @@ mod tests {
         assert_eq!(nobody.foreign.load(Ordering::Relaxed), 1);
     }
 }
+
+/// The data services of one instance with their largest subscriber buffers and publisher
+/// counts: every internal edge has exactly one publisher (its stage), `health` one per
+/// publishing stage, `control` room for a few `daemon control` senders.
+///
+/// The stages subscribe with small buffers of their own, which bound how stale their input can
+/// get (a real-time stage that fell that far behind is answered by the watchdog, not by a
+/// backlog). The buffers here are the observer's (live view, in-process or separate recorder,
+/// LSL outlets): at normal priority, beside real-time stages that fill the cores of a machine
+/// that cannot keep up, it was measured waiting 640 ms, the whole of a 64-chunk raw buffer, in
+/// every run on a 2-core AVX2 EPYC, and the recording lost chunks and up to a third of the
+/// predictions. So each holds about 2.5 s at the default rates (full 20-frame raw chunks and
+/// predictions every 10 ms, hand states every 5 ms; shorter chunks, as an LSL source's short
+/// pushes give, or a shorter hand period hold less); a longer wait still loses the oldest, and
+/// the closing line counts the frames and predictions the observer missed.
+pub(crate) const SERVICES: [(&str, usize, usize); 7] = [("raw", 256, 1), ("prediction", 256, 1), ("vote", 256, 1), ("command", 256, 1), ("hand", 512, 1), ("health", 64, 3), ("control", 4, 4)];
+
+/// The observer's buffer for `leaf` (one of `SERVICES`).
+pub(crate) fn observer_buffer(leaf: &str) -> usize {
+    SERVICES.iter().find(|s| s.0 == leaf).map_or(16, |s| s.1)
+}

@@ -251,7 +251,7 @@ struct Subs<S: Service> {
 }
 
 fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str) -> anyhow::Result<Subscriber<S, T, ()>> {
-    let n = crate::observer_buffer(leaf);
+    let n = crate::ipc::observer_buffer(leaf);
     open::<S, T>(node, inst, leaf, n, Open::Existing)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
 }
 

@@ -196,27 +196,21 @@ pub(crate) fn block_pairs_by_row_tiles(m: usize, mr_max: usize, b0: usize, b1: u
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-mod amx;
-#[cfg(target_arch = "x86_64")]
-mod avx2;
-#[cfg(target_arch = "x86_64")]
-mod avx512;
-#[cfg(target_arch = "x86_64")]
-mod avx512bf16;
 mod cpu;
 mod error;
+mod kernels;
+mod layout;
 mod limits;
 mod model;
 mod pool;
+mod precision;
 mod session;
 pub mod spec;
-#[cfg(target_arch = "x86_64")]
-mod vnni;
 
 pub use error::{LoadError, RunError, SessionError};
 pub use limits::{Footprint, LoadLimits, DEFAULT_MAX_BYTES, DEFAULT_MAX_FLOPS, DEFAULT_MAX_HEADER_BYTES, MAX_THREADS};
 pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC, PROBE_AMPLITUDE_MV};
 pub use pool::on_worker_thread;
-pub use session::{Kernel, Precision, Session, SessionConfig, KERNEL_ENV};
+pub use precision::{Kernel, Precision, SessionConfig, KERNEL_ENV};
+pub use session::Session;
 pub use spec::{Activation, InputShape, Layer, LayerPlan, ModelSpec, Padding, SpecError, PAPER_CLASSES};

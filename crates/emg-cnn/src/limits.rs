@@ -7,7 +7,7 @@
 //! allocated, and compared with a [`LoadLimits`]; a model or session above it is refused with an
 //! error naming the file, the figure and the limit.
 
-use crate::session::layout;
+use crate::layout::layout;
 use crate::spec::{ModelSpec, SpecError};
 
 /// Default [`LoadLimits::max_bytes`]: 4 GiB.

@@ -10,7 +10,8 @@ use safetensors::{Dtype, SafeTensors};
 
 use crate::error::LoadError;
 use crate::limits::{footprint_of, load_peak, Footprint, LoadLimits};
-use crate::session::{Session, SessionConfig};
+use crate::precision::SessionConfig;
+use crate::session::Session;
 use crate::spec::{LayerPlan, ModelSpec};
 
 /// Metadata key holding the format version (currently `"1"`).
@@ -68,18 +69,18 @@ pub struct Model {
 pub(crate) struct PackCache {
     /// AVX-512 f32 panels, exact weights.
     #[cfg(target_arch = "x86_64")]
-    f32: OnceLock<Vec<Option<crate::avx512::PackedF32>>>,
+    f32: OnceLock<Vec<Option<crate::kernels::avx512::PackedF32>>>,
     /// AVX-512 f32 panels of the bf16-rounded weights (emulated bf16).
     #[cfg(target_arch = "x86_64")]
-    f32_bf16: OnceLock<Vec<Option<crate::avx512::PackedF32>>>,
+    f32_bf16: OnceLock<Vec<Option<crate::kernels::avx512::PackedF32>>>,
     /// AMX bf16 B tiles.
     #[cfg(target_arch = "x86_64")]
-    amx: OnceLock<Vec<Option<crate::amx::PackedAmx>>>,
+    amx: OnceLock<Vec<Option<crate::kernels::amx::PackedAmx>>>,
     /// Canonical conv weights rounded to bf16 (the faer kernel at bf16 precision).
     rounded: OnceLock<Vec<Option<Vec<f32>>>>,
     /// Int8 weights of the layers `Precision::Int8` quantizes (`None` for every other layer).
     #[cfg(target_arch = "x86_64")]
-    int8: OnceLock<Vec<Option<crate::vnni::PackedI8>>>,
+    int8: OnceLock<Vec<Option<crate::kernels::vnni::PackedI8>>>,
 }
 
 /// Fills `cell` with `make()` unless it is full; `None` if `make` fails (a refused allocation).
@@ -536,21 +537,21 @@ impl Model {
 
     /// The conv weights as AVX-512 panels (`round`: rounded to bf16 first), packed on first use.
     #[cfg(target_arch = "x86_64")]
-    pub(crate) fn packed_f32(&self, round: bool) -> Option<&[Option<crate::avx512::PackedF32>]> {
+    pub(crate) fn packed_f32(&self, round: bool) -> Option<&[Option<crate::kernels::avx512::PackedF32>]> {
         let cell = if round { &self.packed.f32_bf16 } else { &self.packed.f32 };
-        fill(cell, || self.per_conv(|k, n, w| crate::avx512::PackedF32::pack(w, k, n, round))).map(Vec::as_slice)
+        fill(cell, || self.per_conv(|k, n, w| crate::kernels::avx512::PackedF32::pack(w, k, n, round))).map(Vec::as_slice)
     }
 
     /// The conv weights as AMX bf16 B tiles, packed on first use.
     #[cfg(target_arch = "x86_64")]
-    pub(crate) fn packed_amx(&self) -> Option<&[Option<crate::amx::PackedAmx>]> {
-        fill(&self.packed.amx, || self.per_conv(crate::amx::PackedAmx::pack_kn)).map(Vec::as_slice)
+    pub(crate) fn packed_amx(&self) -> Option<&[Option<crate::kernels::amx::PackedAmx>]> {
+        fill(&self.packed.amx, || self.per_conv(crate::kernels::amx::PackedAmx::pack_kn)).map(Vec::as_slice)
     }
 
-    /// The int8 weights of the layers `Precision::Int8` quantizes ([`crate::vnni::int8_layer`]:
+    /// The int8 weights of the layers `Precision::Int8` quantizes ([`crate::kernels::vnni::int8_layer`]:
     /// the input is a ReLU convolution's output, ...), `None` for the others; packed on first use.
     #[cfg(target_arch = "x86_64")]
-    pub(crate) fn packed_i8(&self) -> Option<&[Option<crate::vnni::PackedI8>]> {
+    pub(crate) fn packed_i8(&self) -> Option<&[Option<crate::kernels::vnni::PackedI8>]> {
         fill(&self.packed.int8, || {
             let mut out = Vec::new();
             out.try_reserve_exact(self.plan.len()).ok()?;
@@ -560,7 +561,11 @@ impl Model {
             for (i, p) in self.plan.iter().enumerate() {
                 match (p, self.params(i)) {
                     (LayerPlan::Conv(c), Some(w)) => {
-                        out.push(if crate::vnni::int8_layer(c, relu_conv_before) { Some(crate::vnni::PackedI8::pack(c.kernel * c.in_channels, c.filters, &w.weight)?) } else { None });
+                        out.push(if crate::kernels::vnni::int8_layer(c, relu_conv_before) {
+                            Some(crate::kernels::vnni::PackedI8::pack(c.kernel * c.in_channels, c.filters, &w.weight)?)
+                        } else {
+                            None
+                        });
                         relu_conv_before = c.activation == crate::spec::Activation::Relu;
                     }
                     (LayerPlan::Dense(_), _) => {

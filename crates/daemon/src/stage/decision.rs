@@ -29,7 +29,7 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
         return Ok(());
     }
     let mut last_window: Option<u64> = None;
-    crate::mark_stage_thread();
+    super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         let Some(received) = pred.receive(|p| p.check(classes))? else {
             wait(&pred_ready, IDLE_WAIT)?;

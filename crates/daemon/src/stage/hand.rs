@@ -79,7 +79,7 @@ pub fn hand_stage<S: Service>(
     let mut last_advance = now_ns();
     let mut out;
     let mut stop_at: Option<u64> = None;
-    crate::mark_stage_thread();
+    super::mark_stage_thread();
     loop {
         // SIGINT / SIGTERM / SIGQUIT directly as well: the observer passes them on to the other
         // stages, and an observer blocked in a write (a paused pipe) must not keep the hand moving.

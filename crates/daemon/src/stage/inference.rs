@@ -70,7 +70,7 @@ pub fn inference_stage<S: Service>(
         }
         h
     };
-    crate::mark_stage_thread();
+    super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         if let Ok(engine) = reload.try_recv() {
             clf.set_engine(engine); // between two windows: none is dropped

@@ -142,7 +142,7 @@ pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &Atomi
     let classes = outlets.classes;
     // The observer's buffers (about 2.5 s): this thread runs at normal priority beside the
     // real-time stages and must not lose what the lab records while it waits for a core.
-    let n = crate::observer_buffer;
+    let n = crate::ipc::observer_buffer;
     let pred = match outlets.prediction {
         Some(_) => Some(Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", n("prediction"), Open::Existing)?, n("prediction"))?, &trust.prediction, trust)),
         None => None,
@@ -160,7 +160,7 @@ pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &Atomi
         return Ok(());
     }
     let mut sample = [0.0f32; 1 + MAX_CLASSES];
-    crate::mark_stage_thread();
+    super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         wait(&cmd_ready, IDLE_WAIT)?;
         if let (Some(inbox), Some(out)) = (&pred, &outlets.prediction) {

@@ -24,6 +24,21 @@ pub use hand::{force_safe, hand_stage, safe_state, SHUTDOWN_RAMP};
 pub use inference::inference_stage;
 pub use source::source_stage;
 
+thread_local! {
+    static STAGE_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the calling thread is a pipeline stage past its start-up (ports created, buffers
+/// allocated). Reading it never allocates, so a counting allocator can use it to prove that the
+/// steady state allocates nothing (`tests/steady_state_alloc.rs`).
+pub fn on_stage_thread() -> bool {
+    STAGE_THREAD.with(|s| s.get())
+}
+
+pub(crate) fn mark_stage_thread() {
+    STAGE_THREAD.with(|s| s.set(true));
+}
+
 /// How long a stage waiting for input blocks before it looks at its stop flag again.
 pub(crate) const IDLE_WAIT: Duration = Duration::from_millis(20);
 

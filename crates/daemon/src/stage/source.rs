@@ -33,7 +33,7 @@ pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, gate: &Gate, co
     let mut buf = vec![0.0f32; CHUNK_FRAMES * channels];
     let mut labels = vec![None; CHUNK_FRAMES];
     let mut failing = false;
-    crate::mark_stage_thread();
+    super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         let chunk = match src.read(&mut buf, &mut labels) {
             Ok(Some(c)) => c,

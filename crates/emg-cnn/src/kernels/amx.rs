@@ -16,6 +16,8 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use crate::kernels::Bounds;
+use crate::spec::{Activation, ConvPlan};
 use core::arch::asm;
 use core::arch::x86_64::*;
 
@@ -216,7 +218,7 @@ unsafe fn finish(a: &ConvArgs, acc: &Acc, m0: usize, mc: usize, blk: usize, n: u
             let at = (m0 + r) * a.dst_row + col0;
             match a.dst {
                 Dst::F32(d) => _mm512_mask_storeu_ps(d.add(at), mask, v),
-                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(d.add(at) as *mut i16, mask, crate::avx512::bf16_bits16(v)),
+                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(d.add(at) as *mut i16, mask, crate::kernels::avx512::bf16_bits16(v)),
             }
         }
     }
@@ -360,5 +362,73 @@ unsafe fn kloop4(a0: *const u8, a1: *const u8, a2: *const u8, a3: *const u8, lda
             c = in(reg) c,
             options(nostack),
         );
+    }
+}
+
+/// One convolution over a batch on the bf16 layout (AMX tiles, or AVX512_BF16), splittable by
+/// 16-filter block.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct Bf16Job<'a> {
+    /// AMX tiles; `false`: `vdpbf16ps`.
+    pub(crate) tiles: bool,
+    pub(crate) conv: ConvPlan,
+    pub(crate) weight: &'a crate::kernels::amx::PackedAmx,
+    pub(crate) bias: &'a [f32],
+    pub(crate) src: &'a [u16],
+    pub(crate) src_stride: usize,
+    pub(crate) dst: crate::kernels::amx::Dst,
+    pub(crate) dst_len: usize,
+    pub(crate) dst_stride: usize,
+    pub(crate) dst_offset: usize,
+    pub(crate) batch: usize,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for Bf16Job<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl Bf16Job<'_> {
+    /// Computes blocks `[b0, b1)` of every window.
+    pub(crate) fn run(&self, b0: usize, b1: usize) {
+        use crate::kernels::amx::{Dst, KT};
+        let c = &self.conv;
+        if b0 >= b1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        bounds.check_layer(c, k.div_ceil(KT) * KT, self.bias.len());
+        for b in 0..self.batch {
+            let (src_at, out_at) = bounds.window(c, b);
+            // SAFETY: in bounds (checked above).
+            let dst = unsafe {
+                match self.dst {
+                    Dst::F32(p) => Dst::F32(p.add(out_at)),
+                    Dst::Bf16(p) => Dst::Bf16(p.add(out_at)),
+                }
+            };
+            let args = crate::kernels::amx::ConvArgs {
+                src: unsafe { self.src.as_ptr().add(src_at) },
+                src_row,
+                m: c.out_time,
+                dst,
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+            };
+            // SAFETY: the session picks these kernels only when AMX is usable (AVX-512F
+            // included) or AVX512_BF16 is present (AVX-512F included); the buffers were checked
+            // above (the bf16 buffers carry the K-padding slack); parts write disjoint blocks,
+            // and the caller waits for all.
+            unsafe {
+                if self.tiles {
+                    crate::kernels::amx::conv(&args, self.weight, b0, b1)
+                } else {
+                    crate::kernels::avx512bf16::conv(&args, self.weight, b0, b1)
+                }
+            };
+        }
     }
 }

@@ -22,7 +22,7 @@
 
 use core::arch::x86_64::*;
 
-use crate::avx512::{ConvArgs, Line, PackedF32, KC, NR};
+use crate::kernels::avx512::{ConvArgs, Line, PackedF32, KC, NR};
 
 /// Filters per micro-tile: half a panel, two AVX2 registers.
 const HALF: usize = 16;

@@ -17,7 +17,7 @@
 
 use core::arch::x86_64::*;
 
-use crate::amx::{ConvArgs, Dst, PackedAmx, NT};
+use crate::kernels::amx::{ConvArgs, Dst, PackedAmx, NT};
 
 /// Most output rows per micro-tile: 2 x 14 accumulators + 2 weight registers + 1 broadcast.
 const MR_MAX: usize = 14;
@@ -65,7 +65,7 @@ unsafe fn micro<const MR: usize, const TWO: bool>(t: &Tile) {
     let a = t.a;
     let mut c0 = [_mm512_setzero_ps(); MR];
     let mut c1 = [_mm512_setzero_ps(); MR];
-    let pairs = t.w.k_tiles() * (crate::amx::KT / 2);
+    let pairs = t.w.k_tiles() * (crate::kernels::amx::KT / 2);
     // SAFETY: every read is inside the window's buffer (and its slack) or block `blk` (and
     // `blk + 1`) of the packed weights, as `conv`'s caller vouched.
     unsafe {
@@ -108,11 +108,11 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512; MR]) {
     unsafe {
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));
         for (i, v) in acc.iter().enumerate() {
-            let v = crate::avx512::finish(_mm512_add_ps(*v, bias), a.relu, false);
+            let v = crate::kernels::avx512::finish(_mm512_add_ps(*v, bias), a.relu, false);
             let at = (t.row + i) * a.dst_row + col0;
             match a.dst {
                 Dst::F32(d) => _mm512_mask_storeu_ps(d.add(at), mask, v),
-                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(d.add(at) as *mut i16, mask, crate::avx512::bf16_bits16(v)),
+                Dst::Bf16(d) => _mm512_mask_cvtepi32_storeu_epi16(d.add(at) as *mut i16, mask, crate::kernels::avx512::bf16_bits16(v)),
             }
         }
     }

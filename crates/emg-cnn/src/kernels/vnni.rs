@@ -29,6 +29,8 @@
 
 use core::arch::x86_64::*;
 
+use crate::kernels::Bounds;
+use crate::spec::Activation;
 use crate::spec::ConvPlan;
 
 /// K values per `vpdpbusd` lane.
@@ -284,8 +286,64 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512i; MR]) {
         let scale = _mm512_mul_ps(_mm512_loadu_ps(t.w.scale.as_ptr().add(col0)), _mm512_set1_ps(a.scale));
         for (i, v) in acc.iter().enumerate() {
             let v = _mm512_fmadd_ps(_mm512_cvtepi32_ps(*v), scale, bias);
-            let v = crate::avx512::finish(v, a.relu, a.round);
+            let v = crate::kernels::avx512::finish(v, a.relu, a.round);
             _mm512_mask_storeu_ps(a.dst.add((t.row + i) * a.dst_row + col0), mask, v);
+        }
+    }
+}
+
+/// One int8 convolution over a batch (`vpdpbusd`), splittable by 16-filter block.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct VnniJob<'a> {
+    pub(crate) conv: ConvPlan,
+    pub(crate) weight: &'a crate::kernels::vnni::PackedI8,
+    pub(crate) bias: &'a [f32],
+    /// The quantized inputs, `src_stride` bytes per window (the K-padding slack included).
+    pub(crate) src: &'a [u8],
+    pub(crate) src_stride: usize,
+    /// One activation scale per window.
+    pub(crate) scales: &'a [f32],
+    pub(crate) dst: *mut f32,
+    pub(crate) dst_len: usize,
+    pub(crate) dst_stride: usize,
+    pub(crate) dst_offset: usize,
+    pub(crate) round: bool,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for VnniJob<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl VnniJob<'_> {
+    /// Computes blocks `[b0, b1)` of every window.
+    pub(crate) fn run(&self, b0: usize, b1: usize) {
+        let c = &self.conv;
+        if b0 >= b1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        bounds.check_layer(c, k.div_ceil(4) * 4, self.bias.len());
+        for (b, &scale) in self.scales.iter().enumerate() {
+            let (src_at, out_at) = bounds.window(c, b);
+            let args = crate::kernels::vnni::ConvArgs {
+                // SAFETY: in bounds (checked above).
+                src: unsafe { self.src.as_ptr().add(src_at) },
+                src_row,
+                scale,
+                m: c.out_time,
+                dst: unsafe { self.dst.add(out_at) },
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+                round: self.round,
+            };
+            // SAFETY: the session picks this kernel only where AVX512_VNNI and AVX-512F are
+            // present; the buffers were checked above (the u8 buffers carry the K-padding
+            // slack); parts write disjoint blocks, and the caller waits for all.
+            unsafe { crate::kernels::vnni::conv(&args, self.weight, b0, b1) };
         }
     }
 }

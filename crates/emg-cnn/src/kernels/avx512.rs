@@ -20,6 +20,8 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use crate::kernels::Bounds;
+use crate::spec::{Activation, ConvPlan};
 use core::arch::x86_64::*;
 
 /// Filters per packed panel: two AVX-512 registers.
@@ -420,4 +422,66 @@ pub(crate) fn bf16_bits16(v: __m512) -> __m512i {
     let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
     let rounded = _mm512_mask_mov_epi32(rounded, nan, _mm512_or_si512(bits, _mm512_set1_epi32(0x0040_0000)));
     _mm512_srli_epi32::<16>(rounded)
+}
+
+/// One convolution over a batch on the AVX-512 kernel, splittable by 32-filter panel.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct AvxJob<'a> {
+    pub(crate) conv: ConvPlan,
+    pub(crate) weight: &'a crate::kernels::avx512::PackedF32,
+    pub(crate) bias: &'a [f32],
+    pub(crate) src: &'a [f32],
+    pub(crate) src_stride: usize,
+    /// Parts write disjoint column ranges: shared as a raw pointer.
+    pub(crate) dst: *mut f32,
+    pub(crate) dst_len: usize,
+    pub(crate) dst_stride: usize,
+    pub(crate) dst_offset: usize,
+    pub(crate) batch: usize,
+    pub(crate) round: bool,
+    /// The AVX2 + FMA micro-kernel on the same panels.
+    pub(crate) avx2: bool,
+}
+
+// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for AvxJob<'_> {}
+
+#[cfg(target_arch = "x86_64")]
+impl AvxJob<'_> {
+    /// Computes panels `[p0, p1)` of every window.
+    pub(crate) fn run(&self, p0: usize, p1: usize) {
+        let c = &self.conv;
+        if p0 >= p1 {
+            return;
+        }
+        let k = c.kernel * c.in_channels;
+        let src_row = c.stride * c.in_channels;
+        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        bounds.check_layer(c, k, self.bias.len());
+        for b in 0..self.batch {
+            let (src_at, out_at) = bounds.window(c, b);
+            let args = crate::kernels::avx512::ConvArgs {
+                // SAFETY: in bounds (checked above).
+                src: unsafe { self.src.as_ptr().add(src_at) },
+                src_row,
+                m: c.out_time,
+                dst: unsafe { self.dst.add(out_at) },
+                dst_row: c.filters,
+                bias: self.bias.as_ptr(),
+                relu: c.activation == Activation::Relu,
+                round: self.round,
+            };
+            // SAFETY: the session picks these kernels only when AVX-512F (AVX2 + FMA) is
+            // present; the buffers were checked above; parts write disjoint panels, and the
+            // caller waits for all.
+            unsafe {
+                if self.avx2 {
+                    crate::kernels::avx2::conv(&args, self.weight, p0, p1)
+                } else {
+                    crate::kernels::avx512::conv(&args, self.weight, p0, p1)
+                }
+            };
+        }
+    }
 }
