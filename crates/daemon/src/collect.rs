@@ -154,13 +154,13 @@ impl Protocol {
             }
         };
         push(Ask::Ready, frames(ready));
-        let mut rng = splitmix(args.seed);
+        let mut rng = splitmix::SplitMix64(args.seed);
         for rep in 0..args.reps {
             let mut order = classes.clone();
             if !args.in_order {
                 // Fisher-Yates with a small deterministic generator: the same seed, the same order.
                 for i in (1..order.len()).rev() {
-                    let j = (rng() % (i as u64 + 1)) as usize;
+                    let j = (rng.next_u64() % (i as u64 + 1)) as usize;
                     order.swap(i, j);
                 }
             }
@@ -201,18 +201,6 @@ impl Protocol {
         let mut script = vec![(None, SIM_REACTION_S)];
         script.extend(self.steps.iter().map(|s| (if let Ask::Hold { class, .. } = s.ask { Some(class) } else { None }, s.frames as f64 / self.rate)));
         script
-    }
-}
-
-/// A splitmix64 stream: the shuffle needs no more than that.
-fn splitmix(seed: u64) -> impl FnMut() -> u64 {
-    let mut x = seed;
-    move || {
-        x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = x;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
     }
 }
 

@@ -242,13 +242,8 @@ fn probe_classical(m: &emg_classical::ClassicalModel) -> Result<(), String> {
     let mut r = emg_classical::Runner::new(Arc::new(m.clone()));
     let mut p = vec![0.0f32; m.info.class_names.len()];
     let a = emg_cnn::PROBE_AMPLITUDE_MV;
-    let mut s = 0x9e3779b97f4a7c15u64;
-    let noise: Vec<f32> = (0..t * c)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
-        })
-        .collect();
+    let mut rng = splitmix::SplitMix64(emg_cnn::PROBE_SEED);
+    let noise: Vec<f32> = (0..t * c).map(|_| (rng.next_f64() * 2.0 - 1.0) as f32 * a).collect();
     let rails: Vec<f32> = (0..t * c).map(|i| if (i / c) % 2 == 0 { a } else { -a }).collect();
     for (what, w) in [("zeros", vec![0.0f32; t * c]), ("noise at the largest amplitude", noise), ("channels at both rails", rails)] {
         if !r.run(&w, &mut p) || p.iter().any(|v| !v.is_finite()) {

@@ -202,6 +202,7 @@ mod kernels;
 mod layout;
 mod limits;
 mod model;
+mod packed;
 mod pool;
 mod precision;
 mod session;
@@ -209,7 +210,7 @@ pub mod spec;
 
 pub use error::{LoadError, RunError, SessionError};
 pub use limits::{Footprint, LoadLimits, DEFAULT_MAX_BYTES, DEFAULT_MAX_FLOPS, DEFAULT_MAX_HEADER_BYTES, MAX_THREADS};
-pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC, PROBE_AMPLITUDE_MV};
+pub use model::{bias_name, expected_tensors, weight_name, Model, StorageDtype, TensorRef, FORMAT_VERSION, META_FORMAT, META_SPEC, PROBE_AMPLITUDE_MV, PROBE_SEED};
 pub use pool::on_worker_thread;
 pub use precision::{Kernel, Precision, SessionConfig, KERNEL_ENV};
 pub use session::Session;

@@ -338,8 +338,8 @@ fn nasty_number(rng: &mut Rng) -> String {
         "",
     ];
     match rng.below(4) {
-        0 => rng.next().to_string(),
-        1 => (rng.next() % 64).to_string(),
+        0 => rng.next_u64().to_string(),
+        1 => (rng.next_u64() % 64).to_string(),
         _ => CHOICES[rng.below(CHOICES.len())].to_string(),
     }
 }
@@ -396,8 +396,8 @@ fn edit_spec_field(bytes: &[u8], rng: &mut Rng) -> Option<Vec<u8>> {
         let k = rng.below(nums.len());
         let v = nums.swap_remove(k);
         let n: u64 = match rng.below(5) {
-            0 => rng.next(),
-            1 => rng.next() % 64,
+            0 => rng.next_u64(),
+            1 => rng.next_u64() % 64,
             2 => 1 << rng.below(64),
             3 => (1u64 << rng.below(64)).wrapping_add(rng.below(3) as u64).wrapping_sub(1),
             _ => [0, 1, 2, 1 << 20, 1 << 31, 1 << 32, 1 << 35, 1 << 40, u64::MAX][rng.below(9)],
@@ -437,7 +437,7 @@ fn mutate(base: &[u8], rng: &mut Rng) -> Vec<u8> {
             // A random byte value.
             1 => {
                 let at = rng.below(b.len());
-                b[at] = rng.next() as u8;
+                b[at] = rng.next_u64() as u8;
             }
             // Header number edits (the most productive: they keep the JSON valid).
             2 | 3 => {
@@ -455,7 +455,7 @@ fn mutate(base: &[u8], rng: &mut Rng) -> Vec<u8> {
             _ => {
                 let at = rng.below(b.len());
                 if rng.below(2) == 0 {
-                    b.insert(at, rng.next() as u8);
+                    b.insert(at, rng.next_u64() as u8);
                 } else {
                     b.remove(at);
                 }
@@ -552,7 +552,7 @@ fn fuzz_corpus_of_known_hostile_files_never_panics() {
     assert_eq!(tally.ok, 0);
     let mut rng = Rng(7);
     for len in 0..64 {
-        let noise: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
+        let noise: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
         one_case(&noise, len, &mut tally);
     }
 }

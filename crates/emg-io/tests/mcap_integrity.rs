@@ -456,7 +456,7 @@ fn mutate(rng: &mut Rng, base: &[u8]) -> (Vec<u8>, &'static str) {
                 2 => n as u64 + rng.below(64) as u64,
                 3 => u64::MAX - rng.below(64) as u64,
                 4 => 1 << rng.below(64),
-                _ => rng.next(),
+                _ => rng.next_u64(),
             };
             let end = (at + 9).min(n);
             let bytes = len.to_le_bytes();
@@ -465,7 +465,7 @@ fn mutate(rng: &mut Rng, base: &[u8]) -> (Vec<u8>, &'static str) {
         }
         3 => {
             let at = rng.below(n + 1);
-            let ins: Vec<u8> = (0..1 + rng.below(16)).map(|_| rng.next() as u8).collect();
+            let ins: Vec<u8> = (0..1 + rng.below(16)).map(|_| rng.next_u64() as u8).collect();
             b.splice(at..at, ins);
             (b, "insert")
         }

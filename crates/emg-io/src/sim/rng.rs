@@ -9,15 +9,8 @@ pub(crate) struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        let mut x = seed;
-        let mut next = || {
-            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = x;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        };
-        Rng { s: [next(), next(), next(), next()], spare: None }
+        let mut seeder = splitmix::SplitMix64(seed);
+        Rng { s: std::array::from_fn(|_| seeder.next_u64()), spare: None }
     }
 
     /// Derives an independent stream from this seed and a tag.
