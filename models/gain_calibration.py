@@ -19,9 +19,8 @@ from emg_hand import Model, simulate
 from emg_hand.training.scoring import evaluate
 from emg_hand.training.windows import windows_of
 
-path = sys.argv[1] if len(sys.argv) > 1 else "models/table1-sim.safetensors"
-spec = Model.load(path).spec
-arrays = {k: v.astype(np.float32) for k, v in load_file(path).items()}
+#: Who is calibrated: held-out simulated people.
+PEOPLE = [101, 102, 201, 202]
 
 
 def rms(data, labels):
@@ -29,18 +28,35 @@ def rms(data, labels):
     return np.sqrt((data[held].astype(np.float64) ** 2).mean(0))
 
 
-pop = np.log([rms(d, l.astype(np.int64)) for d, l, _ in (simulate(subject_seed=s, session_seed=s, reps=1, hold_s=4.0) for s in range(1, 13))])
-target, target_all = np.exp(pop.mean(0)), np.exp(pop.mean())
-print("training subjects' RMS per channel (mV):", np.round(target, 4), "spread between subjects (log sd):", np.round(pop.std(0), 2))
-for person in [101, 102, 201, 202]:
-    d, l, _ = simulate(subject_seed=person, session_seed=5, reps=2, hold_s=2.0)
-    g = rms(d, l.astype(np.int64))
-    d2, l2, r2 = simulate(subject_seed=person, session_seed=9, reps=2, hold_s=3.0)
-    later = windows_of(d2, l2.astype(np.int64), r2 >= 0, 200, 100)
-    row = {}
-    for name, scale in [("as shipped", np.ones(8)), ("per channel", target / g), ("one factor", np.full(8, target_all / np.exp(np.log(g).mean())))]:
-        a = dict(arrays)
-        a["layers.0.weight"] = arrays["layers.0.weight"] * scale[None, :, None].astype(np.float32)  # [k, in, out]
-        e = evaluate(Model.from_arrays(spec, a, threads=2), later)
-        row[name] = f"{100 * e['accuracy']:.1f} ({100 * e['voted_accuracy']:.1f})"
-    print(f"person {person}: {row}", flush=True)
+def calibration_study(path: str, people=PEOPLE):
+    """Yields (person, {calibration: "window % (voted %)"}) for each person: the file as shipped,
+    scaled per channel, and scaled by one factor."""
+    spec = Model.load(path).spec
+    arrays = {k: v.astype(np.float32) for k, v in load_file(path).items()}
+    channels, t = spec["input"]["channels"], spec["input"]["time"]
+    sim = dict(sample_rate_hz=float(spec["sample_rate_hz"]), channels=channels)
+    pop = np.log([rms(d, l.astype(np.int64)) for d, l, _ in (simulate(subject_seed=s, session_seed=s, reps=1, hold_s=4.0, **sim) for s in range(1, 13))])
+    target, target_all = np.exp(pop.mean(0)), np.exp(pop.mean())
+    print("training subjects' RMS per channel (mV):", np.round(target, 4), "spread between subjects (log sd):", np.round(pop.std(0), 2))
+    for person in people:
+        d, l, _ = simulate(subject_seed=person, session_seed=5, reps=2, hold_s=2.0, **sim)
+        g = rms(d, l.astype(np.int64))
+        d2, l2, r2 = simulate(subject_seed=person, session_seed=9, reps=2, hold_s=3.0, **sim)
+        later = windows_of(d2, l2.astype(np.int64), r2 >= 0, t, t // 2)
+        row = {}
+        for name, scale in [("as shipped", np.ones(channels)), ("per channel", target / g), ("one factor", np.full(channels, target_all / np.exp(np.log(g).mean())))]:
+            a = dict(arrays)
+            a["layers.0.weight"] = arrays["layers.0.weight"] * scale[None, :, None].astype(np.float32)  # [k, in, out]
+            e = evaluate(Model.from_arrays(spec, a, threads=2), later)
+            row[name] = f"{100 * e['accuracy']:.1f} ({100 * e['voted_accuracy']:.1f})"
+        yield person, row
+
+
+def main() -> None:
+    path = sys.argv[1] if len(sys.argv) > 1 else "models/table1-sim.safetensors"
+    for person, row in calibration_study(path):
+        print(f"person {person}: {row}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -163,6 +163,16 @@ def run_json(cmd):
     return json.loads(out.strip().splitlines()[-1])
 
 
+
+def bench_window() -> pathlib.Path:
+    """The release `bench_window` example where cargo puts it (CARGO_TARGET_DIR and
+    build.target-dir included); without it the table would hold only the peers, so it stops."""
+    meta = json.loads(subprocess.run(["cargo", "metadata", "--format-version", "1", "--no-deps", "--offline"], cwd=ROOT, check=True, capture_output=True, text=True).stdout)
+    exe = pathlib.Path(meta["target_directory"]) / "release" / "examples" / "bench_window"
+    if not exe.is_file():
+        sys.exit(f"{exe} is not built: run `cargo build --release --locked -p emg-cnn --example bench_window` (bench/peers/run.sh does) and try again")
+    return exe
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--iters", type=int, default=300)
@@ -181,7 +191,7 @@ def main():
     ours, onnx_path = OUT / "table1.safetensors", OUT / "table1.onnx"
     write_ours(tensors, ours)
     write_onnx(tensors, onnx_path)
-    exe = ROOT / "target" / "release" / "examples" / "bench_window"
+    exe = bench_window()
     try:
         import torch  # noqa: F401
         have_torch = True

@@ -92,24 +92,6 @@ impl DaemonHand {
         }
     }
 
-    /// Sends a command (each value in [0, 1]).
-    pub fn set_command(&mut self, c: &Fingers) -> Result<(), HandError> {
-        match self {
-            DaemonHand::Sim(h) => h.set_command(c).map_err(HandError::from),
-            DaemonHand::I2c(h) => h.set_command(c).map_err(HandError::from),
-            DaemonHand::I2cSim(b) => b.0.set_command(c).map_err(HandError::from),
-        }
-    }
-
-    /// Reads the five positions.
-    pub fn read_positions(&mut self, out: &mut Fingers) -> Result<(), HandError> {
-        match self {
-            DaemonHand::Sim(h) => h.read_positions(out).map_err(HandError::from),
-            DaemonHand::I2c(h) => h.read_positions(out).map_err(HandError::from),
-            DaemonHand::I2cSim(b) => b.0.read_positions(out).map_err(HandError::from),
-        }
-    }
-
     /// Lets simulated physics run for `dt` (a real hand moves on its own).
     pub fn advance(&mut self, dt: Duration) {
         match self {
@@ -128,6 +110,27 @@ impl DaemonHand {
             DaemonHand::Sim(_) => "simulated hand",
             DaemonHand::I2c(_) => "I2C hand (LTC2605 + ADS112C04 flex sensors)",
             DaemonHand::I2cSim(_) => "I2C hand on a simulated bus",
+        }
+    }
+}
+
+/// The configured hand is a [`Hand`] like the ones it wraps, with their errors as [`HandError`].
+impl Hand for DaemonHand {
+    type Error = HandError;
+
+    fn set_command(&mut self, c: &Fingers) -> Result<(), HandError> {
+        match self {
+            DaemonHand::Sim(h) => h.set_command(c).map_err(HandError::from),
+            DaemonHand::I2c(h) => h.set_command(c).map_err(HandError::from),
+            DaemonHand::I2cSim(b) => b.0.set_command(c).map_err(HandError::from),
+        }
+    }
+
+    fn read_positions(&mut self, out: &mut Fingers) -> Result<(), HandError> {
+        match self {
+            DaemonHand::Sim(h) => h.read_positions(out).map_err(HandError::from),
+            DaemonHand::I2c(h) => h.read_positions(out).map_err(HandError::from),
+            DaemonHand::I2cSim(b) => b.0.read_positions(out).map_err(HandError::from),
         }
     }
 }

@@ -137,7 +137,7 @@
 //! is the bf16 one below with, on a quantized layer, an input error of `a / 2` (variance
 //! `a^2 / 12`, `a` the window's scale) in place of bf16 rounding and a weight error of `s / 2`
 //! (variance `s^2 / 12`, `s` the filter's scale); `tests/numerics.rs` checks it on Table I and on
-//! odd shapes, and `src/vnni.rs` checks the kernel against the exact integer product.
+//! odd shapes, and `src/kernels/vnni.rs` checks the kernel against the exact integer product.
 //!
 //! ### bf16 error bound
 //!

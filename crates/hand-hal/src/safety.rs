@@ -10,6 +10,7 @@ use std::time::Duration;
 
 /// Per-finger rate and acceleration limits, in command units (full stroke = 1) per second.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize), serde(deny_unknown_fields, default))]
 pub struct LimiterConfig {
     /// Maximum |d command / dt|, per second.
     pub max_rate: f32,

@@ -6,13 +6,12 @@ use std::sync::Arc;
 
 use emg_classical::{ClassicalModel, Classifier, Extractor, FeatureSet, FitConfig, ModelInfo, Runner};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::{model_err, run_err};
 
 fn feature_set(name: &str) -> PyResult<FeatureSet> {
-    FeatureSet::parse(name).ok_or_else(|| PyValueError::new_err(format!("features must be one of {}, found {name:?}", FeatureSet::ALL.map(FeatureSet::name).join(", "))))
+    FeatureSet::parse(name).ok_or_else(|| run_err(format!("features must be one of {}, found {name:?}", FeatureSet::ALL.map(FeatureSet::name).join(", "))))
 }
 
 /// `[N, T, C]` (or `[T, C]`) float32 windows as (N, T, C, data).
@@ -76,8 +75,7 @@ impl PyClassical {
         sources: Vec<String>,
     ) -> PyResult<Self> {
         let set = feature_set(features)?;
-        let clf =
-            Classifier::parse(classifier).ok_or_else(|| PyValueError::new_err(format!("classifier must be one of {}, found {classifier:?}", Classifier::ALL.map(Classifier::name).join(", "))))?;
+        let clf = Classifier::parse(classifier).ok_or_else(|| run_err(format!("classifier must be one of {}, found {classifier:?}", Classifier::ALL.map(Classifier::name).join(", "))))?;
         let (n, t, c, data) = self::windows(&windows)?;
         let labels = labels.as_slice().map_err(|_| run_err("labels must be a C-contiguous int64 array"))?;
         if labels.len() != n {

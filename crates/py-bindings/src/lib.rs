@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyMemoryError, PyValueError};
+use pyo3::exceptions::{PyException, PyMemoryError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -21,7 +21,7 @@ mod session_write;
 
 create_exception!(_emg_hand, EmgHandError, PyException, "Base class of every emg_hand error.");
 create_exception!(_emg_hand, ModelError, EmgHandError, "A weights file or architecture that cannot be used.");
-create_exception!(_emg_hand, RunError, EmgHandError, "A call with inputs of the wrong shape or type.");
+create_exception!(_emg_hand, RunError, EmgHandError, "A call with an argument of the wrong shape, type or value (a precision or kernel this CPU cannot run, a batch over the memory limit).");
 create_exception!(_emg_hand, SessionError, EmgHandError, "An MCAP session that cannot be read.");
 create_exception!(_emg_hand, VoterError, EmgHandError, "A voter or look-up table problem.");
 create_exception!(_emg_hand, SimError, EmgHandError, "A bad simulator configuration.");
@@ -85,7 +85,7 @@ impl PyModel {
     fn wrap_with(model: emg_cnn::Model, config: emg_cnn::SessionConfig) -> PyResult<Self> {
         let model = Arc::new(model);
         let session = emg_cnn::Session::try_new(Arc::clone(&model), config).map_err(|e| match e {
-            emg_cnn::SessionError::TooLarge { .. } | emg_cnn::SessionError::Threads { .. } | emg_cnn::SessionError::Kernel { .. } => PyValueError::new_err(e.to_string()),
+            emg_cnn::SessionError::TooLarge { .. } | emg_cnn::SessionError::Threads { .. } | emg_cnn::SessionError::Kernel { .. } => run_err(e.to_string()),
             emg_cnn::SessionError::Alloc { .. } => PyMemoryError::new_err(e.to_string()),
         })?;
         let max_batch = session.config().max_batch;
@@ -96,16 +96,16 @@ impl PyModel {
 #[pymethods]
 impl PyModel {
     /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
-    /// A `max_batch` whose session would exceed the memory limit raises `ValueError`.
+    /// A `max_batch` whose session would exceed the memory limit raises `RunError`.
     /// `precision` is `"f32"` (default), `"bf16"`, `"int8"` (AVX512_VNNI) or `"auto"` (bf16
     /// where the CPU has AVX-512); `kernel` is `"auto"` (default), `"faer"`, `"avx2"`, `"avx512"`,
     /// `"avx512bf16"`, `"amx"` or `"avx512vnni"`; a kernel this CPU cannot run (or one that does
-    /// not compute the precision) raises `ValueError`.
+    /// not compute the precision) raises `RunError`.
     #[staticmethod]
     #[pyo3(signature = (path, threads = 1, max_batch = 64, precision = "f32", kernel = "auto"))]
     fn load(path: &str, threads: usize, max_batch: usize, precision: &str, kernel: &str) -> PyResult<Self> {
-        let precision: emg_cnn::Precision = precision.parse().map_err(PyValueError::new_err)?;
-        let kernel: emg_cnn::Kernel = kernel.parse().map_err(PyValueError::new_err)?;
+        let precision: emg_cnn::Precision = precision.parse().map_err(run_err)?;
+        let kernel: emg_cnn::Kernel = kernel.parse().map_err(run_err)?;
         let m = emg_cnn::Model::load(path).map_err(model_err)?;
         Self::wrap_with(m, emg_cnn::SessionConfig { threads, max_batch, precision, kernel })
     }
@@ -256,8 +256,8 @@ impl PyVoter {
     }
 
     /// Pushes a class; returns (voted class, True if from a majority).
-    fn push(&mut self, class: usize) -> PyResult<(usize, bool)> {
-        let o = self.0.push(class).map_err(|e| VoterError::new_err(e.to_string()))?;
+    fn push(&mut self, class_: usize) -> PyResult<(usize, bool)> {
+        let o = self.0.push(class_).map_err(|e| VoterError::new_err(e.to_string()))?;
         Ok((o.class, o.source == aggregator::VoteSource::Majority))
     }
 

@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from emg_hand import Model, simulate  # noqa: E402
-from emg_hand import classical  # noqa: E402
+from emg_hand import RunError, classical  # noqa: E402
 from emg_hand.augment import SessionAugment  # noqa: E402
 from emg_hand.training.loop import TrainConfig, lr_at  # noqa: E402
 from emg_hand.train import main  # noqa: E402
@@ -144,9 +144,9 @@ def test_a_per_person_lda_holds_up_on_that_persons_next_session():
 
 
 def test_classical_models_refuse_bad_settings():
-    with pytest.raises(ValueError, match="shrinkage"):
+    with pytest.raises(RunError, match="shrinkage"):
         classical.Lda(shrinkage=1.5)
-    with pytest.raises(ValueError, match="unknown feature set 'fft'"):
+    with pytest.raises(RunError, match="unknown feature set 'fft'"):
         classical.features_of(_windows(1, 1, hold_s=0.5, reps=1), "fft")
 
 

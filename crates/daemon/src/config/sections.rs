@@ -204,23 +204,8 @@ pub struct TableConfig {
     pub path: Option<PathBuf>,
 }
 
-/// The limiter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LimiterConfig {
-    /// Strokes per second.
-    pub max_rate: f32,
-    /// Strokes per second squared.
-    pub max_accel: f32,
-}
-
-impl Default for LimiterConfig {
-    /// hand-hal's defaults.
-    fn default() -> Self {
-        let d = hand_hal::safety::LimiterConfig::default();
-        LimiterConfig { max_rate: d.max_rate, max_accel: d.max_accel }
-    }
-}
+/// The limiter: hand-hal's own configuration (`[limiter]`: `max_rate`, `max_accel`).
+pub use hand_hal::safety::LimiterConfig;
 
 /// Safety.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

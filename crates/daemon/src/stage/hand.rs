@@ -5,7 +5,8 @@ use std::time::Duration;
 
 use iceoryx2::prelude::*;
 
-use hand_hal::safety::{Limiter, LimiterConfig, SafeReason, SafeState, Supervisor};
+use hand_hal::safety::{Limiter, SafeReason, SafeState, Supervisor};
+use hand_hal::Hand as _;
 
 use super::{stalled_stage, Counters, Gate};
 use crate::config::Config;
@@ -63,7 +64,7 @@ pub fn hand_stage<S: Service>(
     }
     let Ok(hand) = handed.recv() else { return Ok(()) };
     let hand = slot.insert(hand);
-    let limiter = Limiter::new(LimiterConfig { max_rate: cfg.limiter.max_rate, max_accel: cfg.limiter.max_accel }, [0.0; 5])?;
+    let limiter = Limiter::new(cfg.limiter, [0.0; 5])?;
     let safe_state = safe_state(cfg);
     let start = now_ns();
     let mut watchdog_ns = watchdog.as_nanos() as u64;

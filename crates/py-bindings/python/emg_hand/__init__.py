@@ -162,7 +162,7 @@ class Model:
         it, emulated otherwise), ``"int8"`` (u8 x int8 products on the layers the engine quantizes,
         bf16 on the others; CPUs with AVX512_VNNI) or ``"auto"`` (bf16 where an AVX-512 kernel runs);
         ``kernel`` is ``"auto"``, ``"faer"``, ``"avx2"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
-        ``"avx512vnni"`` (a kernel this CPU cannot run raises ValueError)."""
+        ``"avx512vnni"`` (a kernel this CPU cannot run raises RunError)."""
         if _emg_hand.is_classical_file(str(path)):
             return ClassicalModel.load(str(path))
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))

@@ -16,6 +16,8 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
+from ._emg_hand import RunError
+
 #: Amplitude below which a zero crossing or slope change is noise, mV (the simulator's and a dry
 #: electrode's baseline noise is a few microvolts RMS).
 THRESHOLD_MV = 0.005
@@ -60,7 +62,7 @@ FEATURES: Dict[str, Callable[[np.ndarray], np.ndarray]] = {"hudgins_td": hudgins
 class _Gaussian:
     def __init__(self, shrinkage: float = 0.05):
         if not 0.0 <= shrinkage <= 1.0:
-            raise ValueError(f"shrinkage must be in [0, 1], found {shrinkage}")
+            raise RunError(f"shrinkage must be in [0, 1], found {shrinkage}")
         self.shrinkage = shrinkage
 
     def _standardise(self, f: np.ndarray) -> np.ndarray:
@@ -158,7 +160,7 @@ MODELS = {"lda": Lda, "qda": Qda}
 def features_of(windows, kind: str, batch: int = 2048, pick: Optional[np.ndarray] = None) -> np.ndarray:
     """Features of ``emg_hand.training.windows.Windows`` (all of them, or the indices ``pick``)."""
     if kind not in FEATURES:
-        raise ValueError(f"unknown feature set {kind!r} (known: {', '.join(FEATURES)})")
+        raise RunError(f"unknown feature set {kind!r} (known: {', '.join(FEATURES)})")
     idx = np.arange(len(windows)) if pick is None else np.asarray(pick)
     out = []
     for i in range(0, len(idx), batch):

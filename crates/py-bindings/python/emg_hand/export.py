@@ -11,7 +11,7 @@ from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 
-from ._emg_hand import canonical_to_torch, torch_to_canonical  # noqa: F401  (re-exported)
+from ._emg_hand import ModelError, canonical_to_torch, torch_to_canonical  # noqa: F401  (re-exported)
 
 
 def _conv_and_dense(spec: Mapping[str, Any]) -> List[Tuple[int, str]]:
@@ -37,7 +37,7 @@ def from_torch_state_dict(spec: Mapping[str, Any], state_dict: Mapping[str, Any]
         names = [k for k in state_dict if k.endswith(".weight")]
         keys = [(w, w[: -len("weight")] + "bias") for w in names]
     if len(keys) != len(layers):
-        raise ValueError(f"state_dict has {len(keys)} weight tensors, the architecture has {len(layers)} conv1d/dense layers")
+        raise ModelError(f"state_dict has {len(keys)} weight tensors, the architecture has {len(layers)} conv1d/dense layers")
     spec_json = json.dumps(spec)
     out: Dict[str, np.ndarray] = {}
     for (i, kind), (wk, bk) in zip(layers, keys):
@@ -45,13 +45,13 @@ def from_torch_state_dict(spec: Mapping[str, Any], state_dict: Mapping[str, Any]
         want = 3 if kind == "conv1d" else 2
         if w.ndim != want:
             what = "Conv1d weight must be [out, in, k]" if kind == "conv1d" else "Linear weight must be [out, in]"
-            raise ValueError(f"{wk}: {what}, found shape {list(w.shape)}")
+            raise ModelError(f"{wk}: {what}, found shape {list(w.shape)}")
         # The layout mapping itself is the engine's (one implementation, also behind
         # Model.from_arrays(layout="torch") and SpecNet.load_engine).
         try:
             w = torch_to_canonical(spec_json, f"layers.{i}.weight", np.ascontiguousarray(w))
         except Exception as e:
-            raise ValueError(f"{wk}: {e}") from e
+            raise ModelError(f"{wk}: {e}") from e
         out[f"layers.{i}.weight"] = np.ascontiguousarray(w)
         out[f"layers.{i}.bias"] = np.ascontiguousarray(b)
     return out
@@ -63,14 +63,14 @@ def from_keras_weights(spec: Mapping[str, Any], layer_weights: Sequence[Sequence
     already canonical, so this only names and checks them; TensorFlow is not needed."""
     layers = _conv_and_dense(spec)
     if len(layer_weights) != len(layers):
-        raise ValueError(f"{len(layer_weights)} Keras layers given, the architecture has {len(layers)} conv1d/dense layers")
+        raise ModelError(f"{len(layer_weights)} Keras layers given, the architecture has {len(layers)} conv1d/dense layers")
     out: Dict[str, np.ndarray] = {}
     for (i, kind), wb in zip(layers, layer_weights):
         if len(wb) != 2:
-            raise ValueError(f"layer {i}: expected [kernel, bias], found {len(wb)} arrays")
+            raise ModelError(f"layer {i}: expected [kernel, bias], found {len(wb)} arrays")
         k, b = (np.ascontiguousarray(a, dtype=np.float32) for a in wb)
         if (kind == "conv1d" and k.ndim != 3) or (kind == "dense" and k.ndim != 2):
-            raise ValueError(f"layer {i}: {kind} kernel has shape {list(k.shape)}")
+            raise ModelError(f"layer {i}: {kind} kernel has shape {list(k.shape)}")
         out[f"layers.{i}.weight"] = k
         out[f"layers.{i}.bias"] = b
     return out
