@@ -20,6 +20,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
+use crate::topic::Topic;
+
 /// The wake-up event factory paired with a data service.
 pub type EventFactory<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
 
@@ -97,6 +99,23 @@ pub fn open<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node
     }
 }
 
+/// Creates `T`'s service for this daemon (see [`create`]), with the topic's publishers and the
+/// observer's buffer as the largest a subscriber may ask for.
+pub fn create_topic<S: Service, T: Topic>(node: &Node<S>, instance: &str) -> anyhow::Result<PortFactory<S, T::Payload, ()>> {
+    create::<S, T::Payload>(node, instance, T::LEAF, T::OBSERVER_BUFFER, T::PUBLISHERS)
+}
+
+/// Opens `T`'s service of a running daemon, for a subscriber of `buffer` messages.
+pub fn open_topic<S: Service, T: Topic>(node: &Node<S>, instance: &str, buffer: usize) -> anyhow::Result<PortFactory<S, T::Payload, ()>> {
+    open::<S, T::Payload>(node, instance, T::LEAF, buffer, Open::Existing)
+}
+
+/// `T`'s wake-up event (a topic with `READY`).
+pub fn topic_ready<S: Service, T: Topic>(node: &Node<S>, instance: &str, how: Open) -> anyhow::Result<EventFactory<S>> {
+    debug_assert!(T::READY, "{} has no wake-up event", T::LEAF);
+    open_event(node, instance, T::LEAF, how)
+}
+
 /// The wake-up event paired with a data service, `emg_hand/<instance>/<leaf>_ready`: publishers
 /// notify it after sending, so that a stage blocks until it has input instead of polling (a
 /// polling thread wakes thousands of times a second and takes a core from the engine's workers).
@@ -158,6 +177,21 @@ pub fn publisher<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &Po
 /// A subscriber on a data service.
 pub fn subscriber<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(f: &PortFactory<S, T, ()>, buffer: usize) -> anyhow::Result<Subscriber<S, T, ()>> {
     f.subscriber_builder().buffer_size(buffer).create().map_err(|e| anyhow::anyhow!("subscriber: {e:?}"))
+}
+
+/// A stage's publisher on `T`.
+pub fn topic_publisher<S: Service, T: Topic>(node: &Node<S>, instance: &str) -> anyhow::Result<Publisher<S, T::Payload, ()>> {
+    publisher(&open_topic::<S, T>(node, instance, T::STAGE_BUFFER)?)
+}
+
+/// A stage's subscriber on `T`, with the topic's small stage buffer.
+pub fn stage_subscriber<S: Service, T: Topic>(node: &Node<S>, instance: &str) -> anyhow::Result<Subscriber<S, T::Payload, ()>> {
+    subscriber(&open_topic::<S, T>(node, instance, T::STAGE_BUFFER)?, T::STAGE_BUFFER)
+}
+
+/// An observer's subscriber on `T` (live view, recorder, LSL outlets), with the observer buffer.
+pub fn observer_subscriber<S: Service, T: Topic>(node: &Node<S>, instance: &str) -> anyhow::Result<Subscriber<S, T::Payload, ()>> {
+    subscriber(&open_topic::<S, T>(node, instance, T::OBSERVER_BUFFER)?, T::OBSERVER_BUFFER).map_err(|e| anyhow::anyhow!("{}: {e}", T::LEAF))
 }
 
 /// Samples loaned from iceoryx2 by all stages. iceoryx2 0.10's `loan_uninit` makes one heap
@@ -320,25 +354,4 @@ mod tests {
         assert!(inbox.receive(Command::check).unwrap().is_none());
         assert_eq!(nobody.foreign.load(Ordering::Relaxed), 1);
     }
-}
-
-/// The data services of one instance with their largest subscriber buffers and publisher
-/// counts: every internal edge has exactly one publisher (its stage), `health` one per
-/// publishing stage, `control` room for a few `daemon control` senders.
-///
-/// The stages subscribe with small buffers of their own, which bound how stale their input can
-/// get (a real-time stage that fell that far behind is answered by the watchdog, not by a
-/// backlog). The buffers here are the observer's (live view, in-process or separate recorder,
-/// LSL outlets): at normal priority, beside real-time stages that fill the cores of a machine
-/// that cannot keep up, it was measured waiting 640 ms, the whole of a 64-chunk raw buffer, in
-/// every run on a 2-core AVX2 EPYC, and the recording lost chunks and up to a third of the
-/// predictions. So each holds about 2.5 s at the default rates (full 20-frame raw chunks and
-/// predictions every 10 ms, hand states every 5 ms; shorter chunks, as an LSL source's short
-/// pushes give, or a shorter hand period hold less); a longer wait still loses the oldest, and
-/// the closing line counts the frames and predictions the observer missed.
-pub(crate) const SERVICES: [(&str, usize, usize); 7] = [("raw", 256, 1), ("prediction", 256, 1), ("vote", 256, 1), ("command", 256, 1), ("hand", 512, 1), ("health", 64, 3), ("control", 4, 4)];
-
-/// The observer's buffer for `leaf` (one of `SERVICES`).
-pub(crate) fn observer_buffer(leaf: &str) -> usize {
-    SERVICES.iter().find(|s| s.0 == leaf).map_or(16, |s| s.1)
 }

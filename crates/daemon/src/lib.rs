@@ -58,6 +58,7 @@ pub mod reload;
 pub mod replay;
 pub mod shm;
 pub mod stage;
+pub mod topic;
 pub mod tui;
 
 pub use fingerprint::file_fingerprint;

@@ -11,7 +11,6 @@ use anyhow::Context;
 use iceoryx2::prelude::*;
 
 use crate::fingerprint::file_fingerprint;
-use crate::ipc::SERVICES;
 use crate::ipc::{self, Open};
 use crate::os::sd_notify;
 use crate::reload::{reload_loop, Running};
@@ -41,26 +40,23 @@ struct Claim<S: Service> {
 }
 
 fn claim<S: Service + 'static>(node: &Node<S>, instance: &str) -> anyhow::Result<Claim<S>> {
-    use crate::payload::*;
-    fn one<S: Service + 'static, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str, buffer: usize, publishers: usize) -> anyhow::Result<Box<dyn std::any::Any>> {
-        Ok(Box::new(ipc::create::<S, T>(node, inst, leaf, buffer, publishers)?))
+    use crate::topic::*;
+    fn one<S: Service + 'static, T: Topic>(node: &Node<S>, inst: &str) -> anyhow::Result<Box<dyn std::any::Any>> {
+        Ok(Box::new(ipc::create_topic::<S, T>(node, inst)?))
     }
-    let mut pubsub = Vec::new();
-    for (leaf, buffer, publishers) in SERVICES {
-        pubsub.push(match leaf {
-            "raw" => one::<S, RawFrames>(node, instance, leaf, buffer, publishers)?,
-            "prediction" => one::<S, Prediction>(node, instance, leaf, buffer, publishers)?,
-            "vote" => one::<S, Vote>(node, instance, leaf, buffer, publishers)?,
-            "command" => one::<S, Command>(node, instance, leaf, buffer, publishers)?,
-            "hand" => one::<S, HandState>(node, instance, leaf, buffer, publishers)?,
-            "health" => one::<S, Health>(node, instance, leaf, buffer, publishers)?,
-            _ => one::<S, Control>(node, instance, leaf, buffer, publishers)?,
-        });
+    fn ready<S: Service, T: Topic>(node: &Node<S>, inst: &str) -> anyhow::Result<ipc::EventFactory<S>> {
+        ipc::topic_ready::<S, T>(node, inst, Open::Create)
     }
-    let mut events = Vec::new();
-    for leaf in ["raw", "prediction", "command"] {
-        events.push(ipc::open_event(node, instance, leaf, Open::Create)?);
-    }
+    let pubsub = vec![
+        one::<S, Raw>(node, instance)?,
+        one::<S, Predictions>(node, instance)?,
+        one::<S, Votes>(node, instance)?,
+        one::<S, Commands>(node, instance)?,
+        one::<S, HandStates>(node, instance)?,
+        one::<S, HealthReports>(node, instance)?,
+        one::<S, Controls>(node, instance)?,
+    ];
+    let events = vec![ready::<S, Raw>(node, instance)?, ready::<S, Predictions>(node, instance)?, ready::<S, Commands>(node, instance)?];
     Ok(Claim { _pubsub: pubsub, _events: events })
 }
 

@@ -8,8 +8,9 @@ use std::time::Duration;
 use anyhow::Context;
 use iceoryx2::prelude::*;
 
-use crate::ipc::{self, Open};
+use crate::ipc::{self};
 use crate::os::{now_ns, request_reload};
+use crate::topic::{Controls, HandStates, HealthReports};
 use crate::{config, model, os, payload, stage};
 
 /// The model the daemon started with, as a reload is judged against it.
@@ -134,7 +135,7 @@ pub(crate) fn reload_loop<S: Service>(
     // Control commands, when enabled, arrive here.
     let control = if cfg.ipc.control {
         let node = ipc::node::<S>()?;
-        let f = ipc::open::<S, payload::Control>(&node, &cfg.ipc.instance, "control", 4, Open::Existing)?;
+        let f = ipc::open_topic::<S, Controls>(&node, &cfg.ipc.instance, 4)?;
         let sub = ipc::subscriber(&f, 4)?;
         Some((node, sub))
     } else {
@@ -228,7 +229,7 @@ pub(crate) fn reload_loop<S: Service>(
 pub fn daemon_running<S: Service>(instance: &str) -> bool {
     let Ok(node) = ipc::node::<S>() else { return false };
     let _ = node.try_cleanup_dead_nodes();
-    ipc::open::<S, payload::HandState>(&node, instance, "hand", 16, Open::Existing).is_ok()
+    ipc::open_topic::<S, HandStates>(&node, instance, 16).is_ok()
 }
 
 /// What `daemon control reload` came to, as the daemon's health service reported it.
@@ -246,10 +247,9 @@ pub enum ReloadOutcome {
 /// with `ipc.control = true` listens there, when the daemon stops reporting, or after `limit`.
 pub fn reload_model<S: Service>(instance: &str, limit: Duration) -> anyhow::Result<ReloadOutcome> {
     let node = ipc::node::<S>()?;
-    let f = ipc::open::<S, payload::Control>(&node, instance, "control", 4, Open::Existing)
-        .map_err(|_| anyhow::anyhow!("no daemon listens for control commands on instance {instance:?} (is one running?)"))?;
+    let f = ipc::open_topic::<S, Controls>(&node, instance, 4).map_err(|_| anyhow::anyhow!("no daemon listens for control commands on instance {instance:?} (is one running?)"))?;
     // Subscribed before the request goes out: the answer cannot be missed.
-    let health = ipc::subscriber(&ipc::open::<S, payload::Health>(&node, instance, "health", 16, Open::Existing)?, 16)?;
+    let health = ipc::stage_subscriber::<S, HealthReports>(&node, instance)?;
     let p = f.publisher_builder().create().map_err(|e| anyhow::anyhow!("control publisher: {e:?}"))?;
     let s = p.loan_uninit().map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
     let sent_ns = now_ns();

@@ -3,8 +3,9 @@
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::ipc::{open, Open};
+use crate::ipc::{observer_subscriber, topic_ready, Open};
 use crate::payload::*;
+use crate::topic::{Commands, HandStates, HealthReports, Predictions, Raw, Votes};
 
 /// The observer's ports, made before it runs: the daemon makes them with every stage's, before
 /// the hand is opened (`stage::Gate`).
@@ -23,14 +24,14 @@ impl<S: Service> Ports<S> {
     /// Subscribes to every service of `instance`.
     pub fn open(node: &Node<S>, instance: &str) -> anyhow::Result<Ports<S>> {
         let subs = Subs {
-            raw: sub(node, instance, "raw")?,
-            pred: sub(node, instance, "prediction")?,
-            vote: sub(node, instance, "vote")?,
-            cmd: sub(node, instance, "command")?,
-            hand: sub(node, instance, "hand")?,
-            health: sub(node, instance, "health")?,
+            raw: observer_subscriber::<S, Raw>(node, instance)?,
+            pred: observer_subscriber::<S, Predictions>(node, instance)?,
+            vote: observer_subscriber::<S, Votes>(node, instance)?,
+            cmd: observer_subscriber::<S, Commands>(node, instance)?,
+            hand: observer_subscriber::<S, HandStates>(node, instance)?,
+            health: observer_subscriber::<S, HealthReports>(node, instance)?,
         };
-        let raw_ready = crate::ipc::listener(&crate::ipc::open_event(node, instance, "raw", Open::Existing)?)?;
+        let raw_ready = crate::ipc::listener(&topic_ready::<S, Raw>(node, instance, Open::Existing)?)?;
         Ok(Ports { subs, raw_ready })
     }
 }
@@ -42,9 +43,4 @@ pub(super) struct Subs<S: Service> {
     pub(super) cmd: Subscriber<S, Command, ()>,
     pub(super) hand: Subscriber<S, HandState, ()>,
     pub(super) health: Subscriber<S, Health, ()>,
-}
-
-fn sub<S: Service, T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<S>, inst: &str, leaf: &str) -> anyhow::Result<Subscriber<S, T, ()>> {
-    let n = crate::ipc::observer_buffer(leaf);
-    open::<S, T>(node, inst, leaf, n, Open::Existing)?.subscriber_builder().buffer_size(n).create().map_err(|e| anyhow::anyhow!("subscriber {leaf}: {e:?}"))
 }

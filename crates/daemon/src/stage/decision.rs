@@ -7,9 +7,10 @@ use iceoryx2::prelude::*;
 use super::{Counters, Gate, IDLE_WAIT};
 use crate::config::Config;
 use crate::decide::Decision;
-use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
 use crate::payload::*;
+use crate::topic::{Commands, Predictions, Votes};
 
 /// `prediction` -> voter, look-up table -> `vote`, `command`; a signal fault in a prediction
 /// empties the FIFO and commands the safe state. Only the inference stage's predictions are
@@ -18,13 +19,13 @@ pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBo
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
     let classes = d.classes();
-    let pred = Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?, 16)?, &trust.prediction, trust);
-    let pred_ready = listener(&open_event(&node, inst, "prediction", Open::Existing)?)?;
-    let vote = publisher(&open::<S, Vote>(&node, inst, "vote", 16, Open::Existing)?)?;
+    let pred = Inbox::new(stage_subscriber::<S, Predictions>(&node, inst)?, &trust.prediction, trust);
+    let pred_ready = listener(&topic_ready::<S, Predictions>(&node, inst, Open::Existing)?)?;
+    let vote = topic_publisher::<S, Votes>(&node, inst)?;
     let _ = trust.vote.set(vote.id());
-    let cmd = publisher(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?)?;
+    let cmd = topic_publisher::<S, Commands>(&node, inst)?;
     let _ = trust.command.set(cmd.id());
-    let cmd_ready = notifier(&open_event(&node, inst, "command", Open::Existing)?)?;
+    let cmd_ready = notifier(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
     if !gate.pass(stop) {
         return Ok(());
     }

@@ -11,9 +11,10 @@ use hand_hal::Hand as _;
 use super::{stalled_stage, Counters, Gate};
 use crate::config::Config;
 use crate::hal::DaemonHand;
-use crate::ipc::{listener, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::ipc::{listener, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
 use crate::payload::*;
+use crate::topic::{Commands, HandStates, HealthReports};
 
 /// The longest the hand stage spends bringing the hand to its safe state when the daemon stops
 /// (the limiter's rate; at the default 4 per second a fully closed finger relaxes in 0.25 s).
@@ -55,10 +56,10 @@ pub fn hand_stage<S: Service>(
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
-    let cmd = Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", 16, Open::Existing)?, 16)?, &trust.command, trust);
-    let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
-    let state = publisher(&open::<S, HandState>(&node, inst, "hand", 16, Open::Existing)?)?;
-    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    let cmd = Inbox::new(stage_subscriber::<S, Commands>(&node, inst)?, &trust.command, trust);
+    let cmd_ready = listener(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
+    let state = topic_publisher::<S, HandStates>(&node, inst)?;
+    let health = topic_publisher::<S, HealthReports>(&node, inst)?;
     if !gate.pass(stop) {
         return Ok(());
     }

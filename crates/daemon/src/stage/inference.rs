@@ -11,9 +11,10 @@ use emg_io::Chunk;
 
 use crate::config::Config;
 use crate::decide::{Classified, Classifier};
-use crate::ipc::{listener, notifier, notify, open, open_event, publisher, send, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
 use crate::payload::*;
+use crate::topic::{HealthReports, Predictions, Raw};
 
 /// `raw` -> windowing, signal checks, CNN -> `prediction` (a classified window, or the signal
 /// fault that kept it from being classified); metrics on `health` once a second. Only chunks of
@@ -32,12 +33,12 @@ pub fn inference_stage<S: Service>(
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = &cfg.ipc.instance;
-    let raw = Inbox::new(subscriber(&open::<S, RawFrames>(&node, inst, "raw", 64, Open::Existing)?, 64)?, &trust.raw, trust);
-    let raw_ready = listener(&open_event(&node, inst, "raw", Open::Existing)?)?;
-    let pred = publisher(&open::<S, Prediction>(&node, inst, "prediction", 16, Open::Existing)?)?;
+    let raw = Inbox::new(stage_subscriber::<S, Raw>(&node, inst)?, &trust.raw, trust);
+    let raw_ready = listener(&topic_ready::<S, Raw>(&node, inst, Open::Existing)?)?;
+    let pred = topic_publisher::<S, Predictions>(&node, inst)?;
     let _ = trust.prediction.set(pred.id());
-    let pred_ready = notifier(&open_event(&node, inst, "prediction", Open::Existing)?)?;
-    let health = publisher(&open::<S, Health>(&node, inst, "health", 16, Open::Existing)?)?;
+    let pred_ready = notifier(&topic_ready::<S, Predictions>(&node, inst, Open::Existing)?)?;
+    let health = topic_publisher::<S, HealthReports>(&node, inst)?;
     if !gate.pass(stop) {
         return Ok(());
     }

@@ -27,9 +27,10 @@ use iceoryx2::prelude::*;
 
 use super::{Gate, IDLE_WAIT};
 use crate::config::{Config, LslOutlet as Kind};
-use crate::ipc::{listener, open, open_event, subscriber, wait, Inbox, Open, Received, Trust};
+use crate::ipc::{listener, observer_subscriber, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
 use crate::payload::*;
+use crate::topic::{Commands, Predictions, Votes};
 
 /// Where the outlets' timestamps come from.
 #[derive(Debug)]
@@ -142,20 +143,19 @@ pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &Atomi
     let classes = outlets.classes;
     // The observer's buffers (about 2.5 s): this thread runs at normal priority beside the
     // real-time stages and must not lose what the lab records while it waits for a core.
-    let n = crate::ipc::observer_buffer;
     let pred = match outlets.prediction {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Prediction>(&node, inst, "prediction", n("prediction"), Open::Existing)?, n("prediction"))?, &trust.prediction, trust)),
+        Some(_) => Some(Inbox::new(observer_subscriber::<S, Predictions>(&node, inst)?, &trust.prediction, trust)),
         None => None,
     };
     let vote = match outlets.vote {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Vote>(&node, inst, "vote", n("vote"), Open::Existing)?, n("vote"))?, &trust.vote, trust)),
+        Some(_) => Some(Inbox::new(observer_subscriber::<S, Votes>(&node, inst)?, &trust.vote, trust)),
         None => None,
     };
     let cmd = match outlets.command {
-        Some(_) => Some(Inbox::new(subscriber(&open::<S, Command>(&node, inst, "command", n("command"), Open::Existing)?, n("command"))?, &trust.command, trust)),
+        Some(_) => Some(Inbox::new(observer_subscriber::<S, Commands>(&node, inst)?, &trust.command, trust)),
         None => None,
     };
-    let cmd_ready = listener(&open_event(&node, inst, "command", Open::Existing)?)?;
+    let cmd_ready = listener(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
     if !gate.pass(stop) {
         return Ok(());
     }
