@@ -20,6 +20,7 @@
 //! (which counts both the wrong blips a larger n removes and the windows it leaves wrong while
 //! it switches; ties: fewer changes and unreached holds, then the smaller n), said as such.
 
+use std::ops::ControlFlow;
 use std::path::Path;
 
 use aggregator::calibrate::{calibrate_windows, Calibration, Window};
@@ -27,8 +28,7 @@ use aggregator::FifoSize;
 use emg_io::mcap_io::read_session;
 
 use crate::config::{Config, MAX_FIFO};
-use crate::decide::{Classified, Classifier};
-use crate::payload::CHUNK_FRAMES;
+use crate::decide::{feed_session, Classified, Classifier};
 use crate::replay::{check_fits, refuse_damaged};
 
 /// What `daemon calibrate` found.
@@ -69,13 +69,12 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     let model = crate::model::AnyModel::load(&cfg.model.path)?;
     let classes = model.desc().class_names.len();
     let mut clf = Classifier::new(cfg, &model)?;
-    let (c, fs) = (clf.channels(), clf.sample_rate_hz());
+    let fs = clf.sample_rate_hz();
     check_fits(&session, path, &model.desc(), &cfg.model.path)?;
     if session.raw().next().is_none() {
         anyhow::bail!("{file}: no raw EMG (/emg/raw) to calibrate on");
     }
     let hop_ms = cfg.window.hop as f64 * 1000.0 / fs;
-    let frame_ns = 1e9 / fs;
     let mut streams: Vec<Vec<Window>> = Vec::new();
     let mut current: Vec<Window> = Vec::new();
     let end = |current: &mut Vec<Window>, streams: &mut Vec<Vec<Window>>| {
@@ -84,36 +83,32 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
         }
     };
     let (mut unlabelled, mut faults, mut correct) = (0usize, 0usize, 0usize);
-    for raw in session.raw() {
-        // In the live source's chunk size: the windows the live pipeline would classify.
-        for (k, piece) in raw.data.chunks(CHUNK_FRAMES * c).enumerate() {
-            let off = k * CHUNK_FRAMES;
-            let chunk = emg_io::Chunk { frames: piece.len() / c, first_seq: raw.seq + off as u64, timestamp_ns: raw.timestamp_ns + (off as f64 * frame_ns).round() as u64 };
-            let fed = clf.feed(&chunk, piece)?;
-            if fed.discontinuity {
+    // In the live source's chunks: the windows the live pipeline would classify.
+    feed_session(&mut clf, &session, |clf, fed, raw, off| {
+        if fed.discontinuity {
+            end(&mut current, &mut streams);
+        }
+        let Some((wseq, i)) = fed.due else { return Ok(ControlFlow::Continue(())) };
+        let label = raw.labels[off + i];
+        match clf.classify() {
+            Classified::Ok { class } => match usize::try_from(label) {
+                Ok(truth) if truth < classes => {
+                    correct += usize::from(class == truth);
+                    current.push(Window { truth: Some(truth), predicted: class });
+                }
+                Ok(truth) => anyhow::bail!("{file}: the window ending at sample {wseq} is labelled class {truth}; the model {} has {classes} classes", cfg.model.path.display()),
+                Err(_) => {
+                    unlabelled += 1;
+                    current.push(Window { truth: None, predicted: class });
+                }
+            },
+            Classified::Fault { .. } => {
+                faults += 1;
                 end(&mut current, &mut streams);
             }
-            let Some((wseq, i)) = fed.due else { continue };
-            let label = raw.labels[off + i];
-            match clf.classify() {
-                Classified::Ok { class } => match usize::try_from(label) {
-                    Ok(truth) if truth < classes => {
-                        correct += usize::from(class == truth);
-                        current.push(Window { truth: Some(truth), predicted: class });
-                    }
-                    Ok(truth) => anyhow::bail!("{file}: the window ending at sample {wseq} is labelled class {truth}; the model {} has {classes} classes", cfg.model.path.display()),
-                    Err(_) => {
-                        unlabelled += 1;
-                        current.push(Window { truth: None, predicted: class });
-                    }
-                },
-                Classified::Fault { .. } => {
-                    faults += 1;
-                    end(&mut current, &mut streams);
-                }
-            }
         }
-    }
+        Ok(ControlFlow::Continue(()))
+    })?;
     end(&mut current, &mut streams);
     let windows: usize = streams.iter().map(|s| s.iter().filter(|w| w.truth.is_some()).count()).sum();
     if windows == 0 {

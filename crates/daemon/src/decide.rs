@@ -1,12 +1,15 @@
 //! The processing behind the stages, free of threads and IPC, so that the live pipeline and
 //! `daemon replay` run exactly the same code.
 
+use std::ops::ControlFlow;
+
 use aggregator::{FifoSize, FingerTable, Rejection, Vote, Voter};
+use emg_io::mcap_io::{RawChunkMsg, Session};
 use emg_io::{Chunk, Continuity, SequenceCheck, StreamInfo, WindowConfig, Windower};
 
 use crate::config::Config;
 use crate::model::{AnyModel, WindowClassifier};
-use crate::payload::FaultKind;
+use crate::payload::{FaultKind, CHUNK_FRAMES};
 
 /// Signal checks on one window.
 #[derive(Debug, Clone, Copy)]
@@ -64,6 +67,26 @@ pub struct Fed {
     pub due: Option<(u64, usize)>,
     /// Earlier windows of the chunk that `due` superseded.
     pub superseded: u64,
+}
+
+/// A recorded session's raw EMG fed to `clf` as the live source delivers it (chunks of at most
+/// [`CHUNK_FRAMES`] frames): `at` sees what each chunk gave, with the recorded chunk and the
+/// offset of the piece in it, and decides whether to classify; `Break` ends the walk. The one
+/// loop of `daemon replay` and `daemon calibrate`.
+pub fn feed_session<'s>(clf: &mut Classifier, session: &'s Session, mut at: impl FnMut(&mut Classifier, Fed, &'s RawChunkMsg, usize) -> anyhow::Result<ControlFlow<()>>) -> anyhow::Result<()> {
+    let c = clf.channels();
+    let frame_ns = 1e9 / clf.sample_rate_hz();
+    for raw in session.raw() {
+        for (k, piece) in raw.data.chunks(CHUNK_FRAMES * c).enumerate() {
+            let off = k * CHUNK_FRAMES;
+            let chunk = Chunk { frames: piece.len() / c, first_seq: raw.seq + off as u64, timestamp_ns: raw.timestamp_ns + (off as f64 * frame_ns).round() as u64 };
+            let fed = clf.feed(&chunk, piece)?;
+            if at(clf, fed, raw, off)?.is_break() {
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
 }
 
 /// What the classifier made of one window.

@@ -193,14 +193,15 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let mut hand_name = "";
     let started = (|| -> anyhow::Result<()> {
         {
-            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            let (instance, settings, counters, trust, layout, gate) =
+                (cfg.ipc.instance.clone(), stage::HandSettings::of(cfg), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("hand", &sup, move |stop| {
                 layout.apply(os::Role::Hand);
                 let mut hand = None;
-                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&cfg, watchdog, hop, stop, &gate, &counters, &trust, &hand_rx, &mut hand)));
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&instance, settings, watchdog, hop, stop, &gate, &counters, &trust, &hand_rx, &mut hand)));
                 if let (false, Some(hand)) = (matches!(r, Ok(Ok(()))), hand.as_mut()) {
                     // The supervisor is gone with the failed stage: the safe output, directly.
-                    stage::force_safe(&cfg, hand);
+                    stage::force_safe(settings.safe_state, hand);
                 }
                 match r {
                     Ok(r) => r,
@@ -209,17 +210,18 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             })?);
         }
         {
-            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            let (instance, counters, trust, layout, gate) = (cfg.ipc.instance.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("decision", &sup, move |stop| {
                 layout.apply(os::Role::Decision);
-                stage::decision_stage::<S>(&cfg, decision, stop, &gate, &counters, &trust)
+                stage::decision_stage::<S>(&instance, decision, stop, &gate, &counters, &trust)
             })?);
         }
         {
-            let (cfg, counters, trust, fault, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
+            let (instance, hop, counters, trust, fault, layout, gate) =
+                (cfg.ipc.instance.clone(), cfg.window.hop, Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("inference", &sup, move |stop| {
                 layout.apply(os::Role::Inference);
-                stage::inference_stage::<S>(&cfg, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
+                stage::inference_stage::<S>(&instance, hop, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
             })?);
         }
         {
@@ -231,14 +233,14 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             })?);
         }
         if let Some(outlets) = outlets {
-            let (cfg, trust, layout, gate) = (cfg.clone(), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            let (instance, trust, layout, gate) = (cfg.ipc.instance.clone(), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("lsl-outlet", &sup, move |stop| {
                 layout.apply(os::Role::Observer);
-                stage::lsl_out::lsl_outlet_stage::<S>(&cfg, outlets, stop, &gate, &trust)
+                stage::lsl_out::lsl_outlet_stage::<S>(&instance, outlets, stop, &gate, &trust)
             })?);
         }
         {
-            let (cfg, counters, trust, layout, gate) = (cfg.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
+            let (instance, counters, trust, layout, gate) = (cfg.ipc.instance.clone(), Arc::clone(&counters), Arc::clone(&trust), Arc::clone(&layout), Arc::clone(&gate));
             // An injected source fault wraps the real source; the source loop itself has no test code.
             let mut source: Box<dyn emg_io::Source<Error = emg_source::ReadError> + Send> = match opts.fault {
                 Some(f) if f.kind != payload::FaultKind::StageStall => Box::new(stage::fault::Faulty::new(source, f)),
@@ -246,7 +248,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             };
             handles.push(spawn_stage("source", &sup, move |stop| {
                 layout.apply(os::Role::Source);
-                stage::source_stage::<S>(&cfg, stop, &gate, &counters, &trust, &mut *source)?;
+                stage::source_stage::<S>(&instance, stop, &gate, &counters, &trust, &mut *source)?;
                 // The stream ended (a session file played to its end): the run ends, the hand goes
                 // to its safe state and the summary is printed, as on SIGTERM.
                 stop.store(true, Ordering::SeqCst);

@@ -2,12 +2,13 @@
 //! voter, as fast as possible, compared decision by decision with what was recorded.
 
 use std::collections::BTreeMap;
+use std::ops::ControlFlow;
 use std::path::Path;
 
 use emg_io::mcap_io::{read_session, Session, SessionMessage};
 
 use crate::config::Config;
-use crate::decide::{Classified, Classifier, Decision};
+use crate::decide::{feed_session, Classified, Classifier, Decision};
 
 /// The outcome of a replay.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +61,12 @@ pub fn check_fits(session: &Session, path: &Path, desc: &crate::model::ModelDesc
     Ok(())
 }
 
+/// Records the first mismatch and ends the walk.
+fn stop(rep: &mut ReplayReport, mismatch: String) -> ControlFlow<()> {
+    rep.first_mismatch = Some(mismatch);
+    ControlFlow::Break(())
+}
+
 /// Replays `path` with `cfg` (the model and voter settings must be those of the recording).
 ///
 /// Refused with an error naming the file: a damaged file (a chunk or section that failed its
@@ -93,65 +100,65 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
     let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete };
-    // Chunk by chunk, through the same step as the live inference stage (gaps reset the window
-    // history, a chunk's last due window supersedes its earlier ones).
-    'outer: for raw in session.raw() {
-        let chunk = emg_io::Chunk { frames: raw.frames as usize, first_seq: raw.seq, timestamp_ns: raw.timestamp_ns };
-        let fed = clf.feed(&chunk, &raw.data)?;
-        {
-            let Some((wseq, _)) = fed.due else { continue };
-            if first.is_none_or(|f| wseq < f) || last.is_some_and(|l| wseq > l) {
-                continue; // before the recorder joined, or after it left
+    // Through the same step as the live inference stage (gaps reset the window history, a
+    // chunk's last due window supersedes its earlier ones).
+    feed_session(&mut clf, &session, |clf, fed, _, _| {
+        let Some((wseq, _)) = fed.due else { return Ok(ControlFlow::Continue(())) };
+        if first.is_none_or(|f| wseq < f) || last.is_some_and(|l| wseq > l) {
+            return Ok(ControlFlow::Continue(())); // before the recorder joined, or after it left
+        }
+        let Some((class, probs)) = recorded.get(&wseq) else {
+            // Not classified live: a fault (which emptied the FIFO there too) or a skip.
+            if clf.check_only().is_some() {
+                dec.reset();
+                warm = 0;
+            } else {
+                // Skipped live (inference fell behind): the live FIFO never saw it either. (A
+                // recorder that lost a prediction message would make the votes differ here.)
+                rep.skipped_live += 1;
             }
-            let Some((class, probs)) = recorded.get(&wseq) else {
-                // Not classified live: a fault (which emptied the FIFO there too) or a skip.
-                if clf.check_only().is_some() {
-                    dec.reset();
-                    warm = 0;
-                } else {
-                    // Skipped live (inference fell behind): the live FIFO never saw it either. (A
-                    // recorder that lost a prediction message would make the votes differ here.)
-                    rep.skipped_live += 1;
+            return Ok(ControlFlow::Continue(()));
+        };
+        let mismatch = match clf.classify() {
+            Classified::Ok { class: got } => {
+                rep.predictions += 1;
+                if probs.len() != classes {
+                    return Ok(stop(&mut rep, format!("window ending at sample {wseq}: {} recorded probabilities, the model has {classes} classes", probs.len())));
                 }
-                continue;
-            };
-            match clf.classify() {
-                Classified::Ok { class: got } => {
-                    rep.predictions += 1;
-                    if probs.len() != classes {
-                        rep.first_mismatch = Some(format!("window ending at sample {wseq}: {} recorded probabilities, the model has {classes} classes", probs.len()));
-                        break 'outer;
-                    }
-                    let same = got as u32 == *class && clf.probabilities().iter().zip(probs).all(|(a, b)| a.to_bits() == b.to_bits());
-                    if !same {
-                        rep.first_mismatch = Some(format!(
+                let same = got as u32 == *class && clf.probabilities().iter().zip(probs).all(|(a, b)| a.to_bits() == b.to_bits());
+                if !same {
+                    return Ok(stop(
+                        &mut rep,
+                        format!(
                             "window ending at sample {wseq}: recorded class {class}, replay {got}; probabilities {:?} vs {:?}",
                             &probs[..probs.len().min(4)],
                             &clf.probabilities()[..4.min(classes)]
-                        ));
-                        break 'outer;
-                    }
-                    let (v, _) = dec.decide(clf.probabilities())?;
-                    warm += 1;
-                    if let (true, Some((vclass, vmaj, vunsure))) = (warm >= fifo, votes.get(&wseq)) {
+                        ),
+                    ));
+                }
+                let (v, _) = dec.decide(clf.probabilities())?;
+                warm += 1;
+                match (warm >= fifo, votes.get(&wseq)) {
+                    (true, Some((vclass, vmaj, vunsure))) => {
                         rep.votes += 1;
                         let maj = v.source == aggregator::VoteSource::Majority;
-                        if *vclass != v.class as u32 || *vmaj != maj || *vunsure != v.uncertain {
-                            rep.first_mismatch = Some(format!(
+                        (*vclass != v.class as u32 || *vmaj != maj || *vunsure != v.uncertain).then(|| {
+                            format!(
                                 "vote for the window ending at sample {wseq}: recorded class {vclass} (majority {vmaj}, uncertain {vunsure}), replay {} (majority {maj}, uncertain {})",
                                 v.class, v.uncertain
-                            ));
-                            break 'outer;
-                        }
+                            )
+                        })
                     }
-                }
-                Classified::Fault { kind, channel } => {
-                    rep.first_mismatch = Some(format!("window ending at sample {wseq} was classified live but replays as a fault ({} on channel {channel})", kind.name()));
-                    break 'outer;
+                    _ => None,
                 }
             }
-        }
-    }
+            Classified::Fault { kind, channel } => Some(format!("window ending at sample {wseq} was classified live but replays as a fault ({} on channel {channel})", kind.name())),
+        };
+        Ok(match mismatch {
+            Some(m) => stop(&mut rep, m),
+            None => ControlFlow::Continue(()),
+        })
+    })?;
     Ok(rep)
 }
 

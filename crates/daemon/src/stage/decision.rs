@@ -5,7 +5,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use iceoryx2::prelude::*;
 
 use super::{Counters, Gate, IDLE_WAIT};
-use crate::config::Config;
 use crate::decide::Decision;
 use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
@@ -15,9 +14,9 @@ use crate::topic::{Commands, Predictions, Votes};
 /// `prediction` -> voter, look-up table -> `vote`, `command`; a signal fault in a prediction
 /// empties the FIFO and commands the safe state. Only the inference stage's predictions are
 /// read ([`Trust`]); a malformed one is counted and treated as a fault.
-pub fn decision_stage<S: Service>(cfg: &Config, mut d: Decision, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust) -> anyhow::Result<()> {
+pub fn decision_stage<S: Service>(instance: &str, mut d: Decision, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
-    let inst = &cfg.ipc.instance;
+    let inst = instance;
     let classes = d.classes();
     let pred = Inbox::new(stage_subscriber::<S, Predictions>(&node, inst)?, &trust.prediction, trust);
     let pred_ready = listener(&topic_ready::<S, Predictions>(&node, inst, Open::Existing)?)?;

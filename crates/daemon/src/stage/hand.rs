@@ -20,15 +20,28 @@ use crate::topic::{Commands, HandStates, HealthReports};
 /// (the limiter's rate; at the default 4 per second a fully closed finger relaxes in 0.25 s).
 pub const SHUTDOWN_RAMP: Duration = Duration::from_secs(2);
 
-/// The configured safe state.
-pub fn safe_state(cfg: &Config) -> SafeState {
-    cfg.safety.safe_state.hal()
+/// What the hand stage takes of the configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandSettings {
+    /// The control period (`hal.period_ms`).
+    pub period: Duration,
+    /// The command limiter (`[limiter]`).
+    pub limiter: hand_hal::safety::LimiterConfig,
+    /// Where the hand goes on every doubt (`safety.safe_state`).
+    pub safe_state: SafeState,
+}
+
+impl HandSettings {
+    /// The hand stage's part of `cfg`.
+    pub fn of(cfg: &Config) -> HandSettings {
+        HandSettings { period: Duration::from_secs_f64(cfg.hal.period_ms / 1000.0), limiter: cfg.limiter, safe_state: cfg.safety.safe_state.hal() }
+    }
 }
 
 /// The hand's safe state written directly, without the limiter: what is left to do when the
 /// hand stage itself failed (a panic or an error) and its supervisor is gone.
-pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
-    if safe_state(cfg) == SafeState::Relax {
+pub fn force_safe(safe_state: SafeState, hand: &mut DaemonHand) {
+    if safe_state == SafeState::Relax {
         let _ = hand.set_command(&[0.0; 5]);
     }
 }
@@ -44,7 +57,8 @@ pub fn force_safe(cfg: &Config, hand: &mut DaemonHand) {
 /// `slot`, where the caller can still make it safe when this stage fails.
 #[allow(clippy::too_many_arguments)]
 pub fn hand_stage<S: Service>(
-    cfg: &Config,
+    instance: &str,
+    settings: HandSettings,
     watchdog: Duration,
     deadline: Duration,
     stop: &AtomicBool,
@@ -55,7 +69,7 @@ pub fn hand_stage<S: Service>(
     slot: &mut Option<DaemonHand>,
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
-    let inst = &cfg.ipc.instance;
+    let inst = instance;
     let cmd = Inbox::new(stage_subscriber::<S, Commands>(&node, inst)?, &trust.command, trust);
     let cmd_ready = listener(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
     let state = topic_publisher::<S, HandStates>(&node, inst)?;
@@ -65,8 +79,8 @@ pub fn hand_stage<S: Service>(
     }
     let Ok(hand) = handed.recv() else { return Ok(()) };
     let hand = slot.insert(hand);
-    let limiter = Limiter::new(cfg.limiter, [0.0; 5])?;
-    let safe_state = safe_state(cfg);
+    let limiter = Limiter::new(settings.limiter, [0.0; 5])?;
+    let safe_state = settings.safe_state;
     let start = now_ns();
     let mut watchdog_ns = watchdog.as_nanos() as u64;
     let deadline_ns = deadline.as_nanos() as u64;
@@ -76,7 +90,7 @@ pub fn hand_stage<S: Service>(
     let (mut pending, mut command_ns, mut applied_ns) = (None::<(u64, u64)>, 0u64, 0u64);
     let mut errors = 0u32;
     let mut stall_reported = false;
-    let period = Duration::from_secs_f64(cfg.hal.period_ms / 1000.0);
+    let period = settings.period;
     let mut next_tick = now_ns();
     let mut last_advance = now_ns();
     let mut out;

@@ -9,7 +9,6 @@ use super::deadlines::{Minute, MinuteLedger};
 use super::{Counters, Gate, InjectedFault, IDLE_WAIT};
 use emg_io::Chunk;
 
-use crate::config::Config;
 use crate::decide::{Classified, Classifier};
 use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::now_ns;
@@ -22,7 +21,8 @@ use crate::topic::{HealthReports, Predictions, Raw};
 /// gap. An injected [`FaultKind::StageStall`] freezes this stage once.
 #[allow(clippy::too_many_arguments)]
 pub fn inference_stage<S: Service>(
-    cfg: &Config,
+    instance: &str,
+    hop: usize,
     mut clf: Classifier,
     stop: &AtomicBool,
     gate: &Gate,
@@ -32,7 +32,7 @@ pub fn inference_stage<S: Service>(
     fault: Option<InjectedFault>,
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
-    let inst = &cfg.ipc.instance;
+    let inst = instance;
     let raw = Inbox::new(stage_subscriber::<S, Raw>(&node, inst)?, &trust.raw, trust);
     let raw_ready = listener(&topic_ready::<S, Raw>(&node, inst, Open::Existing)?)?;
     let pred = topic_publisher::<S, Predictions>(&node, inst)?;
@@ -46,7 +46,7 @@ pub fn inference_stage<S: Service>(
     let rate = clf.sample_rate_hz();
     let frame_ns = 1e9 / rate;
     // A window's command is due before the next window is: one hop after its last sample.
-    let hop_ns = (cfg.window.hop as f64 * frame_ns) as u64;
+    let hop_ns = (hop as f64 * frame_ns) as u64;
     let c = clf.channels();
     let mut fault_active: Option<(FaultKind, usize)> = None;
     let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);

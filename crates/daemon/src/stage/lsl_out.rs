@@ -137,9 +137,9 @@ impl Outlets {
 /// Pushes every prediction, vote and command of this daemon to the configured outlets until
 /// `stop`; woken by each command (the decision stage sends the vote and then the command of a
 /// window), at the latest every 20 ms.
-pub fn lsl_outlet_stage<S: Service>(cfg: &Config, outlets: Outlets, stop: &AtomicBool, gate: &Gate, trust: &Trust) -> anyhow::Result<()> {
+pub fn lsl_outlet_stage<S: Service>(instance: &str, outlets: Outlets, stop: &AtomicBool, gate: &Gate, trust: &Trust) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
-    let inst = &cfg.ipc.instance;
+    let inst = instance;
     let classes = outlets.classes;
     // The observer's buffers (about 2.5 s): this thread runs at normal priority beside the
     // real-time stages and must not lose what the lab records while it waits for a core.

@@ -20,7 +20,7 @@ pub use crate::ipc::LOANS;
 pub use decision::decision_stage;
 pub use fault::InjectedFault;
 pub use gate::Gate;
-pub use hand::{force_safe, hand_stage, safe_state, SHUTDOWN_RAMP};
+pub use hand::{force_safe, hand_stage, HandSettings, SHUTDOWN_RAMP};
 pub use inference::inference_stage;
 pub use source::source_stage;
 

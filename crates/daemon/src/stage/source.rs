@@ -7,7 +7,6 @@ use emg_io::Source;
 use iceoryx2::prelude::*;
 
 use super::{Counters, Gate};
-use crate::config::Config;
 use crate::emg_source::ReadError;
 use crate::ipc::{notifier, notify, send, topic_publisher, topic_ready, Open, Trust};
 use crate::now_ns;
@@ -17,12 +16,12 @@ use crate::topic::{HealthReports, Raw};
 /// The source -> `raw`, until `stop` or the end of the stream. A transient read error (a bus
 /// error) is published on `health` (once, until reads succeed again) and reading goes on; a
 /// fatal one ends the stage, and with it the daemon.
-pub fn source_stage<S: Service>(cfg: &Config, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust, src: &mut dyn Source<Error = ReadError>) -> anyhow::Result<()> {
+pub fn source_stage<S: Service>(instance: &str, stop: &AtomicBool, gate: &Gate, counters: &Counters, trust: &Trust, src: &mut dyn Source<Error = ReadError>) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
-    let raw = topic_publisher::<S, Raw>(&node, &cfg.ipc.instance)?;
+    let raw = topic_publisher::<S, Raw>(&node, instance)?;
     let _ = trust.raw.set(raw.id());
-    let raw_ready = notifier(&topic_ready::<S, Raw>(&node, &cfg.ipc.instance, Open::Existing)?)?;
-    let health = topic_publisher::<S, HealthReports>(&node, &cfg.ipc.instance)?;
+    let raw_ready = notifier(&topic_ready::<S, Raw>(&node, instance, Open::Existing)?)?;
+    let health = topic_publisher::<S, HealthReports>(&node, instance)?;
     if !gate.pass(stop) {
         return Ok(());
     }
