@@ -146,12 +146,8 @@ pub fn listener<S: Service>(f: &EventFactory<S>) -> anyhow::Result<Listener<S>> 
 /// the wait (SIGHUP for a reload, SIGCONT after SIGSTOP, ...) is a spurious wake-up, not an
 /// error: the caller looks at its inputs and its stop flag and waits again.
 ///
-/// A timeout under 1 us returns at once. iceoryx2's socket-based listeners hand the timeout to
-/// the kernel as a `timeval` of whole microseconds (`SO_RCVTIMEO`), where zero means no timeout
-/// at all: a 0.3 us wait blocked until the next notification, and forever when none came. The
-/// hand stage waits for its next control tick this way; when the tick was less than a
-/// microsecond away and upstream had stalled, it never ran its watchdog again (a clean-clone CI
-/// run hung in it at shutdown, and one saw no watchdog trip during a 1 s inference stall).
+/// A timeout under 1 us returns at once: iceoryx2's socket listeners pass whole microseconds to
+/// `SO_RCVTIMEO`, where zero means forever, and the hand stage's watchdog must still run.
 pub fn wait<S: Service>(l: &Listener<S>, timeout: Duration) -> anyhow::Result<()> {
     use iceoryx2::port::listener::ListenerWaitError;
     if timeout < Duration::from_micros(1) {

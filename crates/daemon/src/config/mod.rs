@@ -52,8 +52,8 @@ pub struct Config {
 
 impl Config {
     /// How many times its tight-loop time the engine is taken to need per window in the
-    /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]; measured p99 1.5-2.2x
-    /// on an AVX2 EPYC, 3x on an AMX Xeon).
+    /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]; DESIGN.md has the
+    /// measurements).
     pub const ENGINE_GAP_FACTOR: f64 = 3.0;
 
     /// The longest automatic watchdog that a slow engine may ask for, ms. The start-up
