@@ -6,10 +6,15 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::error::{RunError, SessionError};
+#[cfg(target_arch = "x86_64")]
 use crate::kernels::amx::Bf16Job;
+#[cfg(target_arch = "x86_64")]
 use crate::kernels::avx512::AvxJob;
 use crate::kernels::faer::ConvJob;
+#[cfg(target_arch = "x86_64")]
 use crate::kernels::vnni::VnniJob;
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::Bounds;
 use crate::kernels::{bias_activation, run_parts, softmax, split};
 use crate::layout::{layout, stride16, try_zeroed, try_zeroed16, Slot, Step};
 use crate::limits::MAX_THREADS;
@@ -403,12 +408,9 @@ impl Session {
                                     weight: w,
                                     bias: &p.bias,
                                     src: &self.bufs8[si],
-                                    src_stride: ws8,
+                                    bounds: Bounds { src_stride: ws8, src_len: self.bufs8[si].len(), dst_stride: dst_slot.window_stride, dst_offset: dst_slot.offset, dst_len: dst.len() },
                                     scales: &self.scales[..batch],
                                     dst: dst.as_mut_ptr(),
-                                    dst_len: dst.len(),
-                                    dst_stride: dst_slot.window_stride,
-                                    dst_offset: dst_slot.offset,
                                     round,
                                 };
                                 run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
@@ -423,11 +425,8 @@ impl Session {
                                 weight: w,
                                 bias: &p.bias,
                                 src,
-                                src_stride: src_slot.window_stride,
+                                bounds: Bounds { src_stride: src_slot.window_stride, src_len: src.len(), dst_stride: dst_slot.window_stride, dst_offset: dst_slot.offset, dst_len: dst.len() },
                                 dst: dst.as_mut_ptr(),
-                                dst_len: dst.len(),
-                                dst_stride: dst_slot.window_stride,
-                                dst_offset: dst_slot.offset,
                                 batch,
                                 round,
                                 avx2: self.exec == Exec::Avx2,
@@ -451,11 +450,8 @@ impl Session {
                                 weight: w,
                                 bias: &p.bias,
                                 src: src16,
-                                src_stride: stride16(&src_slot),
+                                bounds: Bounds { src_stride: stride16(&src_slot), src_len: src16.len(), dst_stride, dst_offset: dst_slot.offset, dst_len },
                                 dst,
-                                dst_len,
-                                dst_stride,
-                                dst_offset: dst_slot.offset,
                                 batch,
                             };
                             run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));

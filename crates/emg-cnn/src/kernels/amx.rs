@@ -375,11 +375,9 @@ pub(crate) struct Bf16Job<'a> {
     pub(crate) weight: &'a crate::kernels::amx::PackedAmx,
     pub(crate) bias: &'a [f32],
     pub(crate) src: &'a [u16],
-    pub(crate) src_stride: usize,
+    /// Where each window is read and written: checked before any pointer is taken.
+    pub(crate) bounds: Bounds,
     pub(crate) dst: crate::kernels::amx::Dst,
-    pub(crate) dst_len: usize,
-    pub(crate) dst_stride: usize,
-    pub(crate) dst_offset: usize,
     pub(crate) batch: usize,
 }
 
@@ -398,7 +396,7 @@ impl Bf16Job<'_> {
         }
         let k = c.kernel * c.in_channels;
         let src_row = c.stride * c.in_channels;
-        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        let bounds = self.bounds;
         bounds.check_layer(c, k.div_ceil(KT) * KT, self.bias.len());
         for b in 0..self.batch {
             let (src_at, out_at) = bounds.window(c, b);

@@ -431,12 +431,10 @@ pub(crate) struct AvxJob<'a> {
     pub(crate) weight: &'a crate::kernels::avx512::PackedF32,
     pub(crate) bias: &'a [f32],
     pub(crate) src: &'a [f32],
-    pub(crate) src_stride: usize,
+    /// Where each window is read and written: checked before any pointer is taken.
+    pub(crate) bounds: Bounds,
     /// Parts write disjoint column ranges: shared as a raw pointer.
     pub(crate) dst: *mut f32,
-    pub(crate) dst_len: usize,
-    pub(crate) dst_stride: usize,
-    pub(crate) dst_offset: usize,
     pub(crate) batch: usize,
     pub(crate) round: bool,
     /// The AVX2 + FMA micro-kernel on the same panels.
@@ -457,7 +455,7 @@ impl AvxJob<'_> {
         }
         let k = c.kernel * c.in_channels;
         let src_row = c.stride * c.in_channels;
-        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        let bounds = self.bounds;
         bounds.check_layer(c, k, self.bias.len());
         for b in 0..self.batch {
             let (src_at, out_at) = bounds.window(c, b);

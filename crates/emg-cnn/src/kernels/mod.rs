@@ -74,6 +74,7 @@ pub(crate) fn softmax(x: &mut [f32]) {
 /// Where one conv layer's buffers meet a kernel, checked once per layer and once per window,
 /// so that the kernels can take raw pointers at the offsets [`Bounds::window`] gives.
 #[derive(Debug, Clone, Copy)]
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // the portable path checks its own
 pub(crate) struct Bounds {
     pub(crate) src_stride: usize,
     pub(crate) src_len: usize,

@@ -298,15 +298,13 @@ pub(crate) struct VnniJob<'a> {
     pub(crate) conv: ConvPlan,
     pub(crate) weight: &'a crate::kernels::vnni::PackedI8,
     pub(crate) bias: &'a [f32],
-    /// The quantized inputs, `src_stride` bytes per window (the K-padding slack included).
+    /// The quantized inputs, `bounds.src_stride` bytes per window (the K-padding slack included).
     pub(crate) src: &'a [u8],
-    pub(crate) src_stride: usize,
+    /// Where each window is read and written: checked before any pointer is taken.
+    pub(crate) bounds: Bounds,
     /// One activation scale per window.
     pub(crate) scales: &'a [f32],
     pub(crate) dst: *mut f32,
-    pub(crate) dst_len: usize,
-    pub(crate) dst_stride: usize,
-    pub(crate) dst_offset: usize,
     pub(crate) round: bool,
 }
 
@@ -324,7 +322,7 @@ impl VnniJob<'_> {
         }
         let k = c.kernel * c.in_channels;
         let src_row = c.stride * c.in_channels;
-        let bounds = Bounds { src_stride: self.src_stride, src_len: self.src.len(), dst_stride: self.dst_stride, dst_offset: self.dst_offset, dst_len: self.dst_len };
+        let bounds = self.bounds;
         bounds.check_layer(c, k.div_ceil(4) * 4, self.bias.len());
         for (b, &scale) in self.scales.iter().enumerate() {
             let (src_at, out_at) = bounds.window(c, b);
