@@ -30,7 +30,8 @@ impl Histogram {
     pub fn count(&self) -> u64 {
         self.count
     }
-    /// The q-quantile in ms (upper bin edge).
+    /// The q-quantile in ms: its bin's upper edge, an upper bound; in the last bin, which holds
+    /// everything from 200 ms on, the largest sample (a clipped 200 ms would understate it).
     pub fn quantile_ms(&self, q: f64) -> f64 {
         if self.count == 0 {
             return 0.0;
@@ -40,7 +41,7 @@ impl Histogram {
         for (i, b) in self.bins.iter().enumerate() {
             acc += b;
             if acc >= target {
-                return (i + 1) as f64 * 0.01;
+                return if i + 1 == self.bins.len() { self.max_ns as f64 / 1e6 } else { (i + 1) as f64 * 0.01 };
             }
         }
         self.max_ns as f64 / 1e6
@@ -77,6 +78,20 @@ pub fn write_csv(path: &Path, histograms: &[(&str, &Histogram)]) -> anyhow::Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_quantile_past_the_last_bin_is_the_largest_sample_not_the_bin_edge() {
+        let mut h = Histogram::default();
+        for _ in 0..95 {
+            h.add(1_000_000);
+        }
+        for ms in [450u64, 500, 520, 640, 700] {
+            h.add(ms * 1_000_000);
+        }
+        assert_eq!(h.quantile_ms(0.5), 1.0);
+        assert_eq!(h.quantile_ms(0.99), 700.0, "{}", h.summary());
+        assert_eq!(h.max_ms(), 700.0);
+    }
 
     #[test]
     fn quantiles_bins_and_csv() {

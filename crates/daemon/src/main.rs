@@ -350,11 +350,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = config(&cli)?;
             let r = replay::replay(&cfg, file)?;
             say!(
-                "{}: {} predictions and {} votes compared{}; {} windows not classified live",
+                "{}: {} predictions and {} votes compared{} at a hop of {} samples ({}); {} windows due that the live run did not classify (it fell behind and classified a newer one)",
                 file.display(),
                 r.predictions,
                 r.votes,
                 if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" },
+                r.hop,
+                if r.settings_from_recording { "the recording's hop and voter" } else { "the recording does not say its configuration: this configuration's hop and voter" },
                 r.skipped_live
             );
             match r.first_mismatch {

@@ -10,7 +10,7 @@
 //! | `control` | [`Control`] | another process (`daemon control reload`) | read only with `ipc.control = true` |
 //! | `health` | [`Health`] | inference stage (once a second and on signal faults), hand stage (stalls, hand errors) | see [`Health`] |
 //!
-//! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::now_ns`]), comparable across processes
+//! Times are `CLOCK_MONOTONIC` nanoseconds ([`crate::os::now_ns`]), comparable across processes
 //! on one machine.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -363,7 +363,7 @@ impl Health {
     /// A message from `stage` with no metrics.
     pub fn event(stage: Stage, fault: FaultKind, channel: i32, stalled: Option<Stage>) -> Health {
         Health {
-            time_ns: crate::now_ns(),
+            time_ns: crate::os::now_ns(),
             windows: 0,
             dropped_windows: 0,
             dropped_chunks: 0,

@@ -23,6 +23,24 @@ pub struct ReplayReport {
     pub first_mismatch: Option<String>,
     /// Whether the file was complete.
     pub complete: bool,
+    /// The hop the windows were replayed at: the recording's, where its configuration says.
+    pub hop: usize,
+    /// Where the hop and the voter came from: the recording, or (for a recording that does not
+    /// say) the configuration given to replay.
+    pub settings_from_recording: bool,
+}
+
+/// The configuration a recording ran under (its `session.config` metadata), with `cfg`'s model:
+/// which windows were classified (`window`) and how they were voted on (`voter`) are the
+/// recording's, so that a replay compares like with like. `None` where the recording does not
+/// say or says something this version cannot read.
+fn as_recorded(session: &Session, cfg: &Config) -> Option<Config> {
+    let text = session.metadata.get("session")?.get("config")?;
+    let recorded = Config::parse(text, "the recording's configuration").ok()?;
+    let mut out = cfg.clone();
+    out.window = recorded.window;
+    out.voter = recorded.voter;
+    Some(out)
 }
 
 /// A damaged session (a chunk or section that failed its CRC, a record length that does not fit,
@@ -78,6 +96,9 @@ fn stop(rep: &mut ReplayReport, mismatch: String) -> ControlFlow<()> {
 pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let session = read_session(path)?;
     refuse_damaged(&session, path, "replayed")?;
+    let recorded_cfg = as_recorded(&session, cfg);
+    let settings_from_recording = recorded_cfg.is_some();
+    let cfg = &recorded_cfg.unwrap_or_else(|| cfg.clone());
     let model = crate::model::AnyModel::load(&cfg.model.path)?;
     let desc = model.desc();
     let classes = desc.class_names.len();
@@ -99,7 +120,7 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     // comparable once the replay's FIFO holds as many recorded windows (and again after a fault).
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
-    let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete };
+    let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete, hop: cfg.window.hop, settings_from_recording };
     // Through the same step as the live inference stage (gaps reset the window history, a
     // chunk's last due window supersedes its earlier ones).
     feed_session(&mut clf, &session, |clf, fed, _, _| {

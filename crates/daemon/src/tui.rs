@@ -83,6 +83,8 @@ pub struct LiveView {
 }
 
 const FINGERS: [&str; 5] = ["thumb", "index", "middle", "ring", "little"];
+/// Lines of the decision box: three gestures, a blank, the header, a line per finger.
+const DECISION_LINES: u16 = 5 + FINGERS.len() as u16;
 
 /// Draws the live view.
 pub fn render_live(f: &mut Frame, v: &LiveView) {
@@ -93,7 +95,7 @@ pub fn render_live(f: &mut Frame, v: &LiveView) {
     let channels = v.activity.len().max(1) as u16;
     let warn = if v.behind.is_some() { 4 } else { 0 };
     let [head, body, stats, warning, help] =
-        Layout::vertical([Constraint::Length(2), Constraint::Length(channels.max(7) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
+        Layout::vertical([Constraint::Length(2), Constraint::Length(channels.max(DECISION_LINES) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
     f.render_widget(Paragraph::new(vec![Line::from(format!("{} -> {}", v.source, v.hand)), Line::from(format!("engine: {}", v.engine))]), head);
     let [left, right] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(body);
     render_activity(f, left, &v.activity);
@@ -250,6 +252,9 @@ mod tests {
         assert!(has(&r, "instance default  hop 10.0 ms"), "{r:#?}");
         assert!(has(&r, "voted         Middle"), "{r:#?}");
         assert!(has(&r, "index      1.00     0.80"), "{r:#?}");
+        // Every finger, the ring and little ones too, at the size of a usual terminal.
+        let r50 = screen(160, 50, |f| render_live(f, &v));
+        assert!(has(&r50, "ring       0.00     0.00") && has(&r50, "little     0.00     0.00"), "{r50:#?}");
         assert!(has(&r, "window  81.0 %  voted  83.5 %  (1250 windows)"), "{r:#?}");
         assert!(has(&r, "late commands 3  dropped windows 1"), "{r:#?}");
         assert!(has(&r, "e7 1000000000.000"), "a huge value is shown, its bar clamped: {r:#?}");

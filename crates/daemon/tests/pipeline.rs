@@ -465,3 +465,23 @@ fn a_session_with_a_gap_replays_as_it_ran_live() {
     assert!(rep.predictions > 20, "{rep:?}");
     assert_eq!(rep.skipped_live, r.dropped_windows as usize, "replay sees exactly the windows live skipped: {rep:?}");
 }
+
+#[test]
+fn a_recording_replays_at_its_own_hop_and_voter_whatever_the_configuration_given() {
+    // Recorded at a 100 ms hop with a FIFO of 5; replayed with the defaults' 10 ms hop and a
+    // FIFO of 7: the windows and votes compared are the recording's, none reads as skipped.
+    let _g = serial();
+    let c = cfg("ownhop");
+    let rec = tmp("ownhop.mcap");
+    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    let mut other = c.clone();
+    other.window.hop = 20;
+    other.voter.fifo = 7;
+    let rep = replay::replay(&other, &rec).unwrap();
+    assert_eq!(rep.first_mismatch, None, "{rep:?}");
+    assert!(rep.settings_from_recording && rep.hop == 200, "{rep:?}");
+    assert!(rep.predictions > 10 && rep.votes > 0, "{rep:?}");
+    assert_eq!(rep.skipped_live, r.dropped_windows as usize, "only the windows live skipped: {rep:?}");
+    let _ = std::fs::remove_file(&rec);
+}

@@ -8,7 +8,7 @@ use emg_classical::{ClassicalModel, Classifier, Extractor, FeatureSet, FitConfig
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 
-use crate::{model_err, run_err};
+use crate::errors::{model_err, run_err};
 
 fn feature_set(name: &str) -> PyResult<FeatureSet> {
     FeatureSet::parse(name).ok_or_else(|| run_err(format!("features must be one of {}, found {name:?}", FeatureSet::ALL.map(FeatureSet::name).join(", "))))

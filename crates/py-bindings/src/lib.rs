@@ -10,28 +10,16 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::create_exception;
-use pyo3::exceptions::{PyException, PyMemoryError};
+use pyo3::exceptions::PyMemoryError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 mod classical;
+mod errors;
 mod layout;
 mod session_write;
 
-create_exception!(_emg_hand, EmgHandError, PyException, "Base class of every emg_hand error.");
-create_exception!(_emg_hand, ModelError, EmgHandError, "A weights file or architecture that cannot be used.");
-create_exception!(_emg_hand, RunError, EmgHandError, "A call with an argument of the wrong shape, type or value (a precision or kernel this CPU cannot run, a batch over the memory limit).");
-create_exception!(_emg_hand, SessionError, EmgHandError, "An MCAP session that cannot be read.");
-create_exception!(_emg_hand, VoterError, EmgHandError, "A voter or look-up table problem.");
-create_exception!(_emg_hand, SimError, EmgHandError, "A bad simulator configuration.");
-
-fn model_err(e: impl std::fmt::Display) -> PyErr {
-    ModelError::new_err(e.to_string())
-}
-fn run_err(e: impl std::fmt::Display) -> PyErr {
-    RunError::new_err(e.to_string())
-}
+use errors::{model_err, run_err, EmgHandError, ModelError, RunError, SessionError, SimError, VoterError};
 
 /// Maps PyTorch / Keras weight layouts onto the engine's canonical one (PyTorch through
 /// [`layout::convert`], the one place that knows its order; Keras's is canonical already).

@@ -7,7 +7,7 @@ use numpy::{PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::{RunError, SessionError};
+use crate::errors::{RunError, SessionError};
 
 fn arg_err(argument: &str, reason: String) -> PyErr {
     RunError::new_err(format!("{argument}: {reason}"))

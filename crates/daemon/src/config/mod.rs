@@ -174,7 +174,11 @@ impl Config {
     /// The defaults as TOML (I2C addresses in hex, single-precision values as written).
     pub fn generate() -> String {
         let body = toml::to_string(&Config::default()).unwrap_or_default();
-        let body: Vec<String> = body.lines().map(tidy_line).collect();
+        // The model's default is looked up at every start (the shipped file of this checkout,
+        // or ./models), so the file does not pin a path that is wrong once the binary moves.
+        let default_path = format!("path = {}", toml::Value::String(default_model_path().display().to_string()));
+        let body: Vec<String> =
+            body.lines().map(|l| if l == default_path { "# path = \"models/table1-sim.safetensors\"   # default: the shipped model, looked up at start".to_string() } else { tidy_line(l) }).collect();
         format!("# emg-hand daemon configuration (the defaults). `daemon --config FILE` reads it.\n\n{}\n", body.join("\n"))
     }
 }

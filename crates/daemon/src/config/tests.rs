@@ -6,6 +6,10 @@ fn generated_defaults_parse_back() {
     assert_eq!(Config::parse(&text, "gen.toml").unwrap(), Config::default());
     assert!(text.contains("address = 0x10\n") && text.contains("addresses = [0x48, 0x49, 0x4a, 0x4b, 0x4c]"), "{text}");
     assert!(text.contains("saturation_fraction = 0.02\n"), "{text}");
+    // No path of the build tree: the file works for a binary that was moved or installed.
+    let build_tree = env!("CARGO_MANIFEST_DIR").trim_end_matches("/crates/daemon");
+    assert!(!text.contains(build_tree), "{text}");
+    assert!(text.contains("[model]\n# path = \"models/table1-sim.safetensors\""), "{text}");
 }
 
 #[test]

@@ -13,7 +13,7 @@ use iceoryx2::prelude::*;
 use crate::config::Config;
 use crate::ipc::Trust;
 pub use crate::latency::Histogram;
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::recording::Recording;
 use crate::stage::deadlines::{Minute, Totals};
@@ -301,7 +301,7 @@ pub fn observe<S: Service>(
         let t = now_ns();
         if t - last_ping >= 1_000_000_000 {
             last_ping = t;
-            crate::sd_notify("WATCHDOG=1"); // the observer loop is alive and so are its inputs
+            crate::os::sd_notify("WATCHDOG=1"); // the observer loop is alive and so are its inputs
         }
         // Windows classified as the inference stage counts them, like the dropped and late ones
         // beside them: the predictions this observer received can be fewer (on a starved core

@@ -7,7 +7,7 @@ use iceoryx2::prelude::*;
 use super::{Counters, Gate, IDLE_WAIT};
 use crate::decide::Decision;
 use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::topic::{Commands, Predictions, Votes};
 

@@ -12,7 +12,7 @@ use super::{stalled_stage, Counters, Gate};
 use crate::config::Config;
 use crate::hal::DaemonHand;
 use crate::ipc::{listener, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::topic::{Commands, HandStates, HealthReports};
 

@@ -11,7 +11,7 @@ use emg_io::Chunk;
 
 use crate::decide::{Classified, Classifier};
 use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::topic::{HealthReports, Predictions, Raw};
 

@@ -28,7 +28,7 @@ use iceoryx2::prelude::*;
 use super::{Gate, IDLE_WAIT};
 use crate::config::{Config, LslOutlet as Kind};
 use crate::ipc::{listener, observer_subscriber, topic_ready, wait, Inbox, Open, Received, Trust};
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::topic::{Commands, Predictions, Votes};
 

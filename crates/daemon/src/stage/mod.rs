@@ -1,6 +1,6 @@
 //! The pipeline's stages, one per file, each a thread generic over the iceoryx2 service type
 //! `S`: [`source`] -> `raw` -> [`inference`] -> `prediction` -> [`decision`] -> `command` ->
-//! [`hand`]. `crate::run_pipeline` builds what they need, spawns and supervises them.
+//! [`hand`]. `crate::pipeline::run_pipeline` builds what they need, spawns and supervises them.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;

@@ -9,7 +9,7 @@ use iceoryx2::prelude::*;
 use super::{Counters, Gate};
 use crate::emg_source::ReadError;
 use crate::ipc::{notifier, notify, send, topic_publisher, topic_ready, Open, Trust};
-use crate::now_ns;
+use crate::os::now_ns;
 use crate::payload::*;
 use crate::topic::{HealthReports, Raw};
 
