@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The daemon's real-time figures at the 10 ms hop: release build, default configuration (the
-# layout of DESIGN.md "Real time on two cores"), simulated subject and hand.
+# The daemon's real-time figures: release build, default configuration (the hop the daemon
+# chooses, the layout of DESIGN.md "Real time on two cores"), simulated subject and hand.
 #
 #   bench/daemon_latency.sh [SECONDS]        (default 60; the issue's soak is 600)
 #   CONDITIONS="quiet load" bench/daemon_latency.sh 600
 #   DAEMON_ARGS="--precision int8" bench/daemon_latency.sh 120   (extra daemon options, every run)
+#   HOP=20 bench/daemon_latency.sh 600       (the hop of every run but hop100: default auto)
 #
 # Conditions, one after the other (CONDITIONS picks some; default all):
 #   quiet     the daemon alone, SECONDS
@@ -12,7 +13,7 @@
 #   load      one busy process per core at normal priority (a pure-Python spin loop), SECONDS
 #   i2c       EMG board and hand through their I2C drivers on simulated buses, SECONDS / 5 (>= 30 s)
 #   hop100    the paper's 100 ms hop, SECONDS / 5 (>= 30 s)
-# For each it prints the daemon's closing lines (per stage p50 / p99 / p99.9 / max, late
+# For each it prints the hop the daemon ran at (its first line), its closing lines (per stage p50 / p99 / p99.9 / max, late
 # commands, dropped windows, deadlines per minute) and writes the latency histograms to
 # bench/out/latency-<condition>.csv; at the end bench/out/latency.png plots window in -> hand
 # for every condition run (matplotlib, installed into .venv when missing).
@@ -38,22 +39,24 @@ bus = "sim"
 EOF
 
 read -r -a daemon_args <<< "${DAEMON_ARGS:-}"
+hop=${HOP:-auto}
 run() { # name seconds extra-args...
   local name=$1 s=$2
   shift 2
   echo "== $name: $s s, $* ${daemon_args[*]}"
   "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" "${daemon_args[@]}" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
+  grep -m1 -E "^hop " "$out/$name.err" || true
   grep -E "^(stopped|engine|per stage|deadlines)" "$out/$name.log"
   grep -E "^real time" "$out/$name.err" || true
 }
 
 for c in $conditions; do
   case $c in
-    quiet) run quiet "$secs" --hop 20 ;;
+    quiet) run quiet "$secs" --hop "$hop" ;;
     recorder)
       ( sleep 2; "$bin" record --instance bench_recorder --out "$out/recorder.mcap" --duration "$((secs - 4))" > "$out/recorder-record.log" 2>&1 ) &
       rec=$!
-      run recorder "$secs" --hop 20
+      run recorder "$secs" --hop "$hop"
       wait "$rec" && echo "   recorder: $(tail -n 1 "$out/recorder-record.log")"
       ;;
     load)
@@ -62,11 +65,11 @@ for c in $conditions; do
         python3 -c 'while True: pass' &
         hogs+=($!)
       done
-      run load "$secs" --hop 20 || true
+      run load "$secs" --hop "$hop" || true
       kill "${hogs[@]}" 2>/dev/null || true
       wait "${hogs[@]}" 2>/dev/null || true
       ;;
-    i2c) run i2c "$short" --hop 20 --config "$out/i2c.toml" ;;
+    i2c) run i2c "$short" --hop "$hop" --config "$out/i2c.toml" ;;
     hop100) run hop100 "$short" --hop 200 ;;
     *) echo "unknown condition $c (quiet recorder load i2c hop100)" >&2; exit 2 ;;
   esac

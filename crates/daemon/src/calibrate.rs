@@ -74,7 +74,7 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     if session.raw().next().is_none() {
         anyhow::bail!("{file}: no raw EMG (/emg/raw) to calibrate on");
     }
-    let hop_ms = cfg.window.hop as f64 * 1000.0 / fs;
+    let hop_ms = cfg.window.hop.samples_at(fs) as f64 * 1000.0 / fs;
     let mut streams: Vec<Vec<Window>> = Vec::new();
     let mut current: Vec<Window> = Vec::new();
     let end = |current: &mut Vec<Window>, streams: &mut Vec<Vec<Window>>| {
@@ -233,7 +233,7 @@ mod tests {
         std::fs::write(&p, "[window]\nhop = 20\n").unwrap();
         write_fifo(&p, 3).unwrap();
         let cfg = Config::load(&p).unwrap();
-        assert_eq!((cfg.window.hop, cfg.voter.fifo), (20, 3));
+        assert_eq!((cfg.window.hop, cfg.voter.fifo), (crate::hop::Hop::Samples(20), 3));
         let q = tmp("new.toml");
         let _ = std::fs::remove_file(&q);
         write_fifo(&q, 7).unwrap();

@@ -43,7 +43,7 @@ pub fn compare(cfg: &Config, session: &Path, models: &[PathBuf], max_n: usize) -
         let at = r.calibration.sizes.iter().find(|s| s.n == r.recommended);
         let model = AnyModel::load(m)?;
         let mut clf = Classifier::new(&c, &model)?;
-        let t = clf.time_per_window(51);
+        let t = clf.timing(51).median;
         rows.push(Row {
             model: m.clone(),
             engine: match clf.engine() {

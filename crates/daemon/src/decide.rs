@@ -142,7 +142,7 @@ impl Classifier {
             channels,
             window: vec![0.0; w * channels],
             window_seq: 0,
-            hop: cfg.window.hop as u64,
+            hop: cfg.window.hop.samples_at(model_rate) as u64,
             probs: vec![0.0; classes],
             sequence: SequenceCheck::new(&info),
         })
@@ -245,10 +245,10 @@ impl Classifier {
         Classified::Ok { class: best }
     }
 
-    /// The engine's median time per window over `runs` runs (after one to warm up) on the
-    /// window buffer as it stands, for start-up decisions such as the automatic watchdog
-    /// ([`Config::watchdog_for`]). Not for the hot path: it allocates the list of times.
-    pub fn time_per_window(&mut self, runs: usize) -> std::time::Duration {
+    /// The engine's time per window over `runs` runs (after one to warm up) on the window
+    /// buffer as it stands, for start-up decisions: the automatic hop ([`crate::hop::Hop`]) and
+    /// watchdog ([`Config::watchdog_for`]). Not for the hot path: it allocates the list of times.
+    pub fn timing(&mut self, runs: usize) -> crate::hop::EngineTiming {
         let _ = self.engine.classify(&self.window, &mut self.probs);
         let mut times: Vec<std::time::Duration> = (0..runs.max(1))
             .map(|_| {
@@ -258,7 +258,13 @@ impl Classifier {
             })
             .collect();
         times.sort_unstable();
-        times[times.len() / 2]
+        crate::hop::EngineTiming { median: times[times.len() / 2], runs: times.len() }
+    }
+
+    /// Sets the hop (samples, at least one), before the first chunk: the automatic hop is
+    /// chosen once the engine has been timed.
+    pub fn set_hop(&mut self, samples: usize) {
+        self.hop = samples.max(1) as u64;
     }
 
     /// Probabilities of the last classified window.

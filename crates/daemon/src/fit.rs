@@ -125,9 +125,9 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
     let mut all = Windows::default();
     let mut sources = Vec::new();
     let mut ex: Option<(emg_classical::Extractor, usize)> = None;
-    let hop = cfg.window.hop;
     for p in &args.sessions {
         let (session, c, fs, names) = open(p, &table_names)?;
+        let hop = cfg.window.hop.samples_at(fs);
         match &stream {
             None => {
                 if c > crate::payload::MAX_CHANNELS || names.len() > crate::payload::MAX_CLASSES {
@@ -160,6 +160,7 @@ pub fn fit(cfg: &Config, args: &FitArgs) -> anyhow::Result<FitReport> {
         sources.push(format!("{} ({})", p.display(), crate::fingerprint::file_fingerprint(p)));
     }
     let (Some((channels, rate, class_names, _)), Some((mut ex, window))) = (stream, ex) else { anyhow::bail!("no session given") };
+    let hop = cfg.window.hop.samples_at(rate);
     if all.labels.is_empty() {
         anyhow::bail!(
             "no labelled windows of {window} frames in {}: fitting needs the gesture held in /emg/raw's labels",

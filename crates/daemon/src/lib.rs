@@ -45,6 +45,7 @@ pub mod file_source;
 pub mod fingerprint;
 pub mod fit;
 pub mod hal;
+pub mod hop;
 pub mod import_csv;
 pub mod ipc;
 pub mod latency;

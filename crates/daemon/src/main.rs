@@ -51,9 +51,9 @@ struct Cli {
     /// Weights file (default: the shipped models/table1-sim.safetensors).
     #[arg(long, global = true)]
     model: Option<PathBuf>,
-    /// Window hop in samples (20 = 10 ms, 200 = 100 ms).
+    /// Window hop: auto (the default: the smallest multiple of 10 ms the engine holds here) or samples (20 = 10 ms, 200 = 100 ms), taken exactly.
     #[arg(long, global = true)]
-    hop: Option<usize>,
+    hop: Option<emg_daemon::config::Hop>,
     /// Engine threads: auto (one on AMX, two elsewhere) or a count.
     #[arg(long)]
     threads: Option<emg_daemon::config::Threads>,
@@ -478,8 +478,10 @@ mod tests {
         let c = Cli::try_parse_from(["daemon", "--sim", "--hop", "200", "--duration", "3", "--quiet"]).unwrap();
         assert!(c.sim && c.quiet);
         let cfg = config(&c).unwrap();
-        assert_eq!(cfg.window.hop, 200);
+        assert_eq!(cfg.window.hop, emg_daemon::config::Hop::Samples(200));
         assert!(Cli::try_parse_from(["daemon", "--hop", "x"]).is_err());
+        let c = Cli::try_parse_from(["daemon", "--sim", "--hop", "auto"]).unwrap();
+        assert_eq!(config(&c).unwrap().window.hop, emg_daemon::config::Hop::Auto);
         let c = Cli::try_parse_from(["daemon", "replay", "s.mcap", "--model", "m.safetensors"]).unwrap();
         assert!(matches!(c.command, Some(Cmd::Replay { .. })));
         let c = Cli::try_parse_from(["daemon", "--hop", "0"]).unwrap();

@@ -14,7 +14,7 @@ use crate::fingerprint::file_fingerprint;
 use crate::ipc::{self, Open};
 use crate::os::sd_notify;
 use crate::reload::{reload_loop, Running};
-use crate::{config, decide, emg_source, hal, model, monitor, os, payload, recording, shm, stage};
+use crate::{config, decide, emg_source, hal, hop, model, monitor, os, payload, recording, shm, stage};
 use emg_io::Source as _;
 
 /// How to run the pipeline.
@@ -116,6 +116,17 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     // threads start where the layout puts them.
     let layout = Arc::new(os::Layout::plan(&cfg.realtime));
     let mut classifier = layout.build_for_engine(|| decide::Classifier::new(cfg, &model)).context("starting the engine's threads")?.context("the classifier (model and [window])")?;
+    // The hop: `"auto"` is chosen here from the engine's time on this CPU; from here on the
+    // configuration (stages, view, recording) carries the hop in force.
+    let engine_timing = classifier.timing(hop::TIMED_WINDOWS);
+    let hop_choice = hop::HopChoice::new(cfg.window.hop, engine_timing, desc.sample_rate_hz);
+    classifier.set_hop(hop_choice.samples);
+    let cfg = &{
+        let mut c = cfg.clone();
+        c.window.hop = hop::Hop::Samples(hop_choice.samples);
+        c
+    };
+    log::info!("{}", hop_choice.describe(cfg.voter.fifo));
     cfg.validate_for_rate(desc.sample_rate_hz, "<configuration>")?;
     let decision = decide::Decision::new(cfg, &desc.class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
@@ -172,7 +183,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let hop = cfg.hop(desc.sample_rate_hz);
     // Where the engine cannot keep up with the hop, the automatic watchdog follows the gaps
     // between commands that this CPU gives, instead of flapping the hand (Config::watchdog_for).
-    let engine_time = classifier.time_per_window(9);
+    let engine_time = engine_timing.median;
     let watchdog = cfg.watchdog_for(desc.sample_rate_hz, engine_time);
     if watchdog != cfg.watchdog(desc.sample_rate_hz) {
         log::warn!(
@@ -218,7 +229,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         }
         {
             let (instance, hop, counters, trust, fault, layout, gate) =
-                (cfg.ipc.instance.clone(), cfg.window.hop, Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
+                (cfg.ipc.instance.clone(), hop_choice.samples, Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("inference", &sup, move |stop| {
                 layout.apply(os::Role::Inference);
                 stage::inference_stage::<S>(&instance, hop, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
@@ -287,6 +298,8 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         ("realtime".to_string(), layout.describe()),
         ("watchdog_ms".to_string(), format!("{:.3}", watchdog.as_secs_f64() * 1e3)),
         ("engine_ms_at_start".to_string(), format!("{:.3}", engine_time.as_secs_f64() * 1e3)),
+        ("hop_choice".to_string(), hop_choice.describe(cfg.voter.fifo)),
+        ("hop_view".to_string(), hop_choice.view_line(cfg.voter.fifo)),
     ]);
     sd_notify("READY=1");
     let observer_cpus = layout.observe_here();

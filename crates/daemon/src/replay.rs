@@ -120,7 +120,7 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     // comparable once the replay's FIFO holds as many recorded windows (and again after a fault).
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
-    let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete, hop: cfg.window.hop, settings_from_recording };
+    let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete, hop: cfg.window.hop.samples_at(fs), settings_from_recording };
     // Through the same step as the live inference stage (gaps reset the window history, a
     // chunk's last due window supersedes its earlier ones).
     feed_session(&mut clf, &session, |clf, fed, _, _| {

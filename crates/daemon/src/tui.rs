@@ -54,6 +54,8 @@ pub struct LiveView {
     pub instance: String,
     /// The hop, ms.
     pub hop_ms: f64,
+    /// The hop, why, and the span of a vote.
+    pub hop_line: String,
     /// Source -> hand.
     pub source: String,
     /// The hand.
@@ -95,8 +97,8 @@ pub fn render_live(f: &mut Frame, v: &LiveView) {
     let channels = v.activity.len().max(1) as u16;
     let warn = if v.behind.is_some() { 4 } else { 0 };
     let [head, body, stats, warning, help] =
-        Layout::vertical([Constraint::Length(2), Constraint::Length(channels.max(DECISION_LINES) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
-    f.render_widget(Paragraph::new(vec![Line::from(format!("{} -> {}", v.source, v.hand)), Line::from(format!("engine: {}", v.engine))]), head);
+        Layout::vertical([Constraint::Length(3), Constraint::Length(channels.max(DECISION_LINES) + 2), Constraint::Length(3), Constraint::Length(warn), Constraint::Min(1)]).areas(area);
+    f.render_widget(Paragraph::new(vec![Line::from(format!("{} -> {}", v.source, v.hand)), Line::from(format!("engine: {}", v.engine)), Line::from(v.hop_line.clone())]), head);
     let [left, right] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(body);
     render_activity(f, left, &v.activity);
     let mut lines = vec![
@@ -233,7 +235,8 @@ mod tests {
         let mut v = LiveView {
             seconds: 12.5,
             instance: "default".into(),
-            hop_ms: 10.0,
+            hop_ms: 30.0,
+            hop_line: "hop 30.0 ms, chosen at start (engine 9.0 ms a window, median); a vote of 5 windows spans 150 ms".into(),
             source: "simulated subject".into(),
             hand: "simulated hand".into(),
             engine: "amx bf16, 1 thread".into(),
@@ -249,7 +252,8 @@ mod tests {
             behind: None,
         };
         let r = screen(100, 30, |f| render_live(f, &v));
-        assert!(has(&r, "instance default  hop 10.0 ms"), "{r:#?}");
+        assert!(has(&r, "instance default  hop 30.0 ms"), "{r:#?}");
+        assert!(has(&r, "hop 30.0 ms, chosen at start (engine 9.0 ms a window"), "why the hop, under the engine: {r:#?}");
         assert!(has(&r, "voted         Middle"), "{r:#?}");
         assert!(has(&r, "index      1.00     0.80"), "{r:#?}");
         // Every finger, the ring and little ones too, at the size of a usual terminal.

@@ -187,7 +187,7 @@ fn signal_alive(d: &Child) -> bool {
 fn a_stage_that_fails_stops_the_daemon_naming_it_with_the_hand_safe() {
     let _g = serial();
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     c.ipc.instance = instance("stagefail");
     // A bus error injected into a source that has no bus makes the source stage fail 2 s in.
@@ -252,7 +252,7 @@ fn shared_memory_belongs_to_the_daemons_user_only() {
 fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
     let _g = serial();
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     c.ipc.instance = instance("damaged");
     let rec = std::env::temp_dir().join(format!("emg-hostile-damaged-{}.mcap", std::process::id()));

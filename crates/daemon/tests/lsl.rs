@@ -94,7 +94,7 @@ fn first_line(path: &Path, timeout: Duration) -> String {
 
 fn lsl_cfg(py: &Py, instance: &str, name: &str) -> Config {
     let mut c = Config::default();
-    c.window.hop = 200; // the paper's loop, as in tests/pipeline.rs: CPU to spare on 2 cores
+    c.window.hop = emg_daemon::config::Hop::Samples(200); // the paper's loop, as in tests/pipeline.rs: CPU to spare on 2 cores
     c.model.threads = 1.into();
     c.ipc.instance = format!("{instance}_{}", std::process::id());
     c.source.kind = SourceKind::Lsl;
@@ -312,7 +312,7 @@ fn without_liblsl_the_start_fails_saying_where_it_looked() {
     let _g = serial();
     let mut c = Config::default();
     c.ipc.instance = format!("nolib_{}", std::process::id());
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     c.lsl.outlets = vec![LslOutlet::Vote];
     c.lsl.library = Some("/nonexistent/liblsl.so".into());

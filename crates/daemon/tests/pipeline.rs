@@ -33,7 +33,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 /// shared 2-core machine; the 10 ms hop is exercised by `ten_ms_hop_runs` and the benchmark.
 fn cfg(instance: &str) -> Config {
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     c.ipc.instance = format!("{instance}_{}", std::process::id());
     c.source.subject_seed = 1; // a training subject
@@ -225,7 +225,7 @@ fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
 fn ten_ms_hop_runs() {
     let _g = serial();
     let mut c = cfg("hop10");
-    c.window.hop = 20;
+    c.window.hop = emg_daemon::config::Hop::Samples(20);
     c.model.threads = 2.into();
     let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
@@ -243,7 +243,7 @@ fn late_commands_and_dropped_windows_are_counted() {
     // due (late). Both are counted, per minute too, and none is hidden.
     let _g = serial();
     let mut c = cfg("late");
-    c.window.hop = 1;
+    c.window.hop = emg_daemon::config::Hop::Samples(1);
     let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, overwrite: false, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions >= 10, "{} windows classified", r.predictions);
@@ -294,7 +294,7 @@ fn daemon_and_a_separate_recorder_process() {
     assert_eq!(outside, 0, "positions outside the raw stream's time [{lo}, {hi}] ns: {outside} of {}", pos.len());
     // The recorder joined a running daemon: its session still replays decision for decision.
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     let rep = replay::replay(&c, &out).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
@@ -476,7 +476,7 @@ fn a_recording_replays_at_its_own_hop_and_voter_whatever_the_configuration_given
     let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let mut other = c.clone();
-    other.window.hop = 20;
+    other.window.hop = emg_daemon::config::Hop::Samples(20);
     other.voter.fifo = 7;
     let rep = replay::replay(&other, &rec).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
@@ -484,4 +484,41 @@ fn a_recording_replays_at_its_own_hop_and_voter_whatever_the_configuration_given
     assert!(rep.predictions > 10 && rep.votes > 0, "{rep:?}");
     assert_eq!(rep.skipped_live, r.dropped_windows as usize, "only the windows live skipped: {rep:?}");
     let _ = std::fs::remove_file(&rec);
+}
+
+#[test]
+fn the_default_hop_is_chosen_at_start_said_first_recorded_and_replayed_and_a_set_one_is_exact() {
+    let _g = serial();
+    let exe = env!("CARGO_BIN_EXE_daemon");
+    let run = |inst: &str, extra: &[&str], out: &std::path::Path| {
+        let mut args = vec!["--sim", "--quiet", "--duration", "4", "--threads", "1", "--overwrite", "--record", out.to_str().unwrap(), "--instance", inst];
+        args.extend_from_slice(extra);
+        let o = std::process::Command::new(exe).args(&args).stdout(std::process::Stdio::null()).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{err}");
+        // Before it any line is a refused real-time setting (SCHED_FIFO, pinning, mlockall).
+        let first = err.lines().find(|l| !l.starts_with("real time:")).unwrap_or_default().to_string();
+        (first, emg_io::mcap_io::read_session(out).unwrap())
+    };
+    let out = tmp("autohop.mcap");
+    let (first, session) = run(&format!("autohop_{}", std::process::id()), &[], &out);
+    assert!(first.starts_with("hop ") && first.contains("chosen at start (window.hop = \"auto\")") && first.contains("a window here"), "{first}");
+    // The hop chosen is in the recording's configuration: a multiple of the 10 ms base hop.
+    let meta = &session.metadata["session"];
+    let recorded = Config::parse(&meta["config"], "recorded").unwrap().window.hop;
+    let emg_daemon::config::Hop::Samples(n) = recorded else { panic!("the recording holds the hop chosen, not \"auto\": {recorded:?}") };
+    assert!(n % 20 == 0 && first.contains(&format!("({n} samples)")), "{n} samples; {first}");
+    assert_eq!(meta["hop_choice"], first);
+    // Replayed at that hop, decision for decision, whatever hop the replaying configuration has.
+    let mut other = Config::default();
+    other.model.threads = 1.into();
+    other.window.hop = emg_daemon::config::Hop::Samples(200);
+    let rep = replay::replay(&other, &out).unwrap();
+    assert_eq!(rep.first_mismatch, None, "{rep:?}");
+    assert!(rep.hop == n && rep.predictions > 10, "{rep:?}");
+    // A set hop is taken exactly, and the line says so.
+    let (first, session) = run(&format!("sethop_{}", std::process::id()), &["--hop", "200"], &out);
+    assert!(first.starts_with("hop 100.0 ms (200 samples), as set"), "{first}");
+    assert_eq!(Config::parse(&session.metadata["session"]["config"], "recorded").unwrap().window.hop, emg_daemon::config::Hop::Samples(200));
+    let _ = std::fs::remove_file(&out);
 }

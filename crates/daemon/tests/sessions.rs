@@ -64,7 +64,7 @@ fn session(name: &str, count: u32) -> (PathBuf, usize) {
 /// The paper's real-time loop (100 ms hop, one engine thread), as `tests/pipeline.rs` runs it.
 fn cfg(instance: &str, file: &Path) -> Config {
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     c.ipc.instance = format!("{instance}_{}", std::process::id());
     c.source.kind = SourceKind::File;
@@ -161,7 +161,7 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
 fn calibrate_prints_a_table_and_recommends_an_odd_n() {
     let (p, _) = session("calibrate.mcap", 6);
     let mut c = Config::default();
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     let r = calibrate::calibrate(&c, &p, 11).unwrap();
     let table = r.table();

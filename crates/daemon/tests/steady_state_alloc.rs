@@ -22,7 +22,7 @@ static GLOBAL: CountingAlloc = CountingAlloc::with_thread_filter(on_stage_thread
 fn stages_allocate_nothing_per_window() {
     let mut c = Config::default();
     c.ipc.instance = format!("alloc_{}", std::process::id());
-    c.window.hop = 200;
+    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     let t = std::thread::spawn(|| {
         // From when the stages run (the source stage, the last to start, has sent its first

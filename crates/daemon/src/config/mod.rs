@@ -6,6 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use spans::{field_at, line_of, tidy_line};
 
+pub(crate) mod auto;
 mod error;
 mod hal;
 mod model;
@@ -13,6 +14,7 @@ mod sections;
 mod spans;
 mod validate;
 
+pub use crate::hop::Hop;
 pub use error::ConfigError;
 pub use hal::{BoardConfigError, Bus, DacChannel, DacConfig, FlexConfig, HalConfig, SafeStateCall, SafeStateKind};
 pub use model::{default_model_path, Kernel, ModelConfig, Precision, Threads};
@@ -54,7 +56,7 @@ impl Config {
     /// How many times its tight-loop time the engine is taken to need per window in the
     /// running daemon, for the automatic watchdog ([`Config::watchdog_for`]; DESIGN.md has the
     /// measurements).
-    pub const ENGINE_GAP_FACTOR: f64 = 3.0;
+    pub const ENGINE_GAP_FACTOR: f64 = crate::hop::Hop::ENGINE_FACTOR;
 
     /// The longest automatic watchdog that a slow engine may ask for, ms. The start-up
     /// measurement is taken on whatever else the machine is doing then (a build, a test
@@ -73,7 +75,8 @@ impl Config {
     /// The checks that need the stream's rate (the model's): a set `safety.watchdog_ms` of
     /// less than two hops trips between two healthy commands and flaps the hand.
     pub fn validate_for_rate(&self, sample_rate_hz: f64, file: &str) -> Result<(), ConfigError> {
-        let two_hops_ms = 2.0 * self.window.hop as f64 * 1000.0 / sample_rate_hz;
+        let hop = self.window.hop.samples_at(sample_rate_hz);
+        let two_hops_ms = 2.0 * hop as f64 * 1000.0 / sample_rate_hz;
         let w = self.safety.watchdog_ms;
         if w > 0.0 && w < two_hops_ms {
             return Err(ConfigError::Value {
@@ -81,7 +84,7 @@ impl Config {
                 field: "safety.watchdog_ms",
                 reason: format!(
                     "must be 0 (automatic) or in [{two_hops_ms}, 1000] ms, found {w}: a command comes once a hop ({} samples at {sample_rate_hz} samples/s), and a watchdog shorter than two hops trips between healthy commands",
-                    self.window.hop
+                    hop
                 ),
             });
         }
@@ -107,7 +110,7 @@ impl Config {
     /// most [`Config::AUTO_WATCHDOG_MAX_MS`] (or two hops + 5 ms where that is longer). A set
     /// `safety.watchdog_ms` always wins.
     pub fn watchdog_for(&self, sample_rate_hz: f64, engine: std::time::Duration) -> std::time::Duration {
-        let hop_ms = self.window.hop as f64 * 1000.0 / sample_rate_hz;
+        let hop_ms = self.window.hop.samples_at(sample_rate_hz) as f64 * 1000.0 / sample_rate_hz;
         let cadence_ms = hop_ms.max(Self::ENGINE_GAP_FACTOR * engine.as_secs_f64() * 1000.0);
         // At cadence == hop this is two hops + 5 ms: the keeping-up case needs no branch.
         let auto = (2.0 * cadence_ms + 5.0).min(Self::AUTO_WATCHDOG_MAX_MS).max(2.0 * hop_ms + 5.0);
@@ -118,7 +121,7 @@ impl Config {
     /// The time between two windows: a window's command is late when it reaches the hand after
     /// this much from its last sample's arrival (the next window is due).
     pub fn hop(&self, sample_rate_hz: f64) -> std::time::Duration {
-        std::time::Duration::try_from_secs_f64(self.window.hop as f64 / sample_rate_hz).unwrap_or(std::time::Duration::from_secs(1))
+        std::time::Duration::try_from_secs_f64(self.window.hop.samples_at(sample_rate_hz) as f64 / sample_rate_hz).unwrap_or(std::time::Duration::from_secs(1))
     }
 
     /// Reads and validates a file.

@@ -76,48 +76,35 @@ impl From<usize> for Threads {
     }
 }
 
+impl super::auto::AutoOrCount for Threads {
+    const WHAT: &'static str = "a thread count";
+    fn from_count(n: Option<usize>) -> Threads {
+        n.map_or(Threads::Auto, Threads::Count)
+    }
+    fn count(self) -> Option<usize> {
+        match self {
+            Threads::Auto => None,
+            Threads::Count(n) => Some(n),
+        }
+    }
+}
+
 impl std::str::FromStr for Threads {
     type Err = String;
     fn from_str(s: &str) -> Result<Threads, String> {
-        if s.eq_ignore_ascii_case("auto") {
-            return Ok(Threads::Auto);
-        }
-        s.parse().map(Threads::Count).map_err(|_| format!("expected a thread count or \"auto\", found {s:?}"))
+        super::auto::parse(s)
     }
 }
 
 impl Serialize for Threads {
     fn serialize<Z: serde::Serializer>(&self, z: Z) -> Result<Z::Ok, Z::Error> {
-        match self {
-            Threads::Auto => z.serialize_str("auto"),
-            Threads::Count(n) => z.serialize_u64(*n as u64),
-        }
+        super::auto::serialize(*self, z)
     }
 }
 
 impl<'de> Deserialize<'de> for Threads {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Threads, D::Error> {
-        struct V;
-        impl serde::de::Visitor<'_> for V {
-            type Value = Threads;
-            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a thread count or \"auto\"")
-            }
-            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<Threads, E> {
-                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(n), &self))
-            }
-            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<Threads, E> {
-                usize::try_from(n).map(Threads::Count).map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(n), &self))
-            }
-            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Threads, E> {
-                if s.eq_ignore_ascii_case("auto") {
-                    Ok(Threads::Auto)
-                } else {
-                    Err(E::invalid_value(serde::de::Unexpected::Str(s), &self))
-                }
-            }
-        }
-        d.deserialize_any(V)
+        super::auto::deserialize(d)
     }
 }
 

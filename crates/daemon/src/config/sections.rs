@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use super::hal::{Bus, SafeStateKind};
 use super::spans::exactly;
+use crate::hop::Hop;
 use serde::{Deserialize, Serialize};
 
 /// Real-time scheduling: the thread layout and priorities of DESIGN.md ("Real time on two
@@ -167,13 +168,14 @@ pub struct FileSourceConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct WindowConfig {
-    /// Hop in samples: 20 = 10 ms (100 decisions/s), 200 = the paper's 100 ms real-time loop.
-    pub hop: usize,
+    /// `"auto"` (the default: the smallest multiple of 10 ms that the engine holds on this CPU,
+    /// chosen at start) or samples: 20 = 10 ms (100 decisions/s), 200 = the paper's 100 ms loop.
+    pub hop: Hop,
 }
 
 impl Default for WindowConfig {
     fn default() -> Self {
-        WindowConfig { hop: 20 }
+        WindowConfig { hop: Hop::Auto }
     }
 }
 

@@ -21,7 +21,7 @@ fn errors_name_file_line_and_field() {
     let e = Config::parse("[safety]\nsafe_state = \"drop\"\n", "d.toml").unwrap_err().to_string();
     assert!(e.contains("field `safety.safe_state`"), "{e}");
     let e = Config::parse("[window]\nhop = \"fast\"\n", "d.toml").unwrap_err().to_string();
-    assert_eq!(e, "d.toml:2: field `window.hop`: invalid type: string \"fast\", expected usize");
+    assert_eq!(e, "d.toml:2: field `window.hop`: invalid value: string \"fast\", expected a hop in samples or \"auto\"");
 }
 
 #[test]
@@ -167,7 +167,7 @@ fn sizes_and_durations_are_bounded() {
     assert_eq!(Config::parse("[voter]\nfifo = 1001\n", "c.toml").unwrap().voter.fifo, MAX_FIFO);
     assert!(aggregator::Voter::new(aggregator::FifoSize::new(MAX_FIFO).unwrap(), 15).is_ok());
     assert_eq!(err("[voter]\nfifo = -1\n"), "c.toml:2: field `voter.fifo`: invalid value: integer `-1`, expected usize");
-    assert_eq!(err("[window]\nhop = 2001\n"), "c.toml: field `window.hop`: must be in 1..=2000 samples, found 2001");
+    assert_eq!(err("[window]\nhop = 2001\n"), "c.toml: field `window.hop`: must be in 1..=2000 samples or \"auto\", found 2001");
     assert_eq!(err("[model]\nthreads = 65\n"), "c.toml: field `model.threads`: must be in 1..=64 or \"auto\", found 65");
     for p in ["0.5", "0", "-5.0", "100.5", "1e300"] {
         assert!(err(&format!("[hal]\nperiod_ms = {p}\n")).starts_with("c.toml: field `hal.period_ms`: must be in [1, 100] ms"), "{p}");
@@ -276,7 +276,7 @@ fn type_errors_name_the_field() {
     assert_eq!(err("[realtime]\nsched_fifo = true\ncpus = [1, \"a\"]\n"), "c.toml:3: field `realtime.cpus`: invalid type: string \"a\", expected usize");
     assert_eq!(err("[ipc]\ncontrol = \"yes\"\n"), "c.toml:2: field `ipc.control`: invalid type: string \"yes\", expected a boolean");
     // Of two bad values, the first in the file, named right.
-    assert_eq!(err("[window]\nhop = \"a\"\n[model]\nthreads = \"b\"\n"), "c.toml:2: field `window.hop`: invalid type: string \"a\", expected usize");
+    assert_eq!(err("[window]\nhop = \"a\"\n[model]\nthreads = \"b\"\n"), "c.toml:2: field `window.hop`: invalid value: string \"a\", expected a hop in samples or \"auto\"");
     // Syntax errors and unknown keys keep the parser's words.
     assert!(err("[window\n").starts_with("c.toml:1: "), "{}", err("[window\n"));
     assert!(err("[voter]\nsize = 5\n").starts_with("c.toml:2: unknown field `size`"), "{}", err("[voter]\nsize = 5\n"));

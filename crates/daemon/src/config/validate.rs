@@ -158,8 +158,8 @@ impl Config {
         if !(self.source.rest_s >= 0.0 && self.source.rest_s <= MAX_SIM_SECONDS) {
             return bad("source.rest_s", format!("must be in [0, {MAX_SIM_SECONDS}] s, found {}", self.source.rest_s));
         }
-        if self.window.hop == 0 || self.window.hop > 2000 {
-            return bad("window.hop", format!("must be in 1..=2000 samples, found {}", self.window.hop));
+        if let crate::hop::Hop::Samples(n @ (0 | 2001..)) = self.window.hop {
+            return bad("window.hop", format!("must be in 1..=2000 samples or \"auto\", found {n}"));
         }
         if let Threads::Count(n @ (0 | 65..)) = self.model.threads {
             return bad("model.threads", format!("must be in 1..=64 or \"auto\", found {n}"));

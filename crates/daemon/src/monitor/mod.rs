@@ -72,6 +72,9 @@ pub fn observe<S: Service>(
     let hand = session_meta.get("hand").cloned().unwrap_or_else(|| "its hand".into());
     let engine = session_meta.get("engine").cloned().unwrap_or_else(|| "the running daemon's engine".into());
     let realtime = session_meta.get("realtime").cloned().unwrap_or_default();
+    let hop_line = session_meta.get("hop_view").cloned().unwrap_or_else(|| "hop as the running daemon set it".into());
+    // The hop in samples at the stream's rate (`"auto"` here, in a recorder of its own: the base hop).
+    let hop_samples = |frame_ns: f64| cfg.window.hop.samples_at(1e9 / frame_ns);
     let mut rec = record;
     if let Some(r) = rec.as_mut() {
         let mut meta = session_meta;
@@ -310,13 +313,13 @@ pub fn observe<S: Service>(
         let behind = keep_up.update(t, classified, rep.dropped_windows, rep.late_commands);
         let behind_line = behind.map(|share| {
             let sample_ms = frame_ns / 1e6;
-            let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, cfg.window.hop);
+            let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, hop_samples(frame_ns));
             format!(
                 "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms, p99 {:.1} ms for a {:.1} ms hop). Try {}a larger hop (--hop {hop}: {:.0} ms), fewer other programs, or see DESIGN.md \"Real time on two cores\".",
                 100.0 * share,
                 rep.engine.quantile_ms(0.5),
                 rep.engine.quantile_ms(0.99),
-                cfg.window.hop as f64 * sample_ms,
+                hop_samples(frame_ns) as f64 * sample_ms,
                 // The dev profile builds the hot path optimised; the rest of a debug build still helps.
                 if cfg!(debug_assertions) { "a release build (cargo run --release ...), " } else { "" },
                 hop as f64 * sample_ms
@@ -339,7 +342,8 @@ pub fn observe<S: Service>(
                 let v = crate::tui::LiveView {
                     seconds: secs,
                     instance: cfg.ipc.instance.clone(),
-                    hop_ms: cfg.window.hop as f64 * frame_ns / 1e6,
+                    hop_ms: hop_samples(frame_ns) as f64 * frame_ns / 1e6,
+                    hop_line: hop_line.clone(),
                     source: source.clone(),
                     hand: hand.clone(),
                     engine: engine.clone(),

@@ -66,12 +66,13 @@ impl Outlets {
     /// is LSL; `sample_rate_hz` the model's (the outlets' nominal rate is one sample per hop).
     pub fn open(cfg: &Config, lsl: Lsl, class_names: &[String], sample_rate_hz: f64, clock: Option<Arc<ClockMap>>) -> anyhow::Result<Outlets> {
         let inst = &cfg.ipc.instance;
-        let rate = sample_rate_hz / cfg.window.hop as f64;
+        let hop = cfg.window.hop.samples_at(sample_rate_hz);
+        let rate = sample_rate_hz / hop as f64;
         let common = vec![
             ("manufacturer".to_string(), "emg-hand".to_string()),
             ("software".to_string(), format!("emg-hand daemon {}", env!("CARGO_PKG_VERSION"))),
             ("model".to_string(), cfg.model.path.display().to_string()),
-            ("hop_samples".to_string(), cfg.window.hop.to_string()),
+            ("hop_samples".to_string(), hop.to_string()),
             ("emg_rate_hz".to_string(), sample_rate_hz.to_string()),
             ("class_names".to_string(), class_names.join("|")),
         ];
