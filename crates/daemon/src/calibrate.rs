@@ -27,7 +27,7 @@ use aggregator::calibrate::{calibrate_windows, Calibration, Window};
 use aggregator::FifoSize;
 use emg_io::mcap_io::read_session;
 
-use crate::config::{Config, MAX_FIFO};
+use crate::config::{Config, Hop, MAX_FIFO};
 use crate::decide::{feed_session, Classified, Classifier};
 use crate::replay::{check_fits, refuse_damaged};
 
@@ -74,7 +74,13 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     if session.raw().next().is_none() {
         anyhow::bail!("{file}: no raw EMG (/emg/raw) to calibrate on");
     }
-    let hop_ms = cfg.window.hop.samples_at(fs) as f64 * 1000.0 / fs;
+    // `"auto"`: the hop the session ran at live, so that the delays are those the voter will have.
+    let hop = match cfg.window.hop {
+        Hop::Samples(n) => n,
+        Hop::Auto => crate::replay::recorded_hop(&session).unwrap_or_else(|| Hop::base_samples(fs)),
+    };
+    clf.set_hop(hop);
+    let hop_ms = hop as f64 * 1000.0 / fs;
     let mut streams: Vec<Vec<Window>> = Vec::new();
     let mut current: Vec<Window> = Vec::new();
     let end = |current: &mut Vec<Window>, streams: &mut Vec<Vec<Window>>| {

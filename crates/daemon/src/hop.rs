@@ -5,10 +5,12 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use crate::payload::CHUNK_FRAMES;
+
 /// `window.hop` (and `--hop`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Hop {
-    /// The smallest multiple of [`Hop::BASE`] that the engine holds on this CPU, measured at
+    /// The smallest multiple of the base hop ([`Hop::base_samples`]) that the engine holds on this CPU, measured at
     /// start (the default).
     #[default]
     Auto,
@@ -21,8 +23,10 @@ pub enum Hop {
 pub const TIMED_WINDOWS: usize = 31;
 
 impl Hop {
-    /// The step of an automatic hop, and the hop of `"auto"` where nothing runs live
-    /// (calibrate, fit, a replay of a recording that does not say its hop).
+    /// The shortest base hop. The base hop, the step of an automatic hop and the hop of
+    /// `"auto"` where nothing runs live (fit, a session that does not say its hop), is this and
+    /// at least one source chunk ([`CHUNK_FRAMES`]): a shorter hop would put several due
+    /// windows in one chunk, of which only the last is classified.
     pub const BASE: Duration = Duration::from_millis(10);
     /// An automatic hop is at least this many times the engine's median time per window in a
     /// tight loop: in the running daemon a window after the core idled takes about twice a
@@ -32,14 +36,11 @@ impl Hop {
     /// The largest hop, samples.
     pub const MAX_SAMPLES: usize = 2000;
 
-    /// [`Hop::BASE`] in samples at `rate` (at least one).
+    /// The base hop in samples at `rate`: [`Hop::BASE`], and at least one source chunk.
     pub fn base_samples(rate: f64) -> usize {
         let n = (rate * Self::BASE.as_secs_f64()).round();
-        if n.is_finite() && n >= 1.0 {
-            (n as usize).min(Self::MAX_SAMPLES)
-        } else {
-            1
-        }
+        let n = if n.is_finite() && n >= 1.0 { (n as usize).min(Self::MAX_SAMPLES) } else { 1 };
+        n.max(CHUNK_FRAMES)
     }
 
     /// The hop in samples at `rate`: as set, or the base hop for `Auto` (offline work, or
@@ -56,10 +57,15 @@ impl Hop {
     /// [`Hop::MAX_SAMPLES`].
     pub fn choose(median: Duration, rate: f64) -> usize {
         let base = Self::base_samples(rate);
-        let steps_max = (Self::MAX_SAMPLES / base).max(1);
+        Self::choose_unbounded(median, rate).min((Self::MAX_SAMPLES / base).max(1) * base)
+    }
+
+    /// [`Hop::choose`] without the largest hop (saturating).
+    fn choose_unbounded(median: Duration, rate: f64) -> usize {
+        let base = Self::base_samples(rate);
         let needed = Self::ENGINE_FACTOR * median.as_secs_f64() * rate / base as f64;
-        let steps = if needed.is_finite() { (needed.ceil() as usize).clamp(1, steps_max) } else { steps_max };
-        steps * base
+        let steps = if needed.is_finite() { (needed.ceil().min(usize::MAX as f64) as usize).max(1) } else { usize::MAX };
+        steps.saturating_mul(base)
     }
 }
 
@@ -134,11 +140,12 @@ impl HopChoice {
         let why = match self.chosen_from {
             None => "as set (window.hop or --hop)".to_string(),
             Some(t) => format!(
-                "chosen at start (window.hop = \"auto\"): the engine took {:.1} ms a window here (median of {}), and the hop is the smallest multiple of {} ms of at least {}x that; --hop N sets it exactly",
+                "chosen at start (window.hop = \"auto\"): the engine took {:.1} ms a window here (median of {}), and the hop is the smallest multiple of {:.1} ms of at least {}x that{}; --hop N sets it exactly",
                 t.median.as_secs_f64() * 1e3,
                 t.runs,
-                Hop::BASE.as_millis(),
-                Hop::ENGINE_FACTOR
+                Hop::base_samples(self.rate) as f64 * 1000.0 / self.rate,
+                Hop::ENGINE_FACTOR,
+                if self.samples < Hop::choose_unbounded(t.median, self.rate) { format!(" (cut to the largest hop, {} samples: the engine cannot keep up with it)", Hop::MAX_SAMPLES) } else { String::new() }
             ),
         };
         format!("hop {:.1} ms ({} samples), {why}; a vote of voter.fifo = {fifo} windows spans {:.0} ms", self.ms(), self.samples, fifo as f64 * self.ms())
@@ -170,13 +177,21 @@ mod tests {
         assert_eq!(Hop::choose(ms(3.4), 2000.0), 40);
         assert_eq!(Hop::choose(ms(9.0), 2000.0), 60); // AVX2, two threads: 27 ms -> 30 ms
         assert_eq!(Hop::choose(Duration::ZERO, 2000.0), 20);
-        // An engine slower than the largest hop allows: the largest, not a clipped smaller one.
+        // An engine slower than the largest hop allows: the largest, and the line says so.
         assert_eq!(Hop::choose(Duration::from_secs(5), 2000.0), 2000);
-        // 200 Hz (an armband): the base hop is 2 samples, 10 ms.
-        assert_eq!(Hop::base_samples(200.0), 2);
-        assert_eq!(Hop::choose(ms(9.0), 200.0), 6);
-        // A rate below 100 Hz still has a hop of one sample.
-        assert_eq!(Hop::base_samples(50.0), 1);
+        let cut = HopChoice::new(Hop::Auto, EngineTiming { median: Duration::from_secs(5), runs: 31 }, 2000.0).describe(5);
+        assert!(cut.contains("cut to the largest hop, 2000 samples"), "{cut}");
+        // 200 Hz (an armband): the base hop is one source chunk, 20 samples (100 ms), not the
+        // 2 samples of 10 ms: the source delivers 20 frames at a time.
+        assert_eq!(Hop::base_samples(200.0), 20);
+        assert_eq!(Hop::choose(ms(9.0), 200.0), 20);
+        assert_eq!(Hop::choose(ms(40.0), 200.0), 40);
+        assert_eq!(Hop::base_samples(4000.0), 40);
+        // Odd rates and times never panic.
+        for rate in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e300] {
+            let h = Hop::choose(Duration::MAX, rate);
+            assert!((1..=Hop::MAX_SAMPLES).contains(&h), "{rate}: {h}");
+        }
     }
 
     #[test]
@@ -193,7 +208,7 @@ mod tests {
         let t = EngineTiming { median: ms(9.0), runs: 31 };
         let auto = HopChoice::new(Hop::Auto, t, 2000.0).describe(5);
         assert!(auto.starts_with("hop 30.0 ms (60 samples), chosen at start"), "{auto}");
-        assert!(auto.contains("9.0 ms a window here (median of 31)") && auto.contains("at least 3x that") && auto.contains("spans 150 ms"), "{auto}");
+        assert!(auto.contains("9.0 ms a window here (median of 31)") && auto.contains("multiple of 10.0 ms of at least 3x that;") && auto.contains("spans 150 ms"), "{auto}");
         let set = HopChoice::new(Hop::Samples(200), t, 2000.0).describe(3);
         assert_eq!(set, "hop 100.0 ms (200 samples), as set (window.hop or --hop); a vote of voter.fifo = 3 windows spans 300 ms");
         assert_eq!(HopChoice::new(Hop::Auto, t, 2000.0).view_line(5), "hop 30.0 ms, chosen at start (engine 9.0 ms a window, median); a vote of 5 windows spans 150 ms");

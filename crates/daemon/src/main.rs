@@ -356,7 +356,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.votes,
                 if r.complete { "" } else { " (file truncated, read up to its last complete chunk)" },
                 r.hop,
-                if r.settings_from_recording { "the recording's hop and voter" } else { "the recording does not say its configuration: this configuration's hop and voter" },
+                match (r.settings_from_recording, r.hop_from_predictions) {
+                    (true, _) => "the recording's hop and voter",
+                    (false, true) => "the recording does not say its configuration: the hop of its predictions, this configuration's voter",
+                    (false, false) => "the recording does not say its configuration: this configuration's hop and voter",
+                },
                 r.skipped_live
             );
             match r.first_mismatch {

@@ -127,7 +127,10 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         c
     };
     log::info!("{}", hop_choice.describe(cfg.voter.fifo));
-    cfg.validate_for_rate(desc.sample_rate_hz, "<configuration>")?;
+    cfg.validate_for_rate(desc.sample_rate_hz, "<configuration>").map_err(|e| match hop_choice.chosen_from {
+        Some(_) => anyhow::anyhow!("{e}; window.hop = \"auto\" chose {:.1} ms on this CPU: set the hop (window.hop or --hop) or a longer safety.watchdog_ms", hop_choice.ms()),
+        None => e.into(),
+    })?;
     let decision = decide::Decision::new(cfg, &desc.class_names).context("the decision stage ([voter] and [table])")?;
     let engine = classifier.engine();
     // Room in /dev/shm before iceoryx2 writes into it; a SIGBUS there (filled meanwhile, under

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use emg_io::mcap_io::{read_session, Session, SessionMessage};
 
-use crate::config::Config;
+use crate::config::{Config, Hop};
 use crate::decide::{feed_session, Classified, Classifier, Decision};
 
 /// The outcome of a replay.
@@ -28,6 +28,9 @@ pub struct ReplayReport {
     /// Where the hop and the voter came from: the recording, or (for a recording that does not
     /// say) the configuration given to replay.
     pub settings_from_recording: bool,
+    /// For a recording that does not say its configuration, replayed with `window.hop =
+    /// "auto"`: whether the hop was taken from the recorded predictions ([`recorded_hop`]).
+    pub hop_from_predictions: bool,
 }
 
 /// The configuration a recording ran under (its `session.config` metadata), with `cfg`'s model:
@@ -41,6 +44,30 @@ fn as_recorded(session: &Session, cfg: &Config) -> Option<Config> {
     out.window = recorded.window;
     out.voter = recorded.voter;
     Some(out)
+}
+
+/// The hop a recording ran at: its configuration's, else the largest common divisor of its
+/// predictions' `window_seq + 1` (a window ends on a multiple of the hop; a `daemon record` file
+/// holds no configuration). `None` for a session with neither (one written for training).
+pub fn recorded_hop(session: &Session) -> Option<usize> {
+    let configured = session.metadata.get("session").and_then(|m| m.get("config")).and_then(|t| Config::parse(t, "the recording's configuration").ok());
+    if let Some(Hop::Samples(n)) = configured.map(|c| c.window.hop) {
+        return Some(n);
+    }
+    let gcd = |mut a: u64, mut b: u64| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a
+    };
+    let (mut g, mut n) = (0u64, 0usize);
+    for (_, m) in &session.messages {
+        if let SessionMessage::Prediction(p) = m {
+            g = gcd(g, p.window_seq.saturating_add(1));
+            n += 1;
+        }
+    }
+    (n >= 2 && (1..=Hop::MAX_SAMPLES as u64).contains(&g)).then_some(g as usize)
 }
 
 /// A damaged session (a chunk or section that failed its CRC, a record length that does not fit,
@@ -98,7 +125,13 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     refuse_damaged(&session, path, "replayed")?;
     let recorded_cfg = as_recorded(&session, cfg);
     let settings_from_recording = recorded_cfg.is_some();
-    let cfg = &recorded_cfg.unwrap_or_else(|| cfg.clone());
+    let mut cfg = recorded_cfg.unwrap_or_else(|| cfg.clone());
+    let mut hop_from_predictions = false;
+    if let (false, Hop::Auto, Some(h)) = (settings_from_recording, cfg.window.hop, recorded_hop(&session)) {
+        cfg.window.hop = Hop::Samples(h);
+        hop_from_predictions = true;
+    }
+    let cfg = &cfg;
     let model = crate::model::AnyModel::load(&cfg.model.path)?;
     let desc = model.desc();
     let classes = desc.class_names.len();
@@ -120,7 +153,16 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     // comparable once the replay's FIFO holds as many recorded windows (and again after a fault).
     let fifo = cfg.voter.fifo;
     let mut warm = 0usize;
-    let mut rep = ReplayReport { predictions: 0, votes: 0, skipped_live: 0, first_mismatch: None, complete: session.recovery.complete, hop: cfg.window.hop.samples_at(fs), settings_from_recording };
+    let mut rep = ReplayReport {
+        predictions: 0,
+        votes: 0,
+        skipped_live: 0,
+        first_mismatch: None,
+        complete: session.recovery.complete,
+        hop: cfg.window.hop.samples_at(fs),
+        settings_from_recording,
+        hop_from_predictions,
+    };
     // Through the same step as the live inference stage (gaps reset the window history, a
     // chunk's last due window supersedes its earlier ones).
     feed_session(&mut clf, &session, |clf, fed, _, _| {

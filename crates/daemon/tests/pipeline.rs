@@ -293,12 +293,17 @@ fn daemon_and_a_separate_recorder_process() {
     let outside = pos.iter().filter(|t| **t + 200_000_000 < lo || **t > hi + 200_000_000).count();
     assert_eq!(outside, 0, "positions outside the raw stream's time [{lo}, {hi}] ns: {outside} of {}", pos.len());
     // The recorder joined a running daemon: its session still replays decision for decision.
+    // It holds no configuration: with the default `hop = "auto"` replay and calibrate take the
+    // hop of its predictions (100 ms), not the 10 ms base hop.
     let mut c = Config::default();
-    c.window.hop = emg_daemon::config::Hop::Samples(200);
     c.model.threads = 1.into();
     let rep = replay::replay(&c, &out).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
     assert!(rep.predictions > 15 && rep.votes > 10, "{rep:?}");
+    assert!(rep.hop == 200 && rep.hop_from_predictions && !rep.settings_from_recording, "{rep:?}");
+    assert!(rep.skipped_live < 3, "windows the live run did classify read as skipped: {rep:?}");
+    let cal = emg_daemon::calibrate::calibrate(&c, &out, 9).unwrap();
+    assert_eq!(cal.hop_ms, 100.0, "calibrated at the hop the session ran at");
 }
 
 #[test]
@@ -509,6 +514,11 @@ fn the_default_hop_is_chosen_at_start_said_first_recorded_and_replayed_and_a_set
     let emg_daemon::config::Hop::Samples(n) = recorded else { panic!("the recording holds the hop chosen, not \"auto\": {recorded:?}") };
     assert!(n % 20 == 0 && first.contains(&format!("({n} samples)")), "{n} samples; {first}");
     assert_eq!(meta["hop_choice"], first);
+    // The stages ran at it: every window classified ends on a multiple of it, and there are no
+    // more of them than 4 s at that hop gives.
+    let seqs: Vec<u64> = session.messages.iter().filter_map(|(_, m)| if let emg_io::mcap_io::SessionMessage::Prediction(p) = m { Some(p.window_seq) } else { None }).collect();
+    assert!(seqs.iter().all(|s| (s + 1) % n as u64 == 0), "windows off the {n}-sample grid: {:?}", &seqs[..seqs.len().min(10)]);
+    assert!(seqs.len() > 10 && seqs.len() as u64 <= 4 * 2000 / n as u64 + 2, "{} windows in 4 s at a hop of {n}", seqs.len());
     // Replayed at that hop, decision for decision, whatever hop the replaying configuration has.
     let mut other = Config::default();
     other.model.threads = 1.into();

@@ -83,8 +83,7 @@ impl Config {
                 file: file.into(),
                 field: "safety.watchdog_ms",
                 reason: format!(
-                    "must be 0 (automatic) or in [{two_hops_ms}, 1000] ms, found {w}: a command comes once a hop ({} samples at {sample_rate_hz} samples/s), and a watchdog shorter than two hops trips between healthy commands",
-                    hop
+                    "must be 0 (automatic) or in [{two_hops_ms}, 1000] ms, found {w}: a command comes once a hop ({hop} samples at {sample_rate_hz} samples/s), and a watchdog shorter than two hops trips between healthy commands"
                 ),
             });
         }

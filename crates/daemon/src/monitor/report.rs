@@ -44,14 +44,15 @@ impl KeepUp {
 }
 
 /// The hop (samples) to suggest when the machine is not keeping up: the engine's p99 per window
-/// plus a quarter for the other stages and the tail, in whole 10-sample steps, never below the
-/// hop in force plus one step (a slower CPU needs a larger hop, not the same one again).
+/// plus a quarter for the other stages and the tail, in steps of the base hop (those of
+/// `window.hop = "auto"`), never below the hop in force plus one step (a slower CPU needs a
+/// larger hop, not the same one again).
 pub(super) fn hop_that_fits(engine_p99_ms: f64, sample_ms: f64, hop: usize) -> usize {
-    const STEP: usize = 10;
+    let step = crate::hop::Hop::base_samples(1000.0 / sample_ms);
     let needed = if engine_p99_ms.is_finite() && sample_ms > 0.0 { engine_p99_ms * 1.25 / sample_ms } else { 0.0 };
-    let at_least = (hop / STEP + 1) * STEP;
+    let at_least = (hop / step + 1) * step;
     // Within the configuration's range (window.hop is at most 2000 samples).
-    let fits = (needed / STEP as f64).ceil().min((2000 / STEP) as f64) as usize * STEP;
+    let fits = (needed / step as f64).ceil().min((2000 / step) as f64) as usize * step;
     fits.max(at_least).min(2000)
 }
 
@@ -231,19 +232,21 @@ mod tests {
 
     #[test]
     fn the_suggested_hop_fits_the_engine_with_room_and_is_larger_than_the_one_in_force() {
-        // 2000 samples/s: 0.5 ms a sample. An engine at p99 25 ms needs 31.25 ms: 70 samples.
-        assert_eq!(hop_that_fits(25.0, 0.5, 20), 70);
+        // 2000 samples/s: 0.5 ms a sample, steps of 20 samples (10 ms). An engine at p99 25 ms
+        // needs 31.25 ms: 80 samples.
+        assert_eq!(hop_that_fits(25.0, 0.5, 20), 80);
         // Exactly on a step: 24 ms * 1.25 = 30 ms = 60 samples.
         assert_eq!(hop_that_fits(24.0, 0.5, 20), 60);
         // An engine that fits the hop while something else is late: one step more, not the same.
-        assert_eq!(hop_that_fits(2.0, 0.5, 20), 30);
-        assert_eq!(hop_that_fits(2.0, 0.5, 25), 30);
+        assert_eq!(hop_that_fits(2.0, 0.5, 20), 40);
+        assert_eq!(hop_that_fits(2.0, 0.5, 25), 40);
         // Never past the configuration's limit, and no nonsense from an empty histogram.
         assert_eq!(hop_that_fits(5000.0, 0.5, 20), 2000);
-        assert_eq!(hop_that_fits(f64::NAN, 0.5, 20), 30);
-        assert_eq!(hop_that_fits(f64::INFINITY, 0.5, 20), 30);
+        assert_eq!(hop_that_fits(f64::NAN, 0.5, 20), 40);
+        assert_eq!(hop_that_fits(f64::INFINITY, 0.5, 20), 40);
         assert_eq!(hop_that_fits(10.0, 0.5, 2000), 2000);
-        // An armband at 200 Hz (5 ms a sample): 25 ms * 1.25 = 6.25 samples -> 10.
-        assert_eq!(hop_that_fits(25.0, 5.0, 2), 10);
+        // An armband at 200 Hz (5 ms a sample): steps of one source chunk, 20 samples (100 ms).
+        assert_eq!(hop_that_fits(25.0, 5.0, 2), 20);
+        assert_eq!(hop_that_fits(25.0, 5.0, 20), 40);
     }
 }
