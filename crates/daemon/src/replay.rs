@@ -126,10 +126,11 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
     let recorded_cfg = as_recorded(&session, cfg);
     let settings_from_recording = recorded_cfg.is_some();
     let mut cfg = recorded_cfg.unwrap_or_else(|| cfg.clone());
-    let mut hop_from_predictions = false;
-    if let (false, Hop::Auto, Some(h)) = (settings_from_recording, cfg.window.hop, recorded_hop(&session)) {
+    // Only where the recording does not say: the predictions are scanned for their hop.
+    let inferred = if settings_from_recording || cfg.window.hop != Hop::Auto { None } else { recorded_hop(&session) };
+    let hop_from_predictions = inferred.is_some();
+    if let Some(h) = inferred {
         cfg.window.hop = Hop::Samples(h);
-        hop_from_predictions = true;
     }
     let cfg = &cfg;
     let model = crate::model::AnyModel::load(&cfg.model.path)?;
