@@ -49,24 +49,9 @@ pub struct FingerTable {
 /// A table file that cannot be used. Names the file, the line and the field.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TableError {
-    /// Unreadable file.
-    #[error("{file}: {reason}")]
-    Io {
-        /// Path.
-        file: String,
-        /// OS error text.
-        reason: String,
-    },
-    /// TOML syntax or an unknown / missing / mistyped field.
-    #[error("{file}:{line}: {reason}")]
-    Parse {
-        /// Path.
-        file: String,
-        /// 1-based line.
-        line: usize,
-        /// Parser message.
-        reason: String,
-    },
+    /// Unreadable, or not TOML of the table's shape.
+    #[error(transparent)]
+    File(#[from] crate::text_file::FileError),
     /// A field with a bad value.
     #[error("{file}:{line}: field `{field}`: {reason}")]
     Field {
@@ -144,15 +129,14 @@ impl FingerTable {
     /// Reads a table file (see `tables/default.toml` for the format).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, TableError> {
         let path = path.as_ref();
-        let file = path.display().to_string();
-        let text = crate::text_file::read_settings(path).map_err(|reason| TableError::Io { file: file.clone(), reason })?;
-        Self::parse(&text, &file)
+        let text = crate::text_file::read(path)?;
+        Self::parse(&text, &path.display().to_string())
     }
 
     /// Parses table TOML; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<Self, TableError> {
-        let line_of = |span: Range<usize>| text[..span.start.min(text.len())].matches('\n').count() + 1;
-        let repr: FileRepr = toml::from_str(text).map_err(|e| TableError::Parse { file: file.to_string(), line: e.span().map_or(1, line_of), reason: e.message().to_string() })?;
+        let line_of = |span: Range<usize>| crate::text_file::line_of(text, span.start);
+        let repr: FileRepr = toml::from_str(text).map_err(|e| crate::text_file::parse_error(file, text, &e, None))?;
         if repr.class.is_empty() {
             return Err(TableError::Empty { file: file.to_string() });
         }

@@ -17,7 +17,6 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use aggregator::FingerTable;
-use emg_io::pacing::Paced;
 use emg_io::session_write::{SessionWriter, WriteOptions, Written};
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Label, Source};
@@ -264,7 +263,7 @@ pub fn collect(cfg: &Config, args: &CollectArgs) -> anyhow::Result<Collected> {
         drop(probe);
         let sim = Simulator::new(SimConfig { subject_seed: cfg.source.subject_seed, session_seed: cfg.source.session_seed, schedule: Schedule::Script(protocol.sim_script()), ..SimConfig::default() })
             .map_err(|e| anyhow::anyhow!("simulator: {e}"))?;
-        LiveSource::Sim(if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) })
+        LiveSource::simulated(sim, cfg.source.realtime)
     } else {
         probe
     };

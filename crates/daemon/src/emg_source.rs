@@ -12,7 +12,7 @@ use emg_io::lsl::{ClockMap, Lsl, LslError, LslQuery, LslSource, LslSourceConfig,
 use emg_io::pacing::Paced;
 use emg_io::sim::{Schedule, SimConfig, Simulator};
 use emg_io::{Chunk, Label, Source, StreamInfo};
-use hand_hal::linux::{open_bus, I2cdev};
+use hand_hal::linux::open_bus;
 
 use crate::config::{Bus, Config, SourceKind};
 use crate::model::ModelDesc;
@@ -40,20 +40,101 @@ pub enum ReadError {
     Fatal(String),
 }
 
-/// The configured source.
-#[allow(clippy::large_enum_variant)] // one per run, never moved on the hot path
-pub enum LiveSource {
-    /// The simulated subject (paced, or as fast as read).
-    Sim(Box<dyn Source<Error = std::convert::Infallible> + Send>),
-    /// A recorded session (`[source.file]`, [`crate::file_source`]), paced like the simulator.
-    File(Box<dyn Source<Error = std::convert::Infallible> + Send>),
-    /// The EMG board on a Linux bus.
-    I2c(I2cEmg<I2cdev>),
-    /// The EMG board's drivers on a simulated bus, fed by the simulated subject, paced like
-    /// the real converters.
-    I2cSim(Box<Paced<SimulatedBoard>>),
-    /// An LSL stream (paced by its sender).
-    Lsl(Box<LslSource>),
+impl From<std::convert::Infallible> for ReadError {
+    fn from(e: std::convert::Infallible) -> ReadError {
+        match e {}
+    }
+}
+
+impl From<emg_io::i2c::BoardReadError> for ReadError {
+    fn from(e: emg_io::i2c::BoardReadError) -> ReadError {
+        ReadError::Transient(TransientError::Board(e))
+    }
+}
+
+impl From<LslError> for ReadError {
+    fn from(e: LslError) -> ReadError {
+        if e.is_transient() {
+            ReadError::Transient(TransientError::Lsl(e))
+        } else {
+            ReadError::Fatal(e.to_string())
+        }
+    }
+}
+
+/// A source the daemon reads: its errors say whether the next read may succeed.
+pub trait LiveRead: Source<Error = ReadError> + Send {
+    /// Makes the next bus transaction fail (only the simulated EMG bus: fault injection);
+    /// false where there is no bus to fail.
+    fn fail_next_transaction(&mut self) -> bool {
+        false
+    }
+}
+
+/// A library source with its errors as [`ReadError`]s.
+struct Mapped<T>(T);
+
+impl<T: Source> Source for Mapped<T>
+where
+    ReadError: From<T::Error>,
+{
+    type Error = ReadError;
+
+    fn info(&self) -> &StreamInfo {
+        self.0.info()
+    }
+
+    fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
+        self.0.read(frames, labels).map_err(ReadError::from)
+    }
+}
+
+impl<T: Source + Send> LiveRead for Mapped<T> where ReadError: From<T::Error> {}
+
+/// The EMG board's drivers on a simulated bus, paced like the real converters; its bus can be
+/// made to fail.
+struct SimBusBoard(Mapped<Paced<SimulatedBoard>>);
+
+impl Source for SimBusBoard {
+    type Error = ReadError;
+
+    fn info(&self) -> &StreamInfo {
+        self.0.info()
+    }
+
+    fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
+        self.0.read(frames, labels)
+    }
+}
+
+impl LiveRead for SimBusBoard {
+    fn fail_next_transaction(&mut self) -> bool {
+        self.0 .0.inner_mut().fail_next_transaction();
+        true
+    }
+}
+
+/// The configured source, behind [`Source`], with what the daemon says of it.
+pub struct LiveSource {
+    source: Box<dyn LiveRead>,
+    describe: &'static str,
+    lsl: Option<(Arc<ClockMap>, Arc<LslStats>)>,
+}
+
+impl LiveSource {
+    fn new(source: impl LiveRead + 'static, describe: &'static str) -> LiveSource {
+        LiveSource { source: Box::new(source), describe, lsl: None }
+    }
+
+    /// The simulated subject `sim`, paced in real time where `realtime`.
+    pub fn simulated(sim: Simulator, realtime: bool) -> LiveSource {
+        let name = "simulated subject";
+        if realtime {
+            LiveSource::new(Mapped(Paced::new(sim)), name)
+        } else {
+            LiveSource::new(Mapped(sim), name)
+        }
+    }
 }
 
 /// Loads liblsl as `[lsl]` and the environment (`EMG_HAND_LIBLSL`) say.
@@ -102,21 +183,20 @@ impl LiveSource {
                     max_rate_error: l.max_rate_error,
                     scale: l.scale,
                 };
-                LiveSource::Lsl(Box::new(LslSource::open(load_lsl(cfg)?, lsl_cfg)?))
+                let lsl = LslSource::open(load_lsl(cfg)?, lsl_cfg)?;
+                let clock = (lsl.clock(), lsl.stats());
+                LiveSource { lsl: Some(clock), ..LiveSource::new(Mapped(lsl), "LSL stream") }
             }
-            SourceKind::Sim => {
-                let sim = simulator(cfg)?;
-                LiveSource::Sim(if cfg.source.realtime { Box::new(Paced::new(sim)) } else { Box::new(sim) })
-            }
+            SourceKind::Sim => LiveSource::simulated(simulator(cfg)?, cfg.source.realtime),
             SourceKind::I2c => {
                 let board = cfg.source.i2c.board()?;
                 match &cfg.source.i2c.bus {
                     Bus::Device(path) => {
                         let bus = path.display().to_string();
                         let i2c = open_bus(&bus)?;
-                        LiveSource::I2c(I2cEmg::start(i2c, bus, board)?)
+                        LiveSource::new(Mapped(I2cEmg::start(i2c, bus, board)?), "EMG board over I2C (8 x ADS112C04)")
                     }
-                    Bus::Sim => LiveSource::I2cSim(Box::new(Paced::new(SimulatedBoard::new(board, simulator(cfg)?)?))),
+                    Bus::Sim => LiveSource::new(SimBusBoard(Mapped(Paced::new(SimulatedBoard::new(board, simulator(cfg)?)?))), "EMG board drivers on a simulated bus, fed by the simulated subject"),
                 }
             }
             SourceKind::File => {
@@ -124,41 +204,25 @@ impl LiveSource {
                 if let Some(m) = model {
                     m.check_session(f.desc(), &cfg.source.file.path.display().to_string(), &cfg.model.path)?;
                 }
-                LiveSource::File(if cfg.source.realtime { Box::new(Paced::new(f)) } else { Box::new(f) })
+                let name = "recorded session (source.file.path)";
+                if cfg.source.realtime {
+                    LiveSource::new(Mapped(Paced::new(f)), name)
+                } else {
+                    LiveSource::new(Mapped(f), name)
+                }
             }
         })
     }
 
-    /// Makes the next bus transaction fail (only the simulated bus; for fault-injection tests).
-    /// Returns whether it could.
-    pub fn inject_bus_error(&mut self) -> bool {
-        match self {
-            LiveSource::I2cSim(b) => {
-                b.inner_mut().fail_next_transaction();
-                true
-            }
-            _ => false,
-        }
-    }
-
     /// A short name for logs.
     pub fn describe(&self) -> &'static str {
-        match self {
-            LiveSource::Sim(_) => "simulated subject",
-            LiveSource::File(_) => "recorded session (source.file.path)",
-            LiveSource::I2c(_) => "EMG board over I2C (8 x ADS112C04)",
-            LiveSource::I2cSim(_) => "EMG board drivers on a simulated bus, fed by the simulated subject",
-            LiveSource::Lsl(_) => "LSL stream",
-        }
+        self.describe
     }
 
     /// For an LSL source: the LSL time of its samples and its counters (for the outlets and the
     /// closing report).
     pub fn lsl(&self) -> Option<(Arc<ClockMap>, Arc<LslStats>)> {
-        match self {
-            LiveSource::Lsl(s) => Some((s.clock(), s.stats())),
-            _ => None,
-        }
+        self.lsl.clone()
     }
 }
 
@@ -166,22 +230,16 @@ impl Source for LiveSource {
     type Error = ReadError;
 
     fn info(&self) -> &StreamInfo {
-        match self {
-            LiveSource::Sim(s) => s.info(),
-            LiveSource::File(s) => s.info(),
-            LiveSource::I2c(e) => e.info(),
-            LiveSource::I2cSim(b) => b.info(),
-            LiveSource::Lsl(s) => s.info(),
-        }
+        self.source.info()
     }
 
     fn read(&mut self, frames: &mut [f32], labels: &mut [Label]) -> Result<Option<Chunk>, ReadError> {
-        match self {
-            LiveSource::Sim(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
-            LiveSource::File(s) => Ok(s.read(frames, labels).unwrap_or_else(|e| match e {})),
-            LiveSource::I2c(e) => e.read(frames, labels).map_err(|e| ReadError::Transient(e.into())),
-            LiveSource::I2cSim(b) => b.read(frames, labels).map_err(|e| ReadError::Transient(e.into())),
-            LiveSource::Lsl(s) => s.read(frames, labels).map_err(|e| if e.is_transient() { ReadError::Transient(TransientError::Lsl(e)) } else { ReadError::Fatal(e.to_string()) }),
-        }
+        self.source.read(frames, labels)
+    }
+}
+
+impl LiveRead for LiveSource {
+    fn fail_next_transaction(&mut self) -> bool {
+        self.source.fail_next_transaction()
     }
 }

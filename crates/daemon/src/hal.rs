@@ -92,18 +92,6 @@ impl DaemonHand {
         }
     }
 
-    /// Lets simulated physics run for `dt` (a real hand moves on its own).
-    pub fn advance(&mut self, dt: Duration) {
-        match self {
-            DaemonHand::Sim(h) => h.advance(dt),
-            DaemonHand::I2c(_) => {}
-            DaemonHand::I2cSim(b) => {
-                let (hand, model) = &mut **b;
-                model.step(hand.bus_mut(), dt);
-            }
-        }
-    }
-
     /// A short name for logs.
     pub fn describe(&self) -> &'static str {
         match self {
@@ -117,6 +105,17 @@ impl DaemonHand {
 /// The configured hand is a [`Hand`] like the ones it wraps, with their errors as [`HandError`].
 impl Hand for DaemonHand {
     type Error = HandError;
+
+    fn advance(&mut self, dt: Duration) {
+        match self {
+            DaemonHand::Sim(h) => h.advance(dt),
+            DaemonHand::I2c(h) => h.advance(dt),
+            DaemonHand::I2cSim(b) => {
+                let (hand, model) = &mut **b;
+                model.step(hand.bus_mut(), dt);
+            }
+        }
+    }
 
     fn set_command(&mut self, c: &Fingers) -> Result<(), HandError> {
         match self {

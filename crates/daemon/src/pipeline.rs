@@ -212,7 +212,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             handles.push(spawn_stage("hand", &sup, move |stop| {
                 layout.apply(os::Role::Hand);
                 let mut hand = None;
-                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S>(&instance, settings, watchdog, hop, stop, &gate, &counters, &trust, &hand_rx, &mut hand)));
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| stage::hand_stage::<S, _>(&instance, settings, watchdog, hop, stop, &gate, &counters, &trust, &hand_rx, &mut hand)));
                 if let (false, Some(hand)) = (matches!(r, Ok(Ok(()))), hand.as_mut()) {
                     // The supervisor is gone with the failed stage: the safe output, directly.
                     stage::force_safe(settings.safe_state, hand);

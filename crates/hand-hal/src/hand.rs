@@ -17,6 +17,10 @@ pub trait Hand {
     /// Reads the finger positions into `out`, each in [0, 1].
     fn read_positions(&mut self, out: &mut Fingers) -> Result<(), Self::Error>;
 
+    /// Lets `dt` pass for a hand whose time is simulated (its fingers move toward the command);
+    /// a real hand moves on its own and does nothing here (the default).
+    fn advance(&mut self, _dt: core::time::Duration) {}
+
     /// Relaxes every finger (command 0); used for the safe state.
     fn relax(&mut self) -> Result<(), Self::Error> {
         self.set_command(&[0.0; 5])

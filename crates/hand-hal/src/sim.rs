@@ -154,6 +154,10 @@ impl SimHand {
 impl Hand for SimHand {
     type Error = SimHandError;
 
+    fn advance(&mut self, dt: Duration) {
+        SimHand::advance(self, dt)
+    }
+
     fn set_command(&mut self, command: &Fingers) -> Result<(), SimHandError> {
         if let Some((finger, value)) = first_out_of_range(command) {
             return Err(SimHandError::Command { finger, value });

@@ -11,6 +11,7 @@ torch = pytest.importorskip("torch")
 from emg_hand import Model  # noqa: E402
 from emg_hand.train import main  # noqa: E402
 from emg_hand.training.sessions import segments, session_splits, session_windows  # noqa: E402
+import emg_hand  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 RECORD_SIM = ROOT / "target" / "debug" / "examples" / "record_sim"
@@ -91,5 +92,5 @@ def test_a_session_without_labels_is_refused_by_name(tmp_path, monkeypatch):
         return s
 
     monkeypatch.setattr(t, "read_session", blank)
-    with pytest.raises(ValueError, match="unlabelled.mcap: no labelled frames"):
+    with pytest.raises(emg_hand.SessionError, match="unlabelled.mcap: no labelled frames"):
         t.session_windows(str(path), 200, 20)

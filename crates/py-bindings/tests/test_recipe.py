@@ -15,6 +15,7 @@ from emg_hand.augment import SessionAugment  # noqa: E402
 from emg_hand.training.loop import TrainConfig, lr_at  # noqa: E402
 from emg_hand.train import main  # noqa: E402
 from emg_hand.training.windows import windows_of  # noqa: E402
+import emg_hand  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 SHIPPED = ROOT / "models" / "table1-sim.safetensors"
@@ -86,7 +87,7 @@ def test_cosine_schedule_warms_up_then_decays_to_a_hundredth():
     assert all(a >= b for a, b in zip(lrs[100:], lrs[101:])), "after the warm-up the lr only falls"
     assert math.isclose(lrs[-1], 1e-5) and lr_at(cfg, 7.0) == lrs[-1], "past the end it stays at the floor"
     assert lr_at(TrainConfig(lr=3e-4), 0.99) == 3e-4
-    with pytest.raises(ValueError, match="schedule"):
+    with pytest.raises(emg_hand.RunError, match="schedule"):
         lr_at(TrainConfig(schedule="step"), 0.0)
 
 
@@ -270,9 +271,9 @@ def test_the_weight_average_follows_the_trained_weights_and_swaps_back():
     with avg.swapped_in():
         assert torch.allclose(net.weight, torch.full((2, 3), 2.0))
     assert torch.equal(net.weight, torch.full((2, 3), 5.0)), "the trained weights come back after scoring"
-    with pytest.raises(ValueError, match="decay"):
+    with pytest.raises(emg_hand.RunError, match="decay"):
         WeightAverage(net, 1.0)
-    with pytest.raises(ValueError, match="does not match"):
+    with pytest.raises(emg_hand.ModelError, match="does not match"):
         avg.load([torch.zeros(3)])
 
 

@@ -14,6 +14,7 @@ from emg_hand.training.sessions import check_session_fits, session_windows, spli
 from emg_hand.training.windows import input_scale_of  # noqa: E402
 from emg_hand.train import main  # noqa: E402
 from emg_hand.training.loop import training_threads  # noqa: E402
+import emg_hand  # noqa: E402
 
 RATE = 200.0
 
@@ -44,11 +45,11 @@ def test_a_session_naming_other_classes_or_units_is_refused_naming_both(tmp_path
     other[3], other[4] = other[4], other[3]
     p = session(tmp_path / "other.mcap", 5, other)
     s = read_session(p)
-    with pytest.raises(ValueError, match=f"class 3 is '{other[3]}' in the session, '{names[3]}' in the model spec"):
+    with pytest.raises(emg_hand.SessionError, match=f"class 3 is '{other[3]}' in the session, '{names[3]}' in the model spec"):
         check_session_fits(p, s, spec())
-    with pytest.raises(ValueError, match=r"the session names 15 classes .*, the model spec has 7"):
+    with pytest.raises(emg_hand.SessionError, match=r"the session names 15 classes .*, the model spec has 7"):
         check_session_fits(p, s, spec(other[:7]))
-    with pytest.raises(ValueError, match="the session holds mV, the model spec takes uV"):
+    with pytest.raises(emg_hand.SessionError, match="the session holds mV, the model spec takes uV"):
         check_session_fits(p, s, dict(spec(other), units="uV"))
     check_session_fits(p, s, spec(other))
 
@@ -86,7 +87,7 @@ def test_threads_are_bounded_by_the_cores_the_process_may_use(capsys):
     assert training_threads(1) == 1
     assert training_threads(cores + 7) == cores
     assert f'"asked": {cores + 7}' in capsys.readouterr().err
-    with pytest.raises(ValueError):
+    with pytest.raises(emg_hand.RunError, match="at least 1"):
         training_threads(0)
 
 

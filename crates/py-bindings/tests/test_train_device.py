@@ -15,6 +15,7 @@ from emg_hand.train import main  # noqa: E402
 from emg_hand.training.loop import TrainConfig, train, training_device  # noqa: E402
 from emg_hand.training.net import SpecNet  # noqa: E402
 from emg_hand.training.windows import windows_of  # noqa: E402
+import emg_hand  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
 SCRIPT = ROOT / "models" / "train_device.sh"
@@ -50,7 +51,7 @@ def test_train_without_a_bundle_says_to_prepare_one(tmp_path):
 
 
 def test_a_device_this_pytorch_cannot_train_on_is_refused_by_name(tmp_path, capsys):
-    with pytest.raises(ValueError, match="'tpu'"):
+    with pytest.raises(emg_hand.RunError, match="'tpu'"):
         training_device("tpu")
     if torch.cuda.is_available():
         pytest.skip("this machine has CUDA: the refusal of a missing GPU is not reachable")

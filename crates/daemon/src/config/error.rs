@@ -3,24 +3,9 @@
 /// A configuration that cannot be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
-    /// Unreadable.
-    #[error("{file}: {reason}")]
-    Io {
-        /// Path.
-        file: String,
-        /// OS error.
-        reason: String,
-    },
-    /// TOML syntax, an unknown field, or a wrong type.
-    #[error("{file}:{line}: {reason}")]
-    Parse {
-        /// Path.
-        file: String,
-        /// 1-based line.
-        line: usize,
-        /// Parser message.
-        reason: String,
-    },
+    /// Unreadable, or not TOML of the configuration's shape.
+    #[error(transparent)]
+    File(#[from] aggregator::text_file::FileError),
     /// A value out of range.
     #[error("{file}: field `{field}`: {reason}")]
     Value {

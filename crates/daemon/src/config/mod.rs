@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use spans::{field_at, line_of, tidy_line};
+use spans::{field_at, tidy_line};
 
 pub(crate) mod auto;
 mod error;
@@ -125,22 +125,16 @@ impl Config {
 
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
-        let file = path.display().to_string();
-        let text = aggregator::text_file::read_settings(path).map_err(|reason| ConfigError::Io { file: file.clone(), reason })?;
-        Self::parse(&text, &file)
+        let text = aggregator::text_file::read(path)?;
+        Self::parse(&text, &path.display().to_string())
     }
 
     /// Parses and validates TOML text; `file` names it in errors. An error in a value names its
     /// field: `d.toml:2: field `window.hop`: invalid type: ...`.
     pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
-            let span = e.span();
-            let line = span.as_ref().map_or(1, |s| line_of(text, s.start));
-            let reason = match span.and_then(|s| field_at(text, s.start)) {
-                Some(field) => format!("field `{field}`: {}", e.message()),
-                None => e.message().to_string(),
-            };
-            ConfigError::Parse { file: file.into(), line, reason }
+            let reason = e.span().and_then(|s| field_at(text, s.start)).map(|field| format!("field `{field}`: {}", e.message()));
+            ConfigError::File(aggregator::text_file::parse_error(file, text, &e, reason))
         })?;
         cfg.validate(file)?;
         Ok(cfg)
@@ -152,7 +146,7 @@ impl Config {
     /// invalid elsewhere must not keep the hand where it was left. A safe state that does not
     /// parse is taken as `relax` (the second value says so).
     pub fn for_safe_state(text: &str, file: &str) -> Result<(SafeStateCall, Option<String>), ConfigError> {
-        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), line: e.span().map_or(1, |s| line_of(text, s.start)), reason: e.message().to_string() })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| ConfigError::File(aggregator::text_file::parse_error(file, text, &e, None)))?;
         let bad = |field: &'static str, e: toml::de::Error| ConfigError::Value { file: file.into(), field, reason: e.message().to_string() };
         let hal = match table.get("hal") {
             Some(v) => HalConfig::deserialize(v.clone()).map_err(|e| bad("hal", e))?,

@@ -56,11 +56,6 @@ where
     parsed.try_into().map_err(|_| D::Error::custom(format!("expected {N} values")))
 }
 
-/// 1-based line of byte `at`.
-pub(super) fn line_of(text: &str, at: usize) -> usize {
-    text.as_bytes()[..at.min(text.len())].iter().filter(|b| **b == b'\n').count() + 1
-}
-
 /// The dotted name of the field whose value holds byte `at` of `text` (a parse error that points
 /// at a value: a wrong type, a wrong length, an integer out of its type's range); `None` when
 /// `at` is not inside a value (a syntax error, an unknown key).

@@ -3,7 +3,7 @@
 
 use emg_io::{Chunk, Label, Source, StreamInfo};
 
-use crate::emg_source::{LiveSource, ReadError};
+use crate::emg_source::{LiveRead, ReadError};
 use crate::payload::FaultKind;
 
 /// A fault injected into the source over a span of stream time.
@@ -19,18 +19,6 @@ pub struct InjectedFault {
     pub from_s: f64,
     /// To.
     pub to_s: f64,
-}
-
-/// A source whose next bus transaction can be made to fail.
-pub trait BusFaults {
-    /// Makes the next bus transaction fail; false when the source has no bus to fail.
-    fn fail_next_transaction(&mut self) -> bool;
-}
-
-impl BusFaults for LiveSource {
-    fn fail_next_transaction(&mut self) -> bool {
-        self.inject_bus_error()
-    }
 }
 
 /// `inner` with `fault` applied while the stream time is inside its span.
@@ -53,7 +41,7 @@ impl<S> Faulty<S> {
     }
 }
 
-impl<S: Source<Error = ReadError> + BusFaults> Source for Faulty<S> {
+impl<S: LiveRead> Source for Faulty<S> {
     type Error = ReadError;
 
     fn info(&self) -> &StreamInfo {

@@ -6,11 +6,10 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 
 use hand_hal::safety::{Limiter, SafeReason, SafeState, Supervisor};
-use hand_hal::Hand as _;
+use hand_hal::Hand;
 
 use super::{stalled_stage, Counters, Gate};
 use crate::config::Config;
-use crate::hal::DaemonHand;
 use crate::ipc::{listener, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::os::now_ns;
 use crate::payload::*;
@@ -40,7 +39,7 @@ impl HandSettings {
 
 /// The hand's safe state written directly, without the limiter: what is left to do when the
 /// hand stage itself failed (a panic or an error) and its supervisor is gone.
-pub fn force_safe(safe_state: SafeState, hand: &mut DaemonHand) {
+pub fn force_safe<H: Hand>(safe_state: SafeState, hand: &mut H) {
     if safe_state == SafeState::Relax {
         let _ = hand.set_command(&[0.0; 5]);
     }
@@ -56,7 +55,7 @@ pub fn force_safe(safe_state: SafeState, hand: &mut DaemonHand) {
 /// arrives through `handed` once every stage has made its ports ([`Gate`]) and is kept in
 /// `slot`, where the caller can still make it safe when this stage fails.
 #[allow(clippy::too_many_arguments)]
-pub fn hand_stage<S: Service>(
+pub fn hand_stage<S: Service, H: Hand>(
     instance: &str,
     settings: HandSettings,
     watchdog: Duration,
@@ -65,8 +64,8 @@ pub fn hand_stage<S: Service>(
     gate: &Gate,
     counters: &Counters,
     trust: &Trust,
-    handed: &std::sync::mpsc::Receiver<DaemonHand>,
-    slot: &mut Option<DaemonHand>,
+    handed: &std::sync::mpsc::Receiver<H>,
+    slot: &mut Option<H>,
 ) -> anyhow::Result<()> {
     let node = crate::ipc::node::<S>()?;
     let inst = instance;
@@ -184,5 +183,80 @@ pub fn hand_stage<S: Service>(
         if on_tick {
             send(&state, HandState { time_ns: t, ingest_ns: last_ingest, command_ns, applied_ns, output: out, positions, safe: code(&sup), hand_errors: errors })?;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ipc::{create_topic, notifier, notify, publisher};
+    use hand_hal::Fingers;
+    use iceoryx2::service::local;
+
+    /// A hand the daemon knows nothing of (a user's own [`Hand`]): it keeps every output.
+    #[derive(Default)]
+    struct Logged {
+        outputs: Vec<Fingers>,
+        time: Duration,
+    }
+
+    impl Hand for Logged {
+        type Error = std::convert::Infallible;
+
+        fn set_command(&mut self, c: &Fingers) -> Result<(), Self::Error> {
+            self.outputs.push(*c);
+            Ok(())
+        }
+
+        fn read_positions(&mut self, out: &mut Fingers) -> Result<(), Self::Error> {
+            *out = self.outputs.last().copied().unwrap_or_default();
+            Ok(())
+        }
+
+        fn advance(&mut self, dt: Duration) {
+            self.time += dt;
+        }
+    }
+
+    #[test]
+    fn the_hand_stage_drives_any_hand_through_the_limiter_and_leaves_it_relaxed() {
+        type S = local::Service;
+        let inst = format!("hand_stage_{}", std::process::id());
+        let node = crate::ipc::node::<S>().unwrap();
+        let commands = create_topic::<S, Commands>(&node, &inst).unwrap();
+        let _states = create_topic::<S, HandStates>(&node, &inst).unwrap();
+        let _health = create_topic::<S, HealthReports>(&node, &inst).unwrap();
+        let ready = notifier(&topic_ready::<S, Commands>(&node, &inst, Open::Create).unwrap()).unwrap();
+        let decision = publisher(&commands).unwrap();
+        let (stop, gate, counters, trust) = (AtomicBool::new(false), Gate::default(), Counters::default(), Trust::default());
+        trust.command.set(decision.id()).unwrap();
+        let settings = HandSettings { period: Duration::from_millis(2), limiter: hand_hal::safety::LimiterConfig::default(), safe_state: SafeState::Relax };
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Logged>(1);
+        let mut slot = None;
+        std::thread::scope(|s| {
+            let stage = s.spawn({
+                let (inst, stop, gate, counters, trust, slot) = (&inst, &stop, &gate, &counters, &trust, &mut slot);
+                move || hand_stage::<S, Logged>(inst, settings, Duration::from_secs(5), Duration::from_secs(1), stop, gate, counters, trust, &rx, slot)
+            });
+            gate.wait_ready(1, || None, Duration::from_secs(10)).unwrap();
+            gate.open();
+            tx.send(Logged::default()).unwrap();
+            let close = Command { window_seq: 199, ingest_ns: now_ns(), published_ns: now_ns(), stream_ns: 0, fingers: [1.0; 5], fault: 0 };
+            for _ in 0..50 {
+                send(&decision, Command { published_ns: now_ns(), ..close }).unwrap();
+                notify(&ready).unwrap();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            stop.store(true, Ordering::SeqCst);
+            stage.join().unwrap().unwrap();
+        });
+        let hand = slot.expect("the stage keeps the hand it was given");
+        let peak = hand.outputs.iter().map(|o| o[0]).fold(0.0f32, f32::max);
+        // 0.5 s of "close" at the limiter's rate moves the fingers, but not in one step.
+        assert!(peak > 0.3 && hand.outputs[1][0] < 0.1, "peak {peak}, second output {:?}", hand.outputs[1]);
+        let last = *hand.outputs.last().unwrap();
+        assert!(last.iter().all(|v| *v <= 1e-4), "stopped in the safe state (relaxed): {last:?}");
+        assert!(counters.stopped_safe.load(Ordering::SeqCst));
+        assert!(hand.time > Duration::from_millis(400), "the stage lets the hand's time pass: {:?}", hand.time);
     }
 }

@@ -32,7 +32,7 @@ from typing import Any, Dict, Optional, Sequence
 
 import torch
 
-from . import Model, table1_spec
+from . import EmgHandError, Model, table1_spec
 from .training.loop import TrainConfig, train, training_device
 from .training.net import SpecNet, cpu_has_native_bf16, load_spec
 from .training.scoring import baselines, evaluate
@@ -112,7 +112,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error("--no-bf16 and --bf16 on contradict each other")
     try:
         device = training_device(args.device)
-    except ValueError as e:
+    except EmgHandError as e:
         ap.error(str(e))
     native = torch.cuda.is_bf16_supported() if device.type == "cuda" else cpu_has_native_bf16()
     bf16 = {"on": True, "off": False, "auto": native}[args.bf16] and not args.no_bf16
@@ -123,7 +123,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     t_start = time.time()
     try:
         spec = Model.load(args.finetune).spec if args.finetune else (load_spec(args.spec) if args.spec else table1_spec())
-    except (ValueError, OSError, RuntimeError) as e:
+    except (EmgHandError, OSError, RuntimeError) as e:
         ap.error(str(e))
     if args.input_scale is not None and not (math.isfinite(args.input_scale) and args.input_scale > 0):
         ap.error(f"--input-scale must be a positive number, found {args.input_scale}")
@@ -166,7 +166,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 # A later sitting of the same person: what the simulated path calls a new
                 # session, scored per epoch (the curve) as well as before and after.
                 splits["new_session"] = concat([session_windows(p, T, args.eval_hop, spec) for p in args.eval_session])
-        except ValueError as e:
+        except EmgHandError as e:
             ap.error(str(e))
         data_cfg = {"sessions": args.session, "eval_sessions": args.eval_session or [], "split": args.split, "hop": args.hop, "eval_hop": args.eval_hop}
         if args.finetune or args.from_checkpoint:
@@ -185,7 +185,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.input_scale is None and not (args.finetune or args.from_checkpoint):
         try:
             net.input_scale = input_scale_of(splits["train"])
-        except ValueError as e:
+        except EmgHandError as e:
             ap.error(str(e))
     print(json.dumps({"train_windows": len(splits["train"]), "val_windows": len(splits["val"]), "input_scale": net.input_scale}), file=sys.stderr)
     history = train(net, splits, cfg, opt_state=opt_state, first_epoch=first_epoch, ema_state=ema_state)

@@ -20,6 +20,7 @@ from ..augment import SessionAugment
 from .net import SpecNet
 from .scoring import evaluate
 from .windows import Windows
+from .._emg_hand import ModelError, RunError
 
 
 @dataclass
@@ -76,7 +77,7 @@ class WeightAverage:
 
     def __init__(self, net: nn.Module, decay: float):
         if not 0.0 < decay < 1.0:
-            raise ValueError(f"ema: the decay per step must be in (0, 1), found {decay}")
+            raise RunError(f"ema: the decay per step must be in (0, 1), found {decay}")
         self.decay = decay
         # Views of the trainable weights (the optimiser steps them in place).
         self.params = [q.detach() for q in net.parameters() if q.requires_grad]
@@ -103,7 +104,7 @@ class WeightAverage:
 
     def load(self, avg: Sequence[torch.Tensor]) -> None:
         if len(avg) != len(self.avg) or any(a.shape != b.shape for a, b in zip(avg, self.avg)):
-            raise ValueError("ema: the checkpoint's weight average does not match this network's trainable weights")
+            raise ModelError("ema: the checkpoint's weight average does not match this network's trainable weights")
         for a, b in zip(self.avg, avg):
             a.copy_(b)
 
@@ -115,7 +116,7 @@ def lr_at(cfg: TrainConfig, progress: float) -> float:
     if cfg.schedule == "constant":
         return cfg.lr
     if cfg.schedule != "cosine":
-        raise ValueError(f"schedule must be constant or cosine, found {cfg.schedule!r}")
+        raise RunError(f"schedule must be constant or cosine, found {cfg.schedule!r}")
     p = min(max(progress, 0.0), 1.0)
     if p < cfg.warmup:
         return cfg.lr * (0.1 + 0.9 * p / cfg.warmup)
@@ -145,7 +146,7 @@ def training_threads(asked: int) -> int:
     contend for them), and one inter-op thread (the network is one chain of layers); said on
     stderr when fewer than asked."""
     if asked < 1:
-        raise ValueError(f"threads: at least 1, found {asked}")
+        raise RunError(f"threads: at least 1, found {asked}")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     use = min(asked, cores)
     if use < asked:
@@ -160,11 +161,11 @@ def training_device(name: str) -> torch.device:
     try:
         device = torch.device(name)
     except RuntimeError as e:
-        raise ValueError(f"device: {name!r} is not a PyTorch device ({e})") from None
+        raise RunError(f"device: {name!r} is not a PyTorch device ({e})") from None
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"device: {name!r}, but this PyTorch ({torch.__version__}) sees no CUDA device")
+        raise RunError(f"device: {name!r}, but this PyTorch ({torch.__version__}) sees no CUDA device")
     if device.type not in ("cpu", "cuda"):
-        raise ValueError(f"device: {name!r}: training runs on cpu or cuda")
+        raise RunError(f"device: {name!r}: training runs on cpu or cuda")
     return device
 
 
@@ -199,10 +200,10 @@ def train(net: SpecNet, splits: Mapping[str, Windows], cfg: TrainConfig, log=pri
     rng = np.random.default_rng(cfg.seed + first_epoch)
     gen = torch.Generator().manual_seed(cfg.seed + first_epoch)
     if not 0.0 <= cfg.augment_p <= 1.0:
-        raise ValueError(f"augment_p: a share of windows, in [0, 1], found {cfg.augment_p}")
+        raise RunError(f"augment_p: a share of windows, in [0, 1], found {cfg.augment_p}")
     aug = SessionAugment(sample_rate_hz=float(net.spec.get("sample_rate_hz", 2000.0)), p=cfg.augment_p) if cfg.augment else None
     if not 0 <= cfg.freeze < len(net.blocks):
-        raise ValueError(f"freeze: the network has {len(net.blocks)} weight layers and the last must train, found {cfg.freeze}")
+        raise RunError(f"freeze: the network has {len(net.blocks)} weight layers and the last must train, found {cfg.freeze}")
     for i, b in enumerate(net.blocks):
         b.requires_grad_(i >= cfg.freeze)
     opt = torch.optim.Adam([q for q in net.parameters() if q.requires_grad], lr=cfg.lr, betas=(cfg.beta1, cfg.beta2), eps=cfg.eps)

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 
 from .. import Model
 from ..export import canonical_to_torch, from_torch_state_dict
+from .._emg_hand import ModelError
 
 
 def cpu_has_native_bf16() -> bool:
@@ -135,13 +136,13 @@ def load_spec(path: str) -> Dict[str, Any]:
         with open(path) as f:
             spec = json.load(f)
     except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a readable JSON engine spec: {e}") from None
+        raise ModelError(f"{path}: not a readable JSON engine spec: {e}") from None
     need = {"input": dict, "sample_rate_hz": (int, float), "class_names": list, "layers": list}
     for key, typ in need.items():
         if not isinstance(spec.get(key), typ):
-            raise ValueError(f"{path}: field `{key}` is missing or has the wrong type (see emg_hand.table1_spec())")
+            raise ModelError(f"{path}: field `{key}` is missing or has the wrong type (see emg_hand.table1_spec())")
     for key in ("time", "channels"):
         if not isinstance(spec["input"].get(key), int) or spec["input"][key] < 1:
-            raise ValueError(f"{path}: field `input.{key}` must be a positive integer, found {spec['input'].get(key)!r}")
+            raise ModelError(f"{path}: field `input.{key}` must be a positive integer, found {spec['input'].get(key)!r}")
     # The layers themselves (kinds, shapes) are checked by the engine when the model is built.
     return spec

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import read_session
 from .windows import Windows, concat, windows_of
+from .._emg_hand import RunError, SessionError
 
 
 def check_session_fits(path: str, s: Mapping[str, Any], spec: Mapping[str, Any]) -> None:
@@ -17,24 +18,24 @@ def check_session_fits(path: str, s: Mapping[str, Any], spec: Mapping[str, Any])
     none is taken on its shape), as the daemon's consumers refuse it."""
     rate, channels = float(s["sample_rate_hz"]), int(s["data"].shape[1])
     if rate != float(spec["sample_rate_hz"]):
-        raise ValueError(f"{path}: the session has {rate:g} samples/s, the model spec {float(spec['sample_rate_hz']):g}")
+        raise SessionError(f"{path}: the session has {rate:g} samples/s, the model spec {float(spec['sample_rate_hz']):g}")
     if channels != int(spec["input"]["channels"]):
-        raise ValueError(f"{path}: the session has {channels} channels, the model spec {spec['input']['channels']}")
+        raise SessionError(f"{path}: the session has {channels} channels, the model spec {spec['input']['channels']}")
     meta = (s.get("metadata") or {}).get("session", {})
     units, want = meta.get("units", "mV"), spec.get("units", "mV")
     if units != want:
-        raise ValueError(f"{path}: the session holds {units}, the model spec takes {want}")
+        raise SessionError(f"{path}: the session holds {units}, the model spec takes {want}")
     if "class_names" in meta:
         try:
             names = [str(n).strip() for n in json.loads(meta["class_names"])]
         except (ValueError, TypeError) as e:
-            raise ValueError(f"{path}: metadata session.class_names is not a JSON list of names: {e}") from None
+            raise SessionError(f"{path}: metadata session.class_names is not a JSON list of names: {e}") from None
         model = [str(n).strip() for n in spec["class_names"]]
         for i, (a, b) in enumerate(zip(names, model)):
             if a != b:
-                raise ValueError(f"{path}: class {i} is {a!r} in the session, {b!r} in the model spec: its labels would be trained as other gestures")
+                raise SessionError(f"{path}: class {i} is {a!r} in the session, {b!r} in the model spec: its labels would be trained as other gestures")
         if len(names) != len(model):
-            raise ValueError(f"{path}: the session names {len(names)} classes ({', '.join(names)}), the model spec has {len(model)} ({', '.join(model)})")
+            raise SessionError(f"{path}: the session names {len(names)} classes ({', '.join(names)}), the model spec has {len(model)} ({', '.join(model)})")
 
 
 def session_windows(path: str, window: int, hop: int, spec: Optional[Mapping[str, Any]] = None, reps_out: Optional[list] = None) -> Windows:
@@ -47,7 +48,7 @@ def session_windows(path: str, window: int, hop: int, spec: Optional[Mapping[str
         check_session_fits(path, s, spec)
     labels = s["labels"].astype(np.int64)
     if not (labels >= 0).any():
-        raise ValueError(f"{path}: no labelled frames in /emg/raw; fine-tuning needs the gesture the subject performed")
+        raise SessionError(f"{path}: no labelled frames in /emg/raw; fine-tuning needs the gesture the subject performed")
     w = windows_of(s["data"], labels, np.ones(len(labels), bool), window, hop)
     # Frames lost in the recording (sequence gaps) would join two moments into one window.
     seq = s["seq"].astype(np.int64)
@@ -112,16 +113,16 @@ def split_sessions(paths: Sequence[str], how: str, window: int, hop: int, spec: 
         return tail_splits(concat(ws))
     if how == "session":
         if len(ws) < 2:
-            raise ValueError("--split session needs two sessions or more (the last one validates)")
+            raise RunError("--split session needs two sessions or more (the last one validates)")
         return {"train": concat(ws[:-1]), "val": ws[-1]}
     if how == "rep":
         train, val = [], []
         for p, w, r in zip(paths, ws, reps):
             known = np.unique(r[r >= 0])
             if len(known) < 2:
-                raise ValueError(f"{p}: --split rep needs two repetitions or more (trial events), found {len(known)}")
+                raise SessionError(f"{p}: --split rep needs two repetitions or more (trial events), found {len(known)}")
             last = r == known[-1]
             train.append(w.subset(~last))
             val.append(w.subset(last))
         return {"train": concat(train), "val": concat(val)}
-    raise ValueError(f"--split: hold, tail, rep, session or none, found {how!r}")
+    raise RunError(f"--split: hold, tail, rep, session or none, found {how!r}")

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from .. import simulate
+from .._emg_hand import RunError
 
 
 @dataclass
@@ -119,10 +120,10 @@ def input_scale_of(w: Windows, most: int = 4000, seed: int = 0) -> float:
     """1 / the RMS of the samples of (up to `most`) training windows, to three significant
     digits: the network then sees inputs of unit size whatever the units' scale (mV, counts)."""
     if len(w) == 0:
-        raise ValueError("no training windows to choose an input scale from (give --input-scale)")
+        raise RunError("no training windows to choose an input scale from (give --input-scale)")
     idx = np.random.default_rng(seed).choice(len(w), size=min(most, len(w)), replace=False)
     rows = w.starts[idx][:, None] + np.arange(w.window)[None, :]
     rms = float(np.sqrt(np.mean(np.square(w.data[rows], dtype=np.float64))))
     if not (math.isfinite(rms) and rms > 0):
-        raise ValueError(f"the training windows' RMS is {rms}: no input scale follows from it (give --input-scale)")
+        raise RunError(f"the training windows' RMS is {rms}: no input scale follows from it (give --input-scale)")
     return float(f"{1.0 / rms:.3g}")
