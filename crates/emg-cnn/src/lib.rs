@@ -159,43 +159,6 @@
 
 #![warn(missing_docs)]
 
-/// `match` on a micro-tile's row count: `by_rows!(mr, R => f::<R>(t); 1 2 3)` calls the
-/// kernel monomorphised for that many rows (`R` a const in each arm).
-#[cfg(target_arch = "x86_64")]
-macro_rules! by_rows {
-    ($mr:expr, $r:ident => $call:expr; $($n:literal)*) => {
-        match $mr {
-            $($n => {
-                const $r: usize = $n;
-                $call
-            })*
-            other => unreachable!("micro-tile of {other} rows"),
-        }
-    };
-}
-#[cfg(target_arch = "x86_64")]
-pub(crate) use by_rows;
-
-/// The outer loop of the register-tiled kernels (`vdpbf16ps`, `vpdpbusd`): 16-filter blocks
-/// `[b0, b1)` two at a time (the last one alone when the count is odd), and for each, the `m`
-/// output rows in micro-tiles of at most `mr_max` rows shared out evenly (50 rows are
-/// 13 + 13 + 12 + 12, not 14 + 14 + 14 + 8): `f(first_row, rows, block, two_blocks)`.
-#[cfg(target_arch = "x86_64")]
-pub(crate) fn block_pairs_by_row_tiles(m: usize, mr_max: usize, b0: usize, b1: usize, mut f: impl FnMut(usize, usize, usize, bool)) {
-    let tiles = m.div_ceil(mr_max);
-    let mut blk = b0;
-    while blk < b1 {
-        let two = blk + 1 < b1;
-        let mut row = 0;
-        for t in 0..tiles {
-            let mr = m / tiles + usize::from(t < m % tiles);
-            f(row, mr, blk, two);
-            row += mr;
-        }
-        blk += if two { 2 } else { 1 };
-    }
-}
-
 mod cpu;
 mod error;
 mod kernels;

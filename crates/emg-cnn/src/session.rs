@@ -7,12 +7,10 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::error::{RunError, SessionError};
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::amx::Bf16Job;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::avx512::AvxJob;
 use crate::kernels::faer::ConvJob;
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::vnni::VnniJob;
+use crate::kernels::job::{ConvFn, Job};
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::Bounds;
 use crate::kernels::{bias_activation, run_parts, softmax, split};
@@ -403,15 +401,18 @@ impl Session {
                                     // AVX-512F) is present.
                                     self.scales[b] = unsafe { crate::kernels::vnni::quantize(&src[b * ws..(b + 1) * ws], &mut q[b * ws8..b * ws8 + ws]) };
                                 }
-                                let job = VnniJob {
+                                let job = Job {
                                     conv: c,
+                                    kernel: crate::kernels::vnni::conv,
                                     weight: w,
                                     bias: &p.bias,
                                     src: &self.bufs8[si],
+                                    row_k: (c.kernel * c.in_channels).div_ceil(4) * 4,
                                     bounds: Bounds { src_stride: ws8, src_len: self.bufs8[si].len(), dst_stride: dst_slot.window_stride, dst_offset: dst_slot.offset, dst_len: dst.len() },
-                                    scales: &self.scales[..batch],
                                     dst: dst.as_mut_ptr(),
+                                    batch,
                                     round,
+                                    scales: Some(&self.scales[..batch]),
                                 };
                                 run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
                                 if let (Some(t), Some(t0)) = (times.as_deref_mut(), t0) {
@@ -420,16 +421,20 @@ impl Session {
                                 continue;
                             }
                             let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer]) else { unreachable!() };
-                            let job = AvxJob {
+                            // The AVX2 + FMA micro-kernel runs on the same panels.
+                            let kernel: ConvFn<_, f32, *mut f32> = if self.exec == Exec::Avx2 { crate::kernels::avx2::conv } else { crate::kernels::avx512::conv };
+                            let job = Job {
                                 conv: c,
+                                kernel,
                                 weight: w,
                                 bias: &p.bias,
                                 src,
+                                row_k: c.kernel * c.in_channels,
                                 bounds: Bounds { src_stride: src_slot.window_stride, src_len: src.len(), dst_stride: dst_slot.window_stride, dst_offset: dst_slot.offset, dst_len: dst.len() },
                                 dst: dst.as_mut_ptr(),
                                 batch,
                                 round,
-                                avx2: self.exec == Exec::Avx2,
+                                scales: None,
                             };
                             run_parts(&self.pool, w.panels(), &|u0, u1| job.run(u0, u1));
                         }
@@ -444,15 +449,20 @@ impl Session {
                             } else {
                                 (crate::kernels::amx::Dst::F32(dst.as_mut_ptr()), dst.len(), dst_slot.window_stride)
                             };
-                            let job = Bf16Job {
-                                tiles: self.exec == Exec::Amx,
+                            // AMX tiles, or `vdpbf16ps` on the same layout.
+                            let kernel: ConvFn<_, u16, _> = if self.exec == Exec::Amx { crate::kernels::amx::conv } else { crate::kernels::avx512bf16::conv };
+                            let job = Job {
                                 conv: c,
+                                kernel,
                                 weight: w,
                                 bias: &p.bias,
                                 src: src16,
+                                row_k: (c.kernel * c.in_channels).div_ceil(crate::kernels::amx::KT) * crate::kernels::amx::KT,
                                 bounds: Bounds { src_stride: stride16(&src_slot), src_len: src16.len(), dst_stride, dst_offset: dst_slot.offset, dst_len },
                                 dst,
                                 batch,
+                                round: false,
+                                scales: None,
                             };
                             run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
                         }

@@ -16,8 +16,6 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use crate::kernels::Bounds;
-use crate::spec::{Activation, ConvPlan};
 use core::arch::asm;
 use core::arch::x86_64::*;
 
@@ -110,21 +108,20 @@ pub(crate) enum Dst {
     Bf16(*mut u16),
 }
 
-/// One window of one convolution.
-pub(crate) struct ConvArgs {
-    /// First patch row (the padded bf16 input of this window).
-    pub(crate) src: *const u16,
-    /// Values between patch rows (`stride * in_channels`).
-    pub(crate) src_row: usize,
-    /// Output time steps.
-    pub(crate) m: usize,
-    /// Output row 0, channel 0.
-    pub(crate) dst: Dst,
-    /// Values between output rows (`filters`).
-    pub(crate) dst_row: usize,
-    pub(crate) bias: *const f32,
-    pub(crate) relu: bool,
+impl crate::kernels::job::Dest for Dst {
+    unsafe fn add(self, at: usize) -> Dst {
+        // SAFETY: forwarded.
+        unsafe {
+            match self {
+                Dst::F32(p) => Dst::F32(p.add(at)),
+                Dst::Bf16(p) => Dst::Bf16(p.add(at)),
+            }
+        }
+    }
 }
+
+/// One window of one convolution on the bf16 layout (`round` unused: `dst` says it).
+pub(crate) type ConvArgs = crate::kernels::job::ConvArgs<u16, Dst>;
 
 /// The 64-byte tile configuration (palette 1).
 #[repr(C, align(64))]
@@ -208,7 +205,7 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedAmx, b0: usize, b1: usize) {
 unsafe fn finish(a: &ConvArgs, acc: &Acc, m0: usize, mc: usize, blk: usize, n: usize) {
     let col0 = blk * NT;
     let valid = (n - col0).min(NT);
-    let mask: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
+    let mask = crate::kernels::tiles::lanes(valid);
     // SAFETY: masked to the valid columns; rows within `m`.
     unsafe {
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));
@@ -362,71 +359,5 @@ unsafe fn kloop4(a0: *const u8, a1: *const u8, a2: *const u8, a3: *const u8, lda
             c = in(reg) c,
             options(nostack),
         );
-    }
-}
-
-/// One convolution over a batch on the bf16 layout (AMX tiles, or AVX512_BF16), splittable by
-/// 16-filter block.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct Bf16Job<'a> {
-    /// AMX tiles; `false`: `vdpbf16ps`.
-    pub(crate) tiles: bool,
-    pub(crate) conv: ConvPlan,
-    pub(crate) weight: &'a crate::kernels::amx::PackedAmx,
-    pub(crate) bias: &'a [f32],
-    pub(crate) src: &'a [u16],
-    /// Where each window is read and written: checked before any pointer is taken.
-    pub(crate) bounds: Bounds,
-    pub(crate) dst: crate::kernels::amx::Dst,
-    pub(crate) batch: usize,
-}
-
-// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
-#[cfg(target_arch = "x86_64")]
-unsafe impl Sync for Bf16Job<'_> {}
-
-#[cfg(target_arch = "x86_64")]
-impl Bf16Job<'_> {
-    /// Computes blocks `[b0, b1)` of every window.
-    pub(crate) fn run(&self, b0: usize, b1: usize) {
-        use crate::kernels::amx::{Dst, KT};
-        let c = &self.conv;
-        if b0 >= b1 {
-            return;
-        }
-        let k = c.kernel * c.in_channels;
-        let src_row = c.stride * c.in_channels;
-        let bounds = self.bounds;
-        bounds.check_layer(c, k.div_ceil(KT) * KT, self.bias.len());
-        for b in 0..self.batch {
-            let (src_at, out_at) = bounds.window(c, b);
-            // SAFETY: in bounds (checked above).
-            let dst = unsafe {
-                match self.dst {
-                    Dst::F32(p) => Dst::F32(p.add(out_at)),
-                    Dst::Bf16(p) => Dst::Bf16(p.add(out_at)),
-                }
-            };
-            let args = crate::kernels::amx::ConvArgs {
-                src: unsafe { self.src.as_ptr().add(src_at) },
-                src_row,
-                m: c.out_time,
-                dst,
-                dst_row: c.filters,
-                bias: self.bias.as_ptr(),
-                relu: c.activation == Activation::Relu,
-            };
-            // SAFETY: the session picks these kernels only when AMX is usable (AVX-512F
-            // included) or AVX512_BF16 is present (AVX-512F included); the buffers were checked
-            // above (the bf16 buffers carry the K-padding slack); parts write disjoint blocks,
-            // and the caller waits for all.
-            unsafe {
-                if self.tiles {
-                    crate::kernels::amx::conv(&args, self.weight, b0, b1)
-                } else {
-                    crate::kernels::avx512bf16::conv(&args, self.weight, b0, b1)
-                }
-            };
-        }
     }
 }

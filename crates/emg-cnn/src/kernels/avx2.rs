@@ -22,7 +22,7 @@
 
 use core::arch::x86_64::*;
 
-use crate::kernels::avx512::{ConvArgs, Line, PackedF32, KC, NR};
+use crate::kernels::avx512::{k_blocks, ConvArgs, Line, PackedF32, LDA, NR};
 
 /// Filters per micro-tile: half a panel, two AVX2 registers.
 const HALF: usize = 16;
@@ -33,9 +33,6 @@ pub(crate) const MR_MAX: usize = 6;
 pub(crate) const MR_MAX_BF16: usize = 5;
 /// K steps ahead at which the micro-kernel prefetches its weights into L1.
 const PF_AHEAD: usize = 16;
-/// Floats between the rows of a packed A block: one K block plus a cache line, so that the rows
-/// of a micro-tile fall in different L1 sets.
-const LDA: usize = KC + 16;
 
 /// Computes panels `[p0, p1)` of one window.
 ///
@@ -45,66 +42,44 @@ const LDA: usize = KC + 16;
 /// `n` are written), `bias` readable for `n` floats.
 #[target_feature(enable = "avx2,fma")]
 pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
-    let (k, n, m) = (w.k, w.n, a.m);
+    let n = w.n;
     let bf16 = w.is_bf16();
-    let tiles = m.div_ceil(if bf16 { MR_MAX_BF16 } else { MR_MAX });
     let base = w.as_ptr();
     let (step, panel_bytes) = (w.step_bytes(), w.panel_bytes());
     let mut apack = [Line([0.0; 16]); MR_MAX * LDA / 16];
     let ap = apack.as_mut_ptr() as *mut f32;
-    let mut kc0 = 0;
-    while kc0 < k {
-        let kc = KC.min(k - kc0);
-        let first = kc0 == 0;
-        let last = kc0 + kc == k;
-        // Lines of the next K block of one panel, shared out among the micro-tiles.
-        let next_lines = if last { 0 } else { (KC.min(k - kc0 - kc) * step).div_ceil(64) };
-        let mut row = 0;
-        for t in 0..tiles {
-            let mr = m / tiles + usize::from(t < m % tiles);
-            // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for;
-            // `apack` holds MR_MAX rows of LDA >= kc floats.
-            unsafe {
-                for i in 0..mr {
-                    core::ptr::copy_nonoverlapping(a.src.add((row + i) * a.src_row + kc0), ap.add(i * LDA), kc);
+    // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for;
+    // `apack` holds MR_MAX rows of LDA floats.
+    unsafe {
+        k_blocks(a, w, if bf16 { MR_MAX_BF16 } else { MR_MAX }, ap, p0, p1, |p, kb| {
+            let panel = base.add(p * panel_bytes);
+            for h in 0..NR / HALF {
+                let col0 = p * NR + h * HALF;
+                if col0 >= n {
+                    break;
+                }
+                let tile = Tile {
+                    a: ap,
+                    b: panel.add(kb.kc0 * step + h * 64),
+                    kc: kb.kc,
+                    c: a.dst.add(kb.row * a.dst_row + col0),
+                    ldc: a.dst_row,
+                    valid: (n - col0).min(HALF),
+                    load_c: !kb.first,
+                    epilogue: kb.last.then(|| a.bias.add(col0)),
+                    relu: a.relu,
+                    round: a.round,
+                    // The first half's calls prefetch the panel's next K block.
+                    pf: panel.wrapping_add((kb.kc0 + kb.kc) * step + kb.pf0 * 64),
+                    pf_lines: if h == 0 { kb.pf1 - kb.pf0 } else { 0 },
+                };
+                if bf16 {
+                    crate::kernels::tiles::by_rows!(kb.mr, R => micro_bf16::<R>(&tile); 1 2 3 4 5)
+                } else {
+                    crate::kernels::tiles::by_rows!(kb.mr, R => micro::<R>(&tile); 1 2 3 4 5 6)
                 }
             }
-            let pf0 = next_lines * t / tiles;
-            let pf1 = next_lines * (t + 1) / tiles;
-            for p in p0..p1 {
-                let panel = unsafe { base.add(p * panel_bytes) };
-                for h in 0..NR / HALF {
-                    let col0 = p * NR + h * HALF;
-                    if col0 >= n {
-                        break;
-                    }
-                    let tile = Tile {
-                        a: ap,
-                        b: unsafe { panel.add(kc0 * step + h * 64) },
-                        kc,
-                        c: unsafe { a.dst.add(row * a.dst_row + col0) },
-                        ldc: a.dst_row,
-                        valid: (n - col0).min(HALF),
-                        load_c: !first,
-                        epilogue: last.then(|| unsafe { a.bias.add(col0) }),
-                        relu: a.relu,
-                        round: a.round,
-                        // The first half's calls prefetch the panel's next K block.
-                        pf: panel.wrapping_add((kc0 + kc) * step + pf0 * 64),
-                        pf_lines: if h == 0 { pf1 - pf0 } else { 0 },
-                    };
-                    unsafe {
-                        if bf16 {
-                            crate::by_rows!(mr, R => micro_bf16::<R>(&tile); 1 2 3 4 5)
-                        } else {
-                            crate::by_rows!(mr, R => micro::<R>(&tile); 1 2 3 4 5 6)
-                        }
-                    }
-                }
-            }
-            row += mr;
-        }
-        kc0 += kc;
+        })
     }
 }
 
@@ -145,16 +120,9 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
         let mut c = load_partial::<MR>(t);
         let mut a = t.a;
         let mut b = t.b;
-        let mut pf = t.pf as *const i8;
-        // Bresenham: `pf_lines` prefetches evenly over `kc` steps.
-        let mut acc = 0usize;
+        let mut l2 = crate::kernels::tiles::L2Spread::new(t.pf, t.pf_lines, t.kc);
         for _ in 0..t.kc {
-            acc += t.pf_lines;
-            while acc >= t.kc {
-                _mm_prefetch::<_MM_HINT_T1>(pf);
-                pf = pf.wrapping_add(64);
-                acc -= t.kc;
-            }
+            l2.step();
             // The weights a few steps ahead, from L2 into L1 (never faults: only an address).
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD * ROW_BYTES) as *const i8);
             let b0 = _mm256_load_ps(b as *const f32);
@@ -182,16 +150,11 @@ unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
         let high = _mm256_set1_epi32(0xFFFF_0000_u32 as i32);
         let mut a = t.a;
         let mut b = t.b;
-        let mut pf = t.pf as *const i8;
         let pairs = t.kc.div_ceil(2);
-        let mut acc = 0usize;
+        // `pf_lines` prefetches evenly over the block's pairs.
+        let mut l2 = crate::kernels::tiles::L2Spread::new(t.pf, t.pf_lines, pairs);
         for q in 0..pairs {
-            acc += t.pf_lines;
-            while acc >= pairs {
-                _mm_prefetch::<_MM_HINT_T1>(pf);
-                pf = pf.wrapping_add(64);
-                acc -= pairs;
-            }
+            l2.step();
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD * ROW_BYTES) as *const i8);
             let x0 = _mm256_load_si256(b as *const __m256i);
             let x1 = _mm256_load_si256(b.add(32) as *const __m256i);

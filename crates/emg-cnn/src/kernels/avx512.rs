@@ -20,8 +20,6 @@
 
 #![cfg(target_arch = "x86_64")]
 
-use crate::kernels::Bounds;
-use crate::spec::{Activation, ConvPlan};
 use core::arch::x86_64::*;
 
 /// Filters per packed panel: two AVX-512 registers.
@@ -132,27 +130,12 @@ impl PackedF32 {
 }
 
 /// One window of one convolution.
-pub(crate) struct ConvArgs {
-    /// First patch row (the padded input of this window).
-    pub(crate) src: *const f32,
-    /// Floats between patch rows (`stride * in_channels`).
-    pub(crate) src_row: usize,
-    /// Output time steps.
-    pub(crate) m: usize,
-    /// Output row 0, channel 0.
-    pub(crate) dst: *mut f32,
-    /// Floats between output rows (`filters`).
-    pub(crate) dst_row: usize,
-    pub(crate) bias: *const f32,
-    pub(crate) relu: bool,
-    /// Round the outputs to bf16 (bf16 precision, next layer a convolution).
-    pub(crate) round: bool,
-}
+pub(crate) type ConvArgs = crate::kernels::job::ConvArgs<f32, *mut f32>;
 
 /// Floats between the rows of a packed A block: one K block plus a cache line, so that the
 /// rows of a micro-tile fall in different L1 sets (patch rows of a 512-channel, stride-2 layer
 /// are exactly 4 KiB apart and would all share one set).
-const LDA: usize = KC + 16;
+pub(crate) const LDA: usize = KC + 16;
 
 /// Computes panels `[p0, p1)` of one window.
 ///
@@ -167,70 +150,93 @@ const LDA: usize = KC + 16;
 /// written), `bias` readable for `n` floats.
 #[target_feature(enable = "avx512f")]
 pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedF32, p0: usize, p1: usize) {
-    let (k, n, m) = (w.k, w.n, a.m);
-    let tiles = m.div_ceil(if w.bf16 { MR_MAX_BF16 } else { MR_MAX });
+    let n = w.n;
     let base = w.data.as_ptr() as *const u8;
     let (step, panel_bytes) = (w.step_bytes(), w.panel_bytes());
     let mut apack = [Line([0.0; 16]); MR_MAX * LDA / 16];
     let ap = apack.as_mut_ptr() as *mut f32;
     let masks = |p: usize| {
         let valid = (n - p * NR).min(NR);
-        let mask0: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
-        let mask1: u16 = if valid >= 32 {
-            0xFFFF
-        } else if valid > 16 {
-            ((1u32 << (valid - 16)) - 1) as u16
-        } else {
-            0
-        };
-        (mask0, mask1)
+        (crate::kernels::tiles::lanes(valid), crate::kernels::tiles::lanes(valid.saturating_sub(16)))
     };
+    // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for;
+    // `apack` holds MR_MAX rows of LDA floats.
+    unsafe {
+        k_blocks(a, w, if w.bf16 { MR_MAX_BF16 } else { MR_MAX }, ap, p0, p1, |p, kb| {
+            let (mask0, mask1) = masks(p);
+            let col0 = p * NR;
+            let panel = base.add(p * panel_bytes);
+            let tile = Tile {
+                a: ap,
+                lda: LDA,
+                b: panel.add(kb.kc0 * step),
+                kc: kb.kc,
+                c: a.dst.add(kb.row * a.dst_row + col0),
+                ldc: a.dst_row,
+                mask0,
+                mask1,
+                load_c: !kb.first,
+                epilogue: kb.last.then(|| a.bias.add(col0)),
+                relu: a.relu,
+                round: a.round,
+                pf: panel.wrapping_add((kb.kc0 + kb.kc) * step + kb.pf0 * 64),
+                pf_lines: kb.pf1 - kb.pf0,
+            };
+            if w.bf16 {
+                dispatch_bf16(kb.mr, &tile)
+            } else {
+                dispatch(kb.mr, &tile)
+            }
+        })
+    }
+}
+
+/// Where one micro-tile call of a panel kernel stands in [`k_blocks`].
+pub(crate) struct KBlock {
+    /// The micro-tile's first output row and its rows (copied into the A block).
+    pub(crate) row: usize,
+    pub(crate) mr: usize,
+    /// The K block's first step and depth, and whether it is the first or the last one.
+    pub(crate) kc0: usize,
+    pub(crate) kc: usize,
+    pub(crate) first: bool,
+    pub(crate) last: bool,
+    /// The micro-tile's share `[pf0, pf1)` of the cache lines of each panel's next K block, to
+    /// prefetch into L2.
+    pub(crate) pf0: usize,
+    pub(crate) pf1: usize,
+}
+
+/// The loop of both panel kernels (this one and AVX2's, on the same packed panels): K block
+/// outermost, then micro-tile of at most `mr_max` rows (its A rows copied into `ap`, [`LDA`]
+/// floats apart), then `panel(p, &block)` for each panel `p` of `[p0, p1)`.
+///
+/// # Safety
+/// `a.src` readable as the kernels' `conv` says, `ap` writable for `mr_max` rows of [`LDA`]
+/// floats.
+#[inline(always)]
+pub(crate) unsafe fn k_blocks(a: &ConvArgs, w: &PackedF32, mr_max: usize, ap: *mut f32, p0: usize, p1: usize, mut panel: impl FnMut(usize, &KBlock)) {
+    let (k, m, step) = (w.k, a.m, w.step_bytes());
+    let tiles = m.div_ceil(mr_max);
     let mut kc0 = 0;
     while kc0 < k {
         let kc = KC.min(k - kc0);
-        let first = kc0 == 0;
         let last = kc0 + kc == k;
         // Lines of the next K block of one panel, shared out among the micro-tiles.
         let next_lines = if last { 0 } else { (KC.min(k - kc0 - kc) * step).div_ceil(64) };
         let mut row = 0;
         for t in 0..tiles {
             let mr = m / tiles + usize::from(t < m % tiles);
-            // SAFETY (all pointer arithmetic below): within the buffers the caller vouched for;
-            // `apack` holds MR_MAX rows of LDA >= kc floats.
+            // SAFETY: rows of the window's input, as the caller vouched; `ap` holds `mr_max`
+            // rows of LDA >= kc floats.
             unsafe {
                 for i in 0..mr {
                     core::ptr::copy_nonoverlapping(a.src.add((row + i) * a.src_row + kc0), ap.add(i * LDA), kc);
                 }
             }
-            let pf0 = next_lines * t / tiles;
-            let pf1 = next_lines * (t + 1) / tiles;
+            let block = KBlock { row, mr, kc0, kc, first: kc0 == 0, last, pf0: next_lines * t / tiles, pf1: next_lines * (t + 1) / tiles };
             for p in p0..p1 {
-                let (mask0, mask1) = masks(p);
-                let col0 = p * NR;
-                let panel = unsafe { base.add(p * panel_bytes) };
-                let tile = Tile {
-                    a: ap,
-                    lda: LDA,
-                    b: unsafe { panel.add(kc0 * step) },
-                    kc,
-                    c: unsafe { a.dst.add(row * a.dst_row + col0) },
-                    ldc: a.dst_row,
-                    mask0,
-                    mask1,
-                    load_c: !first,
-                    epilogue: last.then(|| unsafe { a.bias.add(col0) }),
-                    relu: a.relu,
-                    round: a.round,
-                    pf: panel.wrapping_add((kc0 + kc) * step + pf0 * 64),
-                    pf_lines: pf1 - pf0,
-                };
-                unsafe {
-                    if w.bf16 {
-                        dispatch_bf16(mr, &tile)
-                    } else {
-                        dispatch(mr, &tile)
-                    }
-                };
+                panel(p, &block);
             }
             row += mr;
         }
@@ -262,7 +268,7 @@ struct Tile {
 #[target_feature(enable = "avx512f")]
 unsafe fn dispatch(mr: usize, t: &Tile) {
     // SAFETY: forwarded from `conv`.
-    unsafe { crate::by_rows!(mr, R => micro::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
+    unsafe { crate::kernels::tiles::by_rows!(mr, R => micro::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
 }
 
 /// `MR` rows x 32 columns, `kc` deep.
@@ -276,16 +282,9 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
         load_partial(t, &mut c0, &mut c1);
         let mut a = t.a;
         let mut b = t.b as *const f32;
-        let mut pf = t.pf as *const i8;
-        // Bresenham: `pf_lines` prefetches evenly over `kc` steps.
-        let mut acc = 0usize;
+        let mut l2 = crate::kernels::tiles::L2Spread::new(t.pf, t.pf_lines, t.kc);
         for _ in 0..t.kc {
-            acc += t.pf_lines;
-            while acc >= t.kc {
-                _mm_prefetch::<_MM_HINT_T1>(pf);
-                pf = pf.wrapping_add(64);
-                acc -= t.kc;
-            }
+            l2.step();
             // The weights a few steps ahead, from L2 into L1 (prefetches never fault, so running
             // past the block's end is harmless; the address is only computed, never read).
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD * NR) as *const i8);
@@ -307,7 +306,7 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
 #[target_feature(enable = "avx512f")]
 unsafe fn dispatch_bf16(mr: usize, t: &Tile) {
     // SAFETY: forwarded from `conv`.
-    unsafe { crate::by_rows!(mr, R => micro_bf16::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13) }
+    unsafe { crate::kernels::tiles::by_rows!(mr, R => micro_bf16::<R>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13) }
 }
 
 /// [`micro`] on bf16 weight pairs: `MR` rows x 32 columns, `kc` deep (an odd `kc` only on a
@@ -323,17 +322,11 @@ unsafe fn micro_bf16<const MR: usize>(t: &Tile) {
         let high = _mm512_set1_epi32(0xFFFF_0000_u32 as i32);
         let mut a = t.a;
         let mut b = t.b as *const __m512i;
-        let mut pf = t.pf as *const i8;
-        // `pf_lines` prefetches evenly over the block's pairs.
         let pairs = t.kc.div_ceil(2);
-        let mut acc = 0usize;
+        // `pf_lines` prefetches evenly over the block's pairs.
+        let mut l2 = crate::kernels::tiles::L2Spread::new(t.pf, t.pf_lines, pairs);
         for q in 0..pairs {
-            acc += t.pf_lines;
-            while acc >= pairs {
-                _mm_prefetch::<_MM_HINT_T1>(pf);
-                pf = pf.wrapping_add(64);
-                acc -= pairs;
-            }
+            l2.step();
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD) as *const i8);
             _mm_prefetch::<_MM_HINT_T0>(b.wrapping_add(PF_AHEAD + 1) as *const i8);
             let x0 = _mm512_load_si512(b);
@@ -422,64 +415,4 @@ pub(crate) fn bf16_bits16(v: __m512) -> __m512i {
     let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
     let rounded = _mm512_mask_mov_epi32(rounded, nan, _mm512_or_si512(bits, _mm512_set1_epi32(0x0040_0000)));
     _mm512_srli_epi32::<16>(rounded)
-}
-
-/// One convolution over a batch on the AVX-512 kernel, splittable by 32-filter panel.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct AvxJob<'a> {
-    pub(crate) conv: ConvPlan,
-    pub(crate) weight: &'a crate::kernels::avx512::PackedF32,
-    pub(crate) bias: &'a [f32],
-    pub(crate) src: &'a [f32],
-    /// Where each window is read and written: checked before any pointer is taken.
-    pub(crate) bounds: Bounds,
-    /// Parts write disjoint column ranges: shared as a raw pointer.
-    pub(crate) dst: *mut f32,
-    pub(crate) batch: usize,
-    pub(crate) round: bool,
-    /// The AVX2 + FMA micro-kernel on the same panels.
-    pub(crate) avx2: bool,
-}
-
-// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
-#[cfg(target_arch = "x86_64")]
-unsafe impl Sync for AvxJob<'_> {}
-
-#[cfg(target_arch = "x86_64")]
-impl AvxJob<'_> {
-    /// Computes panels `[p0, p1)` of every window.
-    pub(crate) fn run(&self, p0: usize, p1: usize) {
-        let c = &self.conv;
-        if p0 >= p1 {
-            return;
-        }
-        let k = c.kernel * c.in_channels;
-        let src_row = c.stride * c.in_channels;
-        let bounds = self.bounds;
-        bounds.check_layer(c, k, self.bias.len());
-        for b in 0..self.batch {
-            let (src_at, out_at) = bounds.window(c, b);
-            let args = crate::kernels::avx512::ConvArgs {
-                // SAFETY: in bounds (checked above).
-                src: unsafe { self.src.as_ptr().add(src_at) },
-                src_row,
-                m: c.out_time,
-                dst: unsafe { self.dst.add(out_at) },
-                dst_row: c.filters,
-                bias: self.bias.as_ptr(),
-                relu: c.activation == Activation::Relu,
-                round: self.round,
-            };
-            // SAFETY: the session picks these kernels only when AVX-512F (AVX2 + FMA) is
-            // present; the buffers were checked above; parts write disjoint panels, and the
-            // caller waits for all.
-            unsafe {
-                if self.avx2 {
-                    crate::kernels::avx2::conv(&args, self.weight, p0, p1)
-                } else {
-                    crate::kernels::avx512::conv(&args, self.weight, p0, p1)
-                }
-            };
-        }
-    }
 }

@@ -22,41 +22,17 @@ use crate::kernels::amx::{ConvArgs, Dst, PackedAmx, NT};
 /// Most output rows per micro-tile: 2 x 14 accumulators + 2 weight registers + 1 broadcast.
 const MR_MAX: usize = 14;
 
-/// Computes 16-filter blocks `[b0, b1)` of one window, two blocks at a time.
-///
-/// # Safety
-/// AVX-512F and AVX512_BF16 must be present. `src` must be readable for
-/// `(m - 1) * src_row + ceil(k / 32) * 32` values, the destination writable for
-/// `(m - 1) * dst_row + n` values (only the columns of blocks `[b0, b1)` below `n` are
-/// written), `bias` readable for `n` floats.
-#[target_feature(enable = "avx512f,avx512bf16")]
-pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedAmx, b0: usize, b1: usize) {
-    crate::block_pairs_by_row_tiles(a.m, MR_MAX, b0, b1, |row, mr, blk, two| {
-        let tile = Tile { a, w, row, blk };
-        // SAFETY: forwarded from the caller; `blk + 1` is a block of `w` when `two`.
-        unsafe {
-            if two {
-                dispatch::<true>(mr, &tile)
-            } else {
-                dispatch::<false>(mr, &tile)
-            }
-        }
-    });
-}
-
-struct Tile<'a> {
-    a: &'a ConvArgs,
-    w: &'a PackedAmx,
-    /// First output row of the micro-tile.
-    row: usize,
-    /// First 16-filter block.
-    blk: usize,
-}
-
-#[target_feature(enable = "avx512f,avx512bf16")]
-unsafe fn dispatch<const TWO: bool>(mr: usize, t: &Tile) {
-    // SAFETY: forwarded from `conv`.
-    unsafe { crate::by_rows!(mr, R => micro::<R, TWO>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
+crate::kernels::tiles::block_kernel! {
+    /// Computes 16-filter blocks `[b0, b1)` of one window, two blocks at a time.
+    ///
+    /// # Safety
+    /// AVX-512F and AVX512_BF16 must be present. `src` must be readable for
+    /// `(m - 1) * src_row + ceil(k / 32) * 32` values, the destination writable for
+    /// `(m - 1) * dst_row + n` values (only the columns of blocks `[b0, b1)` below `n` are
+    /// written), `bias` readable for `n` floats.
+    features = "avx512f,avx512bf16",
+    weights = PackedAmx,
+    rows = 1 2 3 4 5 6 7 8 9 10 11 12 13 14
 }
 
 /// `MR` rows x 16 (or, `TWO`, 32) filters over the whole (padded) K.
@@ -103,7 +79,7 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512; MR]) {
     let a = t.a;
     let col0 = blk * NT;
     let valid = (t.w.n - col0).min(NT);
-    let mask: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
+    let mask = crate::kernels::tiles::lanes(valid);
     // SAFETY: masked to the valid columns; rows within `m`.
     unsafe {
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));

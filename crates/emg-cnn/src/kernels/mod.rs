@@ -12,6 +12,10 @@ pub(crate) mod avx512;
 pub(crate) mod avx512bf16;
 pub(crate) mod faer;
 #[cfg(target_arch = "x86_64")]
+pub(crate) mod job;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod tiles;
+#[cfg(target_arch = "x86_64")]
 pub(crate) mod vnni;
 
 use crate::pool::Pool;

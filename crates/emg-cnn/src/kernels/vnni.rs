@@ -29,8 +29,6 @@
 
 use core::arch::x86_64::*;
 
-use crate::kernels::Bounds;
-use crate::spec::Activation;
 use crate::spec::ConvPlan;
 
 /// K values per `vpdpbusd` lane.
@@ -139,7 +137,6 @@ impl PackedI8 {
 pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u8]) -> f32 {
     debug_assert_eq!(src.len(), dst.len());
     let n = src.len();
-    let full = n / 16 * 16;
     let mut vmax = _mm512_setzero_ps();
     let mut bad: u16 = 0;
     let big = _mm512_set1_ps(f32::MAX);
@@ -148,7 +145,7 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u8]) -> f32 {
         let p = src.as_ptr();
         let mut i = 0;
         while i < n {
-            let mask: u16 = if i < full { 0xFFFF } else { ((1u32 << (n - i)) - 1) as u16 };
+            let mask = crate::kernels::tiles::lanes(n - i);
             let v = _mm512_maskz_loadu_ps(mask, p.add(i));
             bad |= _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v) | _mm512_cmp_ps_mask::<_CMP_GT_OQ>(v, big);
             vmax = _mm512_max_ps(vmax, v);
@@ -167,7 +164,7 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u8]) -> f32 {
         let d = dst.as_mut_ptr();
         let mut i = 0;
         while i < n {
-            let mask: u16 = if i < full { 0xFFFF } else { ((1u32 << (n - i)) - 1) as u16 };
+            let mask = crate::kernels::tiles::lanes(n - i);
             let v = _mm512_maskz_loadu_ps(mask, p.add(i));
             // Nearest, ties to even (the default MXCSR rounding); x * 255 / max <= 255 up to
             // one rounding, and the unsigned saturation keeps that one ulp at 255.
@@ -179,61 +176,20 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u8]) -> f32 {
     }
 }
 
-/// One window of one int8 convolution.
-pub(crate) struct ConvArgs {
-    /// First patch row (the padded u8 input of this window).
-    pub(crate) src: *const u8,
-    /// Bytes between patch rows (`stride * in_channels`).
-    pub(crate) src_row: usize,
-    /// The window's activation scale ([`quantize`]).
-    pub(crate) scale: f32,
-    /// Output time steps.
-    pub(crate) m: usize,
-    /// Output row 0, channel 0 (f32).
-    pub(crate) dst: *mut f32,
-    /// Values between output rows (`filters`).
-    pub(crate) dst_row: usize,
-    pub(crate) bias: *const f32,
-    pub(crate) relu: bool,
-    /// Round the outputs to bf16 (the next layer is a bf16 convolution).
-    pub(crate) round: bool,
-}
+/// One window of one int8 convolution (its `scale` from [`quantize`]).
+pub(crate) type ConvArgs = crate::kernels::job::ConvArgs<u8, *mut f32>;
 
-/// Computes 16-filter blocks `[b0, b1)` of one window, two blocks at a time.
-///
-/// # Safety
-/// AVX-512F and AVX512_VNNI must be present. `src` must be readable for
-/// `(m - 1) * src_row + ceil(k / 4) * 4` bytes, the destination writable for
-/// `(m - 1) * dst_row + n` floats (only the columns of blocks `[b0, b1)` below `n` are
-/// written), `bias` readable for `n` floats.
-#[target_feature(enable = "avx512f,avx512vnni")]
-pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedI8, b0: usize, b1: usize) {
-    crate::block_pairs_by_row_tiles(a.m, MR_MAX, b0, b1, |row, mr, blk, two| {
-        let tile = Tile { a, w, row, blk };
-        // SAFETY: forwarded from the caller; `blk + 1` is a block of `w` when `two`.
-        unsafe {
-            if two {
-                dispatch::<true>(mr, &tile)
-            } else {
-                dispatch::<false>(mr, &tile)
-            }
-        }
-    });
-}
-
-struct Tile<'a> {
-    a: &'a ConvArgs,
-    w: &'a PackedI8,
-    /// First output row of the micro-tile.
-    row: usize,
-    /// First 16-filter block.
-    blk: usize,
-}
-
-#[target_feature(enable = "avx512f,avx512vnni")]
-unsafe fn dispatch<const TWO: bool>(mr: usize, t: &Tile) {
-    // SAFETY: forwarded from `conv`.
-    unsafe { crate::by_rows!(mr, R => micro::<R, TWO>(t); 1 2 3 4 5 6 7 8 9 10 11 12 13 14) }
+crate::kernels::tiles::block_kernel! {
+    /// Computes 16-filter blocks `[b0, b1)` of one window, two blocks at a time.
+    ///
+    /// # Safety
+    /// AVX-512F and AVX512_VNNI must be present. `src` must be readable for
+    /// `(m - 1) * src_row + ceil(k / 4) * 4` bytes, the destination writable for
+    /// `(m - 1) * dst_row + n` floats (only the columns of blocks `[b0, b1)` below `n` are
+    /// written), `bias` readable for `n` floats.
+    features = "avx512f,avx512vnni",
+    weights = PackedI8,
+    rows = 1 2 3 4 5 6 7 8 9 10 11 12 13 14
 }
 
 /// `MR` rows x 16 (or, `TWO`, 32) filters over the whole (padded) K.
@@ -279,7 +235,7 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512i; MR]) {
     let a = t.a;
     let col0 = blk * NT;
     let valid = (t.w.n - col0).min(NT);
-    let mask: u16 = if valid >= 16 { 0xFFFF } else { ((1u32 << valid) - 1) as u16 };
+    let mask = crate::kernels::tiles::lanes(valid);
     // SAFETY: masked to the valid columns; rows within `m`; the scales are padded to blocks.
     unsafe {
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));
@@ -288,60 +244,6 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512i; MR]) {
             let v = _mm512_fmadd_ps(_mm512_cvtepi32_ps(*v), scale, bias);
             let v = crate::kernels::avx512::finish(v, a.relu, a.round);
             _mm512_mask_storeu_ps(a.dst.add((t.row + i) * a.dst_row + col0), mask, v);
-        }
-    }
-}
-
-/// One int8 convolution over a batch (`vpdpbusd`), splittable by 16-filter block.
-#[cfg(target_arch = "x86_64")]
-pub(crate) struct VnniJob<'a> {
-    pub(crate) conv: ConvPlan,
-    pub(crate) weight: &'a crate::kernels::vnni::PackedI8,
-    pub(crate) bias: &'a [f32],
-    /// The quantized inputs, `bounds.src_stride` bytes per window (the K-padding slack included).
-    pub(crate) src: &'a [u8],
-    /// Where each window is read and written: checked before any pointer is taken.
-    pub(crate) bounds: Bounds,
-    /// One activation scale per window.
-    pub(crate) scales: &'a [f32],
-    pub(crate) dst: *mut f32,
-    pub(crate) round: bool,
-}
-
-// SAFETY: parts only read the shared slices and write disjoint channel ranges of `dst`.
-#[cfg(target_arch = "x86_64")]
-unsafe impl Sync for VnniJob<'_> {}
-
-#[cfg(target_arch = "x86_64")]
-impl VnniJob<'_> {
-    /// Computes blocks `[b0, b1)` of every window.
-    pub(crate) fn run(&self, b0: usize, b1: usize) {
-        let c = &self.conv;
-        if b0 >= b1 {
-            return;
-        }
-        let k = c.kernel * c.in_channels;
-        let src_row = c.stride * c.in_channels;
-        let bounds = self.bounds;
-        bounds.check_layer(c, k.div_ceil(4) * 4, self.bias.len());
-        for (b, &scale) in self.scales.iter().enumerate() {
-            let (src_at, out_at) = bounds.window(c, b);
-            let args = crate::kernels::vnni::ConvArgs {
-                // SAFETY: in bounds (checked above).
-                src: unsafe { self.src.as_ptr().add(src_at) },
-                src_row,
-                scale,
-                m: c.out_time,
-                dst: unsafe { self.dst.add(out_at) },
-                dst_row: c.filters,
-                bias: self.bias.as_ptr(),
-                relu: c.activation == Activation::Relu,
-                round: self.round,
-            };
-            // SAFETY: the session picks this kernel only where AVX512_VNNI and AVX-512F are
-            // present; the buffers were checked above (the u8 buffers carry the K-padding
-            // slack); parts write disjoint blocks, and the caller waits for all.
-            unsafe { crate::kernels::vnni::conv(&args, self.weight, b0, b1) };
         }
     }
 }
