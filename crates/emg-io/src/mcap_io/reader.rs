@@ -118,6 +118,14 @@ impl<'a> Reader<'a> {
         }
     }
 
+    /// Records the damage at `p` (`why`, and what resynchronising to `next` skips); gives `next`,
+    /// where reading goes on.
+    fn damaged_to(&mut self, p: usize, next: Option<usize>, why: String) -> Option<usize> {
+        let why = format!("{why}; {}", self.skipped(p, next));
+        self.damage(p, why);
+        next
+    }
+
     /// Reads the top-level records from the first one to the footer or the end of the file.
     fn scan(&mut self) -> Result<End, McapIoError> {
         let buf = self.buf;
@@ -139,15 +147,9 @@ impl<'a> Reader<'a> {
             }
             if !is_opcode(opcode) {
                 let next = self.resync(p, false);
-                let why = format!("byte 0x{opcode:02x} starts no MCAP record; {}", self.skipped(p, next));
-                self.damage(p, why);
-                match next {
-                    Some(q) => {
-                        p = q;
-                        continue;
-                    }
-                    None => return Ok(End { readable, finished: false }),
-                }
+                let Some(q) = self.damaged_to(p, next, format!("byte 0x{opcode:02x} starts no MCAP record")) else { return Ok(End { readable, finished: false }) };
+                p = q;
+                continue;
             }
             let record_len = le_u64(buf, p + 1).unwrap_or(u64::MAX);
             let body_left = len - p - RECORD_HEADER;
@@ -162,15 +164,10 @@ impl<'a> Reader<'a> {
                 if torn && next.is_none() {
                     return Ok(End { readable, finished: false });
                 }
-                let why = format!("{} record length {record_len} runs past the end of the file ({body_left} bytes left); {}", op_name(opcode), self.skipped(p, next));
-                self.damage(p, why);
-                match next {
-                    Some(q) => {
-                        p = q;
-                        continue;
-                    }
-                    None => return Ok(End { readable, finished: false }),
-                }
+                let why = format!("{} record length {record_len} runs past the end of the file ({body_left} bytes left)", op_name(opcode));
+                let Some(q) = self.damaged_to(p, next, why) else { return Ok(End { readable, finished: false }) };
+                p = q;
+                continue;
             };
             let body = &buf[p + RECORD_HEADER..p + RECORD_HEADER + n];
             let end = p + RECORD_HEADER + n;
