@@ -75,9 +75,10 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
         anyhow::bail!("{file}: no raw EMG (/emg/raw) to calibrate on");
     }
     // `"auto"`: the hop the session ran at live, so that the delays are those the voter will have.
-    let hop = match cfg.window.hop {
-        Hop::Samples(n) => n,
-        Hop::Auto => crate::replay::recorded_hop(&session).unwrap_or_else(|| Hop::base_samples(fs)),
+    // With its changes of the automatic hop, at the samples the live run made them.
+    let (hop, steps) = match cfg.window.hop {
+        Hop::Samples(n) => (n, Vec::new()),
+        Hop::Auto => (crate::replay::recorded_hop(&session).unwrap_or_else(|| Hop::base_samples(fs)), crate::replay::hop_steps(&session)),
     };
     clf.set_hop(hop);
     let hop_ms = hop as f64 * 1000.0 / fs;
@@ -90,7 +91,7 @@ pub fn calibrate(cfg: &Config, path: &Path, max_n: usize) -> anyhow::Result<Cali
     };
     let (mut unlabelled, mut faults, mut correct) = (0usize, 0usize, 0usize);
     // In the live source's chunks: the windows the live pipeline would classify.
-    feed_session(&mut clf, &session, |clf, fed, raw, off| {
+    feed_session(&mut clf, &session, &steps, |clf, fed, raw, off| {
         if fed.discontinuity {
             end(&mut current, &mut streams);
         }

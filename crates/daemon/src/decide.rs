@@ -8,6 +8,7 @@ use emg_io::mcap_io::{RawChunkMsg, Session};
 use emg_io::{Chunk, Continuity, SequenceCheck, StreamInfo, WindowConfig, Windower};
 
 use crate::config::Config;
+use crate::hop_adapt::HopStep;
 use crate::model::{AnyModel, WindowClassifier};
 use crate::payload::{FaultKind, CHUNK_FRAMES};
 
@@ -70,16 +71,27 @@ pub struct Fed {
 }
 
 /// A recorded session's raw EMG fed to `clf` as the live source delivers it (chunks of at most
-/// [`CHUNK_FRAMES`] frames): `at` sees what each chunk gave, with the recorded chunk and the
-/// offset of the piece in it, and decides whether to classify; `Break` ends the walk. The one
-/// loop of `daemon replay` and `daemon calibrate`.
-pub fn feed_session<'s>(clf: &mut Classifier, session: &'s Session, mut at: impl FnMut(&mut Classifier, Fed, &'s RawChunkMsg, usize) -> anyhow::Result<ControlFlow<()>>) -> anyhow::Result<()> {
+/// [`CHUNK_FRAMES`] frames), the hop changed at each of `hops` (in order of their samples: the
+/// live run's automatic hop, [`crate::replay::hop_steps`]): `at` sees what each chunk gave,
+/// with the recorded chunk and the offset of the piece in it, and decides whether to classify;
+/// `Break` ends the walk. The one loop of `daemon replay` and `daemon calibrate`.
+pub fn feed_session<'s>(
+    clf: &mut Classifier,
+    session: &'s Session,
+    hops: &[HopStep],
+    mut at: impl FnMut(&mut Classifier, Fed, &'s RawChunkMsg, usize) -> anyhow::Result<ControlFlow<()>>,
+) -> anyhow::Result<()> {
     let c = clf.channels();
     let frame_ns = 1e9 / clf.sample_rate_hz();
+    let mut hops = hops.iter().peekable();
     for raw in session.raw() {
         for (k, piece) in raw.data.chunks(CHUNK_FRAMES * c).enumerate() {
             let off = k * CHUNK_FRAMES;
             let chunk = Chunk { frames: piece.len() / c, first_seq: raw.seq + off as u64, timestamp_ns: raw.timestamp_ns + (off as f64 * frame_ns).round() as u64 };
+            // At most one step a chunk: steps are a span (seconds) apart.
+            if let Some(step) = hops.next_if(|s| s.from < chunk.first_seq + chunk.frames as u64) {
+                clf.set_hop_from(*step);
+            }
             let fed = clf.feed(&chunk, piece)?;
             if at(clf, fed, raw, off)?.is_break() {
                 return Ok(());
@@ -106,6 +118,19 @@ pub enum Classified {
     },
 }
 
+/// Stands in for the engine while [`Classifier::wrap_engine`] wraps it.
+#[derive(Debug)]
+struct NoEngine;
+
+impl WindowClassifier for NoEngine {
+    fn classify(&mut self, _: &[f32], _: &mut [f32]) -> bool {
+        false
+    }
+    fn engine(&self) -> String {
+        String::new()
+    }
+}
+
 /// Windowing, signal checks and the model (either family).
 #[derive(Debug)]
 pub struct Classifier {
@@ -117,6 +142,8 @@ pub struct Classifier {
     window: Vec<f32>,
     window_seq: u64,
     hop: u64,
+    /// A hop change not yet reached ([`Classifier::set_hop_from`]).
+    next_hop: Option<HopStep>,
     probs: Vec<f32>,
     sequence: SequenceCheck,
 }
@@ -143,6 +170,7 @@ impl Classifier {
             window: vec![0.0; w * channels],
             window_seq: 0,
             hop: cfg.window.hop.samples_at(model_rate) as u64,
+            next_hop: None,
             probs: vec![0.0; classes],
             sequence: SequenceCheck::new(&info),
         })
@@ -172,6 +200,9 @@ impl Classifier {
     /// copied aside; classify it with [`Classifier::classify`]). Windows end on the frames whose
     /// sequence number + 1 is a multiple of the hop.
     pub fn push(&mut self, seq: u64, frame: &[f32]) -> anyhow::Result<Option<u64>> {
+        if let Some(step) = self.next_hop.filter(|s| seq >= s.from) {
+            (self.hop, self.next_hop) = (step.samples.max(1) as u64, None);
+        }
         let hop = self.hop;
         Ok(match self.windower.push(seq, frame)? {
             Some(w) if (w.last_seq + 1) % hop == 0 => {
@@ -267,9 +298,27 @@ impl Classifier {
         self.hop = samples.max(1) as u64;
     }
 
+    /// Changes the hop from sample `step.from` on: windows ending there or later end every
+    /// `step.samples` samples (the automatic hop while running, and replay following it). A
+    /// step not yet reached is replaced.
+    pub fn set_hop_from(&mut self, step: HopStep) {
+        self.next_hop = Some(step);
+    }
+
+    /// The hop in force, samples.
+    pub fn hop(&self) -> usize {
+        self.hop as usize
+    }
+
     /// Probabilities of the last classified window.
     pub fn probabilities(&self) -> &[f32] {
         &self.probs
+    }
+
+    /// The engine, wrapped by `wrap` (fault injection).
+    pub fn wrap_engine(&mut self, wrap: impl FnOnce(Box<dyn WindowClassifier>) -> Box<dyn WindowClassifier>) {
+        let placeholder: Box<dyn WindowClassifier> = Box::new(NoEngine);
+        self.engine = wrap(std::mem::replace(&mut self.engine, placeholder));
     }
 
     /// Replaces the model (hot reload): a new engine of either family, built off the hot path

@@ -46,6 +46,7 @@ pub mod fingerprint;
 pub mod fit;
 pub mod hal;
 pub mod hop;
+pub mod hop_adapt;
 pub mod import_csv;
 pub mod ipc;
 pub mod latency;

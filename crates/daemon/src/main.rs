@@ -350,7 +350,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = config(&cli)?;
             let r = replay::replay(&cfg, file)?;
             say!(
-                "{}: {} predictions and {} votes compared{} at a hop of {} samples ({}); {} windows due that the live run did not classify (it fell behind and classified a newer one)",
+                "{}: {} predictions and {} votes compared{} at a hop of {} samples ({}){}; {} windows due that the live run did not classify (it fell behind and classified a newer one)",
                 file.display(),
                 r.predictions,
                 r.votes,
@@ -361,6 +361,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     (false, true) => "the recording does not say its configuration: the hop of its predictions, this configuration's voter",
                     (false, false) => "the recording does not say its configuration: this configuration's hop and voter",
                 },
+                if r.hop_changes > 0 { format!(", changed {} times where the live run's automatic hop changed", r.hop_changes) } else { String::new() },
                 r.skipped_live
             );
             match r.first_mismatch {
@@ -376,7 +377,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         None => {
             let cfg = config(&cli)?;
-            let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), overwrite: cli.overwrite, view: View::auto(cli.quiet), fault: None };
+            let opts = RunOptions { duration: seconds(cli.duration)?, record: cli.record.clone(), overwrite: cli.overwrite, view: View::auto(cli.quiet), fault: None, slow_engine: None };
             let rep = run_pipeline::<ipc::Service>(&cfg, &opts).context("daemon")?;
             say!(
                 "stopped: {} windows, accuracy {:.1} % (voted {:.1} %), window in -> command published {}, {} late commands, {} dropped windows, {} lost chunks, {} rejected IPC messages, iceoryx2 hop (raw chunk send -> observer woken and received) {}; model reloads {} (refused {})",
@@ -392,6 +393,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "the observer received {} of the {made} predictions the inference stage made while it ran (its core was busy; {after} more were made as the stages stopped): the accuracy above and a recording hold those it received",
                     rep.predictions
                 );
+            }
+            if let Some(last) = &rep.hop_last {
+                say!("automatic hop: changed {} time(s) while running (the recording's \"hop\" events say where; replay follows them); the last at {last}", rep.hop_changes);
             }
             say!("engine: {}; real time: {}", rep.engine_name, rep.realtime);
             say!(

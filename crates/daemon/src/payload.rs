@@ -355,8 +355,19 @@ pub struct Health {
     pub control_answered_ns: u64,
     /// 1 if that reload was refused, 0 if it swapped the model in.
     pub control_refused: u32,
-    /// Padding.
-    pub _pad3: u32,
+    /// The hop in force, samples (0 from a stage other than inference).
+    pub hop: u32,
+    /// The first sample of the hop in force: 0 for the hop the daemon started with, else where
+    /// the automatic hop last changed (windows ending there or later take it).
+    pub hop_from: u64,
+    /// How the last change went: 0 none, 1 lengthened, 2 shortened.
+    pub hop_change: u32,
+    /// The engine's median time per window over the span that decided it, us.
+    pub hop_engine_us: f32,
+    /// Windows dropped or late in that span ...
+    pub hop_missed: u64,
+    /// ... of these windows.
+    pub hop_windows: u64,
 }
 
 impl Health {
@@ -385,7 +396,12 @@ impl Health {
             reload_failures: 0,
             control_answered_ns: 0,
             control_refused: 0,
-            _pad3: 0,
+            hop: 0,
+            hop_from: 0,
+            hop_change: 0,
+            hop_engine_us: 0.0,
+            hop_missed: 0,
+            hop_windows: 0,
         }
     }
 }

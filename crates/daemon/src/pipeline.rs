@@ -14,7 +14,7 @@ use crate::fingerprint::file_fingerprint;
 use crate::ipc::{self, Open};
 use crate::os::sd_notify;
 use crate::reload::{reload_loop, Running};
-use crate::{config, decide, emg_source, hal, hop, model, monitor, os, payload, recording, shm, stage};
+use crate::{config, decide, emg_source, hal, hop, hop_adapt, model, monitor, os, payload, recording, shm, stage};
 use emg_io::Source as _;
 
 /// How to run the pipeline.
@@ -30,6 +30,8 @@ pub struct RunOptions {
     pub view: monitor::View,
     /// Inject a source fault.
     pub fault: Option<stage::InjectedFault>,
+    /// Make the engine slower for a span (after its start-up timing).
+    pub slow_engine: Option<stage::SlowEngine>,
 }
 
 /// Everything the daemon created for its instance, held for as long as it runs: while it
@@ -121,6 +123,9 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let engine_timing = classifier.timing(hop::TIMED_WINDOWS);
     let hop_choice = hop::HopChoice::new(cfg.window.hop, engine_timing, desc.sample_rate_hz);
     classifier.set_hop(hop_choice.samples);
+    if let Some(slow) = opts.slow_engine {
+        classifier.wrap_engine(|e| Box::new(stage::fault::Slowed::new(e, slow)));
+    }
     let cfg = &{
         let mut c = cfg.clone();
         c.window.hop = hop::Hop::Samples(hop_choice.samples);
@@ -231,11 +236,17 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             })?);
         }
         {
-            let (instance, hop, counters, trust, fault, layout, gate) =
-                (cfg.ipc.instance.clone(), hop_choice.samples, Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
+            // "auto" goes on choosing while running, within what a set watchdog allows (two hops
+            // and 5 ms under it).
+            let governor = hop_choice.chosen_from.map(|_| {
+                let rate = desc.sample_rate_hz;
+                let largest = if cfg.safety.watchdog_ms > 0.0 { ((cfg.safety.watchdog_ms - 5.0) / 2000.0 * rate).floor().max(0.0) as usize } else { hop::Hop::MAX_SAMPLES };
+                hop_adapt::HopGovernor::new(hop_choice.samples, rate, largest, Duration::ZERO, stage::deadlines::Totals::default())
+            });
+            let (instance, counters, trust, fault, layout, gate) = (cfg.ipc.instance.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));
             handles.push(spawn_stage("inference", &sup, move |stop| {
                 layout.apply(os::Role::Inference);
-                stage::inference_stage::<S>(&instance, hop, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
+                stage::inference_stage::<S>(&instance, governor, classifier, stop, &gate, &counters, &trust, &reload_rx, fault)
             })?);
         }
         {

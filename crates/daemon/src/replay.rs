@@ -9,6 +9,7 @@ use emg_io::mcap_io::{read_session, Session, SessionMessage};
 
 use crate::config::{Config, Hop};
 use crate::decide::{feed_session, Classified, Classifier, Decision};
+use crate::hop_adapt::HopStep;
 
 /// The outcome of a replay.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +32,9 @@ pub struct ReplayReport {
     /// For a recording that does not say its configuration, replayed with `window.hop =
     /// "auto"`: whether the hop was taken from the recorded predictions ([`recorded_hop`]).
     pub hop_from_predictions: bool,
+    /// Changes of the automatic hop the live run made (its `hop` events), made again here at
+    /// the same samples.
+    pub hop_changes: usize,
 }
 
 /// The configuration a recording ran under (its `session.config` metadata), with `cfg`'s model:
@@ -68,6 +72,15 @@ pub fn recorded_hop(session: &Session) -> Option<usize> {
         }
     }
     (n >= 2 && (1..=Hop::MAX_SAMPLES as u64).contains(&g)).then_some(g as usize)
+}
+
+/// The changes of the automatic hop a live run made, in order: its `hop` events
+/// ([`HopStep::EVENT`], [`HopStep::parse`]).
+pub fn hop_steps(session: &Session) -> Vec<HopStep> {
+    let mut steps: Vec<HopStep> =
+        session.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { (e.kind == HopStep::EVENT).then(|| HopStep::parse(&e.detail)).flatten() } else { None }).collect();
+    steps.sort_by_key(|s| s.from);
+    steps
 }
 
 /// A damaged session (a chunk or section that failed its CRC, a record length that does not fit,
@@ -163,10 +176,14 @@ pub fn replay(cfg: &Config, path: &Path) -> anyhow::Result<ReplayReport> {
         hop: cfg.window.hop.samples_at(fs),
         settings_from_recording,
         hop_from_predictions,
+        hop_changes: 0,
     };
+    // At the recording's hop, its changes too (a hop set for this replay is kept throughout).
+    let steps = if settings_from_recording || hop_from_predictions { hop_steps(&session) } else { Vec::new() };
+    rep.hop_changes = steps.len();
     // Through the same step as the live inference stage (gaps reset the window history, a
     // chunk's last due window supersedes its earlier ones).
-    feed_session(&mut clf, &session, |clf, fed, _, _| {
+    feed_session(&mut clf, &session, &steps, |clf, fed, _, _| {
         let Some((wseq, _)) = fed.due else { return Ok(ControlFlow::Continue(())) };
         if first.is_none_or(|f| wseq < f) || last.is_some_and(|l| wseq > l) {
             return Ok(ControlFlow::Continue(())); // before the recorder joined, or after it left

@@ -192,7 +192,7 @@ fn a_stage_that_fails_stops_the_daemon_naming_it_with_the_hand_safe() {
     c.ipc.instance = instance("stagefail");
     // A bus error injected into a source that has no bus makes the source stage fail 2 s in.
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: Some(fault), slow_engine: None };
     let t0 = Instant::now();
     let e = run_pipeline::<local::Service>(&c, &opts).expect_err("a failed stage is a failed daemon");
     let msg = format!("{e:#}");
@@ -208,7 +208,7 @@ fn a_voter_fifo_that_would_overflow_is_refused_at_start_naming_the_field() {
     let mut c = Config::default();
     c.voter.fifo = 9_223_372_036_854_775_807;
     c.ipc.instance = instance("hugefifo");
-    let e = run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(2)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err();
+    let e = run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(2)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None }).unwrap_err();
     assert!(format!("{e:#}").contains("voter.fifo"), "{e:#}");
 }
 
@@ -256,7 +256,7 @@ fn daemon_replay_of_a_damaged_recording_fails_and_never_says_it_matches() {
     c.model.threads = 1.into();
     c.ipc.instance = instance("damaged");
     let rec = std::env::temp_dir().join(format!("emg-hostile-damaged-{}.mcap", std::process::id()));
-    run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None }).unwrap();
+    run_pipeline::<local::Service>(&c, &RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: None }).unwrap();
     let exe = env!("CARGO_BIN_EXE_daemon");
     let ok = Command::new(exe).args(["replay", rec.to_str().unwrap(), "--hop", "200"]).output().unwrap();
     let out = String::from_utf8_lossy(&ok.stdout);

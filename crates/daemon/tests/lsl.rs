@@ -148,7 +148,7 @@ fn emg_over_lsl_is_classified_an_outlet_restart_is_a_stall_and_votes_go_back_out
     let votes_file = tmp("votes.txt");
     let vote_stream = format!("emg-hand {} vote", c.ipc.instance);
     let _inlet = peer(&py, "inlet.log", &["inlet", "--name", &vote_stream, "--duration", "60", "--out", votes_file.to_str().unwrap()]);
-    let opts = RunOptions { duration: Some(Duration::from_secs(34)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(34)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     // Steady state before the pause: the LSL source and the outlet thread allocate nothing (the
     // other stages one per iceoryx2 loan, see tests/steady_state_alloc.rs).
     let counting = std::thread::spawn(|| {
@@ -316,7 +316,7 @@ fn without_liblsl_the_start_fails_saying_where_it_looked() {
     c.model.threads = 1.into();
     c.lsl.outlets = vec![LslOutlet::Vote];
     c.lsl.library = Some("/nonexistent/liblsl.so".into());
-    let opts = RunOptions { duration: Some(Duration::from_secs(1)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(1)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let e = format!("{:#}", run_pipeline::<local::Service>(&c, &opts).unwrap_err());
     assert!(e.contains("loading liblsl for the outlets") && e.contains("/nonexistent/liblsl.so"), "{e}");
 }

@@ -75,7 +75,7 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     let _g = serial();
     let c = cfg("acc");
     let rec = tmp("session.mcap");
-    let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(20)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 100, "{} windows in 20 s at a 100 ms hop (200 due)", r.predictions);
     eprintln!("voted accuracy {:.3} (window {:.3}) over {} windows, {} dropped", r.voted_accuracy(), r.accuracy(), r.predictions, r.dropped_windows);
@@ -126,7 +126,7 @@ fn with_fault(kind: FaultKind, name: &str) -> emg_daemon::monitor::Report {
     let _g = serial();
     let c = cfg(name);
     let fault = InjectedFault { kind, channel: 3, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(5)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(5)), record: None, overwrite: false, view: View::Silent, fault: Some(fault), slow_engine: None };
     run_pipeline::<local::Service>(&c, &opts).unwrap()
 }
 
@@ -175,7 +175,7 @@ fn the_whole_i2c_path_on_simulated_buses_classifies_the_subject() {
     // with the one before; over 24 s 0.640 against 0.707 (over whole sessions 11-13 of
     // subjects 1-4 the newer file scores 67.0 % of windows against 65.9 %, and 65.9 against
     // 67.6 on this subject's session 11).
-    let opts = RunOptions { duration: Some(Duration::from_secs(24)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(24)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions > 160, "{} windows", r.predictions);
     assert!(r.voted_accuracy() >= VOTED_ACCURACY_FLOOR, "voted accuracy {:.3} through the converters", r.voted_accuracy());
@@ -195,7 +195,7 @@ fn an_emg_bus_error_is_reported_puts_the_hand_safe_and_control_resumes() {
     c.source.kind = SourceKind::I2c;
     c.source.i2c.bus = Bus::Sim;
     let fault = InjectedFault { kind: FaultKind::SourceError, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, overwrite: false, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: None, overwrite: false, view: View::Silent, fault: Some(fault), slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert_eq!(r.faults.get("source error"), Some(&1), "{:?}", r.faults);
     assert!(r.dropped_chunks > 0, "the lost frames are a gap in the stream, not glued together");
@@ -210,7 +210,7 @@ fn the_i2c_hand_on_a_simulated_bus_is_driven_through_the_real_drivers() {
     c.hal.kind = HandKind::I2c;
     c.hal.bus = Bus::Sim;
     c.hal.dac.channels = [DacChannel::E, DacChannel::D, DacChannel::C, DacChannel::B, DacChannel::A]; // a rewired board
-    let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(8)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert_eq!(r.hand_errors, 0);
     assert!(r.peak_position > 0.5, "the flex sensors read the fingers moving: peak {}", r.peak_position);
@@ -227,7 +227,7 @@ fn ten_ms_hop_runs() {
     let mut c = cfg("hop10");
     c.window.hop = emg_daemon::config::Hop::Samples(20);
     c.model.threads = 2.into();
-    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     // Skipped windows are counted, never hidden: every due window (about 390 in 4 s) is
     // classified or dropped. How many are classified depends on the machine (a debug build
@@ -244,7 +244,7 @@ fn late_commands_and_dropped_windows_are_counted() {
     let _g = serial();
     let mut c = cfg("late");
     c.window.hop = emg_daemon::config::Hop::Samples(1);
-    let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(3)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.predictions >= 10, "{} windows classified", r.predictions);
     assert!(r.dropped_windows >= 10 * r.predictions, "{} dropped, {} classified", r.dropped_windows, r.predictions);
@@ -352,7 +352,7 @@ fn hot_reload_refuses_a_bad_file_and_swaps_a_good_one() {
     std::fs::copy(&c.model.path, &path).unwrap();
     c.model.path = path.clone();
     // Long enough for both reloads on a stalled machine; each step waits for the daemon's report.
-    let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let good = std::fs::read(&path).unwrap();
     let p2 = path.clone();
     let inst = c.ipc.instance.clone();
@@ -387,7 +387,7 @@ fn a_control_command_reloads_the_model_only_when_enabled() {
         let path = tmp(if enabled { "ctl-on.safetensors" } else { "ctl-off.safetensors" });
         std::fs::copy(&c.model.path, &path).unwrap();
         c.model.path = path.clone();
-        let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None };
+        let opts = RunOptions { duration: Some(Duration::from_secs(15)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
         let inst = c.ipc.instance.clone();
         let p2 = path.clone();
         let t = std::thread::spawn(move || {
@@ -462,7 +462,7 @@ fn a_session_with_a_gap_replays_as_it_ran_live() {
     let c = cfg("gapreplay");
     let rec = tmp("gap.mcap");
     let fault = InjectedFault { kind: FaultKind::SourceStall, channel: 0, from_s: 2.0, to_s: 3.0 };
-    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: Some(fault) };
+    let opts = RunOptions { duration: Some(Duration::from_secs(6)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: Some(fault), slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.dropped_chunks > 0, "the stall is a gap");
     let rep = replay::replay(&c, &rec).unwrap();
@@ -478,7 +478,7 @@ fn a_recording_replays_at_its_own_hop_and_voter_whatever_the_configuration_given
     let _g = serial();
     let c = cfg("ownhop");
     let rec = tmp("ownhop.mcap");
-    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(4)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let mut other = c.clone();
     other.window.hop = emg_daemon::config::Hop::Samples(20);
@@ -531,4 +531,35 @@ fn the_default_hop_is_chosen_at_start_said_first_recorded_and_replayed_and_a_set
     assert!(first.starts_with("hop 100.0 ms (200 samples), as set"), "{first}");
     assert_eq!(Config::parse(&session.metadata["session"]["config"], "recorded").unwrap().window.hop, emg_daemon::config::Hop::Samples(200));
     let _ = std::fs::remove_file(&out);
+}
+
+#[test]
+fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_and_replay_follows() {
+    // The engine gets 60 ms slower a window for 7 s, as on a host that other programs take
+    // over: under "auto" the hop goes to one that holds (3 x the engine's time or more) within a
+    // span, the recording holds the change, and replay makes it at the same sample.
+    let _g = serial();
+    let mut c = cfg("autohop");
+    c.window.hop = emg_daemon::config::Hop::Auto;
+    let rec = tmp("autohop.mcap");
+    let slow = emg_daemon::stage::SlowEngine { extra: Duration::from_millis(60), from_s: 1.0, to_s: 8.0 };
+    let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: Some(slow) };
+    let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
+    assert!(r.hop_changes >= 1 && r.hop_last.as_deref().is_some_and(|l| l.contains("lengthened")), "{:?} {:?}", r.hop_changes, r.hop_last);
+    let session = emg_io::mcap_io::read_session(&rec).unwrap();
+    let steps = replay::hop_steps(&session);
+    println!("hop steps {steps:?}; {} late, {} dropped of {} windows; {:?}", r.late_commands, r.dropped_windows, r.predictions, r.hop_last);
+    assert_eq!(steps.len() as u64, r.hop_changes, "{steps:?}");
+    let first = steps[0];
+    assert!(steps.iter().any(|s| s.samples >= 360), "3 x (60 ms + the engine) at 2 kHz: {steps:?}");
+    // The windows classified from the change on (to the next one) are on the new grid.
+    let until = steps.get(1).map_or(u64::MAX, |s| s.from);
+    let after: Vec<u64> =
+        session.messages.iter().filter_map(|(_, m)| if let emg_io::mcap_io::SessionMessage::Prediction(p) = m { Some(p.window_seq) } else { None }).filter(|&w| w >= first.from && w < until).collect();
+    assert!(!after.is_empty() && after.iter().all(|w| (w + 1) % first.samples as u64 == 0), "{first:?}: {after:?}");
+    let rep = replay::replay(&c, &rec).unwrap();
+    assert_eq!(rep.first_mismatch, None, "{rep:?}");
+    assert_eq!(rep.hop_changes, steps.len(), "{rep:?}");
+    assert_eq!(rep.skipped_live, r.dropped_windows as usize, "replay sees exactly the windows live skipped: {rep:?}");
+    let _ = std::fs::remove_file(&rec);
 }

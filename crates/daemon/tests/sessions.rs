@@ -80,7 +80,7 @@ fn a_session_file_plays_through_the_pipeline_to_its_end_with_accuracy() {
     let t = Instant::now();
     // No duration: the end of the file ends the run (the bound is only against a hang).
     let rec = tmp("play-recorded.mcap");
-    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(120)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let took = t.elapsed();
     let played_s = frames as f64 / 2000.0;
@@ -113,7 +113,7 @@ fn a_looping_session_starts_again_after_a_gap() {
     c.source.file.repeat = true;
     let played_s = frames as f64 / 2000.0;
     let run_s = 2.5 * played_s + 1.0;
-    let opts = RunOptions { duration: Some(Duration::from_secs_f64(run_s)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs_f64(run_s)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     eprintln!("{played_s:.1} s looped for {run_s:.1} s: {} windows, {} gaps", r.predictions, r.dropped_chunks);
     assert!(r.dropped_chunks >= 1, "each restart is a sequence gap: {}", r.dropped_chunks);
@@ -134,7 +134,7 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
             "{:#}",
             run_pipeline::<local::Service>(
                 &cfg(name.trim_end_matches(".mcap"), &p),
-                &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }
+                &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None }
             )
             .unwrap_err()
         );
@@ -148,7 +148,11 @@ fn a_session_that_does_not_fit_the_model_is_refused_naming_both_figures() {
     std::fs::write(&p, &b).unwrap();
     let e = format!(
         "{:#}",
-        run_pipeline::<local::Service>(&cfg("damaged", &p), &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None }).unwrap_err()
+        run_pipeline::<local::Service>(
+            &cfg("damaged", &p),
+            &RunOptions { duration: Some(Duration::from_secs(30)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None }
+        )
+        .unwrap_err()
     );
     assert!(e.contains("damaged.mcap: damaged, not played"), "{e}");
     let e = Config::parse("[source]\nkind = \"file\"\n", "f.toml").unwrap_err().to_string();

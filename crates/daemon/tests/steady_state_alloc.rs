@@ -40,7 +40,7 @@ fn stages_allocate_nothing_per_window() {
             LOANS.load(Ordering::SeqCst) - l0
         })
     });
-    let opts = RunOptions { duration: Some(Duration::from_secs(10)), record: None, overwrite: false, view: View::Silent, fault: None };
+    let opts = RunOptions { duration: Some(Duration::from_secs(10)), record: None, overwrite: false, view: View::Silent, fault: None, slow_engine: None };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     let (loans, allocs) = t.join().unwrap();
     assert!(r.predictions > 30, "the pipeline ran: {} windows", r.predictions);

@@ -115,6 +115,10 @@ pub struct Report {
     pub faults: BTreeMap<&'static str, u64>,
     /// Stall events seen, by the name of the stage that stopped producing.
     pub stalls: BTreeMap<&'static str, u64>,
+    /// Changes of the automatic hop seen.
+    pub hop_changes: u64,
+    /// The last of them, said (when in the run, to what, why).
+    pub hop_last: Option<String>,
     /// Hand-state samples in the safe state.
     pub safe_samples: u64,
     /// Hand-state samples.

@@ -58,6 +58,10 @@ pub(super) struct Seen<'a> {
     recorded_reloads: Option<(u64, u64)>,
     /// The stream's next frame after the last raw chunk received.
     next_seq: Option<u64>,
+    /// The inference stage's hop in force (samples, first sample), once it has said it.
+    pub(super) hop: Option<(u32, u64)>,
+    /// The last change of the automatic hop, said (for the view).
+    pub(super) hop_line: Option<String>,
 }
 
 impl<'a> Seen<'a> {
@@ -80,6 +84,8 @@ impl<'a> Seen<'a> {
             last_totals: Totals::default(),
             recorded_reloads: None,
             next_seq: None,
+            hop: None,
+            hop_line: None,
         }
     }
 
@@ -251,6 +257,27 @@ impl<'a> Seen<'a> {
             if !self.own_counters {
                 rep.reloads = (h.reloads, h.reload_failures);
             }
+        }
+        if h.hop != 0 && self.hop != Some((h.hop, h.hop_from)) {
+            // The automatic hop changed: the recording says where (replay changes it there too).
+            if let (Some(_), Some(change)) = (self.hop, crate::hop_adapt::HopChange::from_code(h.hop_change)) {
+                let d = crate::hop_adapt::Decided {
+                    change,
+                    samples: h.hop as usize,
+                    missed: h.hop_missed,
+                    windows: h.hop_windows,
+                    engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
+                };
+                let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize };
+                let detail = step.detail(1e9 / self.frame_ns, &d.why());
+                self.hop_line = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
+                rep.hop_changes += 1;
+                rep.hop_last.clone_from(&self.hop_line);
+                if rec.is_some() {
+                    self.event(rec, h.time_ns, crate::hop_adapt::HopStep::EVENT, detail)?;
+                }
+            }
+            self.hop = Some((h.hop, h.hop_from));
         }
         if h.minute != u32::MAX && rep.minutes.last().is_none_or(|m| h.minute > m.index) {
             let m = Minute { index: h.minute, counts: Totals { windows: h.minute_windows, dropped: h.minute_dropped, late: h.minute_late } };

@@ -52,6 +52,8 @@ pub(super) struct Viewer {
     hand: String,
     engine: String,
     hop_line: String,
+    /// Changes of the automatic hop said in the log view.
+    hops_said: u64,
 }
 
 impl Viewer {
@@ -71,6 +73,7 @@ impl Viewer {
             hand: or("hand", "its hand"),
             engine: or("engine", "the running daemon's engine"),
             hop_line: or("hop_view", "hop as the running daemon set it"),
+            hops_said: 0,
         }
     }
 
@@ -84,11 +87,17 @@ impl Viewer {
     /// `classified` counts windows as the inference stage does; `rejected` every message refused.
     pub(super) fn tick(&mut self, t: u64, seen: &Seen, rep: &Report, classified: u64, rejected: u64) {
         let behind = self.keep_up.update(t, classified, rep.dropped_windows, rep.late_commands);
-        let behind_line = behind.map(|share| self.not_keeping_up(share, seen.frame_ns, rep));
+        let behind_line = behind.map(|share| self.not_keeping_up(share, seen.frame_ns, seen.hop.map(|(h, _)| h as usize), rep));
         if self.view == View::Log && self.keep_up.changed() {
             match &behind_line {
                 Some(l) => log_line(format_args!("warning: {l}")),
                 None => log_line(format_args!("the machine keeps up again: no window dropped or late in the last 5 s")),
+            }
+        }
+        if self.view == View::Log && rep.hop_changes != self.hops_said {
+            self.hops_said = rep.hop_changes;
+            if let Some(l) = &rep.hop_last {
+                log_line(format_args!("automatic hop at {l}"));
             }
         }
         let period = if self.view == View::Live { 200_000_000 } else { 1_000_000_000 };
@@ -100,14 +109,15 @@ impl Viewer {
         let names = seen.class_names();
         let safe = ["active", "SAFE (watchdog)", "SAFE (fault)", "waiting", "SAFE (stopped)"][seen.hand.safe.min(4) as usize];
         let fault = seen.fault_now.iter().find(|f| **f != 0).map_or("none", |f| FaultKind::from_code(*f).name());
-        let hop_ms = self.hop_samples(seen.frame_ns) as f64 * seen.frame_ns / 1e6;
+        // The hop in force as the inference stage says it (the automatic hop changes).
+        let hop_ms = seen.hop.map_or(self.hop_samples(seen.frame_ns), |(h, _)| h as usize) as f64 * seen.frame_ns / 1e6;
         if let Some(screen) = self.screen.as_mut() {
             let c = seen.activity.len().min(seen.channels.max(1));
             let v = crate::tui::LiveView {
                 seconds: secs,
                 instance: self.instance.clone(),
                 hop_ms,
-                hop_line: self.hop_line.clone(),
+                hop_line: seen.hop_line.clone().unwrap_or_else(|| self.hop_line.clone()),
                 source: self.source.clone(),
                 hand: self.hand.clone(),
                 engine: self.engine.clone(),
@@ -142,9 +152,9 @@ impl Viewer {
     }
 
     /// The warning, with the hop that would fit.
-    fn not_keeping_up(&self, share: f64, frame_ns: f64, rep: &Report) -> String {
+    fn not_keeping_up(&self, share: f64, frame_ns: f64, seen_hop: Option<usize>, rep: &Report) -> String {
         let sample_ms = frame_ns / 1e6;
-        let now = self.hop_samples(frame_ns);
+        let now = seen_hop.unwrap_or_else(|| self.hop_samples(frame_ns));
         let hop = hop_that_fits(rep.engine.quantile_ms(0.99), sample_ms, now);
         format!(
             "THIS MACHINE IS NOT KEEPING UP: {:.0} % of the windows of the last 5 s were dropped or late (engine p50 {:.1} ms, p99 {:.1} ms for a {:.1} ms hop). Try {}a larger hop (--hop {hop}: {:.0} ms), fewer other programs, or see DESIGN.md \"Real time on two cores\".",

@@ -21,6 +21,48 @@ pub struct InjectedFault {
     pub to_s: f64,
 }
 
+/// An engine made slower for a span of the run, as a host that other programs take over makes
+/// it: each window costs `extra` more from `from_s` to `to_s` seconds after the engine's first
+/// window (the automatic hop is tested against it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlowEngine {
+    /// Added to every window in the span.
+    pub extra: std::time::Duration,
+    /// From, seconds after the first window.
+    pub from_s: f64,
+    /// To.
+    pub to_s: f64,
+}
+
+/// An engine with a [`SlowEngine`] span.
+#[derive(Debug)]
+pub struct Slowed {
+    inner: Box<dyn crate::model::WindowClassifier>,
+    slow: SlowEngine,
+    first: Option<std::time::Instant>,
+}
+
+impl Slowed {
+    /// Wraps `inner`.
+    pub fn new(inner: Box<dyn crate::model::WindowClassifier>, slow: SlowEngine) -> Slowed {
+        Slowed { inner, slow, first: None }
+    }
+}
+
+impl crate::model::WindowClassifier for Slowed {
+    fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
+        let t = self.first.get_or_insert_with(std::time::Instant::now).elapsed().as_secs_f64();
+        if t >= self.slow.from_s && t < self.slow.to_s {
+            std::thread::sleep(self.slow.extra);
+        }
+        self.inner.classify(window, probabilities)
+    }
+
+    fn engine(&self) -> String {
+        self.inner.engine()
+    }
+}
+
 /// `inner` with `fault` applied while the stream time is inside its span.
 #[derive(Debug)]
 pub struct Faulty<S> {

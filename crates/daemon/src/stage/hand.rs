@@ -28,12 +28,15 @@ pub struct HandSettings {
     pub limiter: hand_hal::safety::LimiterConfig,
     /// Where the hand goes on every doubt (`safety.safe_state`).
     pub safe_state: SafeState,
+    /// The watchdog is automatic (`safety.watchdog_ms = 0`): at least two hops in force plus
+    /// 5 ms, as the automatic hop changes ([`Counters::hop_ns`]).
+    pub auto_watchdog: bool,
 }
 
 impl HandSettings {
     /// The hand stage's part of `cfg`.
     pub fn of(cfg: &Config) -> HandSettings {
-        HandSettings { period: Duration::from_secs_f64(cfg.hal.period_ms / 1000.0), limiter: cfg.limiter, safe_state: cfg.safety.safe_state.hal() }
+        HandSettings { period: Duration::from_secs_f64(cfg.hal.period_ms / 1000.0), limiter: cfg.limiter, safe_state: cfg.safety.safe_state.hal(), auto_watchdog: cfg.safety.watchdog_ms == 0.0 }
     }
 }
 
@@ -82,7 +85,9 @@ pub fn hand_stage<S: Service, H: Hand>(
     let safe_state = settings.safe_state;
     let start = now_ns();
     let mut watchdog_ns = watchdog.as_nanos() as u64;
-    let deadline_ns = deadline.as_nanos() as u64;
+    let mut deadline_ns = deadline.as_nanos() as u64;
+    // The watchdog as a reload left it (the engine's work), and the hop as last read.
+    let mut engine_watchdog_ns = watchdog_ns;
     let mut sup = Supervisor::new(limiter, safe_state, watchdog);
     let mut positions = [0.0f32; 5];
     let mut last_ingest = 0u64;
@@ -113,9 +118,18 @@ pub fn hand_stage<S: Service, H: Hand>(
             next_tick = (next_tick + period.as_nanos() as u64).max(t);
         }
         let now = Duration::from_nanos(t - start);
-        // A reload may have changed the automatic watchdog (one atomic read a period).
+        // A reload may have changed the automatic watchdog, the automatic hop the deadline and
+        // the watchdog's floor (two atomic reads a period).
         let w = counters.watchdog_ns.load(Ordering::Relaxed);
-        if w != 0 && w != watchdog_ns {
+        if w != 0 {
+            engine_watchdog_ns = w;
+        }
+        let h = counters.hop_ns.load(Ordering::Relaxed);
+        if h != 0 {
+            deadline_ns = h;
+        }
+        let w = if settings.auto_watchdog { engine_watchdog_ns.max(2 * deadline_ns + 5_000_000) } else { engine_watchdog_ns };
+        if w != watchdog_ns {
             watchdog_ns = w;
             sup.set_watchdog(Duration::from_nanos(w));
         }
@@ -230,7 +244,7 @@ mod tests {
         let decision = publisher(&commands).unwrap();
         let (stop, gate, counters, trust) = (AtomicBool::new(false), Gate::default(), Counters::default(), Trust::default());
         trust.command.set(decision.id()).unwrap();
-        let settings = HandSettings { period: Duration::from_millis(2), limiter: hand_hal::safety::LimiterConfig::default(), safe_state: SafeState::Relax };
+        let settings = HandSettings { period: Duration::from_millis(2), limiter: hand_hal::safety::LimiterConfig::default(), safe_state: SafeState::Relax, auto_watchdog: true };
         let (tx, rx) = std::sync::mpsc::sync_channel::<Logged>(1);
         let mut slot = None;
         std::thread::scope(|s| {

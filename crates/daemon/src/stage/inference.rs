@@ -10,6 +10,7 @@ use super::{Counters, Gate, InjectedFault, IDLE_WAIT};
 use emg_io::Chunk;
 
 use crate::decide::{Classified, Classifier};
+use crate::hop_adapt::{HopGovernor, HopStep};
 use crate::ipc::{listener, notifier, notify, send, stage_subscriber, topic_publisher, topic_ready, wait, Inbox, Open, Received, Trust};
 use crate::os::now_ns;
 use crate::payload::*;
@@ -18,11 +19,13 @@ use crate::topic::{HealthReports, Predictions, Raw};
 /// `raw` -> windowing, signal checks, CNN -> `prediction` (a classified window, or the signal
 /// fault that kept it from being classified); metrics on `health` once a second. Only chunks of
 /// this daemon's source stage are read ([`Trust`]); a malformed one is counted and handled as a
-/// gap. An injected [`FaultKind::StageStall`] freezes this stage once.
+/// gap. An injected [`FaultKind::StageStall`] freezes this stage once. With `governor` (the
+/// automatic hop) the hop follows what the machine holds ([`HopGovernor`]): each change is
+/// made at the next chunk's first sample and said on `health` at once.
 #[allow(clippy::too_many_arguments)]
 pub fn inference_stage<S: Service>(
     instance: &str,
-    hop: usize,
+    mut governor: Option<HopGovernor>,
     mut clf: Classifier,
     stop: &AtomicBool,
     gate: &Gate,
@@ -46,14 +49,18 @@ pub fn inference_stage<S: Service>(
     let rate = clf.sample_rate_hz();
     let frame_ns = 1e9 / rate;
     // A window's command is due before the next window is: one hop after its last sample.
-    let hop_ns = (hop as f64 * frame_ns) as u64;
+    let mut hop_ns = (clf.hop() as f64 * frame_ns) as u64;
+    // The hop in force for `health`: samples, first sample, the decision that made it.
+    let mut hop_now = (clf.hop(), 0u64, None::<crate::hop_adapt::Decided>);
+    // The first sample after the last chunk fed: where a new hop starts.
+    let mut next_seq = 0u64;
     let c = clf.channels();
     let mut fault_active: Option<(FaultKind, usize)> = None;
     let mut stall = fault.filter(|f| f.kind == FaultKind::StageStall);
     let start = now_ns();
     let mut ledger = MinuteLedger::default();
     let mut last_metrics = start;
-    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>| {
+    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>, hop_now: (usize, u64, Option<crate::hop_adapt::Decided>)| {
         let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
         h.windows = counters.windows.load(Ordering::Relaxed);
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
@@ -69,6 +76,10 @@ pub fn inference_stage<S: Service>(
         if let Some(m) = minute {
             (h.minute, h.minute_windows, h.minute_dropped, h.minute_late) = (m.index, m.counts.windows, m.counts.dropped, m.counts.late);
         }
+        (h.hop, h.hop_from) = (hop_now.0 as u32, hop_now.1);
+        if let Some(d) = hop_now.2 {
+            (h.hop_change, h.hop_engine_us, h.hop_missed, h.hop_windows) = (d.change.code(), d.engine.as_secs_f64() as f32 * 1e6, d.missed, d.windows);
+        }
         h
     };
     super::mark_stage_thread();
@@ -80,7 +91,14 @@ pub fn inference_stage<S: Service>(
         if t - last_metrics >= 1_000_000_000 {
             last_metrics = t;
             let minute = ledger.update(Duration::from_nanos(t - start), counters.totals());
-            send(&health, metrics(fault_active, minute))?;
+            send(&health, metrics(fault_active, minute, hop_now))?;
+        }
+        if let Some(d) = governor.as_mut().and_then(|g| g.update(Duration::from_nanos(t - start), counters.totals())) {
+            clf.set_hop_from(HopStep { from: next_seq, samples: d.samples });
+            hop_ns = (d.samples as f64 * frame_ns) as u64;
+            counters.hop_ns.store(hop_ns, Ordering::Relaxed);
+            hop_now = (d.samples, next_seq, Some(d));
+            send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(t - start), counters.totals()), hop_now))?;
         }
         // One chunk at a time, each due window classified as soon as its chunk is in: a chunk
         // that came late behind another (a source that woke late) costs no window.
@@ -107,6 +125,7 @@ pub fn inference_stage<S: Service>(
             trust.invalid.fetch_add(1, Ordering::Relaxed); // a chunk from the past
             continue;
         }
+        next_seq = r.seq + u64::from(r.frames);
         if fed.discontinuity {
             counters.dropped_chunks.fetch_add(1, Ordering::Relaxed);
         }
@@ -138,12 +157,15 @@ pub fn inference_stage<S: Service>(
             Classified::Ok { class } => {
                 let t1 = now_ns();
                 p.compute_ns = t1 - t0;
+                if let Some(g) = governor.as_mut() {
+                    g.engine_time(Duration::from_nanos(t1 - t0));
+                }
                 counters.infer_ns.store(t1 - t0, Ordering::Relaxed);
                 counters.windows.fetch_add(1, Ordering::Relaxed);
                 counters.inference_ns.store(t1, Ordering::Relaxed);
                 if fault_active.is_some() {
                     fault_active = None;
-                    send(&health, metrics(None, ledger.update(Duration::from_nanos(t1 - start), counters.totals())))?;
+                    send(&health, metrics(None, ledger.update(Duration::from_nanos(t1 - start), counters.totals()), hop_now))?;
                 }
                 p.class = class as u32;
                 p.probabilities[..classes].copy_from_slice(clf.probabilities());
@@ -153,7 +175,7 @@ pub fn inference_stage<S: Service>(
                 (p.fault, p.fault_channel) = (kind as u32, channel as i32);
                 if fault_active != Some((kind, channel)) {
                     fault_active = Some((kind, channel));
-                    send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(now_ns() - start), counters.totals())))?;
+                    send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(now_ns() - start), counters.totals()), hop_now))?;
                 }
             }
         }

@@ -18,7 +18,7 @@ pub mod source;
 
 pub use crate::ipc::LOANS;
 pub use decision::decision_stage;
-pub use fault::InjectedFault;
+pub use fault::{InjectedFault, SlowEngine};
 pub use gate::Gate;
 pub use hand::{force_safe, hand_stage, HandSettings, SHUTDOWN_RAMP};
 pub use inference::inference_stage;
@@ -77,6 +77,10 @@ pub struct Counters {
     /// that changes the engine's work per window changes the automatic one; the hand stage
     /// takes it up on its next period.
     pub watchdog_ns: AtomicU64,
+    /// The hop in force, ns (0: the one the daemon started with): the automatic hop changes it
+    /// while running; the hand stage counts late commands against it, and an automatic
+    /// watchdog is at least two of it plus 5 ms.
+    pub hop_ns: AtomicU64,
 }
 
 impl Counters {
