@@ -13,10 +13,14 @@
 #   load      one busy process per core at normal priority (a pure-Python spin loop), SECONDS
 #   i2c       EMG board and hand through their I2C drivers on simulated buses, SECONDS / 5 (>= 30 s)
 #   hop100    the paper's 100 ms hop, SECONDS / 5 (>= 30 s)
+#   slowdown  alone, then one busy process per core from SECONDS / 3 to 2 SECONDS / 3, then
+#             alone again: what the automatic hop does while the host slows and recovers
 # For each it prints the hop the daemon ran at (its first line), its closing lines (per stage p50 / p99 / p99.9 / max, late
 # commands, dropped windows, deadlines per minute) and writes the latency histograms to
-# bench/out/latency-<condition>.csv; at the end bench/out/latency.png plots window in -> hand
-# for every condition run (matplotlib, installed into .venv when missing).
+# bench/out/latency-<condition>.csv and the hop over the run (the first line and each change the
+# log view prints) to bench/out/hop-<condition>.csv; at the end bench/out/latency.png plots
+# window in -> hand for every condition run and the hop over time (matplotlib, installed into
+# .venv when missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-60}
@@ -46,7 +50,14 @@ run() { # name seconds extra-args...
   echo "== $name: $s s, $* ${daemon_args[*]}"
   "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" "${daemon_args[@]}" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
   grep -m1 -E "^hop " "$out/$name.err" || true
-  grep -E "^(stopped|engine|per stage|deadlines)" "$out/$name.log"
+  grep -E "^(stopped|engine|per stage|deadlines|automatic hop)" "$out/$name.log"
+  # The hop over time: the start (its first line), then each change the log view printed.
+  {
+    echo "seconds,hop_ms"
+    sed -n -E '0,/^hop /s/^hop ([0-9.]+) ms.*/0,\1/p' "$out/$name.err"
+    sed -n -E 's/^automatic hop at ([0-9]+) s: hop [0-9]+ samples from sample [0-9]+ \(([0-9.]+) ms\).*/\1,\2/p' "$out/$name.log"
+    echo "$s,"
+  } > "$out/hop-$name.csv"
   grep -E "^real time" "$out/$name.err" || true
 }
 
@@ -71,7 +82,22 @@ for c in $conditions; do
       ;;
     i2c) run i2c "$short" --hop "$hop" --config "$out/i2c.toml" ;;
     hop100) run hop100 "$short" --hop 200 ;;
-    *) echo "unknown condition $c (quiet recorder load i2c hop100)" >&2; exit 2 ;;
+    slowdown)
+      (
+        sleep "$((secs / 3))"
+        hogs=()
+        for _ in $(seq "$cores"); do
+          python3 -c 'while True: pass' &
+          hogs+=($!)
+        done
+        sleep "$((secs / 3))"
+        kill "${hogs[@]}" 2>/dev/null || true
+      ) &
+      slow=$!
+      run slowdown "$secs" --hop "$hop" || true
+      wait "$slow" 2>/dev/null || true
+      ;;
+    *) echo "unknown condition $c (quiet recorder load i2c hop100 slowdown)" >&2; exit 2 ;;
   esac
 done
 
@@ -79,4 +105,5 @@ py=.venv/bin/python
 [ -x "$py" ] || python3 -m venv .venv
 "$py" -c 'import matplotlib' 2>/dev/null || "$py" -m pip install --quiet --disable-pip-version-check matplotlib
 "$py" bench/latency_plot.py "$out/latency.png" $(for c in $conditions; do echo "$out/latency-$c.csv"; done)
+echo "hop over time: $(for c in $conditions; do echo -n "$out/hop-$c.csv "; done)"
 echo "histogram: $out/latency.png"

@@ -190,6 +190,16 @@ pub fn observer_subscriber<S: Service, T: Topic>(node: &Node<S>, instance: &str)
     subscriber(&open_topic::<S, T>(node, instance, T::OBSERVER_BUFFER)?, T::OBSERVER_BUFFER).map_err(|e| anyhow::anyhow!("{}: {e}", T::LEAF))
 }
 
+/// Connects `ports` (publishers, notifiers) to every port of their services now, making the
+/// shared memory of each connection: iceoryx2 connects a publisher to a subscriber made after it
+/// only at its next send. Called at the start gate, before the hand is opened ([`crate::stage::Gate`]).
+pub fn connect(ports: &[&dyn iceoryx2::port::update_connections::UpdateConnections]) -> anyhow::Result<()> {
+    for p in ports {
+        p.update_connections().map_err(|e| anyhow::anyhow!("connecting a stage's ports to the others (is /dev/shm full? df -h /dev/shm): {e:?}"))?;
+    }
+    Ok(())
+}
+
 /// Samples loaned from iceoryx2 by all stages. iceoryx2 0.10's `loan_uninit` makes one heap
 /// allocation per sample (its per-sample shared state; measured: 100 loans, 100 allocations,
 /// for both `local` and `ipc` services); `tests/steady_state_alloc.rs` checks that the stages

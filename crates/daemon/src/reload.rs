@@ -141,7 +141,8 @@ pub(crate) fn reload_loop<S: Service>(
     } else {
         None
     };
-    if !gate.pass(stop) {
+    // Subscribers and listeners only: their publishers connect to them.
+    if !gate.pass(stop, || Ok(()))? {
         return Ok(());
     }
     while !stop.load(Ordering::Relaxed) {

@@ -25,7 +25,7 @@ pub fn decision_stage<S: Service>(instance: &str, mut d: Decision, stop: &Atomic
     let cmd = topic_publisher::<S, Commands>(&node, inst)?;
     let _ = trust.command.set(cmd.id());
     let cmd_ready = notifier(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
-    if !gate.pass(stop) {
+    if !gate.pass(stop, || crate::ipc::connect(&[&vote, &cmd, &cmd_ready]))? {
         return Ok(());
     }
     let mut last_window: Option<u64> = None;

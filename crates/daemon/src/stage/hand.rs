@@ -76,7 +76,7 @@ pub fn hand_stage<S: Service, H: Hand>(
     let cmd_ready = listener(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
     let state = topic_publisher::<S, HandStates>(&node, inst)?;
     let health = topic_publisher::<S, HealthReports>(&node, inst)?;
-    if !gate.pass(stop) {
+    if !gate.pass(stop, || crate::ipc::connect(&[&state, &health]))? {
         return Ok(());
     }
     let Ok(hand) = handed.recv() else { return Ok(()) };

@@ -42,7 +42,7 @@ pub fn inference_stage<S: Service>(
     let _ = trust.prediction.set(pred.id());
     let pred_ready = notifier(&topic_ready::<S, Predictions>(&node, inst, Open::Existing)?)?;
     let health = topic_publisher::<S, HealthReports>(&node, inst)?;
-    if !gate.pass(stop) {
+    if !gate.pass(stop, || crate::ipc::connect(&[&pred, &pred_ready, &health]))? {
         return Ok(());
     }
     let classes = clf.classes();

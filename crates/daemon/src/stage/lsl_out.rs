@@ -157,7 +157,8 @@ pub fn lsl_outlet_stage<S: Service>(instance: &str, outlets: Outlets, stop: &Ato
         None => None,
     };
     let cmd_ready = listener(&topic_ready::<S, Commands>(&node, inst, Open::Existing)?)?;
-    if !gate.pass(stop) {
+    // Subscribers and listeners only: their publishers connect to them.
+    if !gate.pass(stop, || Ok(()))? {
         return Ok(());
     }
     let mut sample = [0.0f32; 1 + MAX_CLASSES];

@@ -22,7 +22,7 @@ pub fn source_stage<S: Service>(instance: &str, stop: &AtomicBool, gate: &Gate, 
     let _ = trust.raw.set(raw.id());
     let raw_ready = notifier(&topic_ready::<S, Raw>(&node, instance, Open::Existing)?)?;
     let health = topic_publisher::<S, HealthReports>(&node, instance)?;
-    if !gate.pass(stop) {
+    if !gate.pass(stop, || crate::ipc::connect(&[&raw, &raw_ready, &health]))? {
         return Ok(());
     }
     let channels = src.info().channels;
