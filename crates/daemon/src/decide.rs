@@ -71,8 +71,8 @@ pub struct Fed {
 }
 
 /// A recorded session's raw EMG fed to `clf` as the live source delivers it (chunks of at most
-/// [`CHUNK_FRAMES`] frames), the hop changed at each of `hops` (in order of their samples: the
-/// live run's automatic hop, [`crate::replay::hop_steps`]): `at` sees what each chunk gave,
+/// [`CHUNK_FRAMES`] frames), the hop changed at each of `hops` (in the order the live run's
+/// automatic hop decided them, [`crate::replay::hop_steps`]): `at` sees what each chunk gave,
 /// with the recorded chunk and the offset of the piece in it, and decides whether to classify;
 /// `Break` ends the walk. The one loop of `daemon replay` and `daemon calibrate`.
 pub fn feed_session<'s>(
@@ -88,8 +88,9 @@ pub fn feed_session<'s>(
         for (k, piece) in raw.data.chunks(CHUNK_FRAMES * c).enumerate() {
             let off = k * CHUNK_FRAMES;
             let chunk = Chunk { frames: piece.len() / c, first_seq: raw.seq + off as u64, timestamp_ns: raw.timestamp_ns + (off as f64 * frame_ns).round() as u64 };
-            // At most one step a chunk: steps are a span (seconds) apart.
-            if let Some(step) = hops.next_if(|s| s.from < chunk.first_seq + chunk.frames as u64) {
+            // Each step where the live run decided it: before the chunk after the decision (two
+            // decided before the same chunk: the later one stands, as live).
+            while let Some(step) = hops.next_if(|s| s.decided_at <= chunk.first_seq) {
                 clf.set_hop_from(*step);
             }
             let fed = clf.feed(&chunk, piece)?;

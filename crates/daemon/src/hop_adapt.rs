@@ -37,31 +37,45 @@ impl HopChange {
     }
 }
 
-/// A new hop: windows that end on sample `from` or later end every `samples` samples.
+/// A new hop: windows that end on sample `from` or later end every `samples` samples. It was
+/// decided before the chunk that starts at sample `decided_at` was fed (where replay makes it
+/// again); `from` is the first old-hop window boundary from there ([`HopStep::at`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HopStep {
     /// The first sample the new hop applies to.
     pub from: u64,
     /// The new hop, samples.
     pub samples: usize,
+    /// The first sample of the chunk after the decision.
+    pub decided_at: u64,
 }
 
 impl HopStep {
     /// The recording's event kind of a hop change.
     pub const EVENT: &'static str = "hop";
 
+    /// A change to `samples`, decided before sample `next` at an `old` hop: from the end of
+    /// the old hop's window in progress, so that no gap between two commands is longer than
+    /// the longer hop (a gap of old + new would trip a watchdog set for two of the new hop).
+    pub fn at(next: u64, old: usize, samples: usize) -> HopStep {
+        let old = old.max(1) as u64;
+        HopStep { from: next.div_ceil(old).saturating_mul(old), samples, decided_at: next }
+    }
+
     /// The event's detail: the step first (what replay reads back, [`HopStep::parse`]), then why.
     pub fn detail(&self, rate: f64, why: &str) -> String {
-        format!("hop {} samples from sample {} ({:.0} ms): {why}", self.samples, self.from, self.samples as f64 * 1000.0 / rate)
+        format!("hop {} samples from sample {} decided at sample {} ({:.0} ms): {why}", self.samples, self.from, self.decided_at, self.samples as f64 * 1000.0 / rate)
     }
 
     /// The step an event's detail names ([`HopStep::detail`]), or `None` for any other text.
     pub fn parse(detail: &str) -> Option<HopStep> {
         let rest = detail.strip_prefix("hop ")?;
         let (samples, rest) = rest.split_once(" samples from sample ")?;
-        let from = rest.split(' ').next()?;
+        let (from, rest) = rest.split_once(" decided at sample ")?;
+        let decided_at = rest.split(' ').next()?;
         let samples: usize = samples.parse().ok()?;
-        (1..=Hop::MAX_SAMPLES).contains(&samples).then_some(HopStep { from: from.parse().ok()?, samples })
+        let step = HopStep { from: from.parse().ok()?, samples, decided_at: decided_at.parse().ok()? };
+        ((1..=Hop::MAX_SAMPLES).contains(&samples) && step.decided_at <= step.from).then_some(step)
     }
 }
 
@@ -271,12 +285,25 @@ mod tests {
     }
 
     #[test]
-    fn a_step_reads_back_from_its_event_detail() {
-        let s = HopStep { from: 123_460, samples: 60 };
-        let detail = s.detail(RATE, "lengthened: 30 of the last 200 windows dropped or late");
-        assert_eq!(detail, "hop 60 samples from sample 123460 (30 ms): lengthened: 30 of the last 200 windows dropped or late");
+    fn a_step_starts_at_the_old_hop_s_boundary_and_reads_back_from_its_event_detail() {
+        // Decided before sample 1380 at a 100-sample hop: the old window in progress ends at
+        // 1399, so the new hop starts at 1400 (from 1380, a window at 1299 then one at 1439 is a
+        // 70 ms gap, over two 30 ms hops + 5 ms).
+        let s = HopStep::at(1380, 100, 60);
+        assert_eq!(s, HopStep { from: 1400, samples: 60, decided_at: 1380 });
+        assert_eq!(HopStep::at(1400, 100, 60).from, 1400, "on a boundary already");
+        let detail = s.detail(RATE, "shortened: no window dropped or late for 30 s");
+        assert_eq!(detail, "hop 60 samples from sample 1400 decided at sample 1380 (30 ms): shortened: no window dropped or late for 30 s");
         assert_eq!(HopStep::parse(&detail), Some(s));
-        for bad in ["hop 0 samples from sample 5 (0 ms)", "hop 60 samples", "model reloads: 1 swapped in", "hop 99999 samples from sample 5 (x)", "hop 60 samples from sample x"] {
+        for bad in [
+            "hop 0 samples from sample 5 decided at sample 5 (0 ms)",
+            "hop 60 samples",
+            "hop 60 samples from sample 5 (30 ms)",
+            "model reloads: 1 swapped in",
+            "hop 99999 samples from sample 5 decided at sample 5 (x)",
+            "hop 60 samples from sample x decided at sample 1",
+            "hop 60 samples from sample 5 decided at sample 9 (30 ms)",
+        ] {
             assert_eq!(HopStep::parse(bad), None, "{bad}");
         }
     }

@@ -360,6 +360,8 @@ pub struct Health {
     /// The first sample of the hop in force: 0 for the hop the daemon started with, else where
     /// the automatic hop last changed (windows ending there or later take it).
     pub hop_from: u64,
+    /// The first sample of the chunk after the decision of that change.
+    pub hop_decided_at: u64,
     /// How the last change went: 0 none, 1 lengthened, 2 shortened.
     pub hop_change: u32,
     /// The engine's median time per window over the span that decided it, us.
@@ -398,6 +400,7 @@ impl Health {
             control_refused: 0,
             hop: 0,
             hop_from: 0,
+            hop_decided_at: 0,
             hop_change: 0,
             hop_engine_us: 0.0,
             hop_missed: 0,

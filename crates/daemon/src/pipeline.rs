@@ -236,11 +236,13 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
             })?);
         }
         {
-            // "auto" goes on choosing while running, within what a set watchdog allows (two hops
-            // and 5 ms under it).
+            // "auto" goes on choosing while running, with two hops and 5 ms under the watchdog:
+            // a set one, or the automatic one's bound (a stalled pipeline must not leave the hand
+            // on a stale command for seconds); never below the hop chosen at start.
             let governor = hop_choice.chosen_from.map(|_| {
                 let rate = desc.sample_rate_hz;
-                let largest = if cfg.safety.watchdog_ms > 0.0 { ((cfg.safety.watchdog_ms - 5.0) / 2000.0 * rate).floor().max(0.0) as usize } else { hop::Hop::MAX_SAMPLES };
+                let watchdog_ms = if cfg.safety.watchdog_ms > 0.0 { cfg.safety.watchdog_ms } else { config::Config::AUTO_WATCHDOG_MAX_MS };
+                let largest = ((watchdog_ms - 5.0) / 2000.0 * rate).floor().max(0.0) as usize;
                 hop_adapt::HopGovernor::new(hop_choice.samples, rate, largest, Duration::ZERO, stage::deadlines::Totals::default())
             });
             let (instance, counters, trust, fault, layout, gate) = (cfg.ipc.instance.clone(), Arc::clone(&counters), Arc::clone(&trust), opts.fault, Arc::clone(&layout), Arc::clone(&gate));

@@ -50,9 +50,10 @@ fn as_recorded(session: &Session, cfg: &Config) -> Option<Config> {
     Some(out)
 }
 
-/// The hop a recording ran at: its configuration's, else the largest common divisor of its
-/// predictions' `window_seq + 1` (a window ends on a multiple of the hop; a `daemon record` file
-/// holds no configuration). `None` for a session with neither (one written for training).
+/// The hop a recording ran at (from its start, or before its first `hop` event): its
+/// configuration's, else the largest common divisor of its predictions' `window_seq + 1` (a
+/// window ends on a multiple of the hop; a `daemon record` file holds no configuration).
+/// `None` for a session with neither (one written for training).
 pub fn recorded_hop(session: &Session) -> Option<usize> {
     let configured = session.metadata.get("session").and_then(|m| m.get("config")).and_then(|t| Config::parse(t, "the recording's configuration").ok());
     if let Some(Hop::Samples(n)) = configured.map(|c| c.window.hop) {
@@ -64,9 +65,14 @@ pub fn recorded_hop(session: &Session) -> Option<usize> {
         }
         a
     };
+    // The hop the run started with: before its first change of the automatic hop, if any.
+    let until = hop_steps(session).first().map_or(u64::MAX, |s| s.from);
     let (mut g, mut n) = (0u64, 0usize);
     for (_, m) in &session.messages {
         if let SessionMessage::Prediction(p) = m {
+            if p.window_seq >= until {
+                continue;
+            }
             g = gcd(g, p.window_seq.saturating_add(1));
             n += 1;
         }
@@ -79,7 +85,7 @@ pub fn recorded_hop(session: &Session) -> Option<usize> {
 pub fn hop_steps(session: &Session) -> Vec<HopStep> {
     let mut steps: Vec<HopStep> =
         session.messages.iter().filter_map(|(_, m)| if let SessionMessage::Event(e) = m { (e.kind == HopStep::EVENT).then(|| HopStep::parse(&e.detail)).flatten() } else { None }).collect();
-    steps.sort_by_key(|s| s.from);
+    steps.sort_by_key(|s| s.decided_at); // stable: two decided before one chunk keep their order
     steps
 }
 
@@ -265,6 +271,27 @@ mod tests {
         }
         rec.finish().unwrap();
         p
+    }
+
+    #[test]
+    fn a_recorder_file_s_hop_is_its_start_hop_and_its_changes_are_its_hop_events() {
+        // A `daemon record` file (no configuration): 20 ms windows, then the automatic hop
+        // shortened to 10 ms at sample 4000. Its start hop is 40, not the 20 of all windows.
+        use emg_io::mcap_io::{EventMsg, PredictionMsg};
+        let p = tmp("hops.mcap");
+        let mut rec = Recorder::create(&p, Compression::Zstd).unwrap();
+        let ends = (1..=100u64).map(|k| 40 * k - 1).chain((201..=300u64).map(|k| 20 * k - 1));
+        for w in ends {
+            rec.prediction(&PredictionMsg { timestamp_ns: w * 500_000, window_seq: w, class: 0, probabilities: vec![1.0] }).unwrap();
+        }
+        let step = HopStep { from: 4000, samples: 20, decided_at: 3980 };
+        rec.event(&EventMsg { timestamp_ns: 2_000_000_000, kind: HopStep::EVENT.into(), detail: step.detail(2000.0, "shortened"), label: None }).unwrap();
+        rec.event(&EventMsg { timestamp_ns: 2_000_000_001, kind: "label".into(), detail: "hop 40 samples from sample 1 decided at sample 1 (not a hop event)".into(), label: Some(1) }).unwrap();
+        rec.finish().unwrap();
+        let session = read_session(&p).unwrap();
+        assert_eq!(hop_steps(&session), vec![step]);
+        assert_eq!(recorded_hop(&session), Some(40));
+        let _ = std::fs::remove_file(&p);
     }
 
     fn refusal(p: &std::path::Path) -> String {

@@ -536,8 +536,8 @@ fn the_default_hop_is_chosen_at_start_said_first_recorded_and_replayed_and_a_set
 #[test]
 fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_and_replay_follows() {
     // The engine gets 60 ms slower a window for 7 s, as on a host that other programs take
-    // over: under "auto" the hop goes to one that holds (3 x the engine's time or more) within a
-    // span, the recording holds the change, and replay makes it at the same sample.
+    // over: under "auto" the hop lengthens within a span (to 3 x the engine's time, within the
+    // watchdog's bound), the recording holds the change, and replay makes it at the same sample.
     let _g = serial();
     let mut c = cfg("autohop");
     c.window.hop = emg_daemon::config::Hop::Auto;
@@ -548,10 +548,11 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     assert!(r.hop_changes >= 1 && r.hop_last.as_deref().is_some_and(|l| l.contains("lengthened")), "{:?} {:?}", r.hop_changes, r.hop_last);
     let session = emg_io::mcap_io::read_session(&rec).unwrap();
     let steps = replay::hop_steps(&session);
-    println!("hop steps {steps:?}; {} late, {} dropped of {} windows; {:?}", r.late_commands, r.dropped_windows, r.predictions, r.hop_last);
     assert_eq!(steps.len() as u64, r.hop_changes, "{steps:?}");
     let first = steps[0];
-    assert!(steps.iter().any(|s| s.samples >= 360), "3 x (60 ms + the engine) at 2 kHz: {steps:?}");
+    // 3 x (60 ms + the engine) would be over 180 ms; the automatic watchdog's bound (250 ms:
+    // two hops and 5 ms under it) stops it at 120 ms.
+    assert_eq!(steps.iter().map(|s| s.samples).max(), Some(240), "{steps:?}");
     // The windows classified from the change on (to the next one) are on the new grid.
     let until = steps.get(1).map_or(u64::MAX, |s| s.from);
     let after: Vec<u64> =

@@ -268,7 +268,7 @@ impl<'a> Seen<'a> {
                     windows: h.hop_windows,
                     engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
                 };
-                let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize };
+                let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize, decided_at: h.hop_decided_at };
                 let detail = step.detail(1e9 / self.frame_ns, &d.why());
                 self.hop_line = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
                 rep.hop_changes += 1;

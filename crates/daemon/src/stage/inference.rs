@@ -51,7 +51,7 @@ pub fn inference_stage<S: Service>(
     // A window's command is due before the next window is: one hop after its last sample.
     let mut hop_ns = (clf.hop() as f64 * frame_ns) as u64;
     // The hop in force for `health`: samples, first sample, the decision that made it.
-    let mut hop_now = (clf.hop(), 0u64, None::<crate::hop_adapt::Decided>);
+    let mut hop_now = (clf.hop(), HopStep { from: 0, samples: clf.hop(), decided_at: 0 }, None::<crate::hop_adapt::Decided>);
     // The first sample after the last chunk fed: where a new hop starts.
     let mut next_seq = 0u64;
     let c = clf.channels();
@@ -60,7 +60,7 @@ pub fn inference_stage<S: Service>(
     let start = now_ns();
     let mut ledger = MinuteLedger::default();
     let mut last_metrics = start;
-    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>, hop_now: (usize, u64, Option<crate::hop_adapt::Decided>)| {
+    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>, hop_now: (usize, HopStep, Option<crate::hop_adapt::Decided>)| {
         let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
         h.windows = counters.windows.load(Ordering::Relaxed);
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
@@ -76,7 +76,7 @@ pub fn inference_stage<S: Service>(
         if let Some(m) = minute {
             (h.minute, h.minute_windows, h.minute_dropped, h.minute_late) = (m.index, m.counts.windows, m.counts.dropped, m.counts.late);
         }
-        (h.hop, h.hop_from) = (hop_now.0 as u32, hop_now.1);
+        (h.hop, h.hop_from, h.hop_decided_at) = (hop_now.0 as u32, hop_now.1.from, hop_now.1.decided_at);
         if let Some(d) = hop_now.2 {
             (h.hop_change, h.hop_engine_us, h.hop_missed, h.hop_windows) = (d.change.code(), d.engine.as_secs_f64() as f32 * 1e6, d.missed, d.windows);
         }
@@ -94,10 +94,11 @@ pub fn inference_stage<S: Service>(
             send(&health, metrics(fault_active, minute, hop_now))?;
         }
         if let Some(d) = governor.as_mut().and_then(|g| g.update(Duration::from_nanos(t - start), counters.totals())) {
-            clf.set_hop_from(HopStep { from: next_seq, samples: d.samples });
+            let step = HopStep::at(next_seq, hop_now.0, d.samples);
+            clf.set_hop_from(step);
             hop_ns = (d.samples as f64 * frame_ns) as u64;
             counters.hop_ns.store(hop_ns, Ordering::Relaxed);
-            hop_now = (d.samples, next_seq, Some(d));
+            hop_now = (d.samples, step, Some(d));
             send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(t - start), counters.totals()), hop_now))?;
         }
         // One chunk at a time, each due window classified as soon as its chunk is in: a chunk
