@@ -60,8 +60,6 @@ pub(super) struct Seen<'a> {
     next_seq: Option<u64>,
     /// The inference stage's hop in force (samples, first sample), once it has said it.
     pub(super) hop: Option<(u32, u64)>,
-    /// The last change of the automatic hop, said (for the view).
-    pub(super) hop_line: Option<String>,
 }
 
 impl<'a> Seen<'a> {
@@ -85,7 +83,6 @@ impl<'a> Seen<'a> {
             recorded_reloads: None,
             next_seq: None,
             hop: None,
-            hop_line: None,
         }
     }
 
@@ -270,12 +267,9 @@ impl<'a> Seen<'a> {
                 };
                 let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize, decided_at: h.hop_decided_at };
                 let detail = step.detail(1e9 / self.frame_ns, &d.why());
-                self.hop_line = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
                 rep.hop_changes += 1;
-                rep.hop_last.clone_from(&self.hop_line);
-                if rec.is_some() {
-                    self.event(rec, h.time_ns, crate::hop_adapt::HopStep::EVENT, detail)?;
-                }
+                rep.hop_last = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
+                self.event(rec, h.time_ns, crate::hop_adapt::HopStep::EVENT, detail)?;
             }
             self.hop = Some((h.hop, h.hop_from));
         }

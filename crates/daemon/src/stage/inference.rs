@@ -20,8 +20,9 @@ use crate::topic::{HealthReports, Predictions, Raw};
 /// fault that kept it from being classified); metrics on `health` once a second. Only chunks of
 /// this daemon's source stage are read ([`Trust`]); a malformed one is counted and handled as a
 /// gap. An injected [`FaultKind::StageStall`] freezes this stage once. With `governor` (the
-/// automatic hop) the hop follows what the machine holds ([`HopGovernor`]): each change is
-/// made at the next chunk's first sample and said on `health` at once.
+/// automatic hop) the hop follows what the machine holds ([`HopGovernor`], judged with the
+/// once-a-second metrics): each change starts at the end of the old hop's window in progress
+/// ([`HopStep::at`]) and is said in that second's `health`.
 #[allow(clippy::too_many_arguments)]
 pub fn inference_stage<S: Service>(
     instance: &str,
@@ -50,8 +51,8 @@ pub fn inference_stage<S: Service>(
     let frame_ns = 1e9 / rate;
     // A window's command is due before the next window is: one hop after its last sample.
     let mut hop_ns = (clf.hop() as f64 * frame_ns) as u64;
-    // The hop in force for `health`: samples, first sample, the decision that made it.
-    let mut hop_now = (clf.hop(), HopStep { from: 0, samples: clf.hop(), decided_at: 0 }, None::<crate::hop_adapt::Decided>);
+    // The hop in force for `health`, and the decision that made it.
+    let mut hop_now = (HopStep { from: 0, samples: clf.hop(), decided_at: 0 }, None::<crate::hop_adapt::Decided>);
     // The first sample after the last chunk fed: where a new hop starts.
     let mut next_seq = 0u64;
     let c = clf.channels();
@@ -60,7 +61,7 @@ pub fn inference_stage<S: Service>(
     let start = now_ns();
     let mut ledger = MinuteLedger::default();
     let mut last_metrics = start;
-    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>, hop_now: (usize, HopStep, Option<crate::hop_adapt::Decided>)| {
+    let metrics = |fault_active: Option<(FaultKind, usize)>, minute: Option<Minute>, hop_now: (HopStep, Option<crate::hop_adapt::Decided>)| {
         let mut h = Health::event(Stage::Inference, fault_active.map_or(FaultKind::None, |f| f.0), fault_active.map_or(-1, |f| f.1 as i32), None);
         h.windows = counters.windows.load(Ordering::Relaxed);
         h.dropped_windows = counters.dropped_windows.load(Ordering::Relaxed);
@@ -76,8 +77,8 @@ pub fn inference_stage<S: Service>(
         if let Some(m) = minute {
             (h.minute, h.minute_windows, h.minute_dropped, h.minute_late) = (m.index, m.counts.windows, m.counts.dropped, m.counts.late);
         }
-        (h.hop, h.hop_from, h.hop_decided_at) = (hop_now.0 as u32, hop_now.1.from, hop_now.1.decided_at);
-        if let Some(d) = hop_now.2 {
+        (h.hop, h.hop_from, h.hop_decided_at) = (hop_now.0.samples as u32, hop_now.0.from, hop_now.0.decided_at);
+        if let Some(d) = hop_now.1 {
             (h.hop_change, h.hop_engine_us, h.hop_missed, h.hop_windows) = (d.change.code(), d.engine.as_secs_f64() as f32 * 1e6, d.missed, d.windows);
         }
         h
@@ -90,16 +91,16 @@ pub fn inference_stage<S: Service>(
         let t = now_ns();
         if t - last_metrics >= 1_000_000_000 {
             last_metrics = t;
-            let minute = ledger.update(Duration::from_nanos(t - start), counters.totals());
-            send(&health, metrics(fault_active, minute, hop_now))?;
-        }
-        if let Some(d) = governor.as_mut().and_then(|g| g.update(Duration::from_nanos(t - start), counters.totals())) {
-            let step = HopStep::at(next_seq, hop_now.0, d.samples);
-            clf.set_hop_from(step);
-            hop_ns = (d.samples as f64 * frame_ns) as u64;
-            counters.hop_ns.store(hop_ns, Ordering::Relaxed);
-            hop_now = (d.samples, step, Some(d));
-            send(&health, metrics(fault_active, ledger.update(Duration::from_nanos(t - start), counters.totals()), hop_now))?;
+            let (now, totals) = (Duration::from_nanos(t - start), counters.totals());
+            // The automatic hop is judged here, once a second, and a change said in this report.
+            if let Some(d) = governor.as_mut().and_then(|g| g.update(now, totals)) {
+                let step = HopStep::at(next_seq, hop_now.0.samples, d.samples);
+                clf.set_hop_from(step);
+                hop_ns = (d.samples as f64 * frame_ns) as u64;
+                counters.hop_ns.store(hop_ns, Ordering::Relaxed);
+                hop_now = (step, Some(d));
+            }
+            send(&health, metrics(fault_active, ledger.update(now, totals), hop_now))?;
         }
         // One chunk at a time, each due window classified as soon as its chunk is in: a chunk
         // that came late behind another (a source that woke late) costs no window.
