@@ -203,10 +203,10 @@ def main():
     for th in args.threads:
         ort_row = run_json(pinned(th) + [sys.executable, __file__, "--worker", "ort", "--model", str(onnx_path), "--batch", str(args.batch)] + common + [str(th)])
         # Every emg-cnn path this machine runs: f32 on faer and AVX-512, bf16 on AMX, on
-        # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs), int8 on AVX512_VNNI. A path the
+        # AVX512_BF16 and on AVX-512F (bf16 weights, f32 FMAs), int8 on AVX512_VNNI and on AVX2. A path the
         # CPU lacks is refused by the example: skipped.
         group = []
-        for kernel, precision in [("faer", "f32"), ("avx2", "f32"), ("avx2", "bf16"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16"), ("avx512vnni", "int8")]:
+        for kernel, precision in [("faer", "f32"), ("avx2", "f32"), ("avx2", "bf16"), ("avx512", "f32"), ("amx", "bf16"), ("avx512", "bf16"), ("avx512bf16", "bf16"), ("avx512vnni", "int8"), ("avx2int8", "int8")]:
             cmd = pinned(th) + [str(exe), "--model", str(ours), "--batch", str(args.batch), "--kernel", kernel, "--precision", precision]
             try:
                 row = run_json(cmd + common + [str(th)])

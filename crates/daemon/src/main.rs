@@ -57,7 +57,7 @@ struct Cli {
     /// Engine threads: auto (one on AMX, two elsewhere) or a count.
     #[arg(long)]
     threads: Option<emg_daemon::config::Threads>,
-    /// Engine precision: auto (bf16 where the CPU has AVX-512: AMX, AVX512_BF16 or bf16 weights on AVX-512F), f32, bf16 or int8 (AVX512_VNNI: u8 x int8 on the layers the FMA rate bounds).
+    /// Engine precision: auto (bf16 where the CPU has AVX-512: AMX, AVX512_BF16 or bf16 weights on AVX-512F), f32, bf16 or int8 (AVX512_VNNI, else AVX2: u8 x int8 on the layers the FMA rate bounds).
     #[arg(long, global = true)]
     precision: Option<String>,
     /// Stop after this many seconds.

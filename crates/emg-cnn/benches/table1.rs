@@ -166,6 +166,8 @@ mod roofline {
         amx: Option<f64>,
         /// AVX512_VNNI `vpdpbusd`, G int8 operations/s (two per multiply-add), if present.
         dpbusd: Option<f64>,
+        /// AVX2 `vpmaddwd` + `vpaddd` (the AVX2 int8 kernel's pair), G operations/s, if present.
+        maddwd: Option<f64>,
         /// Single-core read bandwidth from memory, GB/s.
         read_gbs: f64,
     }
@@ -180,23 +182,25 @@ mod roofline {
                 // The engine asked Linux for the tile state when its AMX session was built.
                 let amx = Kernel::AmxBf16.is_supported().then(|| best(|| unsafe { x86::amx() }));
                 let dpbusd = Kernel::Avx512Vnni.is_supported().then(|| best(|| unsafe { x86::dpbusd() }));
-                Peaks { fma, fma256, dpbf16, amx, dpbusd, read_gbs: read_bandwidth() }
+                let maddwd = Kernel::Avx2Int8.is_supported().then(|| best(|| unsafe { x86::maddwd() }));
+                Peaks { fma, fma256, dpbf16, amx, dpbusd, maddwd, read_gbs: read_bandwidth() }
             }
             #[cfg(not(target_arch = "x86_64"))]
             {
-                Peaks { fma: None, fma256: None, dpbf16: None, amx: None, dpbusd: None, read_gbs: read_bandwidth() }
+                Peaks { fma: None, fma256: None, dpbf16: None, amx: None, dpbusd: None, maddwd: None, read_gbs: read_bandwidth() }
             }
         }
 
         pub fn describe(&self) -> String {
             let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
             format!(
-                "measured peaks on one core: f32 FMA {} GFLOP/s (AVX-512), {} GFLOP/s (AVX2), vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s, vpdpbusd {} GOP/s (from registers); read from memory {:.1} GB/s",
+                "measured peaks on one core: f32 FMA {} GFLOP/s (AVX-512), {} GFLOP/s (AVX2), vdpbf16ps {} GFLOP/s, AMX tdpbf16ps {} GFLOP/s, vpdpbusd {} GOP/s, vpmaddwd + vpaddd {} GOP/s (from registers); read from memory {:.1} GB/s",
                 f(self.fma),
                 f(self.fma256),
                 f(self.dpbf16),
                 f(self.amx),
                 f(self.dpbusd),
+                f(self.maddwd),
                 self.read_gbs
             )
         }
@@ -211,6 +215,8 @@ mod roofline {
                 (Kernel::Avx512Vnni, _) if int8 => (self.dpbusd?, 1.0),
                 // The int8 precision's other layers: the AVX-512F kernel with bf16 weights.
                 (Kernel::Avx512Vnni, _) => (self.fma?, 2.0),
+                (Kernel::Avx2Int8, _) if int8 => (self.maddwd?, 1.0),
+                (Kernel::Avx2Int8, _) => (self.fma256?, 2.0),
                 (Kernel::Avx512F32, p) => (self.fma?, if p == Precision::F32 { 4.0 } else { 2.0 }),
                 (Kernel::Avx2F32, p) => (self.fma256?, if p == Precision::F32 { 4.0 } else { 2.0 }),
                 _ => return None,
@@ -311,6 +317,44 @@ mod roofline {
             let s = c.iter().fold(_mm512_setzero_si512(), |s, v| _mm512_add_epi32(s, *v));
             std::hint::black_box(_mm512_reduce_add_epi32(s));
             (N / 4 * 24 * 128) as f64 / t.elapsed().as_secs_f64() / 1e9
+        }
+
+        /// G int8 operations/s of `vpmaddwd` (16 multiply-adds) each followed by its `vpaddd`
+        /// into one of 12 accumulators, from registers: the AVX2 int8 kernel's inner pair (in
+        /// `asm!`, so that the compiler cannot fold the identical products).
+        #[target_feature(enable = "avx2")]
+        pub unsafe fn maddwd() -> f64 {
+            let (a, b) = (_mm256_set1_epi32(0x0001_0002), _mm256_set1_epi32(0x0003_0004));
+            let mut c = [_mm256_setzero_si256(); 12];
+            let t = Instant::now();
+            // SAFETY: register-only arithmetic; AVX2 is enabled for this function.
+            unsafe {
+                asm!(
+                    "2:",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c0}, {c0}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c1}, {c1}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c2}, {c2}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c3}, {c3}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c4}, {c4}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c5}, {c5}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c6}, {c6}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c7}, {c7}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c8}, {c8}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c9}, {c9}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c10}, {c10}, {t}",
+                    "vpmaddwd {t}, {a}, {b}", "vpaddd {c11}, {c11}, {t}",
+                    "dec {n}",
+                    "jnz 2b",
+                    n = inout(reg) N => _,
+                    a = in(ymm_reg) a, b = in(ymm_reg) b, t = out(ymm_reg) _,
+                    c0 = inout(ymm_reg) c[0], c1 = inout(ymm_reg) c[1], c2 = inout(ymm_reg) c[2], c3 = inout(ymm_reg) c[3],
+                    c4 = inout(ymm_reg) c[4], c5 = inout(ymm_reg) c[5], c6 = inout(ymm_reg) c[6], c7 = inout(ymm_reg) c[7],
+                    c8 = inout(ymm_reg) c[8], c9 = inout(ymm_reg) c[9], c10 = inout(ymm_reg) c[10], c11 = inout(ymm_reg) c[11],
+                    options(nomem, nostack),
+                );
+            }
+            std::hint::black_box(c);
+            (N * 12 * 32) as f64 / t.elapsed().as_secs_f64() / 1e9
         }
 
         #[repr(C, align(64))]

@@ -1,7 +1,7 @@
 //! Times Table I (or a given model file) per window, for `bench/peers`.
 //!
 //! `cargo run --release -p emg-cnn --example bench_window -- [--model FILE] [--threads N]
-//!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx2|avx512|avx512bf16|amx|avx512vnni] [--precision f32|bf16|int8|auto]
+//!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx2|avx512|avx512bf16|amx|avx512vnni|avx2int8] [--precision f32|bf16|int8|auto]
 //!  [--idle-ms MS]`
 //!
 //! `--idle-ms` sleeps that long between windows (not timed), as the daemon's engine thread does

@@ -95,10 +95,11 @@
 //! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
 //! | [`Kernel::Avx512Vnni`] | int8 | AVX-512F + AVX512_VNNI | int8 weights in 4-deep K quads, `vpdpbusd` into 14 x 32 i32 register tiles on the quantized layers; the AVX-512F kernel with bf16 weights on the others |
+//! | [`Kernel::Avx2Int8`] | int8 | AVX2 + FMA | the same int8 quads widened to i16, `vpmaddwd` on u16 levels into 6 x 8 i32 register tiles (K blocks of 512); the AVX2 kernel with bf16 weights on the others: the same bits as `Avx512Vnni` |
 //!
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
-//! where present, else AVX2 + FMA, else faer, and `avx512vnni` for int8;
-//! `EMG_CNN_KERNEL=faer|avx2|avx512|avx512bf16|amx|avx512vnni|auto` ([`KERNEL_ENV`])
+//! where present, else AVX2 + FMA, else faer, and for int8 `avx512vnni`, else `avx2int8`;
+//! `EMG_CNN_KERNEL=faer|avx2|avx512|avx512bf16|amx|avx512vnni|avx2int8|auto` ([`KERNEL_ENV`])
 //! steers `Auto` to another kernel that runs here at the session's precision.
 //! [`Precision::Auto`] is bf16 where an AVX-512 kernel runs (AMX, AVX512_BF16, or the AVX-512F
 //! kernel with bf16 weights: 18 % faster than f32 on an AVX-512F Xeon without either), f32 on
@@ -137,7 +138,8 @@
 //! is the bf16 one below with, on a quantized layer, an input error of `a / 2` (variance
 //! `a^2 / 12`, `a` the window's scale) in place of bf16 rounding and a weight error of `s / 2`
 //! (variance `s^2 / 12`, `s` the filter's scale); `tests/numerics.rs` checks it on Table I and on
-//! odd shapes, and `src/kernels/vnni.rs` checks the kernel against the exact integer product.
+//! odd shapes, and `src/kernels/vnni.rs` and `avx2int8.rs` check the kernels against the exact
+//! integer product (and `tests/numerics.rs` the two kernels against each other: the same bits).
 //!
 //! ### bf16 error bound
 //!

@@ -16,12 +16,13 @@ pub enum Precision {
     Bf16,
     /// With [`Kernel::Auto`]: `Bf16` where an AVX-512 kernel runs (AMX, AVX512_BF16, or AVX-512F
     /// with bf16 weights), `F32` on AVX2 and faer. With a kernel named explicitly: `Bf16` on the bf16-only
-    /// kernels, `Int8` on [`Kernel::Avx512Vnni`], else `F32`.
+    /// kernels, `Int8` on the int8 kernels, else `F32`.
     Auto,
     /// u8 activations x int8 weights summed exactly in i32 on the convolutions where the f32
     /// FMA rate bounds the layer (ReLU input, at least 32 output rows: Table I's conv2), `Bf16`
-    /// on the others; the [`Kernel::Avx512Vnni`] kernel only (AVX512_VNNI). Never chosen by
-    /// `Auto`: opt in where a CPU without AMX needs the speed (the crate docs give the error).
+    /// on the others; on [`Kernel::Avx512Vnni`] (AVX512_VNNI) or, without it, [`Kernel::Avx2Int8`]
+    /// (AVX2 + FMA; the same bits). Never chosen by `Auto`: opt in where a CPU without AMX needs
+    /// the speed (the crate docs give the error).
     /// A session also holds a u8 copy of each quantized layer's input (one byte per value, Table
     /// I: about 67 KB per window), which [`crate::Footprint`] does not count.
     Int8,
@@ -43,7 +44,7 @@ impl std::str::FromStr for Precision {
 /// Which implementation computes the convolutions.
 ///
 /// `Auto` picks the fastest one this CPU runs for the precision, unless the environment
-/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx512|avx512bf16|amx|avx512vnni|auto`) names another one that runs
+/// variable [`KERNEL_ENV`] (`EMG_CNN_KERNEL=faer|avx2|avx512|avx512bf16|amx|avx512vnni|avx2int8|auto`) names another one that runs
 /// here at that precision. An explicit kernel is used as is ([`Session::try_new`] refuses one
 /// the CPU cannot run; [`Session::new`] falls back to `Auto`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -71,9 +72,13 @@ pub enum Kernel {
     /// AVX512_VNNI `vpdpbusd` on the layers [`Precision::Int8`] quantizes, the AVX-512F kernel
     /// with bf16 weights on the others; int8 only.
     Avx512Vnni,
+    /// AVX2 `vpmaddwd` on the layers [`Precision::Int8`] quantizes (the same quantization, packed
+    /// weights and i32 sums as `Avx512Vnni`, so the same bits), the AVX2 + FMA kernel with bf16
+    /// weights on the others; int8 only, for CPUs without AVX512_VNNI.
+    Avx2Int8,
 }
 
-/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni` or `auto`.
+/// The environment variable that steers [`Kernel::Auto`]: `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni`, `avx2int8` or `auto`.
 pub const KERNEL_ENV: &str = "EMG_CNN_KERNEL";
 
 impl std::str::FromStr for Kernel {
@@ -87,7 +92,8 @@ impl std::str::FromStr for Kernel {
             "avx512bf16" | "avx512-bf16" => Ok(Kernel::Avx512Bf16),
             "amx" | "amxbf16" | "amx-bf16" => Ok(Kernel::AmxBf16),
             "avx512vnni" | "avx512-vnni" | "vnni" => Ok(Kernel::Avx512Vnni),
-            _ => Err(format!("unknown kernel {s:?}: expected faer, avx2, avx512, avx512bf16, amx, avx512vnni or auto")),
+            "avx2int8" | "avx2-int8" => Ok(Kernel::Avx2Int8),
+            _ => Err(format!("unknown kernel {s:?}: expected faer, avx2, avx512, avx512bf16, amx, avx512vnni, avx2int8 or auto")),
         }
     }
 }
@@ -102,6 +108,7 @@ impl std::fmt::Display for Kernel {
             Kernel::Avx512Bf16 => "avx512bf16",
             Kernel::AmxBf16 => "amx",
             Kernel::Avx512Vnni => "avx512vnni",
+            Kernel::Avx2Int8 => "avx2int8",
         })
     }
 }
@@ -116,19 +123,21 @@ impl Kernel {
             Kernel::Avx512Bf16 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512bf16(),
             Kernel::AmxBf16 => cfg!(target_arch = "x86_64") && crate::cpu::amx_usable(),
             Kernel::Avx512Vnni => cfg!(target_arch = "x86_64") && crate::cpu::has_avx512vnni(),
+            Kernel::Avx2Int8 => cfg!(target_arch = "x86_64") && crate::cpu::has_avx2_fma(),
         }
     }
 
     /// The kernels this machine runs (not `Auto`), portable first.
     pub fn available() -> Vec<Kernel> {
-        [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni].into_iter().filter(|k| k.is_supported()).collect()
+        [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16, Kernel::Avx512Vnni, Kernel::Avx2Int8].into_iter().filter(|k| k.is_supported()).collect()
     }
 
     /// Whether the kernel computes at `precision` (`Auto` resolved): the AMX and AVX512_BF16
-    /// kernels compute bf16 only, `Avx512Vnni` int8 only, faer and the AVX-512F kernel f32 and bf16.
+    /// kernels compute bf16 only, `Avx512Vnni` and `Avx2Int8` int8 only, faer and the AVX-512F
+    /// and AVX2 kernels f32 and bf16.
     pub fn computes(self, precision: Precision) -> bool {
         match self {
-            Kernel::Avx512Vnni => precision == Precision::Int8,
+            Kernel::Avx512Vnni | Kernel::Avx2Int8 => precision == Precision::Int8,
             _ if precision == Precision::Int8 => false,
             Kernel::AmxBf16 | Kernel::Avx512Bf16 => precision != Precision::F32,
             _ => true,
@@ -138,8 +147,12 @@ impl Kernel {
     /// The fastest kernel here for a resolved precision.
     fn fastest(precision: Precision) -> Kernel {
         if precision == Precision::Int8 {
-            // The one int8 kernel (`resolve` refuses int8 where it does not run).
-            Kernel::Avx512Vnni
+            // `resolve` refuses int8 where neither runs.
+            if Kernel::Avx512Vnni.is_supported() {
+                Kernel::Avx512Vnni
+            } else {
+                Kernel::Avx2Int8
+            }
         } else if precision == Precision::Bf16 && Kernel::AmxBf16.is_supported() {
             Kernel::AmxBf16
         } else if Kernel::Avx512F32.is_supported() {
@@ -188,14 +201,14 @@ impl SessionConfig {
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
-                if precision == Precision::Int8 && !Kernel::Avx512Vnni.is_supported() {
-                    return Err(err("int8 needs AVX512_VNNI (the avx512vnni kernel), which this CPU lacks"));
+                if precision == Precision::Int8 && !Kernel::Avx2Int8.is_supported() {
+                    return Err(err("int8 needs AVX512_VNNI (the avx512vnni kernel) or AVX2 + FMA (avx2int8), which this CPU lacks"));
                 }
                 let wanted = match std::env::var(KERNEL_ENV) {
                     Ok(v) => v.parse::<Kernel>().map_err(|_| SessionError::Kernel {
                         kernel: self.kernel,
                         precision: self.precision,
-                        reason: "EMG_CNN_KERNEL is not one of faer, avx2, avx512, avx512bf16, amx, avx512vnni, auto",
+                        reason: "EMG_CNN_KERNEL is not one of faer, avx2, avx512, avx512bf16, amx, avx512vnni, avx2int8, auto",
                     })?,
                     Err(_) => Kernel::Auto,
                 };
@@ -207,15 +220,15 @@ impl SessionConfig {
                     return Err(err("this CPU (or OS) does not run it"));
                 }
                 let precision = match self.precision {
-                    Precision::Auto if k == Kernel::Avx512Vnni => Precision::Int8,
+                    Precision::Auto if matches!(k, Kernel::Avx512Vnni | Kernel::Avx2Int8) => Precision::Int8,
                     Precision::Auto if !k.computes(Precision::F32) => Precision::Bf16,
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
                 if !k.computes(precision) {
                     return Err(err(match k {
-                        Kernel::Avx512Vnni => "this kernel computes int8 only",
-                        _ if precision == Precision::Int8 => "int8 runs on the avx512vnni kernel only",
+                        Kernel::Avx512Vnni | Kernel::Avx2Int8 => "this kernel computes int8 only",
+                        _ if precision == Precision::Int8 => "int8 runs on the avx512vnni and avx2int8 kernels only",
                         _ => "this kernel computes bf16 only",
                     }));
                 }

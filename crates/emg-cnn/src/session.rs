@@ -6,8 +6,6 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::error::{RunError, SessionError};
-#[cfg(target_arch = "x86_64")]
-#[cfg(target_arch = "x86_64")]
 use crate::kernels::faer::ConvJob;
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::job::{ConvFn, Job};
@@ -38,6 +36,10 @@ enum Exec {
     /// `vpdpbusd` on the int8 layers, `Avx512` with bf16 weights on the others.
     #[cfg(target_arch = "x86_64")]
     Vnni,
+    /// `vpmaddwd` on the int8 layers (the same bits as `Vnni`), `Avx2` with bf16 weights on the
+    /// others.
+    #[cfg(target_arch = "x86_64")]
+    Avx2Int8,
 }
 
 /// Owns every buffer a forward pass needs; once built, [`Session::run`] allocates nothing.
@@ -60,7 +62,8 @@ pub struct Session {
     /// f32 activations; empty for the slots the AMX kernel keeps in bf16.
     bufs: Vec<Vec<f32>>,
     /// AMX: the bf16 inputs of every convolution (window stride `window_stride + SLACK`);
-    /// empty otherwise.
+    /// AVX2 int8: the u16 levels of the int8 layers' inputs (window stride `window_stride +
+    /// vnni::SLACK`); empty otherwise.
     bufs16: Vec<Vec<u16>>,
     /// Int8: the u8 inputs of the int8 layers (window stride `window_stride + vnni::SLACK`),
     /// beside their f32 inputs; empty for every other slot, and for every other precision.
@@ -168,6 +171,12 @@ impl Session {
                 model.packed_i8().ok_or_else(packing)?;
                 Exec::Vnni
             }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Int8 => {
+                model.packed_f32(true).ok_or_else(packing)?;
+                model.packed_i8().ok_or_else(packing)?;
+                Exec::Avx2Int8
+            }
             _ => {
                 if bf16 {
                     model.rounded_weights().ok_or_else(packing)?;
@@ -212,17 +221,20 @@ impl Session {
         #[cfg_attr(not(target_arch = "x86_64"), allow(unused_mut))]
         let mut scales = Vec::new();
         #[cfg(target_arch = "x86_64")]
-        if exec == Exec::Vnni {
+        if matches!(exec, Exec::Vnni | Exec::Avx2Int8) {
             let int8 = model.packed_i8().ok_or_else(packing)?;
             for (i, s) in slots.iter().enumerate() {
                 let quantized = matches!(steps.get(i), Some(Step::Conv { layer }) if int8[*layer].is_some());
-                if quantized {
-                    let n = (s.window_stride + crate::kernels::vnni::SLACK).checked_mul(config.max_batch);
+                let n = (s.window_stride + crate::kernels::vnni::SLACK).checked_mul(config.max_batch);
+                if quantized && exec == Exec::Vnni {
                     let mut v = Vec::new();
                     n.and_then(|n| v.try_reserve_exact(n).ok().map(|_| v.resize(n, 0u8))).ok_or_else(|| alloc_err(n, 1))?;
                     bufs8.push(v);
                 } else {
                     bufs8.push(Vec::new());
+                }
+                if quantized && exec == Exec::Avx2Int8 {
+                    bufs16[i] = n.and_then(try_zeroed16).ok_or_else(|| alloc_err(n, 2))?;
                 }
             }
             scales.try_reserve_exact(config.max_batch).map_err(|_| alloc_err(Some(config.max_batch), 4))?;
@@ -250,7 +262,7 @@ impl Session {
     /// [`Precision::Int8`] quantizes (Table I: `[1]`, conv2), empty at every other precision.
     pub fn int8_layers(&self) -> Vec<usize> {
         #[cfg(target_arch = "x86_64")]
-        if self.exec == Exec::Vnni {
+        if matches!(self.exec, Exec::Vnni | Exec::Avx2Int8) {
             if let Some(packed) = self.model.packed_i8() {
                 return packed.iter().enumerate().filter(|(_, p)| p.is_some()).map(|(i, _)| i).collect();
             }
@@ -378,9 +390,9 @@ impl Session {
                             }
                         }
                         #[cfg(target_arch = "x86_64")]
-                        Exec::Avx512 | Exec::Avx2 | Exec::Vnni => {
+                        Exec::Avx512 | Exec::Avx2 | Exec::Vnni | Exec::Avx2Int8 => {
                             let int8 = |l: usize| {
-                                if self.exec == Exec::Vnni {
+                                if matches!(self.exec, Exec::Vnni | Exec::Avx2Int8) {
                                     model.packed_i8().and_then(|v| v[l].as_ref())
                                 } else {
                                     None
@@ -393,28 +405,17 @@ impl Session {
                             // Outputs that the next layer quantizes are not rounded to bf16 first.
                             let round = self.bf16 && next_conv && !next_int8;
                             if let Some(w) = int8(layer) {
-                                let ws = src_slot.window_stride;
-                                let ws8 = ws + crate::kernels::vnni::SLACK;
-                                let q = &mut self.bufs8[si];
-                                for b in 0..batch {
-                                    // SAFETY: this kernel runs only where AVX512_VNNI (and so
-                                    // AVX-512F) is present.
-                                    self.scales[b] = unsafe { crate::kernels::vnni::quantize(&src[b * ws..(b + 1) * ws], &mut q[b * ws8..b * ws8 + ws]) };
+                                let layer = Int8Layer { conv: c, weight: w, bias: &p.bias, src, src_stride: src_slot.window_stride, dst: dst.as_mut_ptr(), dst_len: dst.len(), dst_slot, batch, round };
+                                let scales = &mut self.scales[..batch];
+                                // SAFETY: each kernel runs only where its CPU features are
+                                // present (AVX512_VNNI with AVX-512F; AVX2 with FMA).
+                                unsafe {
+                                    if self.exec == Exec::Vnni {
+                                        layer.run(&self.pool, &mut self.bufs8[si], scales, crate::kernels::vnni::quantize, crate::kernels::vnni::conv);
+                                    } else {
+                                        layer.run(&self.pool, &mut self.bufs16[si], scales, crate::kernels::avx2int8::quantize, crate::kernels::avx2int8::conv);
+                                    }
                                 }
-                                let job = Job {
-                                    conv: c,
-                                    kernel: crate::kernels::vnni::conv,
-                                    weight: w,
-                                    bias: &p.bias,
-                                    src: &self.bufs8[si],
-                                    row_k: (c.kernel * c.in_channels).div_ceil(4) * 4,
-                                    bounds: Bounds { src_stride: ws8, src_len: self.bufs8[si].len(), dst_stride: dst_slot.window_stride, dst_offset: dst_slot.offset, dst_len: dst.len() },
-                                    dst: dst.as_mut_ptr(),
-                                    batch,
-                                    round,
-                                    scales: Some(&self.scales[..batch]),
-                                };
-                                run_parts(&self.pool, w.blocks(), &|u0, u1| job.run(u0, u1));
                                 if let (Some(t), Some(t0)) = (times.as_deref_mut(), t0) {
                                     t[si] = t0.elapsed();
                                 }
@@ -422,7 +423,7 @@ impl Session {
                             }
                             let Some(Some(w)) = model.packed_f32(self.bf16).map(|v| &v[layer]) else { unreachable!() };
                             // The AVX2 + FMA micro-kernel runs on the same panels.
-                            let kernel: ConvFn<_, f32, *mut f32> = if self.exec == Exec::Avx2 { crate::kernels::avx2::conv } else { crate::kernels::avx512::conv };
+                            let kernel: ConvFn<_, f32, *mut f32> = if matches!(self.exec, Exec::Avx2 | Exec::Avx2Int8) { crate::kernels::avx2::conv } else { crate::kernels::avx512::conv };
                             let job = Job {
                                 conv: c,
                                 kernel,
@@ -491,5 +492,61 @@ impl Session {
                 softmax(&mut self.bufs[last][b * sl.window_stride..b * sl.window_stride + sl.len]);
             }
         }
+    }
+}
+
+/// One int8 convolution over a batch, on either int8 kernel: each window's input quantized to
+/// `I` levels beside its f32 values, then the kernel's job split across the pool.
+#[cfg(target_arch = "x86_64")]
+struct Int8Layer<'a> {
+    conv: crate::spec::ConvPlan,
+    weight: &'a crate::kernels::vnni::PackedI8,
+    bias: &'a [f32],
+    /// The f32 input and its window stride.
+    src: &'a [f32],
+    src_stride: usize,
+    dst: *mut f32,
+    dst_len: usize,
+    dst_slot: Slot,
+    batch: usize,
+    round: bool,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Int8Layer<'_> {
+    /// `levels` holds each window's levels at stride `src_stride + vnni::SLACK` (the slack
+    /// zeroed), `scales` one scale per window.
+    ///
+    /// # Safety
+    /// The CPU must have the features `quantize` and `kernel` need.
+    unsafe fn run<I: Sync>(
+        &self,
+        pool: &Option<Pool>,
+        levels: &mut [I],
+        scales: &mut [f32],
+        quantize: unsafe fn(&[f32], &mut [I]) -> f32,
+        kernel: ConvFn<crate::kernels::vnni::PackedI8, I, *mut f32>,
+    ) {
+        let ws = self.src_stride;
+        let wq = ws + crate::kernels::vnni::SLACK;
+        for (b, scale) in scales.iter_mut().enumerate().take(self.batch) {
+            // SAFETY: forwarded from the caller.
+            *scale = unsafe { quantize(&self.src[b * ws..(b + 1) * ws], &mut levels[b * wq..b * wq + ws]) };
+        }
+        let c = self.conv;
+        let job = Job {
+            conv: c,
+            kernel,
+            weight: self.weight,
+            bias: self.bias,
+            src: levels,
+            row_k: (c.kernel * c.in_channels).div_ceil(4) * 4,
+            bounds: Bounds { src_stride: wq, src_len: levels.len(), dst_stride: self.dst_slot.window_stride, dst_offset: self.dst_slot.offset, dst_len: self.dst_len },
+            dst: self.dst,
+            batch: self.batch,
+            round: self.round,
+            scales: Some(scales),
+        };
+        run_parts(pool, self.weight.blocks(), &|u0, u1| job.run(u0, u1));
     }
 }

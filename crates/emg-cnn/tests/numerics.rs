@@ -235,7 +235,7 @@ fn table1_int8_within_derived_bound() {
     let quantized: Vec<usize> = (0..he.plan().len()).filter(|&i| reference::int8_layers(&he)[i]).collect();
     assert_eq!(quantized, [1]);
     if int8_kernels().is_empty() {
-        println!("skipped: this CPU has no AVX512_VNNI");
+        println!("skipped: this CPU has neither AVX512_VNNI nor AVX2");
     }
     for kernel in int8_kernels() {
         for threads in [1, 2] {
@@ -281,13 +281,56 @@ fn int8_odd_shapes_within_derived_bound() {
         let one = reference::input(n, 17);
         let three: Vec<f32> = one.iter().copied().chain(std::iter::repeat_n(0.0, n)).chain(one.iter().map(|v| v * 100.0)).collect();
         if int8_kernels().is_empty() {
-            println!("skipped: this CPU has no AVX512_VNNI");
+            println!("skipped: this CPU has neither AVX512_VNNI nor AVX2");
         }
         for kernel in int8_kernels() {
             for threads in [1, 2] {
                 check_bf16_on(&model, &one, 1, config(threads, 1, kernel, Precision::Int8)).unwrap();
                 check_bf16_on(&model, &three, 3, config(threads, 3, kernel, Precision::Int8)).unwrap();
             }
+        }
+    }
+}
+
+/// The AVX2 int8 kernel quantizes as the VNNI one does and sums the same integers exactly, and
+/// its other layers are the AVX2 kernel's FMA chains, the AVX-512F kernel's: the same bits, on
+/// Table I and on odd shapes (partial blocks, two int8 layers in a row, a window of zeros and one
+/// 100 times larger in one batch), 1 and 2 threads (where a CPU runs both).
+#[test]
+fn avx2int8_and_avx512vnni_give_the_same_bits() {
+    if !(Kernel::Avx2Int8.is_supported() && Kernel::Avx512Vnni.is_supported()) {
+        println!("skipped: this CPU does not run both int8 kernels");
+        return;
+    }
+    let conv = |filters, kernel, stride, padding| Layer::Conv1d { filters, kernel, stride, padding, activation: Activation::Relu };
+    let odd = ModelSpec {
+        input: InputShape { time: 96, channels: 7 },
+        sample_rate_hz: 200.0,
+        units: "mV".into(),
+        class_names: (0..5).map(|i| format!("c{i}")).collect(),
+        layers: vec![
+            conv(45, 37, 1, Padding::Same),
+            conv(50, 7, 1, Padding::Valid),
+            conv(24, 5, 2, Padding::Same),
+            Layer::Flatten,
+            Layer::Dense { units: 5, activation: Activation::None },
+            Layer::Softmax,
+        ],
+    };
+    for model in [Arc::new(he_table1(5)), Arc::new(Model::random(odd, 4).unwrap())] {
+        let n = model.window_len();
+        let one = reference::input(n, 23);
+        let input: Vec<f32> = one.iter().copied().chain(std::iter::repeat_n(0.0, n)).chain(one.iter().map(|v| v * 100.0)).collect();
+        let classes = model.spec().class_names.len();
+        for threads in [1, 2] {
+            let run = |kernel| {
+                let mut out = vec![0.0f32; 3 * classes];
+                let mut s = Session::try_new(Arc::clone(&model), config(threads, 3, kernel, Precision::Int8)).unwrap();
+                assert!(!s.int8_layers().is_empty());
+                s.run(&input, 3, &mut out).unwrap();
+                out
+            };
+            assert_eq!(run(Kernel::Avx2Int8), run(Kernel::Avx512Vnni), "{threads} thread(s)");
         }
     }
 }
@@ -369,31 +412,41 @@ fn kernels_resolve_and_refuse() {
     assert_eq!("avx512bf16".parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!(Kernel::Avx512Bf16.to_string().parse::<Kernel>(), Ok(Kernel::Avx512Bf16));
     assert_eq!("bf16".parse::<Precision>(), Ok(Precision::Bf16));
-    // Int8 runs on the avx512vnni kernel only, chosen by name or by Auto, and never by
-    // Precision::Auto; where AVX512_VNNI is missing it is refused, naming why.
+    // Int8 runs on the avx512vnni kernel or, without AVX512_VNNI, avx2int8: chosen by name or
+    // by Auto, and never by Precision::Auto; where neither runs it is refused, naming why.
     assert_eq!("int8".parse::<Precision>(), Ok(Precision::Int8));
     assert_eq!("avx512vnni".parse::<Kernel>(), Ok(Kernel::Avx512Vnni));
     assert_eq!(Kernel::Avx512Vnni.to_string(), "avx512vnni");
+    assert_eq!("avx2int8".parse::<Kernel>(), Ok(Kernel::Avx2Int8));
+    assert_eq!(Kernel::Avx2Int8.to_string(), "avx2int8");
     for kernel in [Kernel::Faer, Kernel::Avx2F32, Kernel::Avx512F32, Kernel::Avx512Bf16, Kernel::AmxBf16] {
         assert!(!kernel.computes(Precision::Int8), "{kernel}");
     }
-    assert!(!Kernel::Avx512Vnni.computes(Precision::F32) && !Kernel::Avx512Vnni.computes(Precision::Bf16));
+    for kernel in [Kernel::Avx512Vnni, Kernel::Avx2Int8] {
+        assert!(!kernel.computes(Precision::F32) && !kernel.computes(Precision::Bf16), "{kernel}");
+    }
     let e = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Faer, Precision::Int8)).unwrap_err();
-    assert!(e.to_string().contains("avx512vnni"), "{e}");
+    assert!(e.to_string().contains("avx512vnni and avx2int8"), "{e}");
     let auto_int8 = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Int8));
-    if Kernel::Avx512Vnni.is_supported() {
-        let s = auto_int8.unwrap();
-        assert_eq!((s.config().kernel, s.config().precision), (Kernel::Avx512Vnni, Precision::Int8));
-        let s = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Avx512Vnni, Precision::Auto)).unwrap();
+    let int8_here = [Kernel::Avx512Vnni, Kernel::Avx2Int8].into_iter().find(|k| k.is_supported());
+    for kernel in [Kernel::Avx512Vnni, Kernel::Avx2Int8].into_iter().filter(|k| k.is_supported()) {
+        let s = Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::Auto)).unwrap();
         assert_eq!(s.config().precision, Precision::Int8);
-        let e = Session::try_new(Arc::clone(&model), config(1, 1, Kernel::Avx512Vnni, Precision::F32)).unwrap_err();
+        let e = Session::try_new(Arc::clone(&model), config(1, 1, kernel, Precision::F32)).unwrap_err();
         assert!(e.to_string().contains("int8 only"), "{e}");
-    } else {
-        let e = auto_int8.unwrap_err();
-        assert!(e.to_string().contains("AVX512_VNNI"), "{e}");
-        // The infallible constructor falls back to bf16 (the nearest precision).
-        let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Int8));
-        assert_eq!(s.config().precision, Precision::Bf16);
+    }
+    match int8_here {
+        Some(kernel) => {
+            let s = auto_int8.unwrap();
+            assert_eq!((s.config().kernel, s.config().precision), (kernel, Precision::Int8));
+        }
+        None => {
+            let e = auto_int8.unwrap_err();
+            assert!(e.to_string().contains("AVX512_VNNI") && e.to_string().contains("AVX2"), "{e}");
+            // The infallible constructor falls back to bf16 (the nearest precision).
+            let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::Auto, Precision::Int8));
+            assert_eq!(s.config().precision, Precision::Bf16);
+        }
     }
 }
 

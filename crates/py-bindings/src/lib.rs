@@ -85,9 +85,9 @@ impl PyModel {
 impl PyModel {
     /// Loads a weights file (within the engine's default limits: 4 GiB, 32 GFLOP per window).
     /// A `max_batch` whose session would exceed the memory limit raises `RunError`.
-    /// `precision` is `"f32"` (default), `"bf16"`, `"int8"` (AVX512_VNNI) or `"auto"` (bf16
-    /// where the CPU has AVX-512); `kernel` is `"auto"` (default), `"faer"`, `"avx2"`, `"avx512"`,
-    /// `"avx512bf16"`, `"amx"` or `"avx512vnni"`; a kernel this CPU cannot run (or one that does
+    /// `precision` is `"f32"` (default), `"bf16"`, `"int8"` (AVX512_VNNI, else AVX2) or `"auto"`
+    /// (bf16 where the CPU has AVX-512); `kernel` is `"auto"` (default), `"faer"`, `"avx2"`,
+    /// `"avx512"`, `"avx512bf16"`, `"amx"`, `"avx512vnni"` or `"avx2int8"`; a kernel this CPU cannot run (or one that does
     /// not compute the precision) raises `RunError`.
     #[staticmethod]
     #[pyo3(signature = (path, threads = 1, max_batch = 64, precision = "f32", kernel = "auto"))]

@@ -13,9 +13,9 @@ pub struct ModelConfig {
     /// Engine threads: `auto` (the default: one on AMX, two elsewhere, see [`Threads`] and
     /// DESIGN.md "Real time on two cores") or a count (1 = no pool).
     pub threads: Threads,
-    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32`, `bf16` or `int8` (AVX512_VNNI; see DESIGN.md).
+    /// `auto` (bf16 where the CPU has AVX-512: AMX, AVX512_BF16, or bf16 weights on AVX-512F; else f32), `f32`, `bf16` or `int8` (AVX512_VNNI, else AVX2; see DESIGN.md).
     pub precision: Precision,
-    /// `auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx` or `avx512vnni`; the environment variable `EMG_CNN_KERNEL` steers
+    /// `auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni` or `avx2int8`; the environment variable `EMG_CNN_KERNEL` steers
     /// `auto` (to compare paths without editing the configuration).
     pub kernel: Kernel,
 }
@@ -132,7 +132,7 @@ impl From<Precision> for String {
     }
 }
 
-/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni`).
+/// The engine's kernel, as written in the configuration (`auto`, `faer`, `avx2`, `avx512`, `avx512bf16`, `amx`, `avx512vnni`, `avx2int8`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Kernel(pub emg_cnn::Kernel);

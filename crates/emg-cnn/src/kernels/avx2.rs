@@ -251,7 +251,7 @@ unsafe fn store<const MR: usize>(t: &Tile, mut c: [[__m256; 2]; MR]) {
 /// a quiet NaN), as the AVX-512 kernel's `finish`.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn finish(v: __m256, relu: bool, round: bool) -> __m256 {
+pub(crate) fn finish(v: __m256, relu: bool, round: bool) -> __m256 {
     let v = if relu { _mm256_max_ps(v, _mm256_setzero_ps()) } else { v };
     if !round {
         return v;

@@ -1,11 +1,14 @@
 //! The convolution kernels, each with the job that splits one layer of a batch across the pool:
 //! `faer` (any CPU), `avx512` (AVX-512F, and AVX2 + FMA on the same panels), `amx` (AMX tiles,
-//! and AVX512_BF16 on the same layout), `vnni` (int8 on AVX512_VNNI).
+//! and AVX512_BF16 on the same layout), `vnni` (int8 on AVX512_VNNI) and `avx2int8` (the same int8
+//! on AVX2).
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod amx;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2int8;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
 #[cfg(target_arch = "x86_64")]

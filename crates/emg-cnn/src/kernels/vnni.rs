@@ -59,7 +59,7 @@ pub(crate) fn int8_layer(c: &ConvPlan, input_from_relu_conv: bool) -> bool {
 /// One 64-byte weight row.
 #[repr(C, align(64))]
 #[derive(Clone, Copy)]
-struct Row([i8; 64]);
+pub(crate) struct Row([i8; 64]);
 
 /// A conv layer's weights quantized to int8: `[N / 16][ceil(K / 4)]` rows, and one f32 scale
 /// per filter.
@@ -119,7 +119,18 @@ impl PackedI8 {
         self.data.len() * 64 + self.scale.len() * 4
     }
 
-    fn block(&self, blk: usize) -> *const Row {
+    /// 64-byte rows (K quads) per block.
+    pub(crate) fn quads(&self) -> usize {
+        self.quads
+    }
+
+    /// Per filter, padded to whole blocks: `max |w| / 127`.
+    pub(crate) fn scales(&self) -> &[f32] {
+        &self.scale
+    }
+
+    /// Block `blk`'s first row.
+    pub(crate) fn block(&self, blk: usize) -> *const Row {
         debug_assert!(blk < self.blocks());
         self.data[blk * self.quads..].as_ptr()
     }

@@ -160,9 +160,9 @@ class Model:
         ``sample_rate_hz`` and ``input_shape``. For a network, ``precision`` is
         ``"f32"``, ``"bf16"`` (bf16 weights and activations, f32 sums; on AMX where the CPU has
         it, emulated otherwise), ``"int8"`` (u8 x int8 products on the layers the engine quantizes,
-        bf16 on the others; CPUs with AVX512_VNNI) or ``"auto"`` (bf16 where an AVX-512 kernel runs);
-        ``kernel`` is ``"auto"``, ``"faer"``, ``"avx2"``, ``"avx512"``, ``"avx512bf16"``, ``"amx"`` or
-        ``"avx512vnni"`` (a kernel this CPU cannot run raises RunError)."""
+        bf16 on the others; CPUs with AVX512_VNNI or AVX2) or ``"auto"`` (bf16 where an AVX-512
+        kernel runs); ``kernel`` is ``"auto"``, ``"faer"``, ``"avx2"``, ``"avx512"``, ``"avx512bf16"``,
+        ``"amx"``, ``"avx512vnni"`` or ``"avx2int8"`` (a kernel this CPU cannot run raises RunError)."""
         if _emg_hand.is_classical_file(str(path)):
             return ClassicalModel.load(str(path))
         return cls(_emg_hand.Model.load(str(path), threads, max_batch, precision, kernel))
