@@ -29,3 +29,26 @@ def test_an_unknown_precision_or_kernel_is_refused():
         emg_hand.Model.load(str(MODEL), precision="f8")
     with pytest.raises(Exception, match="kernel"):
         emg_hand.Model.load(str(MODEL), kernel="gpu")
+
+
+def test_int8_on_avx2_gives_the_vnni_kernels_bits_and_f32s_decisions():
+    """`precision="int8"` on a CPU without AVX512_VNNI runs the AVX2 kernel; where a CPU runs
+    both, they give the same bits (the engine's test checks that on odd shapes too)."""
+    import platform
+
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("the int8 kernels are x86_64 only")
+    data, _, _ = emg_hand.simulate(subject_seed=2, session_seed=6, reps=1, hold_s=1.0, rest_s=0.0)
+    windows = np.stack([data[i : i + 200] for i in range(0, len(data) - 200, 100)])
+    try:
+        avx2 = emg_hand.Model.load(str(MODEL), precision="int8", kernel="avx2int8").predict(windows)
+    except emg_hand.RunError:
+        pytest.skip("this CPU has no AVX2 + FMA")
+    p32 = emg_hand.Model.load(str(MODEL), precision="f32").predict(windows)
+    assert np.all(np.isfinite(avx2))
+    assert np.mean(p32.argmax(1) == avx2.argmax(1)) >= 0.97
+    try:
+        vnni = emg_hand.Model.load(str(MODEL), precision="int8", kernel="avx512vnni").predict(windows)
+    except emg_hand.RunError:
+        return
+    assert np.array_equal(avx2, vnni)
