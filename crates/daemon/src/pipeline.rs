@@ -181,7 +181,7 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
         None
     } else {
         let lsl = emg_source::load_lsl(cfg).context("loading liblsl for the outlets (see [lsl] in the configuration)")?;
-        Some(stage::lsl_out::Outlets::open(cfg, lsl, &desc.class_names, desc.sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)))?)
+        Some(stage::lsl_out::Outlets::open(cfg, lsl, &desc.class_names, desc.sample_rate_hz, lsl_source.as_ref().map(|(c, _)| Arc::clone(c)), hop_choice.chosen_from.is_some())?)
     };
     let outlet_counts = outlets.as_ref().map(|o| (Arc::clone(&o.pushed), Arc::clone(&o.refused)));
     // Locked once the source (a session file is read whole) and the outlets are open: under

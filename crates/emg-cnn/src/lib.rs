@@ -95,7 +95,7 @@
 //! | [`Kernel::Avx512Bf16`] | bf16 | AVX-512F + AVX512_BF16 | the AMX layout, `vdpbf16ps` into 14 x 32 f32 register tiles (CPUs without AMX: Cooper Lake, Zen 4 / 5) |
 //! | [`Kernel::AmxBf16`] | bf16 | AMX-TILE + AMX-BF16, Linux permission | bf16 B tiles in VNNI pairs, `tdpbf16ps` into f32 tiles |
 //! | [`Kernel::Avx512Vnni`] | int8 | AVX-512F + AVX512_VNNI | int8 weights in 4-deep K quads, `vpdpbusd` into 14 x 32 i32 register tiles on the quantized layers; the AVX-512F kernel with bf16 weights on the others |
-//! | [`Kernel::Avx2Int8`] | int8 | AVX2 + FMA | the same int8 quads widened to i16, `vpmaddwd` on u16 levels into 6 x 8 i32 register tiles (K blocks of 512); the AVX2 kernel with bf16 weights on the others: the same bits as `Avx512Vnni` |
+//! | [`Kernel::Avx2Int8`] | int8 | AVX2 + FMA | the same int8 quads widened to i16, `vpmaddwd` on u16 levels into 6 x 8 i32 register tiles (per block, K blocks of 512); the AVX2 kernel with bf16 weights on the others: the same bits as `Avx512Vnni` |
 //!
 //! [`Kernel::Auto`] (the default) takes AMX for bf16, AVX-512 for f32 (and for bf16 without AMX)
 //! where present, else AVX2 + FMA, else faer, and for int8 `avx512vnni`, else `avx2int8`;

@@ -57,22 +57,35 @@ pub struct Outlets {
     pub refused: Arc<AtomicU64>,
 }
 
+/// The outlets' nominal rate and their `hop_samples` description: one sample per hop where the
+/// hop is fixed; where the automatic hop may change it while running, LSL's irregular rate (0),
+/// as a nominal rate of the hop at start would turn wrong at the first change (every sample's
+/// timestamp is its window's last EMG sample, which needs no nominal rate).
+fn nominal_rate(hop: usize, sample_rate_hz: f64, adaptive: bool) -> (f64, String) {
+    if adaptive {
+        (0.0, format!("auto (started at {hop})"))
+    } else {
+        (sample_rate_hz / hop as f64, hop.to_string())
+    }
+}
+
 fn meta(label: &str, unit: &str, kind: &str) -> ChannelMeta {
     ChannelMeta { label: label.into(), unit: unit.into(), kind: kind.into() }
 }
 
 impl Outlets {
     /// Creates the outlets `[lsl] outlets` asks for. `clock` is the LSL source's, if the source
-    /// is LSL; `sample_rate_hz` the model's (the outlets' nominal rate is one sample per hop).
-    pub fn open(cfg: &Config, lsl: Lsl, class_names: &[String], sample_rate_hz: f64, clock: Option<Arc<ClockMap>>) -> anyhow::Result<Outlets> {
+    /// is LSL; `sample_rate_hz` the model's; `adaptive`: the automatic hop may change while
+    /// running ([`nominal_rate`]).
+    pub fn open(cfg: &Config, lsl: Lsl, class_names: &[String], sample_rate_hz: f64, clock: Option<Arc<ClockMap>>, adaptive: bool) -> anyhow::Result<Outlets> {
         let inst = &cfg.ipc.instance;
         let hop = cfg.window.hop.samples_at(sample_rate_hz);
-        let rate = sample_rate_hz / hop as f64;
+        let (rate, hop_meta) = nominal_rate(hop, sample_rate_hz, adaptive);
         let common = vec![
             ("manufacturer".to_string(), "emg-hand".to_string()),
             ("software".to_string(), format!("emg-hand daemon {}", env!("CARGO_PKG_VERSION"))),
             ("model".to_string(), cfg.model.path.display().to_string()),
-            ("hop_samples".to_string(), hop.to_string()),
+            ("hop_samples".to_string(), hop_meta),
             ("emg_rate_hz".to_string(), sample_rate_hz.to_string()),
             ("class_names".to_string(), class_names.join("|")),
         ];
@@ -202,4 +215,16 @@ pub fn lsl_outlet_stage<S: Service>(instance: &str, outlets: Outlets, stop: &Ato
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::nominal_rate;
+
+    #[test]
+    fn a_fixed_hop_is_a_regular_rate_and_the_automatic_hop_an_irregular_one() {
+        assert_eq!(nominal_rate(200, 2000.0, false), (10.0, "200".to_string()));
+        // The automatic hop changes while running: no nominal rate is true for the whole stream.
+        assert_eq!(nominal_rate(20, 2000.0, true), (0.0, "auto (started at 20)".to_string()));
+    }
 }

@@ -15,10 +15,12 @@
 //! are added once, when the sums are stored. A micro-tile is up to 6 output rows x 8 filters
 //! (half a block): 12 accumulators, 2 widened weights, 1 broadcast, 1 product.
 //!
-//! Loop order as in the f32 panel kernels: K block outermost, so that every block's weights for
-//! those K (8 KB a block) stay in L2 while each row tile passes over them; the exact i32 sums
-//! of the K blocks before are kept in the output itself (its bits) until the last one, which
-//! scales, adds the bias and activates as the VNNI kernel does.
+//! Loop order: block, then K block (128 quads: 8 KB of the block's weights, which stay in L1),
+//! then row tile and half, so the weights come from memory once a window and only the
+//! activations (Table I's conv2: 100 KB) need to stay in L2; the exact i32 sums of the K blocks
+//! before are kept in the output itself (its bits) until the last one, which scales, adds the
+//! bias and activates as the VNNI kernel does. (K block outermost, as the f32 panel kernels do,
+//! measured the same here, within 2 %, and needs every block's K block in L2.)
 
 #![cfg(target_arch = "x86_64")]
 
@@ -109,13 +111,13 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u16]) -> f32 {
 pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedI8, b0: usize, b1: usize) {
     let quads = w.quads();
     let tiles = a.m.div_ceil(MR_MAX);
-    let mut q0 = 0;
-    while q0 < quads {
-        let qn = QB.min(quads - q0);
-        let mut row = 0;
-        for t in 0..tiles {
-            let mr = a.m / tiles + usize::from(t < a.m % tiles);
-            for blk in b0..b1 {
+    for blk in b0..b1 {
+        let mut q0 = 0;
+        while q0 < quads {
+            let qn = QB.min(quads - q0);
+            let mut row = 0;
+            for t in 0..tiles {
+                let mr = a.m / tiles + usize::from(t < a.m % tiles);
                 for h in 0..NT / HALF {
                     let col0 = blk * NT + h * HALF;
                     if col0 >= w.n {
@@ -125,10 +127,10 @@ pub(crate) unsafe fn conv(a: &ConvArgs, w: &PackedI8, b0: usize, b1: usize) {
                     // SAFETY: forwarded from the caller.
                     unsafe { crate::kernels::tiles::by_rows!(mr, R => micro::<R>(&tile); 1 2 3 4 5 6) }
                 }
+                row += mr;
             }
-            row += mr;
+            q0 += qn;
         }
-        q0 += qn;
     }
 }
 
