@@ -23,13 +23,13 @@ fn plan(subjects: Vec<u64>, windows_per_subject: usize, break_bf16: bool) -> agr
     agreement::Plan { subjects, session_offset: 1000, windows_per_subject, hop: 100, fifo: 5, batch: 1, break_bf16, precision: emg_cnn::Precision::Bf16 }
 }
 
-/// The opt-in int8 precision (AVX512_VNNI, where this CPU has it) on the same windows. Over
-/// 24,000 windows it agreed on 99.60 % (bf16: 99.78 %), so 600 windows expect 2-3
-/// disagreements; the floors allow 6 (arg-max) and 9 (voted).
+/// The opt-in int8 precision (AVX512_VNNI, else AVX2: the same bits) on the same windows. Over
+/// 24,000 windows it agreed on 99.45 % with the shipped file (models/README.md), so 600 windows
+/// expect 3-4 disagreements; the floors allow 6 (arg-max) and 9 (voted).
 #[test]
 fn int8_agrees_with_f32_on_simulated_subjects() {
-    if !emg_cnn::Kernel::Avx512Vnni.is_supported() {
-        println!("skipped: this CPU has no AVX512_VNNI");
+    if !emg_cnn::Kernel::Avx2Int8.is_supported() {
+        println!("skipped: this CPU runs neither int8 kernel (AVX512_VNNI, AVX2 + FMA)");
         return;
     }
     let model = agreement::shipped_model();
