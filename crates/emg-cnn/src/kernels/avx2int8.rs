@@ -214,13 +214,7 @@ unsafe fn store<const MR: usize>(t: &Tile, c: &[[__m256i; 2]; MR]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::vnni::SLACK;
-
-    /// A small deterministic generator (no dependency): values in [0, 1).
-    fn unit(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (*seed >> 11) as f64 / (1u64 << 53) as f64
-    }
+    use crate::kernels::vnni::tests::{unit, ExactCase};
 
     #[test]
     fn quantize_gives_the_levels_of_the_vnni_quantizer() {
@@ -262,9 +256,9 @@ mod tests {
         assert_eq!(dst, [0; 20]);
     }
 
-    /// Weights that are exact multiples of their filter's scale make the int8 product exact:
-    /// the kernel must give `sum q_a q_w * a * s + bias` to f32 rounding, over several K blocks,
-    /// odd K, partial blocks and halves, and any row count.
+    /// The VNNI kernel's exact-product cases, and more: several K blocks, odd K, partial blocks
+    /// and halves, any row count, and a guard column after each row's last filter proving
+    /// nothing past `n` is written.
     #[test]
     fn conv_computes_the_exact_int8_product() {
         if !crate::cpu::has_avx2_fma() {
@@ -273,38 +267,16 @@ mod tests {
         }
         let mut seed = 11;
         for (k, n, m, src_row) in [(1100usize, 50usize, 45usize, 1100usize), (350, 40, 33, 100), (5, 3, 14, 3), (64, 16, 50, 64), (2049, 20, 7, 2049)] {
-            let scales: Vec<f32> = (0..n).map(|j| 0.01 * (j + 1) as f32).collect();
-            let mut qw = vec![0i32; k * n];
-            for (i, q) in qw.iter_mut().enumerate() {
-                *q = (unit(&mut seed) * 255.0) as i32 - 127;
-                if i / n == 0 {
-                    *q = 127;
-                }
-            }
-            let weight: Vec<f32> = (0..k * n).map(|i| qw[i] as f32 * scales[i % n]).collect();
-            let w = PackedI8::pack(k, n, &weight).unwrap();
-            let len = (m - 1) * src_row + k;
-            let mut src = vec![0u16; len + SLACK];
-            for v in src[..len].iter_mut() {
-                *v = (unit(&mut seed) * 256.0) as u16;
-            }
-            let bias: Vec<f32> = (0..n).map(|j| j as f32 * 0.5 - 3.0).collect();
-            // A guard column after the last filter of each row proves nothing past `n` is written.
+            let case = ExactCase::new(&mut seed, k, n, m, src_row);
+            let levels: Vec<u16> = case.levels.iter().map(|&v| v as u16).collect();
             let dst_row = n + 1;
             let mut dst = vec![f32::NAN; m * dst_row];
             let a_scale = 0.003f32;
-            let args = ConvArgs { src: src.as_ptr(), src_row, scale: a_scale, m, dst: dst.as_mut_ptr(), dst_row, bias: bias.as_ptr(), relu: false, round: false };
+            let args = ConvArgs { src: levels.as_ptr(), src_row, scale: a_scale, m, dst: dst.as_mut_ptr(), dst_row, bias: case.bias.as_ptr(), relu: false, round: false };
             // SAFETY: AVX2 checked above; buffers sized per `conv`'s contract.
-            unsafe { conv(&args, &w, 0, w.blocks()) };
-            for r in 0..m {
-                for j in 0..n {
-                    let sum: i64 = (0..k).map(|kk| src[r * src_row + kk] as i64 * qw[kk * n + j] as i64).sum();
-                    let want = sum as f64 * a_scale as f64 * w.scales()[j] as f64 + bias[j] as f64;
-                    let got = dst[r * dst_row + j] as f64;
-                    assert!((got - want).abs() <= 1e-6 * (want.abs() + 1.0), "k {k} n {n} row {r} filter {j}: {got} vs {want}");
-                }
-                assert!(dst[r * dst_row + n].is_nan(), "k {k} n {n} row {r}: the guard column was written");
-            }
+            unsafe { conv(&args, &case.w, 0, case.w.blocks()) };
+            case.check(&dst, dst_row, a_scale);
+            assert!((0..m).all(|r| dst[r * dst_row + n].is_nan()), "k {k} n {n}: a guard column was written");
         }
     }
 }

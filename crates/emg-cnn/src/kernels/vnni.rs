@@ -260,11 +260,11 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512i; MR]) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A small deterministic generator (no dependency): values in [0, 1).
-    fn unit(seed: &mut u64) -> f64 {
+    pub(crate) fn unit(seed: &mut u64) -> f64 {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (*seed >> 11) as f64 / (1u64 << 53) as f64
     }
@@ -297,20 +297,26 @@ mod tests {
         assert!(unsafe { quantize(&src, &mut dst) }.is_nan());
     }
 
-    /// Weights that are exact multiples of their filter's scale and u8 activations make the
-    /// int8 product exact: the kernel must give `sum q_a q_w * a * s + bias` to f32 rounding.
-    #[test]
-    fn conv_computes_the_exact_int8_product() {
-        if !crate::cpu::has_avx512vnni() {
-            println!("skipped: this CPU has no AVX512_VNNI");
-            return;
-        }
-        let mut seed = 7;
-        for (k, n, m, src_row) in [(350usize, 50usize, 45usize, 100usize), (280, 40, 33, 80), (5, 3, 14, 3), (64, 16, 50, 64)] {
+    /// One exact-product case for an int8 kernel: `[k, n]` weights that are exact multiples of
+    /// their filter's scale (so quantizing them loses nothing), packed, and random levels for
+    /// `m` patch rows `src_row` apart (zero slack after them).
+    pub(crate) struct ExactCase {
+        pub(crate) k: usize,
+        pub(crate) n: usize,
+        pub(crate) m: usize,
+        pub(crate) src_row: usize,
+        qw: Vec<i32>,
+        pub(crate) w: PackedI8,
+        pub(crate) levels: Vec<u8>,
+        pub(crate) bias: Vec<f32>,
+    }
+
+    impl ExactCase {
+        pub(crate) fn new(seed: &mut u64, k: usize, n: usize, m: usize, src_row: usize) -> ExactCase {
             let scales: Vec<f32> = (0..n).map(|j| 0.01 * (j + 1) as f32).collect();
             let mut qw = vec![0i32; k * n];
             for (i, q) in qw.iter_mut().enumerate() {
-                *q = (unit(&mut seed) * 255.0) as i32 - 127;
+                *q = (unit(seed) * 255.0) as i32 - 127;
                 // Every filter's largest |q| is 127, so its scale is recovered exactly.
                 if i / n == 0 {
                     *q = 127;
@@ -322,24 +328,45 @@ mod tests {
                 assert!((w.scale[j] - s).abs() <= 1e-6 * s, "filter {j}: scale {} vs {s}", w.scale[j]);
             }
             let len = (m - 1) * src_row + k;
-            let mut src = vec![0u8; len + SLACK];
-            for v in src[..len].iter_mut() {
-                *v = (unit(&mut seed) * 256.0) as u8;
+            let mut levels = vec![0u8; len + SLACK];
+            for v in levels[..len].iter_mut() {
+                *v = (unit(seed) * 256.0) as u8;
             }
-            let bias: Vec<f32> = (0..n).map(|j| j as f32 * 0.5 - 3.0).collect();
-            let mut dst = vec![f32::NAN; m * n];
-            let a_scale = 0.003f32;
-            let args = ConvArgs { src: src.as_ptr(), src_row, scale: a_scale, m, dst: dst.as_mut_ptr(), dst_row: n, bias: bias.as_ptr(), relu: false, round: false };
-            // SAFETY: AVX512_VNNI checked above; buffers sized per `conv`'s contract.
-            unsafe { conv(&args, &w, 0, w.blocks()) };
-            for r in 0..m {
+            let bias = (0..n).map(|j| j as f32 * 0.5 - 3.0).collect();
+            ExactCase { k, n, m, src_row, qw, w, levels, bias }
+        }
+
+        /// `dst` (rows `dst_row` apart) against `sum q_a q_w * a_scale * s + bias`, to f32 rounding.
+        pub(crate) fn check(&self, dst: &[f32], dst_row: usize, a_scale: f32) {
+            let (k, n) = (self.k, self.n);
+            for r in 0..self.m {
                 for j in 0..n {
-                    let sum: i64 = (0..k).map(|kk| src[r * src_row + kk] as i64 * qw[kk * n + j] as i64).sum();
-                    let want = sum as f64 * a_scale as f64 * w.scale[j] as f64 + bias[j] as f64;
-                    let got = dst[r * n + j] as f64;
+                    let sum: i64 = (0..k).map(|kk| self.levels[r * self.src_row + kk] as i64 * self.qw[kk * n + j] as i64).sum();
+                    let want = sum as f64 * a_scale as f64 * self.w.scale[j] as f64 + self.bias[j] as f64;
+                    let got = dst[r * dst_row + j] as f64;
                     assert!((got - want).abs() <= 1e-6 * (want.abs() + 1.0), "k {k} n {n} row {r} filter {j}: {got} vs {want}");
                 }
             }
+        }
+    }
+
+    /// Weights that are exact multiples of their filter's scale and u8 activations make the
+    /// int8 product exact: the kernel must give `sum q_a q_w * a * s + bias` to f32 rounding.
+    #[test]
+    fn conv_computes_the_exact_int8_product() {
+        if !crate::cpu::has_avx512vnni() {
+            println!("skipped: this CPU has no AVX512_VNNI");
+            return;
+        }
+        let mut seed = 7;
+        for (k, n, m, src_row) in [(350usize, 50usize, 45usize, 100usize), (280, 40, 33, 80), (5, 3, 14, 3), (64, 16, 50, 64)] {
+            let case = ExactCase::new(&mut seed, k, n, m, src_row);
+            let mut dst = vec![f32::NAN; m * n];
+            let a_scale = 0.003f32;
+            let args = ConvArgs { src: case.levels.as_ptr(), src_row, scale: a_scale, m, dst: dst.as_mut_ptr(), dst_row: n, bias: case.bias.as_ptr(), relu: false, round: false };
+            // SAFETY: AVX512_VNNI checked above; buffers sized per `conv`'s contract.
+            unsafe { conv(&args, &case.w, 0, case.w.blocks()) };
+            case.check(&dst, n, a_scale);
         }
     }
 }
