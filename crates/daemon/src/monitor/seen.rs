@@ -60,6 +60,8 @@ pub(super) struct Seen<'a> {
     next_seq: Option<u64>,
     /// The inference stage's hop in force (samples, first sample), once it has said it.
     pub(super) hop: Option<(u32, u64)>,
+    /// The first frame this observer received.
+    first_seq: Option<u64>,
 }
 
 impl<'a> Seen<'a> {
@@ -83,6 +85,7 @@ impl<'a> Seen<'a> {
             recorded_reloads: None,
             next_seq: None,
             hop: None,
+            first_seq: None,
         }
     }
 
@@ -114,6 +117,7 @@ impl<'a> Seen<'a> {
             rep.frames_missing += r.seq - next;
         }
         self.next_seq = Some(r.seq.saturating_add(u64::from(r.frames)));
+        self.first_seq.get_or_insert(r.seq);
         rep.ipc_hop.add(now.saturating_sub(r.published_ns));
         self.wall_minus_stream = Some(r.published_ns.saturating_sub(r.stream_ns + ((r.frames.max(1) - 1) as f64 * self.frame_ns) as u64));
         let (c, frames) = (r.channels as usize, r.frames as usize);
@@ -257,16 +261,27 @@ impl<'a> Seen<'a> {
         }
         if h.hop != 0 && self.hop != Some((h.hop, h.hop_from)) {
             // The automatic hop changed: the recording says where (replay changes it there too).
-            if let (Some(_), Some(change)) = (self.hop, crate::hop_adapt::HopChange::from_code(h.hop_change)) {
-                let d = crate::hop_adapt::Decided {
-                    change,
-                    samples: h.hop as usize,
-                    missed: h.hop_missed,
-                    windows: h.hop_windows,
-                    engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
-                };
+            // So does the first report a late-joining recorder reads, where the hop in force
+            // starts at or after its first chunk: it holds windows of the hop before.
+            let change = crate::hop_adapt::HopChange::from_code(h.hop_change);
+            let news = match self.hop {
+                Some(_) => change.is_some(),
+                None => h.hop_from != 0 && self.first_seq.is_none_or(|f| h.hop_from >= f),
+            };
+            if news {
                 let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize, decided_at: h.hop_decided_at };
-                let detail = step.detail(1e9 / self.frame_ns, &d.why());
+                let why = match change {
+                    Some(change) => crate::hop_adapt::Decided {
+                        change,
+                        samples: h.hop as usize,
+                        missed: h.hop_missed,
+                        windows: h.hop_windows,
+                        engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
+                    }
+                    .why(),
+                    None => "in force as this recorder joined".to_string(),
+                };
+                let detail = step.detail(1e9 / self.frame_ns, &why);
                 rep.hop_changes += 1;
                 rep.hop_last = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
                 self.event(rec, h.time_ns, crate::hop_adapt::HopStep::EVENT, detail)?;
@@ -281,5 +296,47 @@ impl<'a> Seen<'a> {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hop_adapt::HopChange;
+
+    /// The inference stage's report of a hop of 80 samples from sample 4020, decided at 4000
+    /// (`change`: the report right after the change; later ones carry no code).
+    fn hop_report(change: Option<HopChange>) -> Health {
+        let mut h = Health::event(Stage::Inference, FaultKind::None, -1, None);
+        (h.hop, h.hop_from, h.hop_decided_at) = (80, 4020, 4000);
+        h.hop_change = change.map_or(0, HopChange::code);
+        h
+    }
+
+    #[test]
+    fn a_recorder_that_joins_just_before_a_hop_takes_effect_still_counts_the_change() {
+        let names = vec!["rest".to_string()];
+        for change in [Some(HopChange::Lengthened), None] {
+            // Joined at sample 3900: its recording holds windows of the hop before sample 4020.
+            let mut seen = Seen::new(&names, false);
+            seen.first_seq = Some(3900);
+            let mut rep = Report::default();
+            seen.health(&hop_report(change), &mut rep, &mut None).unwrap();
+            assert_eq!(rep.hop_changes, 1, "{change:?}");
+            assert!(rep.hop_last.as_deref().is_some_and(|l| l.contains("hop 80 samples from sample 4020 decided at sample 4000")), "{:?}", rep.hop_last);
+            // Joined after the step took effect: its whole recording is at the new hop.
+            let mut seen = Seen::new(&names, false);
+            seen.first_seq = Some(5000);
+            let mut rep = Report::default();
+            seen.health(&hop_report(change), &mut rep, &mut None).unwrap();
+            assert_eq!(rep.hop_changes, 0, "{change:?}");
+        }
+        // The start hop (from sample 0) is no change.
+        let mut seen = Seen::new(&names, false);
+        let mut rep = Report::default();
+        let mut h = hop_report(None);
+        h.hop_from = 0;
+        seen.health(&h, &mut rep, &mut None).unwrap();
+        assert_eq!(rep.hop_changes, 0);
     }
 }
