@@ -103,6 +103,15 @@ impl Decided {
             HopChange::Shortened => format!("shortened: no window dropped or late for {:.0} s (engine median {engine:.1} ms)", (HopGovernor::SPAN * HopGovernor::QUIET_SPANS).as_secs_f64()),
         }
     }
+
+    /// [`Decided::why`] in a few words, for the live view's line.
+    pub fn short(&self) -> String {
+        let engine = self.engine.as_secs_f64() * 1e3;
+        match self.change {
+            HopChange::Lengthened => format!("lengthened, {} of {} windows missed (engine {engine:.1} ms)", self.missed, self.windows),
+            HopChange::Shortened => format!("shortened, none missed for {:.0} s (engine {engine:.1} ms)", (HopGovernor::SPAN * HopGovernor::QUIET_SPANS).as_secs_f64()),
+        }
+    }
 }
 
 /// Engine times kept for the median: the latest windows, few enough that the median follows a

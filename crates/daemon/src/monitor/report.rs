@@ -119,6 +119,8 @@ pub struct Report {
     pub hop_changes: u64,
     /// The last of them, said (when in the run, to what, why).
     pub hop_last: Option<String>,
+    /// The same, short enough for the live view's line.
+    pub hop_view: Option<String>,
     /// Hand-state samples in the safe state.
     pub safe_samples: u64,
     /// Hand-state samples.

@@ -270,20 +270,20 @@ impl<'a> Seen<'a> {
             };
             if news {
                 let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize, decided_at: h.hop_decided_at };
-                let why = match change {
-                    Some(change) => crate::hop_adapt::Decided {
-                        change,
-                        samples: h.hop as usize,
-                        missed: h.hop_missed,
-                        windows: h.hop_windows,
-                        engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
-                    }
-                    .why(),
-                    None => "in force as this recorder joined".to_string(),
-                };
-                let detail = step.detail(1e9 / self.frame_ns, &why);
+                let decided = change.map(|change| crate::hop_adapt::Decided {
+                    change,
+                    samples: h.hop as usize,
+                    missed: h.hop_missed,
+                    windows: h.hop_windows,
+                    engine: std::time::Duration::from_secs_f64(f64::from(h.hop_engine_us.max(0.0)) / 1e6),
+                });
+                let joined = "in force as this recorder joined";
+                let detail = step.detail(1e9 / self.frame_ns, &decided.map_or(joined.to_string(), |d| d.why()));
+                let secs = self.to_stream(h.time_ns) as f64 / 1e9;
                 rep.hop_changes += 1;
-                rep.hop_last = Some(format!("{:.0} s: {detail}", self.to_stream(h.time_ns) as f64 / 1e9));
+                rep.hop_last = Some(format!("{secs:.0} s: {detail}"));
+                let ms = h.hop as f64 * self.frame_ns / 1e6;
+                rep.hop_view = Some(format!("hop {ms:.0} ms since {secs:.0} s: {}", decided.map_or(joined.to_string(), |d| d.short())));
                 self.event(rec, h.time_ns, crate::hop_adapt::HopStep::EVENT, detail)?;
             }
             self.hop = Some((h.hop, h.hop_from));
@@ -324,6 +324,9 @@ mod tests {
             seen.health(&hop_report(change), &mut rep, &mut None).unwrap();
             assert_eq!(rep.hop_changes, 1, "{change:?}");
             assert!(rep.hop_last.as_deref().is_some_and(|l| l.contains("hop 80 samples from sample 4020 decided at sample 4000")), "{:?}", rep.hop_last);
+            // The live view's line says it within a usual terminal's width.
+            let view = rep.hop_view.clone().unwrap();
+            assert!(view.starts_with("hop 40 ms since ") && view.len() <= 78, "{view}");
             // Joined after the step took effect: its whole recording is at the new hop.
             let mut seen = Seen::new(&names, false);
             seen.first_seq = Some(5000);

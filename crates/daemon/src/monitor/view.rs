@@ -117,7 +117,7 @@ impl Viewer {
                 seconds: secs,
                 instance: self.instance.clone(),
                 hop_ms,
-                hop_line: rep.hop_last.clone().unwrap_or_else(|| self.hop_line.clone()),
+                hop_line: rep.hop_view.clone().unwrap_or_else(|| self.hop_line.clone()),
                 source: self.source.clone(),
                 hand: self.hand.clone(),
                 engine: self.engine.clone(),
