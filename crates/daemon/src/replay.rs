@@ -65,8 +65,10 @@ pub fn recorded_hop(session: &Session) -> Option<usize> {
         }
         a
     };
-    // The hop the run started with: before its first change of the automatic hop, if any.
-    let until = hop_steps(session).first().map_or(u64::MAX, |s| s.from);
+    // The hop the run started with: before its first change of the automatic hop, if any (a
+    // step that took effect before the recording's first window is the hop it started with).
+    let first = session.messages.iter().filter_map(|(_, m)| if let SessionMessage::Prediction(p) = m { Some(p.window_seq) } else { None }).min();
+    let until = hop_steps(session).iter().map(|s| s.from).find(|&f| first.is_some_and(|w| f > w)).unwrap_or(u64::MAX);
     let (mut g, mut n) = (0u64, 0usize);
     for (_, m) in &session.messages {
         if let SessionMessage::Prediction(p) = m {
@@ -284,12 +286,16 @@ mod tests {
         for w in ends {
             rec.prediction(&PredictionMsg { timestamp_ns: w * 500_000, window_seq: w, class: 0, probabilities: vec![1.0] }).unwrap();
         }
+        // A step that took effect before the first window (a recorder that joined after it) is
+        // the hop the file starts with, not a change within it.
+        let before = HopStep { from: 30, samples: 40, decided_at: 10 };
+        rec.event(&EventMsg { timestamp_ns: 0, kind: HopStep::EVENT.into(), detail: before.detail(2000.0, "in force as this recorder joined"), label: None }).unwrap();
         let step = HopStep { from: 4000, samples: 20, decided_at: 3980 };
         rec.event(&EventMsg { timestamp_ns: 2_000_000_000, kind: HopStep::EVENT.into(), detail: step.detail(2000.0, "shortened"), label: None }).unwrap();
         rec.event(&EventMsg { timestamp_ns: 2_000_000_001, kind: "label".into(), detail: "hop 40 samples from sample 1 decided at sample 1 (not a hop event)".into(), label: Some(1) }).unwrap();
         rec.finish().unwrap();
         let session = read_session(&p).unwrap();
-        assert_eq!(hop_steps(&session), vec![step]);
+        assert_eq!(hop_steps(&session), vec![before, step]);
         assert_eq!(recorded_hop(&session), Some(40));
         let _ = std::fs::remove_file(&p);
     }

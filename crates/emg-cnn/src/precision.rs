@@ -23,8 +23,9 @@ pub enum Precision {
     /// on the others; on [`Kernel::Avx512Vnni`] (AVX512_VNNI) or, without it, [`Kernel::Avx2Int8`]
     /// (AVX2 + FMA; the same bits). Never chosen by `Auto`: opt in where a CPU without AMX needs
     /// the speed (the crate docs give the error).
-    /// A session also holds a u8 copy of each quantized layer's input (one byte per value, Table
-    /// I: about 67 KB per window), which [`crate::Footprint`] does not count.
+    /// A session also holds a copy of each quantized layer's input as levels (one byte per value
+    /// on `Avx512Vnni`, two on `Avx2Int8`; Table I: about 67 / 134 KB per window), which
+    /// [`crate::Footprint`] does not count.
     Int8,
 }
 
@@ -201,7 +202,7 @@ impl SessionConfig {
                     Precision::Auto => Precision::F32,
                     p => p,
                 };
-                if precision == Precision::Int8 && !Kernel::Avx2Int8.is_supported() {
+                if precision == Precision::Int8 && !(Kernel::Avx512Vnni.is_supported() || Kernel::Avx2Int8.is_supported()) {
                     return Err(err("int8 needs AVX512_VNNI (the avx512vnni kernel) or AVX2 + FMA (avx2int8), which this CPU lacks"));
                 }
                 let wanted = match std::env::var(KERNEL_ENV) {

@@ -112,6 +112,9 @@ impl Session {
         let config = SessionConfig { threads: config.threads.clamp(1, MAX_THREADS), max_batch: config.max_batch.clamp(1, fits), ..config };
         let (kernel, precision) = config
             .resolve()
+            // The precision on the kernel `Auto` picks here, then the nearest one to it (int8's
+            // other layers are bf16).
+            .or_else(|_| SessionConfig { kernel: Kernel::Auto, ..config }.resolve())
             .or_else(|_| {
                 let p = if matches!(config.precision, Precision::Bf16 | Precision::Int8) { Precision::Bf16 } else { Precision::F32 };
                 SessionConfig { kernel: Kernel::Auto, precision: p, ..config }.resolve()

@@ -439,6 +439,10 @@ fn kernels_resolve_and_refuse() {
         Some(kernel) => {
             let s = auto_int8.unwrap();
             assert_eq!((s.config().kernel, s.config().precision), (kernel, Precision::Int8));
+            // The infallible constructor, asked for int8 on a kernel that does not compute it,
+            // keeps int8 on the kernel `Auto` picks.
+            let s = Session::new(Arc::clone(&model), config(1, 1, Kernel::AmxBf16, Precision::Int8));
+            assert_eq!((s.config().kernel, s.config().precision), (kernel, Precision::Int8));
         }
         None => {
             let e = auto_int8.unwrap_err();

@@ -259,14 +259,15 @@ impl<'a> Seen<'a> {
                 rep.reloads = (h.reloads, h.reload_failures);
             }
         }
-        if h.hop != 0 && self.hop != Some((h.hop, h.hop_from)) {
+        // The first report is judged once a raw chunk has come (the recording's start).
+        if h.hop != 0 && self.hop != Some((h.hop, h.hop_from)) && (self.hop.is_some() || self.first_seq.is_some()) {
             // The automatic hop changed: the recording says where (replay changes it there too).
             // So does the first report a late-joining recorder reads, where the hop in force
             // starts at or after its first chunk: it holds windows of the hop before.
             let change = crate::hop_adapt::HopChange::from_code(h.hop_change);
             let news = match self.hop {
                 Some(_) => change.is_some(),
-                None => h.hop_from != 0 && self.first_seq.is_none_or(|f| h.hop_from >= f),
+                None => h.hop_from != 0 && self.first_seq.is_some_and(|f| h.hop_from >= f),
             };
             if news {
                 let step = crate::hop_adapt::HopStep { from: h.hop_from, samples: h.hop as usize, decided_at: h.hop_decided_at };
@@ -305,7 +306,8 @@ mod tests {
     use crate::hop_adapt::HopChange;
 
     /// The inference stage's report of a hop of 80 samples from sample 4020, decided at 4000
-    /// (`change`: the report right after the change; later ones carry no code).
+    /// (`change`: the change's code, which every report after it carries; `None` as a report of
+    /// an older daemon would).
     fn hop_report(change: Option<HopChange>) -> Health {
         let mut h = Health::event(Stage::Inference, FaultKind::None, -1, None);
         (h.hop, h.hop_from, h.hop_decided_at) = (80, 4020, 4000);
@@ -336,10 +338,20 @@ mod tests {
         }
         // The start hop (from sample 0) is no change.
         let mut seen = Seen::new(&names, false);
+        seen.first_seq = Some(0);
         let mut rep = Report::default();
         let mut h = hop_report(None);
         h.hop_from = 0;
         seen.health(&h, &mut rep, &mut None).unwrap();
         assert_eq!(rep.hop_changes, 0);
+        // A report before any raw chunk decides nothing yet: the next one, with the recording's
+        // first chunk known, does.
+        let mut seen = Seen::new(&names, false);
+        let mut rep = Report::default();
+        seen.health(&hop_report(Some(HopChange::Lengthened)), &mut rep, &mut None).unwrap();
+        assert_eq!((rep.hop_changes, seen.hop), (0, None));
+        seen.first_seq = Some(9000);
+        seen.health(&hop_report(Some(HopChange::Lengthened)), &mut rep, &mut None).unwrap();
+        assert_eq!((rep.hop_changes, seen.hop), (0, Some((80, 4020))), "a step before the recording's start is no change in it");
     }
 }

@@ -79,13 +79,13 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u16]) -> f32 {
             dst.fill(0);
             return 0.0;
         }
-        let scale = 255.0 / max;
-        let inv = _mm256_set1_ps(scale);
+        let (pre_s, inv_s) = crate::kernels::vnni::level_factors(max);
+        let (pre, inv) = (_mm256_set1_ps(pre_s), _mm256_set1_ps(inv_s));
         let top = _mm256_set1_epi32(255);
         let d = dst.as_mut_ptr();
         let mut i = 0;
         while i < body {
-            let v = _mm256_loadu_ps(p.add(i));
+            let v = _mm256_mul_ps(_mm256_loadu_ps(p.add(i)), pre);
             // Nearest, ties to even (the default MXCSR rounding); one ulp above 255 stays 255,
             // as the VNNI quantizer's unsigned saturation keeps it.
             let q = _mm256_min_epi32(_mm256_cvtps_epi32(_mm256_max_ps(_mm256_mul_ps(v, inv), _mm256_setzero_ps())), top);
@@ -95,7 +95,7 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u16]) -> f32 {
             i += 8;
         }
         for (q, &v) in dst[body..].iter_mut().zip(&src[body..]) {
-            *q = (v * scale).max(0.0).round_ties_even().min(255.0) as u16;
+            *q = ((v * pre_s) * inv_s).max(0.0).round_ties_even().min(255.0) as u16;
         }
         max / 255.0
     }
@@ -240,6 +240,27 @@ mod tests {
                 let a8 = unsafe { crate::kernels::vnni::quantize(&src, &mut q8) };
                 assert_eq!(a8.to_bits(), a.to_bits());
                 assert!(q8.iter().zip(&dst).all(|(x, y)| *x as u16 == *y), "n {n}: levels differ from the VNNI quantizer's");
+            }
+        }
+        // A window whose largest value is tiny (255 / max would overflow f32) or subnormal still
+        // spans the 255 levels, the same in both quantizers.
+        for max in [1e-38f32, 7e-37, 1e-30, 1e-31, 3e-42] {
+            let src: Vec<f32> = (0..19).map(|i| max * (i as f32 / 18.0)).collect();
+            let mut dst = vec![0u16; 19];
+            let a = unsafe { quantize(&src, &mut dst) };
+            assert_eq!(a, max / 255.0);
+            assert_eq!(dst[18], 255, "max {max}: {dst:?}");
+            for (x, q) in src.iter().zip(&dst) {
+                let exact = *x as f64 * 255.0 / max as f64;
+                // Subnormal inputs carry fewer bits: within one level there.
+                let tol = if max < f32::MIN_POSITIVE * 256.0 { 1.0 } else { 0.5 + 1e-4 };
+                assert!((*q as f64 - exact).abs() <= tol, "max {max}: {x} -> {q}, exact {exact}");
+            }
+            if crate::cpu::has_avx512f() {
+                let mut q8 = vec![0u8; 19];
+                let a8 = unsafe { crate::kernels::vnni::quantize(&src, &mut q8) };
+                assert_eq!(a8.to_bits(), a.to_bits());
+                assert!(q8.iter().zip(&dst).all(|(x, y)| *x as u16 == *y), "max {max}: {q8:?} vs {dst:?}");
             }
         }
         for bad in [f32::INFINITY, f32::NAN, f32::MAX * 2.0] {

@@ -136,6 +136,15 @@ impl PackedI8 {
     }
 }
 
+/// The factors that take a window's values to levels, `q = round((x * pre) * inv)`: `pre` an
+/// exact power of two (1, or 2^64 where `255 / max` would overflow f32: a largest value below
+/// 1e-30, which would make every positive value level 255), `inv = 255 / (max * pre)`. Both
+/// int8 quantizers use it, so that they give the same levels.
+pub(crate) fn level_factors(max: f32) -> (f32, f32) {
+    let pre = if max < 1e-30 { 18_446_744_073_709_551_616.0 } else { 1.0 };
+    (pre, 255.0 / (max * pre))
+}
+
 /// Quantizes one window's activations (`src`, never negative: a ReLU's output, zero padding
 /// included) to u8 in `dst` (same length) and returns the scale `a` (`x ~ q * a`): `max / 255`,
 /// 0 when every value is 0, NaN when a value is not finite. With a NaN scale the layer's sums
@@ -171,12 +180,13 @@ pub(crate) unsafe fn quantize(src: &[f32], dst: &mut [u8]) -> f32 {
             dst.fill(0);
             return 0.0;
         }
-        let inv = _mm512_set1_ps(255.0 / max);
+        let (pre, inv) = level_factors(max);
+        let (pre, inv) = (_mm512_set1_ps(pre), _mm512_set1_ps(inv));
         let d = dst.as_mut_ptr();
         let mut i = 0;
         while i < n {
             let mask = crate::kernels::tiles::lanes(n - i);
-            let v = _mm512_maskz_loadu_ps(mask, p.add(i));
+            let v = _mm512_mul_ps(_mm512_maskz_loadu_ps(mask, p.add(i)), pre);
             // Nearest, ties to even (the default MXCSR rounding); x * 255 / max <= 255 up to
             // one rounding, and the unsigned saturation keeps that one ulp at 255.
             let q = _mm512_cvtps_epi32(_mm512_max_ps(_mm512_mul_ps(v, inv), _mm512_setzero_ps()));
