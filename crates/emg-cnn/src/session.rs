@@ -408,7 +408,7 @@ impl Session {
                             // Outputs that the next layer quantizes are not rounded to bf16 first.
                             let round = self.bf16 && next_conv && !next_int8;
                             if let Some(w) = int8(layer) {
-                                let layer = Int8Layer { conv: c, weight: w, bias: &p.bias, src, src_stride: src_slot.window_stride, dst: dst.as_mut_ptr(), dst_len: dst.len(), dst_slot, batch, round };
+                                let layer = Int8Layer { conv: c, weight: w, bias: &p.bias, src, src_stride: src_slot.window_stride, dst: dst.as_mut_ptr(), dst_len: dst.len(), dst_slot, round };
                                 let scales = &mut self.scales[..batch];
                                 // SAFETY: each kernel runs only where its CPU features are
                                 // present (AVX512_VNNI with AVX-512F; AVX2 with FMA).
@@ -511,14 +511,13 @@ struct Int8Layer<'a> {
     dst: *mut f32,
     dst_len: usize,
     dst_slot: Slot,
-    batch: usize,
     round: bool,
 }
 
 #[cfg(target_arch = "x86_64")]
 impl Int8Layer<'_> {
     /// `levels` holds each window's levels at stride `src_stride + vnni::SLACK` (the slack
-    /// zeroed), `scales` one scale per window.
+    /// zeroed), `scales` one scale per window of the batch.
     ///
     /// # Safety
     /// The CPU must have the features `quantize` and `kernel` need.
@@ -532,7 +531,7 @@ impl Int8Layer<'_> {
     ) {
         let ws = self.src_stride;
         let wq = ws + crate::kernels::vnni::SLACK;
-        for (b, scale) in scales.iter_mut().enumerate().take(self.batch) {
+        for (b, scale) in scales.iter_mut().enumerate() {
             // SAFETY: forwarded from the caller.
             *scale = unsafe { quantize(&self.src[b * ws..(b + 1) * ws], &mut levels[b * wq..b * wq + ws]) };
         }
@@ -546,7 +545,7 @@ impl Int8Layer<'_> {
             row_k: (c.kernel * c.in_channels).div_ceil(4) * 4,
             bounds: Bounds { src_stride: wq, src_len: levels.len(), dst_stride: self.dst_slot.window_stride, dst_offset: self.dst_slot.offset, dst_len: self.dst_len },
             dst: self.dst,
-            batch: self.batch,
+            batch: scales.len(),
             round: self.round,
             scales: Some(scales),
         };
