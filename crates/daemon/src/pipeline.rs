@@ -120,7 +120,10 @@ pub fn run_pipeline<S: Service + 'static>(cfg: &config::Config, opts: &RunOption
     let mut classifier = layout.build_for_engine(|| decide::Classifier::new(cfg, &model)).context("starting the engine's threads")?.context("the classifier (model and [window])")?;
     // The hop: `"auto"` is chosen here from the engine's time on this CPU; from here on the
     // configuration (stages, view, recording) carries the hop in force.
-    let engine_timing = classifier.timing(hop::TIMED_WINDOWS);
+    let mut engine_timing = classifier.timing(hop::TIMED_WINDOWS);
+    if let Some(median) = opts.slow_engine.and_then(|s| s.start_median) {
+        engine_timing.median = median;
+    }
     let hop_choice = hop::HopChoice::new(cfg.window.hop, engine_timing, desc.sample_rate_hz);
     classifier.set_hop(hop_choice.samples);
     if let Some(slow) = opts.slow_engine {

@@ -542,11 +542,15 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     let mut c = cfg("autohop");
     c.window.hop = emg_daemon::config::Hop::Auto;
     let rec = tmp("autohop.mcap");
-    let slow = emg_daemon::stage::SlowEngine { extra: Duration::from_millis(60), from_s: 1.0, to_s: 8.0 };
+    // The start-up timing is pinned (5 ms: a 20 ms hop): timed on a loaded host it could start
+    // at the bound already, with no room to lengthen.
+    let slow = emg_daemon::stage::SlowEngine { extra: Duration::from_millis(60), from_s: 1.0, to_s: 8.0, start_median: Some(Duration::from_millis(5)) };
     let opts = RunOptions { duration: Some(Duration::from_secs(12)), record: Some(rec.clone()), overwrite: true, view: View::Silent, fault: None, slow_engine: Some(slow) };
     let r = run_pipeline::<local::Service>(&c, &opts).unwrap();
     assert!(r.hop_changes >= 1 && r.hop_last.as_deref().is_some_and(|l| l.contains("lengthened")), "{:?} {:?}", r.hop_changes, r.hop_last);
     let session = emg_io::mcap_io::read_session(&rec).unwrap();
+    let recorded = emg_daemon::config::Config::parse(&session.metadata["session"]["config"], "recorded").unwrap().window.hop;
+    assert_eq!(recorded, emg_daemon::config::Hop::Samples(40), "the pinned start-up timing chose the start hop");
     let steps = replay::hop_steps(&session);
     assert_eq!(steps.len() as u64, r.hop_changes, "{steps:?}");
     let first = steps[0];

@@ -32,6 +32,9 @@ pub struct SlowEngine {
     pub from_s: f64,
     /// To.
     pub to_s: f64,
+    /// The engine's start-up timing taken as this (the hop `"auto"` starts from), so that a
+    /// test of the governor does not start at its bound on a loaded host.
+    pub start_median: Option<std::time::Duration>,
 }
 
 /// An engine with a [`SlowEngine`] span.
