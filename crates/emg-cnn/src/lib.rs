@@ -128,16 +128,16 @@
 //! ReLU convolution's output and that have at least 32 output rows (Table I: conv2, 71 % of the
 //! operations) compute u8 activations times int8 weights, summed exactly in i32: each
 //! window's input to such a layer is quantized with one scale (`max / 255`, nearest, so nothing
-//! is clamped), each filter's weights with one (`max |w| / 127`, packed once), and the sum is
-//! scaled back in f32 before bias and activation. Every other convolution runs as at
-//! `Precision::Bf16`. Why only those layers: the rule keeps int8 where the FMA rate bounds the
+//! is clamped), each filter's weights with one per group of 512 K values (`max |w| / 127`,
+//! packed once), and each group's sum is scaled back and added in f32 before bias and
+//! activation. Every other convolution runs as at `Precision::Bf16`. Why only those layers: the rule keeps int8 where the FMA rate bounds the
 //! layer (one `vpdpbusd` does 64 multiply-adds to an FMA's 16: 2.6 times the rate measured on
 //! an AVX-512 Xeon without AMX) and bf16's finer rounding where the weight stream does; every
 //! quantized layer adds error (on the shipped model, quantizing conv2 alone agreed with f32
 //! about as often as bf16 does, all five ReLU-input layers clearly less often). The error bound
 //! is the bf16 one below with, on a quantized layer, an input error of `a / 2` (variance
 //! `a^2 / 12`, `a` the window's scale) in place of bf16 rounding and a weight error of `s / 2`
-//! (variance `s^2 / 12`, `s` the filter's scale); `tests/numerics.rs` checks it on Table I and on
+//! (variance `s^2 / 12`, `s` the filter's group scale); `tests/numerics.rs` checks it on Table I and on
 //! odd shapes, and `src/kernels/vnni.rs` and `avx2int8.rs` check the kernels against the exact
 //! integer product (and `tests/numerics.rs` the two kernels against each other: the same bits).
 //!

@@ -157,8 +157,9 @@ pub fn int8_layers(model: &Model) -> Vec<bool> {
 
 /// [`forward_bf16_bound`] for `Precision::Int8`: the layers of [`int8_layers`] take their input
 /// quantized to u8 with one scale per window, `a = max x / 255` (|error| <= a / 2, variance
-/// a^2 / 12), and their weights to int8 with one scale per filter, `s = max |w| / 127` (|error|
-/// <= s / 2, variance s^2 / 12); the i32 sums are exact, the scaling back a few f32 roundings.
+/// a^2 / 12), and their weights to int8 with one scale per filter and group of 512 K values,
+/// `s = max |w| / 127` (|error| <= s / 2, variance s^2 / 12); each group's i32 sum is exact, the
+/// scaling back and the f32 sum over the groups a few roundings each.
 /// Every other convolution is bf16, as above.
 pub fn forward_int8_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     forward_bound(model, window, &int8_layers(model))
@@ -185,15 +186,17 @@ fn forward_bound(model: &Model, window: &[f32], int8: &[bool]) -> (Vec<f64>, Vec
                 let top = x.iter().zip(&e).map(|(xv, ev)| xv + ev).fold(0.0f64, f64::max);
                 let qa = 0.5001 * top / 255.0;
                 let va = (top / 255.0).powi(2) / 12.0;
-                let mut sw = vec![0.0f64; cv.filters];
-                for row in w.chunks_exact(cv.filters) {
+                const GROUP_K: usize = 512;
+                let groups = (cv.kernel * cv.in_channels).div_ceil(GROUP_K);
+                let mut sw = vec![vec![0.0f64; cv.filters]; groups];
+                for (kk, row) in w.chunks_exact(cv.filters).enumerate() {
                     for (f, wv) in row.iter().enumerate() {
-                        sw[f] = sw[f].max((*wv as f64).abs() / 127.0);
+                        sw[kk / GROUP_K][f] = sw[kk / GROUP_K][f].max((*wv as f64).abs() / 127.0);
                     }
                 }
-                // f32 roundings of the scaling back: the i32 sum to f32, times the scale, plus
-                // the bias (a fused multiply-add), and the scale's own product.
-                let g = 4.0 / 16_777_216.0;
+                // f32 roundings of the scaling back: per group the i32 sum to f32 and its fused
+                // multiply-add into the f32 sum, then times the window's scale plus the bias.
+                let g = (2.0 * groups as f64 + 4.0) / 16_777_216.0;
                 let mut y = vec![0.0f64; cv.out_time * cv.filters];
                 let mut ey = vec![0.0f64; cv.out_time * cv.filters];
                 let mut vy = vec![0.0f64; cv.out_time * cv.filters];
@@ -214,7 +217,9 @@ fn forward_bound(model: &Model, window: &[f32], int8: &[bool]) -> (Vec<f64>, Vec
                         for ci in 0..c {
                             let at = pos as usize * c + ci;
                             let (xv, ev) = (x[at], e[at] + qa);
-                            let row = &w[(k * cv.in_channels + ci) * cv.filters..][..cv.filters];
+                            let kk = k * cv.in_channels + ci;
+                            let row = &w[kk * cv.filters..][..cv.filters];
+                            let sw = &sw[kk / GROUP_K];
                             for (f, wv) in row.iter().enumerate() {
                                 let wv = *wv as f64;
                                 let qw = 0.5001 * sw[f];

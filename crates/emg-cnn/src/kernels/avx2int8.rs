@@ -17,9 +17,9 @@
 //!
 //! Loop order: block, then K block (128 quads: 8 KB of the block's weights, which stay in L1),
 //! then row tile and half, so the weights come from memory once a window and only the
-//! activations (Table I's conv2: 100 KB) need to stay in L2; the exact i32 sums of the K blocks
-//! before are kept in the output itself (its bits) until the last one, which scales, adds the
-//! bias and activates as the VNNI kernel does. (K block outermost, as the f32 panel kernels do,
+//! activations (Table I's conv2: 100 KB) need to stay in L2. A K block is a weight-scale group:
+//! its exact i32 sum is scaled and added to the f32 sums of the blocks before, kept in the
+//! output, in the VNNI kernel's order and operations; the last one adds the bias and activates. (K block outermost, as the f32 panel kernels do,
 //! measured the same here, within 2 %, and needs every block's K block in L2.)
 
 #![cfg(target_arch = "x86_64")]
@@ -30,8 +30,9 @@ use crate::kernels::vnni::{PackedI8, NT};
 
 /// Most output rows per micro-tile.
 const MR_MAX: usize = 6;
-/// K quads per K block: 128 quads (512 K) are 8 KB of one block's weights.
-const QB: usize = 128;
+/// K quads per K block: one weight-scale group, 128 quads (512 K), 8 KB of one block's
+/// weights.
+const QB: usize = crate::kernels::vnni::GROUP_QUADS;
 /// Filters per micro-tile: half a block.
 const HALF: usize = 8;
 
@@ -178,9 +179,9 @@ unsafe fn micro<const MR: usize>(t: &Tile) {
     }
 }
 
-/// Adds each filter's two K-pair lanes, adds the sums of the K blocks before (kept as i32 bits
-/// in the output), and stores the new sums, or on the last block the scaled, biased and
-/// activated outputs.
+/// Adds each filter's two K-pair lanes, scales the K block's sums by their group scales, adds
+/// the sums of the K blocks before (kept as f32 in the output), and stores them, or after the
+/// last block the scaled, biased and activated outputs.
 #[target_feature(enable = "avx2,fma")]
 unsafe fn store<const MR: usize>(t: &Tile, c: &[[__m256i; 2]; MR]) {
     let a = t.a;
@@ -188,25 +189,16 @@ unsafe fn store<const MR: usize>(t: &Tile, c: &[[__m256i; 2]; MR]) {
     // SAFETY: masked to the valid columns of rows within `m`; the scales are padded to blocks
     // and the bias holds `n` floats (masked).
     unsafe {
-        let epilogue = t.last.then(|| {
-            let bias = _mm256_maskload_ps(a.bias.add(t.col0), mask);
-            let scale = _mm256_mul_ps(_mm256_loadu_ps(t.w.scales().as_ptr().add(t.col0)), _mm256_set1_ps(a.scale));
-            (bias, scale)
-        });
+        let scale = _mm256_loadu_ps(t.w.group_scales(t.col0 / NT, t.q0 / QB).as_ptr().add(t.col0 % NT));
+        let bias = _mm256_maskload_ps(a.bias.add(t.col0), mask);
+        let a_scale = _mm256_set1_ps(a.scale);
         for (i, ci) in c.iter().enumerate() {
             let out = a.dst.add((t.row + i) * a.dst_row + t.col0);
             // Lanes [f0 f1 f4 f5 | f2 f3 f6 f7], then in filter order.
-            let mut sum = _mm256_permute4x64_epi64::<0b1101_1000>(_mm256_hadd_epi32(ci[0], ci[1]));
-            if !t.first {
-                sum = _mm256_add_epi32(sum, _mm256_maskload_epi32(out as *const i32, mask));
-            }
-            match epilogue {
-                Some((bias, scale)) => {
-                    let v = _mm256_fmadd_ps(_mm256_cvtepi32_ps(sum), scale, bias);
-                    _mm256_maskstore_ps(out, mask, crate::kernels::avx2::finish(v, a.relu, a.round));
-                }
-                None => _mm256_maskstore_epi32(out as *mut i32, mask, sum),
-            }
+            let x = _mm256_cvtepi32_ps(_mm256_permute4x64_epi64::<0b1101_1000>(_mm256_hadd_epi32(ci[0], ci[1])));
+            let sum = if t.first { _mm256_mul_ps(x, scale) } else { _mm256_fmadd_ps(x, scale, _mm256_maskload_ps(out, mask)) };
+            let v = if t.last { crate::kernels::avx2::finish(_mm256_fmadd_ps(sum, a_scale, bias), a.relu, a.round) } else { sum };
+            _mm256_maskstore_ps(out, mask, v);
         }
     }
 }

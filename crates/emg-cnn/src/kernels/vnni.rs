@@ -9,13 +9,17 @@
 //! quarter of f32's bytes.
 //!
 //! Quantization, symmetric, chosen so that nothing is ever clamped:
-//! - weights per output filter: `q = round(w / s)`, `s = max |w| / 127` over the filter (ties
-//!   to even), packed once at load, so `|q| <= 127`;
+//! - weights per output filter and K group (512 K values: one tap of a 512-channel input):
+//!   `q = round(w / s)`, `s = max |w| / 127` over the group (ties to even), packed once at
+//!   load, so `|q| <= 127`. One scale per whole filter let the largest tap set every tap's
+//!   step, and that rounding was most of the int8 path's disagreement with f32 (DESIGN.md);
 //! - activations per window and layer: the layer's input is the output of a ReLU (never
 //!   negative), `q = round(x / a)`, `a = max x / 255` over the window, computed from the f32
 //!   values the previous layer wrote, so `q <= 255`. The zero padding stays exactly 0.
-//! - the sums are exact: `K * 255 * 127` fits in i32 for `K <=` [`MAX_K`] (larger layers keep
-//!   bf16), and `out = sum * a * s_n + bias_n`, activated in f32.
+//! - each group's sum is exact in i32 (`512 * 255 * 127` fits), scaled by its filter's group
+//!   scale and added in f32 in group order (`acc = sum_0 * s_0`, then `acc = sum_g * s_g + acc`
+//!   fused), and `out = acc * a + bias_n`, activated in f32: both int8 kernels do exactly
+//!   these operations, so they give the same bits.
 //!
 //! Layout: the weights of a 16-filter block are `ceil(K / 4)` rows of 64 bytes, row `r`
 //! holding `[filter][k % 4]` for `k` in `4r .. 4r + 4`: exactly one `vpdpbusd` operand, which
@@ -37,8 +41,9 @@ const KQ: usize = 4;
 pub(crate) const NT: usize = 16;
 /// Zero bytes every window's u8 buffer carries past its end, for the K padding reads.
 pub(crate) const SLACK: usize = 64;
-/// The largest `K` whose sums cannot overflow i32: `K * 255 * 127 <= i32::MAX`.
-pub(crate) const MAX_K: usize = i32::MAX as usize / (255 * 127);
+/// K quads per weight-scale group (512 K values); its exact i32 sum is at most
+/// `512 * 255 * 127`, far inside i32.
+pub(crate) const GROUP_QUADS: usize = 128;
 /// Fewest output rows for which a layer is quantized (see [`int8_layer`]).
 pub(crate) const MIN_ROWS: usize = 32;
 /// Most output rows per micro-tile: 2 x 14 accumulators + 2 weight registers + 1 broadcast.
@@ -46,14 +51,14 @@ const MR_MAX: usize = 14;
 
 /// Whether [`crate::Precision::Int8`] computes this convolution in int8 (else in bf16, as
 /// `Precision::Bf16` would): its input is the output of a ReLU convolution (never negative,
-/// so unsigned 8 bits lose no sign; the network's input is raw signed EMG), its `K` fits the
-/// exact i32 sums, and it reuses each weight on at least [`MIN_ROWS`] output rows. That last
+/// so unsigned 8 bits lose no sign; the network's input is raw signed EMG), and it reuses each
+/// weight on at least [`MIN_ROWS`] output rows. That last
 /// rule keeps int8 where the FMA rate bounds the layer (Table I: conv2, 50 rows, 71 % of the
 /// operations) and bf16 rounding where the weight stream does (conv3-conv6, 25 rows and
 /// fewer): every quantized layer adds error, and on the shipped model quantizing conv2 alone
 /// agreed with f32 about as often as bf16 does, all five layers clearly less often (DESIGN.md).
 pub(crate) fn int8_layer(c: &ConvPlan, input_from_relu_conv: bool) -> bool {
-    input_from_relu_conv && c.kernel * c.in_channels <= MAX_K && c.out_time >= MIN_ROWS
+    input_from_relu_conv && c.out_time >= MIN_ROWS
 }
 
 /// One 64-byte weight row.
@@ -62,14 +67,16 @@ pub(crate) fn int8_layer(c: &ConvPlan, input_from_relu_conv: bool) -> bool {
 pub(crate) struct Row([i8; 64]);
 
 /// A conv layer's weights quantized to int8: `[N / 16][ceil(K / 4)]` rows, and one f32 scale
-/// per filter.
+/// per filter and K group.
 #[derive(Clone)]
 pub(crate) struct PackedI8 {
     pub(crate) k: usize,
     pub(crate) n: usize,
     quads: usize,
+    groups: usize,
     data: Vec<Row>,
-    /// Per filter (padded to whole blocks with zeros): `max |w| / 127`.
+    /// `[N / 16][groups][16]` (padded to whole blocks with zeros): `max |w| / 127` over the
+    /// filter's K values in the group.
     scale: Vec<f32>,
 }
 
@@ -85,21 +92,27 @@ impl PackedI8 {
     pub(crate) fn pack(k: usize, n: usize, weight: &[f32]) -> Option<PackedI8> {
         debug_assert_eq!(weight.len(), k * n);
         let quads = k.div_ceil(KQ);
+        let groups = quads.div_ceil(GROUP_QUADS);
         let blocks = n.div_ceil(NT);
         let rows = blocks.checked_mul(quads)?;
         let mut data = Vec::new();
         data.try_reserve_exact(rows).ok()?;
         data.resize(rows, Row([0; 64]));
+        let len = blocks.checked_mul(groups)?.checked_mul(NT)?;
         let mut scale = Vec::new();
-        scale.try_reserve_exact(blocks * NT).ok()?;
-        scale.resize(blocks * NT, 0.0f32);
-        for (col, s) in scale.iter_mut().enumerate().take(n) {
-            let max = (0..k).map(|kk| weight[kk * n + col].abs()).fold(0.0f32, f32::max);
-            *s = max / 127.0;
+        scale.try_reserve_exact(len).ok()?;
+        scale.resize(len, 0.0f32);
+        let at = |col: usize, g: usize| ((col / NT) * groups + g) * NT + col % NT;
+        let group_k = GROUP_QUADS * KQ;
+        for col in 0..n {
+            for g in 0..groups {
+                let max = (g * group_k..k.min((g + 1) * group_k)).map(|kk| weight[kk * n + col].abs()).fold(0.0f32, f32::max);
+                scale[at(col, g)] = max / 127.0;
+            }
         }
         for kk in 0..k {
             for col in 0..n {
-                let s = scale[col] as f64;
+                let s = scale[at(col, kk / group_k)] as f64;
                 // In f64, so that a subnormal scale loses nothing; |w| <= max, so |w / s| <= 127
                 // up to the rounding of `s` itself, which the clamp absorbs (it never moves a
                 // value by more than that rounding).
@@ -107,7 +120,7 @@ impl PackedI8 {
                 data[(col / NT) * quads + kk / KQ].0[(col % NT) * KQ + kk % KQ] = q as i8;
             }
         }
-        Some(PackedI8 { k, n, quads, data, scale })
+        Some(PackedI8 { k, n, quads, groups, data, scale })
     }
 
     /// 16-filter blocks.
@@ -124,9 +137,9 @@ impl PackedI8 {
         self.quads
     }
 
-    /// Per filter, padded to whole blocks: `max |w| / 127`.
-    pub(crate) fn scales(&self) -> &[f32] {
-        &self.scale
+    /// The 16 scales of block `blk`'s filters in K group `g` (zero past `n`).
+    pub(crate) fn group_scales(&self, blk: usize, g: usize) -> &[f32] {
+        &self.scale[(blk * self.groups + g) * NT..][..NT]
     }
 
     /// Block `blk`'s first row.
@@ -213,24 +226,38 @@ crate::kernels::tiles::block_kernel! {
     rows = 1 2 3 4 5 6 7 8 9 10 11 12 13 14
 }
 
-/// `MR` rows x 16 (or, `TWO`, 32) filters over the whole (padded) K.
+/// `MR` rows x 16 (or, `TWO`, 32) filters over the whole (padded) K, one K group at a time.
 #[target_feature(enable = "avx512f,avx512vnni")]
 unsafe fn micro<const MR: usize, const TWO: bool>(t: &Tile) {
-    let a = t.a;
+    for g in 0..t.w.groups {
+        let (q0, q1) = (g * GROUP_QUADS, t.w.quads.min((g + 1) * GROUP_QUADS));
+        // SAFETY: forwarded from `conv`'s caller.
+        unsafe { group::<MR, TWO>(t, g, q0, q1) };
+    }
+}
+
+/// K group `g` (quads `[q0, q1)`) for `MR` rows of block `blk` (and `blk + 1` where `TWO`):
+/// the exact i32 sums in registers, then [`store`]. (One call per group, so that the
+/// accumulators stay in registers: a group loop around this one spilled them.)
+///
+/// # Safety
+/// Every read is inside the window's buffer (and its slack) or the blocks of the packed
+/// weights, as `conv`'s caller vouched.
+#[target_feature(enable = "avx512f,avx512vnni")]
+unsafe fn group<const MR: usize, const TWO: bool>(t: &Tile, g: usize, q0: usize, q1: usize) {
     let mut c0 = [_mm512_setzero_si512(); MR];
     let mut c1 = [_mm512_setzero_si512(); MR];
-    // SAFETY: every read is inside the window's buffer (and its slack) or block `blk` (and
-    // `blk + 1`) of the packed weights, as `conv`'s caller vouched.
+    // SAFETY: as the caller vouched.
     unsafe {
-        let mut w0p = t.w.block(t.blk) as *const __m512i;
-        let mut w1p = if TWO { t.w.block(t.blk + 1) as *const __m512i } else { w0p };
+        let mut w0p = (t.w.block(t.blk) as *const __m512i).add(q0);
+        let mut w1p = if TWO { (t.w.block(t.blk + 1) as *const __m512i).add(q0) } else { w0p };
         // Patch rows start `stride * C` bytes apart: a pointer per row, each read as
         // unaligned 4-byte quads.
         let mut rows = [core::ptr::null::<i32>(); MR];
         for (i, r) in rows.iter_mut().enumerate() {
-            *r = a.src.add((t.row + i) * a.src_row) as *const i32;
+            *r = t.a.src.add((t.row + i) * t.a.src_row) as *const i32;
         }
-        for q in 0..t.w.quads {
+        for q in q0..q1 {
             let w0 = _mm512_load_si512(w0p);
             let w1 = if TWO { _mm512_load_si512(w1p) } else { w0 };
             for i in 0..MR {
@@ -243,28 +270,34 @@ unsafe fn micro<const MR: usize, const TWO: bool>(t: &Tile) {
             w0p = w0p.add(1);
             w1p = w1p.add(1);
         }
-        store::<MR>(t, t.blk, &c0);
+        store::<MR>(t, t.blk, g, &c0);
         if TWO {
-            store::<MR>(t, t.blk + 1, &c1);
+            store::<MR>(t, t.blk + 1, g, &c1);
         }
     }
 }
 
-/// Scale, bias, activation and store of `MR` rows of filter block `blk`.
+/// Adds K group `g`'s sums of `MR` rows of filter block `blk`, scaled, to the sums of the
+/// groups before (kept as f32 in the output), and stores them, or after the last group the
+/// scaled, biased and activated outputs.
 #[target_feature(enable = "avx512f")]
-unsafe fn store<const MR: usize>(t: &Tile, blk: usize, acc: &[__m512i; MR]) {
+unsafe fn store<const MR: usize>(t: &Tile, blk: usize, g: usize, acc: &[__m512i; MR]) {
     let a = t.a;
     let col0 = blk * NT;
     let valid = (t.w.n - col0).min(NT);
     let mask = crate::kernels::tiles::lanes(valid);
+    let last = g + 1 == t.w.groups;
     // SAFETY: masked to the valid columns; rows within `m`; the scales are padded to blocks.
     unsafe {
+        let scale = _mm512_loadu_ps(t.w.group_scales(blk, g).as_ptr());
         let bias = _mm512_maskz_loadu_ps(mask, a.bias.add(col0));
-        let scale = _mm512_mul_ps(_mm512_loadu_ps(t.w.scale.as_ptr().add(col0)), _mm512_set1_ps(a.scale));
+        let a_scale = _mm512_set1_ps(a.scale);
         for (i, v) in acc.iter().enumerate() {
-            let v = _mm512_fmadd_ps(_mm512_cvtepi32_ps(*v), scale, bias);
-            let v = crate::kernels::avx512::finish(v, a.relu, a.round);
-            _mm512_mask_storeu_ps(a.dst.add((t.row + i) * a.dst_row + col0), mask, v);
+            let out = a.dst.add((t.row + i) * a.dst_row + col0);
+            let x = _mm512_cvtepi32_ps(*v);
+            let sum = if g == 0 { _mm512_mul_ps(x, scale) } else { _mm512_fmadd_ps(x, scale, _mm512_maskz_loadu_ps(mask, out)) };
+            let v = if last { crate::kernels::avx512::finish(_mm512_fmadd_ps(sum, a_scale, bias), a.relu, a.round) } else { sum };
+            _mm512_mask_storeu_ps(out, mask, v);
         }
     }
 }
@@ -274,6 +307,9 @@ pub(crate) mod tests {
     use super::*;
 
     /// A small deterministic generator (no dependency): values in [0, 1).
+    /// K values per scale group.
+    const GROUP_K: usize = GROUP_QUADS * KQ;
+
     pub(crate) fn unit(seed: &mut u64) -> f64 {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (*seed >> 11) as f64 / (1u64 << 53) as f64
@@ -308,8 +344,8 @@ pub(crate) mod tests {
     }
 
     /// One exact-product case for an int8 kernel: `[k, n]` weights that are exact multiples of
-    /// their filter's scale (so quantizing them loses nothing), packed, and random levels for
-    /// `m` patch rows `src_row` apart (zero slack after them).
+    /// their filter's group scale (so quantizing them loses nothing), packed, and random levels
+    /// for `m` patch rows `src_row` apart (zero slack after them).
     pub(crate) struct ExactCase {
         pub(crate) k: usize,
         pub(crate) n: usize,
@@ -323,19 +359,23 @@ pub(crate) mod tests {
 
     impl ExactCase {
         pub(crate) fn new(seed: &mut u64, k: usize, n: usize, m: usize, src_row: usize) -> ExactCase {
-            let scales: Vec<f32> = (0..n).map(|j| 0.01 * (j + 1) as f32).collect();
+            // A scale per filter and group, different in every group.
+            let scale = |kk: usize, j: usize| 0.01 * (j + 1) as f32 * (1.0 + 0.75 * (kk / GROUP_K) as f32);
             let mut qw = vec![0i32; k * n];
             for (i, q) in qw.iter_mut().enumerate() {
                 *q = (unit(seed) * 255.0) as i32 - 127;
-                // Every filter's largest |q| is 127, so its scale is recovered exactly.
-                if i / n == 0 {
+                // Every group's largest |q| is 127, so its scale is recovered exactly.
+                if (i / n).is_multiple_of(GROUP_K) {
                     *q = 127;
                 }
             }
-            let weight: Vec<f32> = (0..k * n).map(|i| qw[i] as f32 * scales[i % n]).collect();
+            let weight: Vec<f32> = (0..k * n).map(|i| qw[i] as f32 * scale(i / n, i % n)).collect();
             let w = PackedI8::pack(k, n, &weight).unwrap();
-            for (j, s) in scales.iter().enumerate() {
-                assert!((w.scale[j] - s).abs() <= 1e-6 * s, "filter {j}: scale {} vs {s}", w.scale[j]);
+            for j in 0..n {
+                for g in 0..w.groups {
+                    let (got, s) = (w.group_scales(j / NT, g)[j % NT], scale(g * GROUP_K, j));
+                    assert!((got - s).abs() <= 1e-6 * s, "filter {j} group {g}: scale {got} vs {s}");
+                }
             }
             let len = (m - 1) * src_row + k;
             let mut levels = vec![0u8; len + SLACK];
@@ -346,22 +386,51 @@ pub(crate) mod tests {
             ExactCase { k, n, m, src_row, qw, w, levels, bias }
         }
 
-        /// `dst` (rows `dst_row` apart) against `sum q_a q_w * a_scale * s + bias`, to f32 rounding.
+        /// `dst` (rows `dst_row` apart) against `sum_g (sum q_a q_w) * s_g * a_scale + bias`, to
+        /// f32 rounding (of the terms' magnitudes: the group sums can cancel).
         pub(crate) fn check(&self, dst: &[f32], dst_row: usize, a_scale: f32) {
             let (k, n) = (self.k, self.n);
             for r in 0..self.m {
                 for j in 0..n {
-                    let sum: i64 = (0..k).map(|kk| self.levels[r * self.src_row + kk] as i64 * self.qw[kk * n + j] as i64).sum();
-                    let want = sum as f64 * a_scale as f64 * self.w.scale[j] as f64 + self.bias[j] as f64;
+                    let (mut want, mut mag) = (self.bias[j] as f64, (self.bias[j] as f64).abs() + 1.0);
+                    for g in 0..self.w.groups {
+                        let sum: i64 = (g * GROUP_K..k.min((g + 1) * GROUP_K)).map(|kk| self.levels[r * self.src_row + kk] as i64 * self.qw[kk * n + j] as i64).sum();
+                        let term = sum as f64 * self.w.group_scales(j / NT, g)[j % NT] as f64 * a_scale as f64;
+                        want += term;
+                        mag += term.abs();
+                    }
                     let got = dst[r * dst_row + j] as f64;
-                    assert!((got - want).abs() <= 1e-6 * (want.abs() + 1.0), "k {k} n {n} row {r} filter {j}: {got} vs {want}");
+                    assert!((got - want).abs() <= 1e-6 * mag, "k {k} n {n} row {r} filter {j}: {got} vs {want}");
                 }
             }
         }
     }
 
-    /// Weights that are exact multiples of their filter's scale and u8 activations make the
-    /// int8 product exact: the kernel must give `sum q_a q_w * a * s + bias` to f32 rounding.
+    /// Each weight is within half a step of its filter's group scale, however much larger the
+    /// filter's weights in another group are: a group of taps 1,000 times smaller than the
+    /// first keeps its 8 bits (one scale per filter would round all of it to 0 or +-1).
+    #[test]
+    fn weights_are_quantized_per_filter_and_k_group() {
+        let (k, n) = (GROUP_K * 2 + 100, 20);
+        let mut seed = 5;
+        let weight: Vec<f32> = (0..k * n).map(|i| ((unit(&mut seed) * 2.0 - 1.0) * if i / n < GROUP_K { 1.0 } else { 1e-3 }) as f32).collect();
+        let w = PackedI8::pack(k, n, &weight).unwrap();
+        assert_eq!(w.groups, 3);
+        for kk in 0..k {
+            for col in 0..n {
+                let s = w.group_scales(col / NT, kk / GROUP_K)[col % NT];
+                let max = (kk / GROUP_K * GROUP_K..k.min((kk / GROUP_K + 1) * GROUP_K)).map(|r| weight[r * n + col].abs()).fold(0.0f32, f32::max);
+                assert_eq!(s, max / 127.0, "k {kk} filter {col}");
+                let q = w.data[(col / NT) * w.quads + kk / KQ].0[(col % NT) * KQ + kk % KQ];
+                let err = (q as f64 * s as f64 - weight[kk * n + col] as f64).abs();
+                assert!(err <= 0.5 * s as f64 * (1.0 + 1e-6), "k {kk} filter {col}: {q} x {s} vs {}", weight[kk * n + col]);
+            }
+        }
+    }
+
+    /// Weights that are exact multiples of their group's scale and u8 activations make the
+    /// int8 product exact: the kernel must give `sum_g (sum q_a q_w) * s_g * a + bias` to f32
+    /// rounding.
     #[test]
     fn conv_computes_the_exact_int8_product() {
         if !crate::cpu::has_avx512vnni() {
@@ -369,7 +438,7 @@ pub(crate) mod tests {
             return;
         }
         let mut seed = 7;
-        for (k, n, m, src_row) in [(350usize, 50usize, 45usize, 100usize), (280, 40, 33, 80), (5, 3, 14, 3), (64, 16, 50, 64)] {
+        for (k, n, m, src_row) in [(350usize, 50usize, 45usize, 100usize), (280, 40, 33, 80), (5, 3, 14, 3), (64, 16, 50, 64), (1100, 40, 20, 1100), (2049, 20, 7, 2049)] {
             let case = ExactCase::new(&mut seed, k, n, m, src_row);
             let mut dst = vec![f32::NAN; m * n];
             let a_scale = 0.003f32;
