@@ -93,14 +93,12 @@ fn main() {
     }
     let plan: Vec<_> = model.plan().iter().filter(|p| p.param_count() > 0).cloned().collect();
     // The layers int8 quantizes (the crate docs' rule: a ReLU convolution's output as input,
-    // at least 32 output rows, K * 255 * 127 within i32).
+    // at least 32 output rows).
     let int8: Vec<bool> = plan
         .iter()
         .enumerate()
         .map(|(i, p)| match (p, i.checked_sub(1).map(|j| &plan[j])) {
-            (emg_cnn::LayerPlan::Conv(c), Some(emg_cnn::LayerPlan::Conv(prev))) => {
-                prev.activation == emg_cnn::Activation::Relu && c.out_time >= 32 && c.kernel * c.in_channels <= i32::MAX as usize / (255 * 127)
-            }
+            (emg_cnn::LayerPlan::Conv(c), Some(emg_cnn::LayerPlan::Conv(prev))) => prev.activation == emg_cnn::Activation::Relu && c.out_time >= 32,
             _ => false,
         })
         .collect();

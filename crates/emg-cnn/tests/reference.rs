@@ -133,8 +133,7 @@ pub fn forward_bf16_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>,
 }
 
 /// The layers `Precision::Int8` quantizes, by the rule of the crate docs: a convolution whose
-/// input is a ReLU convolution's output, whose K sums fit i32 (K * 255 * 127 <= i32::MAX) and
-/// which has at least 32 output rows.
+/// input is a ReLU convolution's output and which has at least 32 output rows.
 pub fn int8_layers(model: &Model) -> Vec<bool> {
     let mut relu_conv_before = false;
     model
@@ -142,7 +141,7 @@ pub fn int8_layers(model: &Model) -> Vec<bool> {
         .iter()
         .map(|p| match p {
             LayerPlan::Conv(c) => {
-                let q = relu_conv_before && c.kernel * c.in_channels <= i32::MAX as usize / (255 * 127) && c.out_time >= 32;
+                let q = relu_conv_before && c.out_time >= 32;
                 relu_conv_before = c.activation == Activation::Relu;
                 q
             }
