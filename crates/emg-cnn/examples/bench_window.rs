@@ -2,10 +2,12 @@
 //!
 //! `cargo run --release -p emg-cnn --example bench_window -- [--model FILE] [--threads N]
 //!  [--batch N] [--iters N] [--warmup N] [--kernel auto|faer|avx2|avx512|avx512bf16|amx|avx512vnni|avx2int8] [--precision f32|bf16|int8|auto]
-//!  [--idle-ms MS]`
+//!  [--idle-ms MS [--spin-ms MS]]`
 //!
 //! `--idle-ms` sleeps that long between windows (not timed), as the daemon's engine thread does
-//! between two 10 ms hops: what an idle core costs the next window.
+//! between two 10 ms hops: what an idle core costs the next window; `--spin-ms` busy-waits the
+//! last that long of it instead (the calling thread only): as long as `--idle-ms`, it tells a
+//! core that slept from caches that went cold.
 //!
 //! Prints one line of JSON: per-window latency samples summarised as median and p99 (ms), the
 //! batch, the thread count, the kernel and precision in force and the model's FLOP count.
@@ -29,7 +31,7 @@ fn run() -> Result<(), String> {
     let mut model_path = None;
     let (mut threads, mut batch, mut iters, mut warmup) = (1usize, 1usize, 200usize, 20usize);
     let (mut kernel, mut precision) = (Kernel::Auto, Precision::F32);
-    let mut idle_ms = 0.0f64;
+    let (mut idle_ms, mut spin_ms) = (0.0f64, 0.0f64);
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut val = || args.next().ok_or_else(|| format!("{a} needs a value"));
@@ -42,6 +44,7 @@ fn run() -> Result<(), String> {
             "--kernel" => kernel = val()?.parse().map_err(|e| format!("--kernel: {e}"))?,
             "--precision" => precision = val()?.parse().map_err(|e| format!("--precision: {e}"))?,
             "--idle-ms" => idle_ms = val()?.parse().map_err(|e| format!("--idle-ms: {e}"))?,
+            "--spin-ms" => spin_ms = val()?.parse().map_err(|e| format!("--spin-ms: {e}"))?,
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -64,9 +67,17 @@ fn run() -> Result<(), String> {
     if !(idle_ms.is_finite() && (0.0..=10_000.0).contains(&idle_ms)) {
         return Err(format!("--idle-ms: must be in [0, 10000], found {idle_ms}"));
     }
+    if !(spin_ms.is_finite() && (0.0..=idle_ms).contains(&spin_ms)) {
+        return Err(format!("--spin-ms: must be in [0, --idle-ms = {idle_ms}], found {spin_ms}"));
+    }
     for _ in 0..iters {
         if idle_ms > 0.0 {
-            std::thread::sleep(std::time::Duration::from_secs_f64(idle_ms / 1e3));
+            let t = Instant::now();
+            std::thread::sleep(std::time::Duration::from_secs_f64((idle_ms - spin_ms) / 1e3));
+            let idle = std::time::Duration::from_secs_f64(idle_ms / 1e3);
+            while t.elapsed() < idle {
+                std::hint::spin_loop();
+            }
         }
         let t = Instant::now();
         session.run(&input, batch, &mut out).map_err(|e| e.to_string())?;
@@ -76,7 +87,7 @@ fn run() -> Result<(), String> {
     let median = ms[ms.len() / 2];
     let p99 = ms[((ms.len() as f64 * 0.99).ceil() as usize).min(ms.len()) - 1];
     println!(
-        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"kernel\": \"{kernel}\", \"precision\": \"{}\", \"iters\": {iters}, \"idle_ms\": {idle_ms}, \
+        "{{\"engine\": \"emg-cnn\", \"threads\": {threads}, \"batch\": {batch}, \"kernel\": \"{kernel}\", \"precision\": \"{}\", \"iters\": {iters}, \"idle_ms\": {idle_ms}, \"spin_ms\": {spin_ms}, \
          \"median_ms_per_window\": {median:.4}, \"p99_ms_per_window\": {p99:.4}, \"gflops\": {:.1}, \"out0\": {:.6}}}",
         format!("{precision:?}").to_lowercase(),
         flops as f64 / (median * 1e-3) / 1e9,
