@@ -269,6 +269,34 @@ mod tests {
         assert_eq!(dst, [0; 20]);
     }
 
+    /// The same bits as the VNNI kernel on its own cases: one and several K groups, a partial
+    /// last group, partial blocks and halves, with the activation, the bf16 rounding, and a
+    /// window scale that is 0 or NaN.
+    #[test]
+    fn conv_gives_the_vnni_kernels_bits() {
+        if !crate::cpu::has_avx512vnni() || !crate::cpu::has_avx2_fma() {
+            println!("skipped: this CPU lacks AVX512_VNNI or AVX2");
+            return;
+        }
+        let mut seed = 13;
+        for (k, n, m, src_row) in [(2049usize, 20usize, 7usize, 2049usize), (1100, 50, 15, 1100), (512, 24, 9, 512), (350, 40, 33, 100), (5, 3, 14, 3)] {
+            let case = ExactCase::new(&mut seed, k, n, m, src_row);
+            let levels: Vec<u16> = case.levels.iter().map(|&v| v as u16).collect();
+            for (a_scale, relu, round) in [(0.003f32, false, false), (0.003, true, false), (0.003, true, true), (0.0, true, true), (f32::NAN, true, false)] {
+                let (mut d8, mut d16) = (vec![f32::NAN; m * n], vec![f32::NAN; m * n]);
+                let a8 = crate::kernels::vnni::ConvArgs { src: case.levels.as_ptr(), src_row, scale: a_scale, m, dst: d8.as_mut_ptr(), dst_row: n, bias: case.bias.as_ptr(), relu, round };
+                let a16 = ConvArgs { src: levels.as_ptr(), src_row, scale: a_scale, m, dst: d16.as_mut_ptr(), dst_row: n, bias: case.bias.as_ptr(), relu, round };
+                // SAFETY: both kernels' features checked above; buffers sized per `conv`'s contract.
+                unsafe {
+                    crate::kernels::vnni::conv(&a8, &case.w, 0, case.w.blocks());
+                    conv(&a16, &case.w, 0, case.w.blocks());
+                }
+                let differ = d8.iter().zip(&d16).position(|(x, y)| x.to_bits() != y.to_bits());
+                assert_eq!(differ, None, "k {k} n {n} scale {a_scale} relu {relu} round {round}: {:?}", differ.map(|i| (d8[i], d16[i])));
+            }
+        }
+    }
+
     /// The VNNI kernel's exact-product cases, and more: several K blocks, odd K, partial blocks
     /// and halves, any row count, and a guard column after each row's last filter proving
     /// nothing past `n` is written.

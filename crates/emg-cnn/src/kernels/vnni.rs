@@ -113,9 +113,9 @@ impl PackedI8 {
         for kk in 0..k {
             for col in 0..n {
                 let s = scale[at(col, kk / group_k)] as f64;
-                // In f64, so that a subnormal scale loses nothing; |w| <= max, so |w / s| <= 127
-                // up to the rounding of `s` itself, which the clamp absorbs (it never moves a
-                // value by more than that rounding).
+                // In f64; |w| <= max, so |w / s| <= 127 up to the rounding of `s` itself, which
+                // the clamp absorbs. (Where `s` is subnormal, that rounding is coarse: a group
+                // whose largest |w| is below about 1e-41 loses up to that much, or is all 0.)
                 let q = if s > 0.0 { (weight[kk * n + col] as f64 / s).round_ties_even().clamp(-127.0, 127.0) } else { 0.0 };
                 data[(col / NT) * quads + kk / KQ].0[(col % NT) * KQ + kk % KQ] = q as i8;
             }
@@ -306,10 +306,10 @@ unsafe fn store<const MR: usize>(t: &Tile, blk: usize, g: usize, acc: &[__m512i;
 pub(crate) mod tests {
     use super::*;
 
-    /// A small deterministic generator (no dependency): values in [0, 1).
     /// K values per scale group.
     const GROUP_K: usize = GROUP_QUADS * KQ;
 
+    /// A small deterministic generator (no dependency): values in [0, 1).
     pub(crate) fn unit(seed: &mut u64) -> f64 {
         *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         (*seed >> 11) as f64 / (1u64 << 53) as f64
