@@ -16,7 +16,7 @@
 #   slowdown  alone, then one busy process per core from SECONDS / 3 to 2 SECONDS / 3, then
 #             alone again: what the automatic hop does while the host slows and recovers
 # For each it prints the hop the daemon ran at (its first line), its closing lines (per stage p50 / p99 / p99.9 / max, late
-# commands, dropped windows, deadlines per minute) and writes the latency histograms to
+# commands, dropped windows, deadlines per minute, what took the engine's core) and writes the latency histograms to
 # bench/out/latency-<condition>.csv and the hop over the run (the first line and each change the
 # log view prints) to bench/out/hop-<condition>.csv; at the end bench/out/latency.png plots
 # window in -> hand for every condition run and the hop over time (matplotlib, installed into
@@ -50,7 +50,7 @@ run() { # name seconds extra-args...
   echo "== $name: $s s, $* ${daemon_args[*]}"
   "$bin" --sim --quiet --duration "$s" --instance "bench_$name" --latency-out "$out/latency-$name.csv" "$@" "${daemon_args[@]}" > "$out/$name.log" 2> "$out/$name.err" || { cat "$out/$name.err"; return 1; }
   grep -m1 -E "^hop " "$out/$name.err" || true
-  grep -E "^(stopped|engine|per stage|deadlines|automatic hop)" "$out/$name.log"
+  grep -E "^(stopped|engine|per stage|deadlines|what took|automatic hop)" "$out/$name.log"
   # The hop over time: the start (its first line), then each change the log view printed.
   {
     echo "seconds,hop_ms"

@@ -220,7 +220,7 @@ mod tests {
     const RATE: f64 = 2000.0;
 
     fn totals(windows: u64, dropped: u64, late: u64) -> Totals {
-        Totals { windows, dropped, late }
+        Totals { windows, dropped, late, ..Totals::default() }
     }
 
     /// Feeds `spans` spans of `per_span` windows each with `missed` dropped per span, the engine

@@ -405,15 +405,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             match rep.worst_minute() {
                 None => say!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
                 Some(w) => say!(
-                    "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {} windows classified, {} dropped, {} late commands",
+                    "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {}",
                     rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(),
                     rep.minutes.len(),
                     w.index + 1,
-                    w.counts.windows,
-                    w.counts.dropped,
-                    w.counts.late
+                    w.detail()
                 ),
             }
+            let (slowest, off) = rep.slowest_window;
+            say!("what took the engine's core: {}; slowest window {:.2} ms: {}", rep.totals.off_cpu.detail(), slowest as f64 / 1e6, off.detail());
             if let Some(p) = &cli.latency_out {
                 emg_daemon::latency::write_csv(
                     p,

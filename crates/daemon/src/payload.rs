@@ -59,6 +59,10 @@ pub struct Prediction {
     pub received_ns: u64,
     /// Time the engine took for this window, ns (0 for a window not classified).
     pub compute_ns: u64,
+    /// Of that, the time the engine's thread was not running, ns ...
+    pub off_cpu_ns: u64,
+    /// ... and of that, the time another thread had its core (`u64::MAX`: not known).
+    pub preempted_ns: u64,
     /// When the prediction was published.
     pub published_ns: u64,
     /// Arg-max class.
@@ -370,6 +374,10 @@ pub struct Health {
     pub hop_missed: u64,
     /// ... of these windows.
     pub hop_windows: u64,
+    /// The engine's time off its CPU since start, as `stage::off_cpu::OffCpu::fields`.
+    pub off_cpu: [u64; 4],
+    /// The same in [`Health::minute`].
+    pub minute_off_cpu: [u64; 4],
 }
 
 impl Health {
@@ -405,6 +413,8 @@ impl Health {
             hop_engine_us: 0.0,
             hop_missed: 0,
             hop_windows: 0,
+            off_cpu: [0, 0, u64::MAX, u64::MAX],
+            minute_off_cpu: [0, 0, u64::MAX, u64::MAX],
         }
     }
 }

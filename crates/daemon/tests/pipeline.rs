@@ -562,6 +562,23 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     let after: Vec<u64> =
         session.messages.iter().filter_map(|(_, m)| if let emg_io::mcap_io::SessionMessage::Prediction(p) = m { Some(p.window_seq) } else { None }).filter(|&w| w >= first.from && w < until).collect();
     assert!(!after.is_empty() && after.iter().all(|w| (w + 1) % first.samples as u64 == 0), "{first:?}: {after:?}");
+    // The slowed windows slept: their time went off the engine's CPU, and the ledger says so
+    // (the run and the recording's last minute), where a slow engine on its CPU would not count.
+    let (slowest, w) = r.slowest_window;
+    assert!(slowest >= 60_000_000 && w.off_ns >= 55_000_000, "slowest window {slowest} ns, {w:?}");
+    // Asleep is not preempted: the ledger does not blame other threads for the engine's sleep.
+    assert!(w.preempted_ns.is_none_or(|p| p < 10_000_000), "{w:?}");
+    let off = r.totals.off_cpu;
+    assert!(off.windows >= 10 && off.ns >= off.windows.min(30) * 55_000_000, "{off:?}");
+    let deadlines: Vec<&str> = session
+        .messages
+        .iter()
+        .filter_map(|(_, m)| match m {
+            emg_io::mcap_io::SessionMessage::Event(e) if e.kind == "deadlines" => Some(e.detail.as_str()),
+            _ => None,
+        })
+        .collect();
+    assert!(deadlines.len() == 1 && deadlines[0].contains("engine off its CPU") && deadlines[0].contains("window(s) 1 ms or more"), "{deadlines:?}");
     let rep = replay::replay(&c, &rec).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
     assert_eq!(rep.hop_changes, steps.len(), "{rep:?}");

@@ -116,7 +116,7 @@ pub fn observe<S: Service>(
     rep.windows_observed = last_totals.windows;
     if let (Some(m), true) = (rep.minutes.get(minutes), rec.is_some()) {
         let secs = ((now_ns() - start) as f64 / 1e9) % 60.0;
-        let detail = format!("minute {} (the last, {secs:.0} s): {} windows classified, {} dropped, {} late commands", m.index + 1, m.counts.windows, m.counts.dropped, m.counts.late);
+        let detail = format!("minute {} (the last, {secs:.0} s): {}", m.index + 1, m.detail());
         seen.event(&mut rec, now_ns(), "deadlines", detail)?;
     }
     if let Some(r) = rec {

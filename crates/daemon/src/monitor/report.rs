@@ -89,6 +89,8 @@ pub struct Report {
     pub inference_wake: Histogram,
     /// Inside the inference stage: the engine's time per window.
     pub engine: Histogram,
+    /// The slowest window the observer received: the engine's time, ns, and its time off the CPU.
+    pub slowest_window: (u64, crate::stage::off_cpu::Window),
     /// Commands that reached the hand after the next window was due (counted by the hand stage).
     pub late_commands: u64,
     /// Deadlines per minute of the run, as the inference stage's health messages reported them
@@ -174,10 +176,9 @@ impl Report {
         if std::mem::take(&mut self.open_minute) {
             self.minutes.pop();
         }
-        let seen = self.minutes.iter().fold(Totals::default(), |a, m| Totals { windows: a.windows + m.counts.windows, dropped: a.dropped + m.counts.dropped, late: a.late + m.counts.late });
         let index = self.minutes.last().map_or(0, |m| m.index + 1);
-        let rest = Totals { windows: totals.windows.saturating_sub(seen.windows), dropped: totals.dropped.saturating_sub(seen.dropped), late: totals.late.saturating_sub(seen.late) };
-        if rest != Totals::default() {
+        let rest = totals.minus(self.minutes.iter().fold(Totals::ZERO, |a, m| a.plus(m.counts)));
+        if (rest.windows, rest.dropped, rest.late) != (0, 0, 0) {
             self.minutes.push(Minute { index, counts: rest });
             self.open_minute = true;
         }
@@ -189,10 +190,26 @@ impl Report {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::stage::off_cpu::OffCpu;
+
+    #[test]
+    fn the_last_minute_holds_the_time_off_the_cpu_that_the_complete_ones_do_not() {
+        let off = |ns, windows, stolen_ns| OffCpu { ns, windows, preempted_ns: Some(ns / 4), stolen_ns };
+        let mut rep = Report::default();
+        rep.minutes.push(Minute { index: 0, counts: Totals { windows: 6000, off_cpu: off(40_000_000, 12, Some(30_000_000)), ..Totals::ZERO } });
+        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, Some(35_000_000)), ..Totals::ZERO });
+        assert_eq!(rep.minutes[1].counts.off_cpu, off(1_000_000, 1, Some(5_000_000)));
+        // Only the host's share lost on the way (the thread moved to another CPU): the last
+        // minute's is not known either, never a number made up.
+        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, None), ..Totals::ZERO });
+        assert_eq!(rep.minutes.len(), 2);
+        assert_eq!(rep.minutes[1].counts.off_cpu, off(1_000_000, 1, None));
+        assert!(rep.minutes[1].detail().contains("not known"), "{}", rep.minutes[1].detail());
+    }
 
     #[test]
     fn closing_again_with_later_totals_replaces_the_last_minute_so_the_minutes_add_up() {
-        let t = |windows, dropped, late| Totals { windows, dropped, late };
+        let t = |windows, dropped, late| Totals { windows, dropped, late, off_cpu: OffCpu::default() };
         let mut rep = Report::default();
         rep.minutes.push(Minute { index: 0, counts: t(6000, 2, 1) });
         // The observer closes with what it read as it finished ...

@@ -8,6 +8,7 @@ use super::report::Report;
 use crate::payload::*;
 use crate::recording::Recording;
 use crate::stage::deadlines::{Minute, Totals};
+use crate::stage::off_cpu::{OffCpu, Window};
 
 /// Publish times of recent predictions, by window, to pair them with their commands. After a
 /// long wait the observer drains a backlog of predictions (up to the 256 its buffer holds)
@@ -154,6 +155,10 @@ impl<'a> Seen<'a> {
         rep.inference_stage.add(p.published_ns.saturating_sub(p.ingest_ns));
         rep.inference_wake.add(p.received_ns.saturating_sub(p.ingest_ns));
         rep.engine.add(p.compute_ns);
+        if p.compute_ns > rep.slowest_window.0 {
+            let preempted = (p.preempted_ns != u64::MAX).then_some(p.preempted_ns.min(p.off_cpu_ns));
+            rep.slowest_window = (p.compute_ns, Window { off_ns: p.off_cpu_ns.min(p.compute_ns), preempted_ns: preempted });
+        }
         self.pred_published[(p.window_seq % PAIRED as u64) as usize] = (p.window_seq, p.published_ns);
         self.last_pred = p.class as i64;
         self.last_truth = p.truth as i64;
@@ -247,7 +252,8 @@ impl<'a> Seen<'a> {
             rep.dropped_chunks = h.dropped_chunks;
             rep.late_commands = h.late_commands;
             rep.rejected = rep.rejected.max(h.rejected);
-            self.last_totals = Totals { windows: h.windows, dropped: h.dropped_windows, late: h.late_commands };
+            let off_cpu = OffCpu::from_fields(h.off_cpu);
+            self.last_totals = Totals { windows: h.windows, dropped: h.dropped_windows, late: h.late_commands, off_cpu };
         }
         if Some((h.reloads, h.reload_failures)) != self.recorded_reloads {
             // The recording says where the model changed (or a reload was refused).
@@ -290,10 +296,11 @@ impl<'a> Seen<'a> {
             self.hop = Some((h.hop, h.hop_from));
         }
         if h.minute != u32::MAX && rep.minutes.last().is_none_or(|m| h.minute > m.index) {
-            let m = Minute { index: h.minute, counts: Totals { windows: h.minute_windows, dropped: h.minute_dropped, late: h.minute_late } };
+            let off_cpu = OffCpu::from_fields(h.minute_off_cpu);
+            let m = Minute { index: h.minute, counts: Totals { windows: h.minute_windows, dropped: h.minute_dropped, late: h.minute_late, off_cpu } };
             rep.minutes.push(m);
             if rec.is_some() {
-                self.event(rec, h.time_ns, "deadlines", format!("minute {}: {} windows classified, {} dropped, {} late commands", m.index + 1, m.counts.windows, m.counts.dropped, m.counts.late))?;
+                self.event(rec, h.time_ns, "deadlines", format!("minute {}: {}", m.index + 1, m.detail()))?;
             }
         }
         Ok(())

@@ -5,7 +5,9 @@
 
 use std::time::Duration;
 
-/// The three running totals a minute is cut from.
+use super::off_cpu::OffCpu;
+
+/// The running totals a minute is cut from.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Totals {
     /// Windows classified.
@@ -14,11 +16,30 @@ pub struct Totals {
     pub dropped: u64,
     /// Commands that reached the hand after the next window was due.
     pub late: u64,
+    /// The engine's time off its CPU.
+    pub off_cpu: OffCpu,
 }
 
 impl Totals {
-    fn minus(self, o: Totals) -> Totals {
-        Totals { windows: self.windows.saturating_sub(o.windows), dropped: self.dropped.saturating_sub(o.dropped), late: self.late.saturating_sub(o.late) }
+    /// Nothing yet, the host's share included.
+    pub const ZERO: Totals = Totals { windows: 0, dropped: 0, late: 0, off_cpu: OffCpu::ZERO };
+
+    /// Both spans together.
+    pub fn plus(self, o: Totals) -> Totals {
+        Totals { windows: self.windows + o.windows, dropped: self.dropped + o.dropped, late: self.late + o.late, off_cpu: self.off_cpu.plus(o.off_cpu) }
+    }
+
+    /// What happened between `o` and these totals.
+    pub fn minus(self, o: Totals) -> Totals {
+        Totals { windows: self.windows.saturating_sub(o.windows), dropped: self.dropped.saturating_sub(o.dropped), late: self.late.saturating_sub(o.late), off_cpu: self.off_cpu.minus(o.off_cpu) }
+    }
+}
+
+impl Minute {
+    /// The minute said in the recording's `deadlines` event and the closing line.
+    pub fn detail(&self) -> String {
+        let c = &self.counts;
+        format!("{} windows classified, {} dropped, {} late commands; {}", c.windows, c.dropped, c.late, c.off_cpu.detail())
     }
 }
 
@@ -72,7 +93,7 @@ mod tests {
     use super::*;
 
     fn t(windows: u64, dropped: u64, late: u64) -> Totals {
-        Totals { windows, dropped, late }
+        Totals { windows, dropped, late, off_cpu: OffCpu::default() }
     }
 
     #[test]

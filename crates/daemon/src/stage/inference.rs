@@ -6,6 +6,7 @@ use std::time::Duration;
 use iceoryx2::prelude::*;
 
 use super::deadlines::{Minute, MinuteLedger};
+use super::off_cpu::{OffCpu, StealClock, ThreadClocks};
 use super::{Counters, Gate, InjectedFault, IDLE_WAIT};
 use emg_io::Chunk;
 
@@ -74,8 +75,10 @@ pub fn inference_stage<S: Service>(
         h.infer_us = counters.infer_ns.load(Ordering::Relaxed) as f32 / 1000.0;
         h.rejected = trust.rejected();
         h.foreign_publisher = trust.last_foreign.load(Ordering::Relaxed);
+        h.off_cpu = counters.totals().off_cpu.fields();
         if let Some(m) = minute {
             (h.minute, h.minute_windows, h.minute_dropped, h.minute_late) = (m.index, m.counts.windows, m.counts.dropped, m.counts.late);
+            h.minute_off_cpu = m.counts.off_cpu.fields();
         }
         (h.hop, h.hop_from, h.hop_decided_at) = (hop_now.0.samples as u32, hop_now.0.from, hop_now.0.decided_at);
         if let Some(d) = hop_now.1 {
@@ -83,6 +86,16 @@ pub fn inference_stage<S: Service>(
         }
         h
     };
+    // What took the engine's core: this thread's (the engine's first thread's) time off its CPU
+    // per window, and the host's share of its CPU, read with each second's metrics.
+    let (mut off_cpu, clocks, mut steal) = (OffCpu::ZERO, ThreadClocks::open(), StealClock::open());
+    let publish = |off_cpu: &OffCpu| {
+        for (a, v) in counters.off_cpu.iter().zip(off_cpu.fields()) {
+            a.store(v, Ordering::Relaxed);
+        }
+    };
+    off_cpu.stolen_ns = steal.read();
+    publish(&off_cpu);
     super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         if let Ok(engine) = reload.try_recv() {
@@ -91,6 +104,8 @@ pub fn inference_stage<S: Service>(
         let t = now_ns();
         if t - last_metrics >= 1_000_000_000 {
             last_metrics = t;
+            off_cpu.stolen_ns = steal.read();
+            publish(&off_cpu);
             let (now, totals) = (Duration::from_nanos(t - start), counters.totals());
             // The automatic hop is judged here, once a second, and a change said in this report.
             if let Some(d) = governor.as_mut().and_then(|g| g.update(now, totals)) {
@@ -146,6 +161,8 @@ pub fn inference_stage<S: Service>(
             ingest_ns: r.published_ns,
             received_ns,
             compute_ns: 0,
+            off_cpu_ns: 0,
+            preempted_ns: u64::MAX,
             published_ns: 0,
             class: 0,
             classes: classes as u32,
@@ -154,15 +171,19 @@ pub fn inference_stage<S: Service>(
             fault_channel: -1,
             probabilities: [0.0; MAX_CLASSES],
         };
-        let t0 = now_ns();
+        let before = clocks.read();
         match clf.classify() {
             Classified::Ok { class } => {
+                let (compute, off) = ThreadClocks::window(before, clocks.read());
                 let t1 = now_ns();
-                p.compute_ns = t1 - t0;
+                p.compute_ns = compute;
+                (p.off_cpu_ns, p.preempted_ns) = (off.off_ns, off.preempted_ns.unwrap_or(u64::MAX));
+                off_cpu.window(off);
+                publish(&off_cpu);
                 if let Some(g) = governor.as_mut() {
-                    g.engine_time(Duration::from_nanos(t1 - t0));
+                    g.engine_time(Duration::from_nanos(compute));
                 }
-                counters.infer_ns.store(t1 - t0, Ordering::Relaxed);
+                counters.infer_ns.store(compute, Ordering::Relaxed);
                 counters.windows.fetch_add(1, Ordering::Relaxed);
                 counters.inference_ns.store(t1, Ordering::Relaxed);
                 if fault_active.is_some() {

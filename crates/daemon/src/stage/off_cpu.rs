@@ -1,0 +1,318 @@
+//! What took the engine's core: per window, the time its thread was not running (wall time
+//! minus the thread's CPU time) and, of that, the time it waited runnable while another thread
+//! had the core (`run_delay` of `/proc/thread-self/schedstat`); per second, the time the host took
+//! from that CPU (the `steal` column of `/proc/stat`, which a guest kernel with steal accounting
+//! keeps out of every thread's CPU time). Together they tell a window that ran slow (cold caches)
+//! from one whose core was taken, and by whom, minute by minute. The rest of the time off the CPU
+//! is the host's or the thread's own waits (for the engine's other threads at a layer's end).
+
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::time::Duration;
+
+/// The running totals of time off the CPU that a minute of the ledger is cut from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct OffCpu {
+    /// Time the engine's thread was not running while it classified a window, summed.
+    pub ns: u64,
+    /// Windows in which that was [`OffCpu::COUNTED`] or more.
+    pub windows: u64,
+    /// Of `ns`, the time the thread waited runnable while another thread of this machine had its
+    /// core, `None` where it is not known (no `schedstat`).
+    pub preempted_ns: Option<u64>,
+    /// Time the host took from the engine's CPU (`/proc/stat` steal), `None` where it is not
+    /// known (no `/proc/stat`, a kernel without the column, or the thread moved to another CPU).
+    pub stolen_ns: Option<u64>,
+}
+
+impl OffCpu {
+    /// A window off its CPU this long or longer is counted in [`OffCpu::windows`]: a tenth of
+    /// the 10 ms hop, far above a context switch.
+    pub const COUNTED: Duration = Duration::from_millis(1);
+
+    /// Nothing yet, every part known.
+    pub const ZERO: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: Some(0), stolen_ns: Some(0) };
+
+    /// Adds one window's time off the CPU and the part of it another thread had the core.
+    pub fn window(&mut self, off: Window) {
+        self.ns = self.ns.saturating_add(off.off_ns);
+        self.windows += u64::from(off.off_ns >= Self::COUNTED.as_nanos() as u64);
+        self.preempted_ns = self.preempted_ns.zip(off.preempted_ns).map(|(a, b)| a.saturating_add(b));
+    }
+
+    /// What happened between `earlier` and these totals.
+    pub fn minus(self, earlier: OffCpu) -> OffCpu {
+        OffCpu {
+            ns: self.ns.saturating_sub(earlier.ns),
+            windows: self.windows.saturating_sub(earlier.windows),
+            preempted_ns: self.preempted_ns.zip(earlier.preempted_ns).map(|(a, b)| a.saturating_sub(b)),
+            stolen_ns: self.stolen_ns.zip(earlier.stolen_ns).map(|(a, b)| a.saturating_sub(b)),
+        }
+    }
+
+    /// Both spans together.
+    pub fn plus(self, o: OffCpu) -> OffCpu {
+        let both = |a: Option<u64>, b: Option<u64>| a.zip(b).map(|(a, b)| a + b);
+        OffCpu { ns: self.ns + o.ns, windows: self.windows + o.windows, preempted_ns: both(self.preempted_ns, o.preempted_ns), stolen_ns: both(self.stolen_ns, o.stolen_ns) }
+    }
+
+    /// As message fields: `ns`, `windows`, `preempted_ns`, `stolen_ns` (`u64::MAX`: not known).
+    pub fn fields(self) -> [u64; 4] {
+        [self.ns, self.windows, self.preempted_ns.unwrap_or(u64::MAX), self.stolen_ns.unwrap_or(u64::MAX)]
+    }
+
+    /// From the message fields.
+    pub fn from_fields([ns, windows, preempted, stolen]: [u64; 4]) -> OffCpu {
+        let known = |v: u64| (v != u64::MAX).then_some(v);
+        OffCpu { ns, windows, preempted_ns: known(preempted), stolen_ns: known(stolen) }
+    }
+
+    /// Said after a minute's deadlines: how long the engine was off its CPU, how much of that
+    /// other threads had its core, and how much of the CPU the host took.
+    pub fn detail(self) -> String {
+        let ms = |v: Option<u64>| v.map_or("not known".to_string(), |v| format!("{:.1} ms", v as f64 / 1e6));
+        format!(
+            "engine off its CPU {:.1} ms ({} window(s) {} ms or more; other threads had the core {}); the host took {} of that CPU",
+            self.ns as f64 / 1e6,
+            self.windows,
+            Self::COUNTED.as_millis(),
+            ms(self.preempted_ns),
+            ms(self.stolen_ns)
+        )
+    }
+}
+
+/// One window's time off the CPU, ns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Window {
+    /// Wall time minus the thread's CPU time.
+    pub off_ns: u64,
+    /// Of it, runnable while another thread had the core (`None`: not known).
+    pub preempted_ns: Option<u64>,
+}
+
+impl Window {
+    /// Said of the slowest window.
+    pub fn detail(self) -> String {
+        let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.2} ms", p as f64 / 1e6));
+        format!("{:.2} ms of it off its CPU (other threads had the core {other})", self.off_ns as f64 / 1e6)
+    }
+}
+
+/// The calling thread's clocks, read at a window's start and end without allocating: its CPU
+/// time and its `run_delay` (time runnable but waiting for its core). Open it on the thread it
+/// measures: `/proc/thread-self` is the thread that opens it.
+#[derive(Debug)]
+pub struct ThreadClocks {
+    schedstat: Option<File>,
+}
+
+/// A reading of [`ThreadClocks`].
+#[derive(Debug, Clone, Copy)]
+pub struct Reading {
+    wall_ns: u64,
+    cpu_ns: u64,
+    delay_ns: Option<u64>,
+}
+
+impl ThreadClocks {
+    /// For the calling thread.
+    pub fn open() -> ThreadClocks {
+        ThreadClocks { schedstat: File::open("/proc/thread-self/schedstat").ok() }
+    }
+
+    /// Now.
+    pub fn read(&self) -> Reading {
+        let mut buf = [0u8; 96];
+        let delay_ns = self.schedstat.as_ref().and_then(|f| {
+            let n = f.read_at(&mut buf, 0).ok()?;
+            let mut fields = buf[..n].split(|b| b.is_ascii_whitespace()).filter(|f| !f.is_empty());
+            std::str::from_utf8(fields.nth(1)?).ok()?.parse().ok()
+        });
+        Reading { wall_ns: crate::os::now_ns(), cpu_ns: thread_cpu_ns(), delay_ns }
+    }
+
+    /// The window between two readings: the engine's wall time and its time off the CPU.
+    pub fn window(start: Reading, end: Reading) -> (u64, Window) {
+        let wall = end.wall_ns.saturating_sub(start.wall_ns);
+        let off_ns = wall.saturating_sub(end.cpu_ns.saturating_sub(start.cpu_ns));
+        let preempted_ns = end.delay_ns.zip(start.delay_ns).map(|(e, s)| e.saturating_sub(s).min(off_ns));
+        (wall, Window { off_ns, preempted_ns })
+    }
+}
+
+/// The calling thread's CPU time, ns: what it ran, without the time the host or other threads
+/// had its core.
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the struct we pass; CLOCK_THREAD_CPUTIME_ID exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Reads the time the host took from the calling thread's CPU, without allocating after
+/// [`StealClock::open`]: a running total from the first read, kept while the thread stays on
+/// one CPU (the inference thread is pinned to its own by default) and `None` from a move on.
+#[derive(Debug)]
+pub struct StealClock {
+    file: Option<File>,
+    buf: Vec<u8>,
+    ns_per_tick: u64,
+    /// The CPU and its steal at the first read.
+    base: Option<(usize, u64)>,
+    moved: bool,
+}
+
+impl StealClock {
+    /// `/proc/stat` opened once; `None` readings where it cannot be.
+    pub fn open() -> StealClock {
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        let ns_per_tick = if hz > 0 { 1_000_000_000 / hz as u64 } else { 0 };
+        // The per-CPU lines come first; 64 KiB holds them for about a thousand CPUs.
+        StealClock { file: File::open("/proc/stat").ok(), buf: vec![0; 64 * 1024], ns_per_tick, base: None, moved: false }
+    }
+
+    /// Stolen from the calling thread's CPU since the first read, or `None` (not known).
+    pub fn read(&mut self) -> Option<u64> {
+        if self.moved || self.ns_per_tick == 0 {
+            return None;
+        }
+        // SAFETY: sched_getcpu has no preconditions.
+        let cpu = usize::try_from(unsafe { libc::sched_getcpu() }).ok()?;
+        let n = self.file.as_ref()?.read_at(&mut self.buf, 0).ok()?;
+        let ticks = steal_ticks(&self.buf[..n], cpu)?;
+        match self.base {
+            None => {
+                self.base = Some((cpu, ticks));
+                Some(0)
+            }
+            Some((c, t0)) if c == cpu => Some(ticks.saturating_sub(t0).saturating_mul(self.ns_per_tick)),
+            Some(_) => {
+                self.moved = true;
+                None
+            }
+        }
+    }
+}
+
+/// The steal ticks of `cpu` in the text of `/proc/stat` (the eighth number of its `cpuN` line).
+fn steal_ticks(stat: &[u8], cpu: usize) -> Option<u64> {
+    let mut name = [0u8; 24];
+    let name = {
+        use std::io::Write;
+        let mut w = &mut name[..];
+        write!(w, "cpu{cpu} ").ok()?;
+        let len = 24 - w.len();
+        &name[..len]
+    };
+    let line = stat.split(|&b| b == b'\n').find(|l| l.starts_with(name))?;
+    let mut fields = line[name.len()..].split(|&b| b == b' ').filter(|f| !f.is_empty());
+    let steal = fields.nth(7)?;
+    std::str::from_utf8(steal).ok()?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steal_is_the_eighth_number_of_the_cpus_own_line() {
+        let stat = b"cpu  5724219 169279 361336 2895451 11314 0 7603 10298 0 0\n\
+                     cpu1 2938211 82825 194929 1335749 8039 0 3509 5056 0 0\n\
+                     cpu10 1 2 3 4 5 6 7 999 0 0\n\
+                     intr 1 2 3\n";
+        assert_eq!(steal_ticks(stat, 1), Some(5056));
+        assert_eq!(steal_ticks(stat, 10), Some(999));
+        // Not "cpu1" for cpu 11, not the all-CPU line for cpu 0.
+        assert_eq!(steal_ticks(stat, 11), None);
+        assert_eq!(steal_ticks(stat, 0), None);
+        // A kernel without the column (before 2.6.11): not known, not zero.
+        assert_eq!(steal_ticks(b"cpu3 1 2 3 4 5 6 7\n", 3), None);
+    }
+
+    #[test]
+    fn a_minute_is_the_difference_and_an_unknown_steal_stays_unknown() {
+        let mut a = OffCpu { stolen_ns: None, ..OffCpu::ZERO };
+        a.window(Window { off_ns: 300_000, preempted_ns: Some(100_000) });
+        a.window(Window { off_ns: 2_500_000, preempted_ns: Some(0) });
+        assert_eq!((a.ns, a.windows, a.preempted_ns), (2_800_000, 1, Some(100_000)));
+        let b = OffCpu { ns: 10_000_000, windows: 4, preempted_ns: Some(1_100_000), stolen_ns: Some(50_000_000) };
+        let m = b.minus(OffCpu { stolen_ns: Some(20_000_000), ..a });
+        assert_eq!(m, OffCpu { ns: 7_200_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(30_000_000) });
+        assert_eq!(b.minus(a).stolen_ns, None);
+        assert_eq!(OffCpu::from_fields(m.fields()), m);
+        assert_eq!(OffCpu::from_fields(a.fields()), a);
+        assert!(m.detail().contains("other threads had the core 1.0 ms); the host took 30.0 ms"), "{}", m.detail());
+        assert!(a.detail().contains("the host took not known"), "{}", a.detail());
+        // A window whose preemption is not known makes the sum not known, not smaller.
+        a.window(Window { off_ns: 1, preempted_ns: None });
+        assert_eq!(a.preempted_ns, None);
+    }
+
+    #[test]
+    fn a_sleeping_thread_is_off_its_cpu_and_not_preempted_a_busy_one_is_on_it() {
+        let clocks = ThreadClocks::open();
+        let r0 = clocks.read();
+        std::thread::sleep(Duration::from_millis(30));
+        let (wall, slept) = ThreadClocks::window(r0, clocks.read());
+        assert!(wall >= 30_000_000 && slept.off_ns >= 25_000_000, "asleep 30 ms: {wall} ns wall, {slept:?}");
+        // Asleep is not waiting for the core: at most the wake-up's wait counts as preempted.
+        if let Some(p) = slept.preempted_ns {
+            assert!(p < slept.off_ns / 2, "{slept:?}");
+        }
+        let r1 = clocks.read();
+        while crate::os::now_ns() - r1.wall_ns < 30_000_000 {
+            std::hint::spin_loop();
+        }
+        // On a loaded host the busy thread loses part of its core, never all of it.
+        let (wall, busy) = ThreadClocks::window(r1, clocks.read());
+        assert!(busy.off_ns <= wall - 3_000_000, "busy 30 ms: {wall} ns wall, {busy:?}");
+        if std::path::Path::new("/proc/thread-self/schedstat").exists() {
+            assert!(busy.preempted_ns.is_some() && slept.preempted_ns.is_some(), "{busy:?}");
+        }
+    }
+
+    /// Pins the calling thread to `cpu`; false where that is refused.
+    fn pin(cpu: usize) -> bool {
+        // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET writes within it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        }
+    }
+
+    #[test]
+    fn a_thread_sharing_its_core_with_a_busy_one_is_preempted_for_the_time_it_lost() {
+        if !std::path::Path::new("/proc/thread-self/schedstat").exists() || !pin(0) {
+            return; // nothing to measure with, or no CPU to share
+        }
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let s = stop.clone();
+        let hog = std::thread::spawn(move || {
+            if pin(0) {
+                while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::hint::spin_loop();
+                }
+            }
+        });
+        let clocks = ThreadClocks::open();
+        let r0 = clocks.read();
+        while crate::os::now_ns() - r0.wall_ns < 200_000_000 {
+            std::hint::spin_loop();
+        }
+        let (wall, w) = ThreadClocks::window(r0, clocks.read());
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        hog.join().unwrap();
+        // Two busy threads on one core: each runs about half the time, and the half lost is
+        // waiting runnable, all of it preempted (the host's share, if any, is neither).
+        assert!(w.off_ns >= wall / 5, "{wall} ns wall, {w:?}");
+        let p = w.preempted_ns.unwrap();
+        assert!(p >= w.off_ns / 2, "{wall} ns wall, {w:?}");
+        let mut s = StealClock::open();
+        if std::path::Path::new("/proc/stat").exists() {
+            assert_eq!(s.read(), Some(0), "the first read is the base");
+        }
+    }
+}
