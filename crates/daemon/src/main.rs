@@ -413,7 +413,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 ),
             }
             let (slowest, off) = rep.slowest_window;
-            say!("what took the engine's core: {}; slowest window {:.2} ms: {}", rep.totals.off_cpu.detail(), slowest as f64 / 1e6, off.detail());
+            say!("what took the engine's core: {}; {}", rep.totals.off_cpu.detail(), off.detail(slowest));
             if let Some(p) = &cli.latency_out {
                 emg_daemon::latency::write_csv(
                     p,

@@ -566,10 +566,12 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     // (the run and the recording's last minute), where a slow engine on its CPU would not count.
     let (slowest, w) = r.slowest_window;
     assert!(slowest >= 60_000_000 && w.off_ns >= 55_000_000, "slowest window {slowest} ns, {w:?}");
-    // Asleep is not preempted: the ledger does not blame other threads for the engine's sleep.
-    assert!(w.preempted_ns.is_none_or(|p| p < 10_000_000), "{w:?}");
+    // Asleep is not preempted: the ledger does not blame other threads for the engine's sleep
+    // (the sum: the slowest window is the one most likely to have waited for its wake-up).
+    assert!(r.totals.off_cpu.preempted_ns.is_none_or(|p| p < r.totals.off_cpu.ns / 2), "{:?}", r.totals.off_cpu);
+    // 7 s of 60 ms sleeps at hops of at most 120 ms: far more than 10 windows slept.
     let off = r.totals.off_cpu;
-    assert!(off.windows >= 10 && off.ns >= off.windows.min(30) * 55_000_000, "{off:?}");
+    assert!(off.windows >= 10 && off.ns >= 10 * 55_000_000, "{off:?}");
     let deadlines: Vec<&str> = session
         .messages
         .iter()

@@ -177,7 +177,7 @@ impl Report {
             self.minutes.pop();
         }
         let index = self.minutes.last().map_or(0, |m| m.index + 1);
-        let rest = totals.minus(self.minutes.iter().fold(Totals::ZERO, |a, m| a.plus(m.counts)));
+        let rest = totals.minus(self.minutes.iter().fold(Totals::default(), |a, m| a.plus(m.counts)));
         if (rest.windows, rest.dropped, rest.late) != (0, 0, 0) {
             self.minutes.push(Minute { index, counts: rest });
             self.open_minute = true;
@@ -196,12 +196,12 @@ mod tests {
     fn the_last_minute_holds_the_time_off_the_cpu_that_the_complete_ones_do_not() {
         let off = |ns, windows, stolen_ns| OffCpu { ns, windows, preempted_ns: Some(ns / 4), stolen_ns };
         let mut rep = Report::default();
-        rep.minutes.push(Minute { index: 0, counts: Totals { windows: 6000, off_cpu: off(40_000_000, 12, Some(30_000_000)), ..Totals::ZERO } });
-        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, Some(35_000_000)), ..Totals::ZERO });
+        rep.minutes.push(Minute { index: 0, counts: Totals { windows: 6000, off_cpu: off(40_000_000, 12, Some(30_000_000)), ..Totals::default() } });
+        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, Some(35_000_000)), ..Totals::default() });
         assert_eq!(rep.minutes[1].counts.off_cpu, off(1_000_000, 1, Some(5_000_000)));
         // Only the host's share lost on the way (the thread moved to another CPU): the last
         // minute's is not known either, never a number made up.
-        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, None), ..Totals::ZERO });
+        rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, None), ..Totals::default() });
         assert_eq!(rep.minutes.len(), 2);
         assert_eq!(rep.minutes[1].counts.off_cpu, off(1_000_000, 1, None));
         assert!(rep.minutes[1].detail().contains("not known"), "{}", rep.minutes[1].detail());

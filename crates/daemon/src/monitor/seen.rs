@@ -156,8 +156,8 @@ impl<'a> Seen<'a> {
         rep.inference_wake.add(p.received_ns.saturating_sub(p.ingest_ns));
         rep.engine.add(p.compute_ns);
         if p.compute_ns > rep.slowest_window.0 {
-            let preempted = (p.preempted_ns != u64::MAX).then_some(p.preempted_ns.min(p.off_cpu_ns));
-            rep.slowest_window = (p.compute_ns, Window { off_ns: p.off_cpu_ns.min(p.compute_ns), preempted_ns: preempted });
+            let preempted = (p.preempted_ns != u64::MAX).then_some(p.preempted_ns);
+            rep.slowest_window = (p.compute_ns, Window { off_ns: p.off_cpu_ns, preempted_ns: preempted });
         }
         self.pred_published[(p.window_seq % PAIRED as u64) as usize] = (p.window_seq, p.published_ns);
         self.last_pred = p.class as i64;

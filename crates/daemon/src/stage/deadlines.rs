@@ -21,12 +21,9 @@ pub struct Totals {
 }
 
 impl Totals {
-    /// Nothing yet, the host's share included.
-    pub const ZERO: Totals = Totals { windows: 0, dropped: 0, late: 0, off_cpu: OffCpu::ZERO };
-
-    /// Both spans together.
+    /// Both spans together (saturating: only forged health messages hold counts that overflow).
     pub fn plus(self, o: Totals) -> Totals {
-        Totals { windows: self.windows + o.windows, dropped: self.dropped + o.dropped, late: self.late + o.late, off_cpu: self.off_cpu.plus(o.off_cpu) }
+        Totals { windows: self.windows.saturating_add(o.windows), dropped: self.dropped.saturating_add(o.dropped), late: self.late.saturating_add(o.late), off_cpu: self.off_cpu.plus(o.off_cpu) }
     }
 
     /// What happened between `o` and these totals.
@@ -94,6 +91,17 @@ mod tests {
 
     fn t(windows: u64, dropped: u64, late: u64) -> Totals {
         Totals { windows, dropped, late, off_cpu: OffCpu::default() }
+    }
+
+    #[test]
+    fn the_first_minute_knows_what_took_the_engines_core() {
+        // The ledger starts from nothing known to be zero, not from "not known": the first
+        // minute's shares are numbers, as every later one's.
+        let mut l = MinuteLedger::default();
+        let off = OffCpu { ns: 9_000_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(20_000_000) };
+        let m = l.update(Duration::from_secs(60), Totals { windows: 6000, off_cpu: off, ..Totals::default() }).unwrap();
+        assert_eq!(m.counts.off_cpu, off);
+        assert!(!m.detail().contains("not known"), "{}", m.detail());
     }
 
     #[test]

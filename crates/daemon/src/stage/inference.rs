@@ -89,13 +89,8 @@ pub fn inference_stage<S: Service>(
     // What took the engine's core: this thread's (the engine's first thread's) time off its CPU
     // per window, and the host's share of its CPU, read with each second's metrics.
     let (mut off_cpu, clocks, mut steal) = (OffCpu::ZERO, ThreadClocks::open(), StealClock::open());
-    let publish = |off_cpu: &OffCpu| {
-        for (a, v) in counters.off_cpu.iter().zip(off_cpu.fields()) {
-            a.store(v, Ordering::Relaxed);
-        }
-    };
     off_cpu.stolen_ns = steal.read();
-    publish(&off_cpu);
+    counters.off_cpu.store(off_cpu);
     super::mark_stage_thread();
     while !stop.load(Ordering::Relaxed) {
         if let Ok(engine) = reload.try_recv() {
@@ -105,7 +100,7 @@ pub fn inference_stage<S: Service>(
         if t - last_metrics >= 1_000_000_000 {
             last_metrics = t;
             off_cpu.stolen_ns = steal.read();
-            publish(&off_cpu);
+            counters.off_cpu.store(off_cpu);
             let (now, totals) = (Duration::from_nanos(t - start), counters.totals());
             // The automatic hop is judged here, once a second, and a change said in this report.
             if let Some(d) = governor.as_mut().and_then(|g| g.update(now, totals)) {
@@ -171,15 +166,15 @@ pub fn inference_stage<S: Service>(
             fault_channel: -1,
             probabilities: [0.0; MAX_CLASSES],
         };
-        let before = clocks.read();
+        let before = clocks.start();
         match clf.classify() {
             Classified::Ok { class } => {
-                let (compute, off) = ThreadClocks::window(before, clocks.read());
+                let (compute, off) = ThreadClocks::window(before, clocks.end());
                 let t1 = now_ns();
                 p.compute_ns = compute;
                 (p.off_cpu_ns, p.preempted_ns) = (off.off_ns, off.preempted_ns.unwrap_or(u64::MAX));
                 off_cpu.window(off);
-                publish(&off_cpu);
+                counters.off_cpu.store(off_cpu);
                 if let Some(g) = governor.as_mut() {
                     g.engine_time(Duration::from_nanos(compute));
                 }

@@ -82,16 +82,19 @@ pub struct Counters {
     /// while running; the hand stage counts late commands against it, and an automatic
     /// watchdog is at least two of it plus 5 ms.
     pub hop_ns: AtomicU64,
-    /// The engine's time off its CPU since start, as [`off_cpu::OffCpu::fields`] (the inference
-    /// stage is the one writer).
-    pub off_cpu: [AtomicU64; 4],
+    /// The engine's time off its CPU since start (the inference stage is the one writer).
+    pub off_cpu: off_cpu::SharedOffCpu,
 }
 
 impl Counters {
     /// The running totals that deadlines are accounted from.
     pub fn totals(&self) -> deadlines::Totals {
-        let off_cpu = off_cpu::OffCpu::from_fields(self.off_cpu.each_ref().map(|a| a.load(Ordering::Relaxed)));
-        deadlines::Totals { windows: self.windows.load(Ordering::Relaxed), dropped: self.dropped_windows.load(Ordering::Relaxed), late: self.late_commands.load(Ordering::Relaxed), off_cpu }
+        deadlines::Totals {
+            windows: self.windows.load(Ordering::Relaxed),
+            dropped: self.dropped_windows.load(Ordering::Relaxed),
+            late: self.late_commands.load(Ordering::Relaxed),
+            off_cpu: self.off_cpu.load(),
+        }
     }
 }
 

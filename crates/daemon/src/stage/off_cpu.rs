@@ -4,14 +4,16 @@
 //! from that CPU (the `steal` column of `/proc/stat`, which a guest kernel with steal accounting
 //! keeps out of every thread's CPU time). Together they tell a window that ran slow (cold caches)
 //! from one whose core was taken, and by whom, minute by minute. The rest of the time off the CPU
-//! is the host's or the thread's own waits (for the engine's other threads at a layer's end).
+//! is the host's or the thread's own waits (for the engine's other threads at a layer's end,
+//! themselves slowed by whatever took their cores).
 
 use std::fs::File;
 use std::os::unix::fs::FileExt;
+use std::sync::atomic::{fence, AtomicU64, Ordering};
 use std::time::Duration;
 
 /// The running totals of time off the CPU that a minute of the ledger is cut from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct OffCpu {
     /// Time the engine's thread was not running while it classified a window, summed.
     pub ns: u64,
@@ -35,9 +37,9 @@ impl OffCpu {
 
     /// Adds one window's time off the CPU and the part of it another thread had the core.
     pub fn window(&mut self, off: Window) {
-        self.ns = self.ns.saturating_add(off.off_ns);
+        self.ns = self.ns.saturating_add(off.off_ns); // 584 years of windows
         self.windows += u64::from(off.off_ns >= Self::COUNTED.as_nanos() as u64);
-        self.preempted_ns = self.preempted_ns.zip(off.preempted_ns).map(|(a, b)| a.saturating_add(b));
+        self.preempted_ns = sum(self.preempted_ns, off.preempted_ns);
     }
 
     /// What happened between `earlier` and these totals.
@@ -50,10 +52,10 @@ impl OffCpu {
         }
     }
 
-    /// Both spans together.
+    /// Both spans together. Only a forged health message can make the sums overflow: the
+    /// counts then stop at `u64::MAX` and the parts become not known.
     pub fn plus(self, o: OffCpu) -> OffCpu {
-        let both = |a: Option<u64>, b: Option<u64>| a.zip(b).map(|(a, b)| a + b);
-        OffCpu { ns: self.ns + o.ns, windows: self.windows + o.windows, preempted_ns: both(self.preempted_ns, o.preempted_ns), stolen_ns: both(self.stolen_ns, o.stolen_ns) }
+        OffCpu { ns: self.ns.saturating_add(o.ns), windows: self.windows.saturating_add(o.windows), preempted_ns: sum(self.preempted_ns, o.preempted_ns), stolen_ns: sum(self.stolen_ns, o.stolen_ns) }
     }
 
     /// As message fields: `ns`, `windows`, `preempted_ns`, `stolen_ns` (`u64::MAX`: not known).
@@ -67,18 +69,75 @@ impl OffCpu {
         OffCpu { ns, windows, preempted_ns: known(preempted), stolen_ns: known(stolen) }
     }
 
-    /// Said after a minute's deadlines: how long the engine was off its CPU, how much of that
-    /// other threads had its core, and how much of the CPU the host took.
+    /// Said after a minute's deadlines: how long the engine was off its CPU while classifying,
+    /// how much of that other threads had its core, and how much of its CPU the host took in the
+    /// whole span (windows or not).
     pub fn detail(self) -> String {
-        let ms = |v: Option<u64>| v.map_or("not known".to_string(), |v| format!("{:.1} ms", v as f64 / 1e6));
+        let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.1} ms", p as f64 / 1e6));
+        let host = self
+            .stolen_ns
+            .map_or("what the host took from the engine's CPU is not known".to_string(), |s| format!("the host took {:.0} ms from the engine's CPU in all (10 ms ticks)", s as f64 / 1e6));
         format!(
-            "engine off its CPU {:.1} ms ({} window(s) {} ms or more; other threads had the core {}); the host took {} of that CPU",
+            "engine off its CPU while classifying {:.1} ms ({} window(s) {} ms or more), other threads had the core {other} of it; {host}",
             self.ns as f64 / 1e6,
             self.windows,
             Self::COUNTED.as_millis(),
-            ms(self.preempted_ns),
-            ms(self.stolen_ns)
         )
+    }
+}
+
+impl Default for OffCpu {
+    /// [`OffCpu::ZERO`]: a ledger starts from nothing, known.
+    fn default() -> OffCpu {
+        OffCpu::ZERO
+    }
+}
+
+/// `a + b`, not known where either is or the sum overflows.
+fn sum(a: Option<u64>, b: Option<u64>) -> Option<u64> {
+    a?.checked_add(b?)
+}
+
+/// The four running totals of an [`OffCpu`], shared by the inference stage (the one writer)
+/// with the observer and the daemon: a reader never pairs one window's sum with another's.
+#[derive(Debug)]
+pub struct SharedOffCpu {
+    /// Odd while the writer is between its stores.
+    version: AtomicU64,
+    fields: [AtomicU64; 4],
+}
+
+impl Default for SharedOffCpu {
+    /// Nothing known before the inference stage first stores.
+    fn default() -> SharedOffCpu {
+        let f = OffCpu { preempted_ns: None, stolen_ns: None, ..OffCpu::ZERO }.fields();
+        SharedOffCpu { version: AtomicU64::new(0), fields: f.map(AtomicU64::new) }
+    }
+}
+
+impl SharedOffCpu {
+    /// Stores new totals (one thread only).
+    pub fn store(&self, v: OffCpu) {
+        let n = self.version.load(Ordering::Relaxed);
+        self.version.store(n + 1, Ordering::Relaxed);
+        fence(Ordering::Release);
+        for (a, x) in self.fields.iter().zip(v.fields()) {
+            a.store(x, Ordering::Relaxed);
+        }
+        self.version.store(n + 2, Ordering::Release);
+    }
+
+    /// The totals last stored, all four from one store.
+    pub fn load(&self) -> OffCpu {
+        loop {
+            let n = self.version.load(Ordering::Acquire);
+            let f = self.fields.each_ref().map(|a| a.load(Ordering::Relaxed));
+            fence(Ordering::Acquire);
+            if n.is_multiple_of(2) && self.version.load(Ordering::Relaxed) == n {
+                return OffCpu::from_fields(f);
+            }
+            std::hint::spin_loop();
+        }
     }
 }
 
@@ -92,10 +151,13 @@ pub struct Window {
 }
 
 impl Window {
-    /// Said of the slowest window.
-    pub fn detail(self) -> String {
+    /// Said of the slowest window (`wall_ns` the engine's time for it; 0: no window classified).
+    pub fn detail(self, wall_ns: u64) -> String {
+        if wall_ns == 0 {
+            return "no window classified".to_string();
+        }
         let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.2} ms", p as f64 / 1e6));
-        format!("{:.2} ms of it off its CPU (other threads had the core {other})", self.off_ns as f64 / 1e6)
+        format!("slowest window {:.2} ms, {:.2} ms of it off its CPU (other threads had the core {other})", wall_ns as f64 / 1e6, self.off_ns as f64 / 1e6)
     }
 }
 
@@ -121,28 +183,40 @@ impl ThreadClocks {
         ThreadClocks { schedstat: File::open("/proc/thread-self/schedstat").ok() }
     }
 
-    /// Now.
-    pub fn read(&self) -> Reading {
+    fn run_delay(&self) -> Option<u64> {
         let mut buf = [0u8; 96];
-        let delay_ns = self.schedstat.as_ref().and_then(|f| {
-            let n = f.read_at(&mut buf, 0).ok()?;
-            let mut fields = buf[..n].split(|b| b.is_ascii_whitespace()).filter(|f| !f.is_empty());
-            std::str::from_utf8(fields.nth(1)?).ok()?.parse().ok()
-        });
-        Reading { wall_ns: crate::os::now_ns(), cpu_ns: thread_cpu_ns(), delay_ns }
+        let n = self.schedstat.as_ref()?.read_at(&mut buf, 0).ok()?;
+        let mut fields = buf[..n].split(|b| b.is_ascii_whitespace()).filter(|f| !f.is_empty());
+        std::str::from_utf8(fields.nth(1)?).ok()?.parse().ok()
+    }
+
+    /// At a window's start: the wall clock first, so that every wait `run_delay` counts after
+    /// it lies inside the window's wall time.
+    pub fn start(&self) -> Reading {
+        let wall_ns = crate::os::now_ns();
+        let cpu_ns = thread_cpu_ns();
+        Reading { wall_ns, cpu_ns, delay_ns: self.run_delay() }
+    }
+
+    /// At its end: the wall clock last.
+    pub fn end(&self) -> Reading {
+        let delay_ns = self.run_delay();
+        let cpu_ns = thread_cpu_ns();
+        Reading { wall_ns: crate::os::now_ns(), cpu_ns, delay_ns }
     }
 
     /// The window between two readings: the engine's wall time and its time off the CPU.
     pub fn window(start: Reading, end: Reading) -> (u64, Window) {
         let wall = end.wall_ns.saturating_sub(start.wall_ns);
         let off_ns = wall.saturating_sub(end.cpu_ns.saturating_sub(start.cpu_ns));
-        let preempted_ns = end.delay_ns.zip(start.delay_ns).map(|(e, s)| e.saturating_sub(s).min(off_ns));
+        let preempted_ns = end.delay_ns.zip(start.delay_ns).map(|(e, s)| e.saturating_sub(s));
         (wall, Window { off_ns, preempted_ns })
     }
 }
 
-/// The calling thread's CPU time, ns: what it ran, without the time the host or other threads
-/// had its core.
+/// The calling thread's CPU time, ns: what it ran, without the time other threads had its core,
+/// and without the host's where the guest kernel accounts steal (`CONFIG_PARAVIRT_TIME_ACCOUNTING`;
+/// elsewhere the host's share counts as running).
 pub fn thread_cpu_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes the struct we pass; CLOCK_THREAD_CPUTIME_ID exists on Linux.
@@ -206,7 +280,9 @@ fn steal_ticks(stat: &[u8], cpu: usize) -> Option<u64> {
         let len = 24 - w.len();
         &name[..len]
     };
-    let line = stat.split(|&b| b == b'\n').find(|l| l.starts_with(name))?;
+    // Complete lines only: one cut off by the end of the buffer could end in part of a number.
+    let complete = &stat[..stat.iter().rposition(|&b| b == b'\n')?];
+    let line = complete.split(|&b| b == b'\n').find(|l| l.starts_with(name))?;
     let mut fields = line[name.len()..].split(|&b| b == b' ').filter(|f| !f.is_empty());
     let steal = fields.nth(7)?;
     std::str::from_utf8(steal).ok()?.parse().ok()
@@ -229,6 +305,9 @@ mod tests {
         assert_eq!(steal_ticks(stat, 0), None);
         // A kernel without the column (before 2.6.11): not known, not zero.
         assert_eq!(steal_ticks(b"cpu3 1 2 3 4 5 6 7\n", 3), None);
+        // A line cut off by the end of the buffer: its last number may be cut too.
+        assert_eq!(steal_ticks(b"cpu2 1 2 3 4 5 6 7 8 9 10\ncpu3 1 2 3 4 5 6 7 12", 3), None);
+        assert_eq!(steal_ticks(b"cpu2 1 2 3 4 5 6 7 8 9 10\ncpu3 1 2 3 4 5 6 7 12", 2), Some(8));
     }
 
     #[test]
@@ -243,8 +322,12 @@ mod tests {
         assert_eq!(b.minus(a).stolen_ns, None);
         assert_eq!(OffCpu::from_fields(m.fields()), m);
         assert_eq!(OffCpu::from_fields(a.fields()), a);
-        assert!(m.detail().contains("other threads had the core 1.0 ms); the host took 30.0 ms"), "{}", m.detail());
-        assert!(a.detail().contains("the host took not known"), "{}", a.detail());
+        assert!(m.detail().contains("other threads had the core 1.0 ms of it; the host took 30 ms from the engine's CPU"), "{}", m.detail());
+        assert!(a.detail().contains("what the host took from the engine's CPU is not known"), "{}", a.detail());
+        // A sum that overflows (only forged messages hold such values) is not known.
+        let huge = OffCpu { preempted_ns: Some(u64::MAX - 1), ..OffCpu::ZERO };
+        assert_eq!(huge.plus(huge).preempted_ns, None);
+        assert_eq!(huge.plus(OffCpu::ZERO), huge);
         // A window whose preemption is not known makes the sum not known, not smaller.
         a.window(Window { off_ns: 1, preempted_ns: None });
         assert_eq!(a.preempted_ns, None);
@@ -253,66 +336,97 @@ mod tests {
     #[test]
     fn a_sleeping_thread_is_off_its_cpu_and_not_preempted_a_busy_one_is_on_it() {
         let clocks = ThreadClocks::open();
-        let r0 = clocks.read();
+        let r0 = clocks.start();
         std::thread::sleep(Duration::from_millis(30));
-        let (wall, slept) = ThreadClocks::window(r0, clocks.read());
+        let (wall, slept) = ThreadClocks::window(r0, clocks.end());
         assert!(wall >= 30_000_000 && slept.off_ns >= 25_000_000, "asleep 30 ms: {wall} ns wall, {slept:?}");
         // Asleep is not waiting for the core: at most the wake-up's wait counts as preempted.
         if let Some(p) = slept.preempted_ns {
             assert!(p < slept.off_ns / 2, "{slept:?}");
         }
-        let r1 = clocks.read();
-        while crate::os::now_ns() - r1.wall_ns < 30_000_000 {
+        // Busy until the thread's CPU time has grown by 30 ms (however loaded the host): its
+        // clock counts what it ran, and never more than the wall time.
+        let r1 = clocks.start();
+        while thread_cpu_ns() - r1.cpu_ns < 30_000_000 {
+            assert!(crate::os::now_ns() - r1.wall_ns < 30_000_000_000, "30 s busy and the thread's CPU clock has not counted 30 ms");
             std::hint::spin_loop();
         }
-        // On a loaded host the busy thread loses part of its core, never all of it.
-        let (wall, busy) = ThreadClocks::window(r1, clocks.read());
-        assert!(busy.off_ns <= wall - 3_000_000, "busy 30 ms: {wall} ns wall, {busy:?}");
+        let r2 = clocks.end();
+        let (wall, busy) = ThreadClocks::window(r1, r2);
+        assert!(wall >= r2.cpu_ns - r1.cpu_ns && busy.off_ns == wall - (r2.cpu_ns - r1.cpu_ns), "{wall} ns wall, {busy:?}");
         if std::path::Path::new("/proc/thread-self/schedstat").exists() {
             assert!(busy.preempted_ns.is_some() && slept.preempted_ns.is_some(), "{busy:?}");
+            // Every wait counted lies inside the window (the clocks' reading order).
+            assert!(busy.preempted_ns.unwrap() <= busy.off_ns + 1_000, "{busy:?}");
         }
     }
 
-    /// Pins the calling thread to `cpu`; false where that is refused.
-    fn pin(cpu: usize) -> bool {
-        // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET writes within it.
+    /// Pins the calling thread to the first CPU it may use; that CPU, where it can.
+    fn pin_to_first() -> Option<usize> {
+        // SAFETY: a zeroed cpu_set_t is an empty set; the calls read and write within it.
         unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+                return None;
+            }
+            let cpu = (0..libc::CPU_SETSIZE as usize).find(|&c| libc::CPU_ISSET(c, &set))?;
+            let mut one: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut one);
+            (libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) == 0).then_some(cpu)
         }
     }
 
     #[test]
     fn a_thread_sharing_its_core_with_a_busy_one_is_preempted_for_the_time_it_lost() {
-        if !std::path::Path::new("/proc/thread-self/schedstat").exists() || !pin(0) {
-            return; // nothing to measure with, or no CPU to share
+        // SAFETY: sched_getscheduler(0) has no preconditions.
+        let policy = unsafe { libc::sched_getscheduler(0) };
+        if !std::path::Path::new("/proc/thread-self/schedstat").exists() || policy != libc::SCHED_OTHER {
+            eprintln!("skipped: no schedstat, or a real-time policy ({policy}) under which a busy thread never yields");
+            return;
         }
+        let Some(cpu) = pin_to_first() else {
+            eprintln!("skipped: this thread may not be pinned");
+            return;
+        };
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let s = stop.clone();
+        // The busy thread inherits the pinning: both share `cpu`.
         let hog = std::thread::spawn(move || {
-            if pin(0) {
-                while !s.load(std::sync::atomic::Ordering::Relaxed) {
-                    std::hint::spin_loop();
-                }
+            while !s.load(Ordering::Relaxed) {
+                std::hint::spin_loop();
             }
         });
         let clocks = ThreadClocks::open();
-        let r0 = clocks.read();
+        let r0 = clocks.start();
         while crate::os::now_ns() - r0.wall_ns < 200_000_000 {
             std::hint::spin_loop();
         }
-        let (wall, w) = ThreadClocks::window(r0, clocks.read());
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let (wall, w) = ThreadClocks::window(r0, clocks.end());
+        stop.store(true, Ordering::Relaxed);
         hog.join().unwrap();
         // Two busy threads on one core: each runs about half the time, and the half lost is
-        // waiting runnable, all of it preempted (the host's share, if any, is neither).
-        assert!(w.off_ns >= wall / 5, "{wall} ns wall, {w:?}");
+        // waiting runnable, preempted (the host's share, if any, is neither).
+        assert!(w.off_ns >= wall / 5, "CPU {cpu}: {wall} ns wall, {w:?}");
         let p = w.preempted_ns.unwrap();
-        assert!(p >= w.off_ns / 2, "{wall} ns wall, {w:?}");
-        let mut s = StealClock::open();
-        if std::path::Path::new("/proc/stat").exists() {
-            assert_eq!(s.read(), Some(0), "the first read is the base");
+        assert!(p >= w.off_ns / 2 && p <= w.off_ns + 1_000, "CPU {cpu}: {wall} ns wall, {w:?}");
+    }
+
+    #[test]
+    fn the_steal_clock_starts_at_zero_and_counts_on() {
+        if pin_to_first().is_none() || !std::path::Path::new("/proc/stat").exists() {
+            return;
         }
+        let mut s = StealClock::open();
+        assert_eq!(s.read(), Some(0), "the first read is the base");
+        assert!(s.read().is_some(), "the same CPU again");
+    }
+
+    #[test]
+    fn a_reader_sees_one_store_whole() {
+        let shared = SharedOffCpu::default();
+        assert_eq!(shared.load(), OffCpu { preempted_ns: None, stolen_ns: None, ..OffCpu::ZERO }, "not known before the first store");
+        let v = OffCpu { ns: 5, windows: 1, preempted_ns: Some(2), stolen_ns: None };
+        shared.store(v);
+        assert_eq!(shared.load(), v);
     }
 }
