@@ -406,7 +406,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 None => say!("deadlines per minute: no window dropped and no command late in any of the {} minute(s)", rep.minutes.len()),
                 Some(w) => say!(
                     "deadlines per minute: {} of {} minute(s) missed; worst minute {}: {}",
-                    rep.minutes.iter().filter(|m| m.counts.dropped + m.counts.late > 0).count(),
+                    rep.minutes.iter().filter(|m| m.counts.dropped.saturating_add(m.counts.late) > 0).count(),
                     rep.minutes.len(),
                     w.index + 1,
                     w.detail()

@@ -580,7 +580,7 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
             _ => None,
         })
         .collect();
-    assert!(deadlines.len() == 1 && deadlines[0].contains("engine off its CPU") && deadlines[0].contains("window(s) 1 ms or more"), "{deadlines:?}");
+    assert!(deadlines.len() == 1 && deadlines[0].contains("off its CPU while classifying") && deadlines[0].contains("window(s) 1 ms or more"), "{deadlines:?}");
     let rep = replay::replay(&c, &rec).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");
     assert_eq!(rep.hop_changes, steps.len(), "{rep:?}");

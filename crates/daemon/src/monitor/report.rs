@@ -166,7 +166,8 @@ impl Report {
     }
     /// The minute with the most dropped windows and late commands, if any minute had one.
     pub fn worst_minute(&self) -> Option<Minute> {
-        self.minutes.iter().copied().filter(|m| m.counts.dropped + m.counts.late > 0).max_by_key(|m| m.counts.dropped + m.counts.late)
+        let missed = |m: &Minute| m.counts.dropped.saturating_add(m.counts.late);
+        self.minutes.iter().copied().filter(|m| missed(m) > 0).max_by_key(missed)
     }
     /// Adds the run's last, incomplete minute: what the totals hold beyond the complete minutes.
     /// Called again with later totals (the daemon does, once its stages have stopped, after the

@@ -82,7 +82,7 @@ impl<'a> Seen<'a> {
             pred_published: [(u64::MAX, 0); PAIRED],
             fault_now: [0; 4],
             wall_minus_stream: None,
-            last_totals: Totals::default(),
+            last_totals: Totals { off_cpu: OffCpu::UNKNOWN, ..Totals::default() },
             recorded_reloads: None,
             next_seq: None,
             hop: None,

@@ -35,6 +35,9 @@ impl OffCpu {
     /// Nothing yet, every part known.
     pub const ZERO: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: Some(0), stolen_ns: Some(0) };
 
+    /// Nothing seen yet: the parts not known.
+    pub const UNKNOWN: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: None, stolen_ns: None };
+
     /// Adds one window's time off the CPU and the part of it another thread had the core.
     pub fn window(&mut self, off: Window) {
         self.ns = self.ns.saturating_add(off.off_ns); // 584 years of windows
@@ -78,7 +81,7 @@ impl OffCpu {
             .stolen_ns
             .map_or("what the host took from the engine's CPU is not known".to_string(), |s| format!("the host took {:.0} ms from the engine's CPU in all (10 ms ticks)", s as f64 / 1e6));
         format!(
-            "engine off its CPU while classifying {:.1} ms ({} window(s) {} ms or more), other threads had the core {other} of it; {host}",
+            "engine's first thread off its CPU while classifying {:.1} ms ({} window(s) {} ms or more), waiting for the core while runnable {other} of it; {host}",
             self.ns as f64 / 1e6,
             self.windows,
             Self::COUNTED.as_millis(),
@@ -110,7 +113,7 @@ pub struct SharedOffCpu {
 impl Default for SharedOffCpu {
     /// Nothing known before the inference stage first stores.
     fn default() -> SharedOffCpu {
-        let f = OffCpu { preempted_ns: None, stolen_ns: None, ..OffCpu::ZERO }.fields();
+        let f = OffCpu::UNKNOWN.fields();
         SharedOffCpu { version: AtomicU64::new(0), fields: f.map(AtomicU64::new) }
     }
 }
@@ -127,16 +130,23 @@ impl SharedOffCpu {
         self.version.store(n + 2, Ordering::Release);
     }
 
-    /// The totals last stored, all four from one store.
+    /// The totals last stored, all four from one store. The writer stores for nanoseconds;
+    /// a reader that caught it preempted mid-store (sharing its CPU) yields to it.
     pub fn load(&self) -> OffCpu {
+        let mut tries = 0u32;
         loop {
+            tries = tries.wrapping_add(1);
             let n = self.version.load(Ordering::Acquire);
             let f = self.fields.each_ref().map(|a| a.load(Ordering::Relaxed));
             fence(Ordering::Acquire);
             if n.is_multiple_of(2) && self.version.load(Ordering::Relaxed) == n {
                 return OffCpu::from_fields(f);
             }
-            std::hint::spin_loop();
+            if tries.is_multiple_of(64) {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
         }
     }
 }
@@ -157,7 +167,7 @@ impl Window {
             return "no window classified".to_string();
         }
         let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.2} ms", p as f64 / 1e6));
-        format!("slowest window {:.2} ms, {:.2} ms of it off its CPU (other threads had the core {other})", wall_ns as f64 / 1e6, self.off_ns as f64 / 1e6)
+        format!("slowest window received {:.2} ms, {:.2} ms of it off its CPU ({other} waiting for the core while runnable)", wall_ns as f64 / 1e6, self.off_ns as f64 / 1e6)
     }
 }
 
@@ -322,7 +332,7 @@ mod tests {
         assert_eq!(b.minus(a).stolen_ns, None);
         assert_eq!(OffCpu::from_fields(m.fields()), m);
         assert_eq!(OffCpu::from_fields(a.fields()), a);
-        assert!(m.detail().contains("other threads had the core 1.0 ms of it; the host took 30 ms from the engine's CPU"), "{}", m.detail());
+        assert!(m.detail().contains("waiting for the core while runnable 1.0 ms of it; the host took 30 ms from the engine's CPU"), "{}", m.detail());
         assert!(a.detail().contains("what the host took from the engine's CPU is not known"), "{}", a.detail());
         // A sum that overflows (only forged messages hold such values) is not known.
         let huge = OffCpu { preempted_ns: Some(u64::MAX - 1), ..OffCpu::ZERO };
@@ -351,14 +361,19 @@ mod tests {
             assert!(crate::os::now_ns() - r1.wall_ns < 30_000_000_000, "30 s busy and the thread's CPU clock has not counted 30 ms");
             std::hint::spin_loop();
         }
-        let r2 = clocks.end();
-        let (wall, busy) = ThreadClocks::window(r1, r2);
-        assert!(wall >= r2.cpu_ns - r1.cpu_ns && busy.off_ns == wall - (r2.cpu_ns - r1.cpu_ns), "{wall} ns wall, {busy:?}");
+        let (wall, busy) = ThreadClocks::window(r1, clocks.end());
+        assert!(wall >= 30_000_000 - slack(wall), "{wall} ns wall, {busy:?}");
         if std::path::Path::new("/proc/thread-self/schedstat").exists() {
             assert!(busy.preempted_ns.is_some() && slept.preempted_ns.is_some(), "{busy:?}");
             // Every wait counted lies inside the window (the clocks' reading order).
-            assert!(busy.preempted_ns.unwrap() <= busy.off_ns + 1_000, "{busy:?}");
+            assert!(busy.preempted_ns.unwrap() <= busy.off_ns + slack(wall), "{busy:?}");
         }
+    }
+
+    /// What two clocks may differ by over `wall` ns: the wall clock (`CLOCK_MONOTONIC`) is slewed
+    /// by NTP, the scheduler's clock is not (100 ppm and 10 us).
+    fn slack(wall: u64) -> u64 {
+        wall / 10_000 + 10_000
     }
 
     /// Pins the calling thread to the first CPU it may use; that CPU, where it can.
@@ -408,7 +423,7 @@ mod tests {
         // waiting runnable, preempted (the host's share, if any, is neither).
         assert!(w.off_ns >= wall / 5, "CPU {cpu}: {wall} ns wall, {w:?}");
         let p = w.preempted_ns.unwrap();
-        assert!(p >= w.off_ns / 2 && p <= w.off_ns + 1_000, "CPU {cpu}: {wall} ns wall, {w:?}");
+        assert!(p >= w.off_ns / 2 && p <= w.off_ns + slack(wall), "CPU {cpu}: {wall} ns wall, {w:?}");
     }
 
     #[test]
@@ -423,10 +438,22 @@ mod tests {
 
     #[test]
     fn a_reader_sees_one_store_whole() {
-        let shared = SharedOffCpu::default();
-        assert_eq!(shared.load(), OffCpu { preempted_ns: None, stolen_ns: None, ..OffCpu::ZERO }, "not known before the first store");
-        let v = OffCpu { ns: 5, windows: 1, preempted_ns: Some(2), stolen_ns: None };
-        shared.store(v);
-        assert_eq!(shared.load(), v);
+        let shared = std::sync::Arc::new(SharedOffCpu::default());
+        assert_eq!(shared.load(), OffCpu::UNKNOWN, "not known before the first store");
+        // A writer storing the four fields equal, a reader on another thread: never a mix.
+        let w = shared.clone();
+        let writer = std::thread::spawn(move || {
+            for i in 1..=200_000u64 {
+                w.store(OffCpu { ns: i, windows: i, preempted_ns: Some(i), stolen_ns: Some(i) });
+            }
+        });
+        let mut seen = 0;
+        while seen < 200_000 {
+            let v = shared.load();
+            seen = v.ns;
+            assert!(v.windows == v.ns && v.preempted_ns.is_none_or(|p| p == v.ns) && v.stolen_ns.is_none_or(|s| s == v.ns), "{v:?}");
+            assert!(v.ns == 0 || v.preempted_ns.is_some(), "{v:?}");
+        }
+        writer.join().unwrap();
     }
 }
