@@ -49,6 +49,18 @@ fn tmp(name: &str) -> PathBuf {
 /// Waits, at most `limit`, for a report of the inference stage on `instance`'s health service
 /// that satisfies `want` (the service is looked for until it exists): the tests act when the
 /// daemon says it is ready, not after a sleep that a busy machine outlasts.
+/// The details of a recording's events of one kind, in order.
+fn events<'a>(session: &'a emg_io::mcap_io::Session, kind: &str) -> Vec<&'a str> {
+    session
+        .messages
+        .iter()
+        .filter_map(|(_, m)| match m {
+            emg_io::mcap_io::SessionMessage::Event(e) if e.kind == kind => Some(e.detail.as_str()),
+            _ => None,
+        })
+        .collect()
+}
+
 fn wait_for_health<S: Service>(instance: &str, limit: Duration, what: &str, want: impl Fn(&Health) -> bool) -> Health {
     let node = emg_daemon::ipc::node::<S>().unwrap();
     let t0 = std::time::Instant::now();
@@ -102,14 +114,7 @@ fn simulated_session_in_one_process_is_classified_and_replays_bit_for_bit() {
     assert_eq!((r.totals.dropped, r.totals.late), (r.dropped_windows, r.late_commands));
     assert!(r.late_commands <= r.totals.windows, "{} late commands of {} windows classified", r.late_commands, r.totals.windows);
     let session = emg_io::mcap_io::read_session(&rec).unwrap();
-    let deadlines: Vec<String> = session
-        .messages
-        .iter()
-        .filter_map(|(_, m)| match m {
-            emg_io::mcap_io::SessionMessage::Event(e) if e.kind == "deadlines" => Some(e.detail.clone()),
-            _ => None,
-        })
-        .collect();
+    let deadlines = events(&session, "deadlines");
     assert_eq!(deadlines.len(), 1, "{deadlines:?}");
     assert!(deadlines[0].starts_with("minute 1 (the last, ") && deadlines[0].contains("windows classified"), "{deadlines:?}");
     assert!(session.metadata["session"]["realtime"].contains("SCHED_FIFO"), "{:?}", session.metadata["session"].get("realtime"));
@@ -572,14 +577,7 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     // 7 s of 60 ms sleeps at hops of at most 120 ms: far more than 10 windows slept.
     let off = r.totals.off_cpu;
     assert!(off.windows >= 10 && off.ns >= 10 * 55_000_000, "{off:?}");
-    let deadlines: Vec<&str> = session
-        .messages
-        .iter()
-        .filter_map(|(_, m)| match m {
-            emg_io::mcap_io::SessionMessage::Event(e) if e.kind == "deadlines" => Some(e.detail.as_str()),
-            _ => None,
-        })
-        .collect();
+    let deadlines = events(&session, "deadlines");
     assert!(deadlines.len() == 1 && deadlines[0].contains("off its CPU while classifying") && deadlines[0].contains("window(s) 1 ms or more"), "{deadlines:?}");
     let rep = replay::replay(&c, &rec).unwrap();
     assert_eq!(rep.first_mismatch, None, "{rep:?}");

@@ -169,8 +169,9 @@ pub fn inference_stage<S: Service>(
         let before = clocks.start();
         match clf.classify() {
             Classified::Ok { class } => {
-                let (compute, off) = ThreadClocks::window(before, clocks.end());
-                let t1 = now_ns();
+                let end = clocks.end();
+                let (compute, off) = ThreadClocks::window(before, end);
+                let t1 = end.wall_ns;
                 p.compute_ns = compute;
                 (p.off_cpu_ns, p.preempted_ns) = (off.off_ns, off.preempted_ns.unwrap_or(u64::MAX));
                 off_cpu.window(off);

@@ -12,6 +12,8 @@ use std::os::unix::fs::FileExt;
 use std::sync::atomic::{fence, AtomicU64, Ordering};
 use std::time::Duration;
 
+use crate::os::{now_ns, thread_cpu_ns};
+
 /// The running totals of time off the CPU that a minute of the ledger is cut from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct OffCpu {
@@ -50,8 +52,8 @@ impl OffCpu {
         OffCpu {
             ns: self.ns.saturating_sub(earlier.ns),
             windows: self.windows.saturating_sub(earlier.windows),
-            preempted_ns: self.preempted_ns.zip(earlier.preempted_ns).map(|(a, b)| a.saturating_sub(b)),
-            stolen_ns: self.stolen_ns.zip(earlier.stolen_ns).map(|(a, b)| a.saturating_sub(b)),
+            preempted_ns: difference(self.preempted_ns, earlier.preempted_ns),
+            stolen_ns: difference(self.stolen_ns, earlier.stolen_ns),
         }
     }
 
@@ -99,6 +101,11 @@ impl Default for OffCpu {
 /// `a + b`, not known where either is or the sum overflows.
 fn sum(a: Option<u64>, b: Option<u64>) -> Option<u64> {
     a?.checked_add(b?)
+}
+
+/// `a - b` (running totals: never below 0), not known where either is.
+fn difference(a: Option<u64>, b: Option<u64>) -> Option<u64> {
+    Some(a?.saturating_sub(b?))
 }
 
 /// The four running totals of an [`OffCpu`], shared by the inference stage (the one writer)
@@ -182,7 +189,8 @@ pub struct ThreadClocks {
 /// A reading of [`ThreadClocks`].
 #[derive(Debug, Clone, Copy)]
 pub struct Reading {
-    wall_ns: u64,
+    /// `CLOCK_MONOTONIC` ([`now_ns`]) when it was taken: at a window's end, when it finished.
+    pub wall_ns: u64,
     cpu_ns: u64,
     delay_ns: Option<u64>,
 }
@@ -203,7 +211,7 @@ impl ThreadClocks {
     /// At a window's start: the wall clock first, so that every wait `run_delay` counts after
     /// it lies inside the window's wall time.
     pub fn start(&self) -> Reading {
-        let wall_ns = crate::os::now_ns();
+        let wall_ns = now_ns();
         let cpu_ns = thread_cpu_ns();
         Reading { wall_ns, cpu_ns, delay_ns: self.run_delay() }
     }
@@ -212,7 +220,7 @@ impl ThreadClocks {
     pub fn end(&self) -> Reading {
         let delay_ns = self.run_delay();
         let cpu_ns = thread_cpu_ns();
-        Reading { wall_ns: crate::os::now_ns(), cpu_ns, delay_ns }
+        Reading { wall_ns: now_ns(), cpu_ns, delay_ns }
     }
 
     /// The window between two readings: the engine's wall time and its time off the CPU.
@@ -222,16 +230,6 @@ impl ThreadClocks {
         let preempted_ns = end.delay_ns.zip(start.delay_ns).map(|(e, s)| e.saturating_sub(s));
         (wall, Window { off_ns, preempted_ns })
     }
-}
-
-/// The calling thread's CPU time, ns: what it ran, without the time other threads had its core,
-/// and without the host's where the guest kernel accounts steal (`CONFIG_PARAVIRT_TIME_ACCOUNTING`;
-/// elsewhere the host's share counts as running).
-pub fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes the struct we pass; CLOCK_THREAD_CPUTIME_ID exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Reads the time the host took from the calling thread's CPU, without allocating after
@@ -358,7 +356,7 @@ mod tests {
         // clock counts what it ran, and never more than the wall time.
         let r1 = clocks.start();
         while thread_cpu_ns() - r1.cpu_ns < 30_000_000 {
-            assert!(crate::os::now_ns() - r1.wall_ns < 30_000_000_000, "30 s busy and the thread's CPU clock has not counted 30 ms");
+            assert!(now_ns() - r1.wall_ns < 30_000_000_000, "30 s busy and the thread's CPU clock has not counted 30 ms");
             std::hint::spin_loop();
         }
         let (wall, busy) = ThreadClocks::window(r1, clocks.end());
@@ -413,7 +411,7 @@ mod tests {
         });
         let clocks = ThreadClocks::open();
         let r0 = clocks.start();
-        while crate::os::now_ns() - r0.wall_ns < 200_000_000 {
+        while now_ns() - r0.wall_ns < 200_000_000 {
             std::hint::spin_loop();
         }
         let (wall, w) = ThreadClocks::window(r0, clocks.end());
