@@ -16,9 +16,9 @@ fi
 # takes (3.7 GB of 10 GB measured), and a machine with little free disk fails to link.
 export CARGO_INCREMENTAL=${CARGO_INCREMENTAL:-0}
 
-echo "== rustfmt and clippy (library and binary code; warnings are errors)"
+echo "== rustfmt and clippy (every target: libraries, binaries, tests, benches, examples; warnings are errors)"
 cargo fmt --all --check
-cargo clippy --workspace --locked -- -D warnings
+cargo clippy --workspace --all-targets --locked -- -D warnings
 
 echo "== cargo test (workspace; the Python bindings are tested through pytest below)"
 cargo test --workspace --locked --exclude py-bindings

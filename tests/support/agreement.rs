@@ -5,6 +5,8 @@
 //! Shared by `examples/bf16_agreement.rs` (the release-mode figure for the model card) and
 //! `bf16_agreement.rs` (the smaller test in the normal suite).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 #![allow(dead_code)]
 
 use std::sync::Arc;

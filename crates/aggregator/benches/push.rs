@@ -1,6 +1,9 @@
 //! `cargo bench -p aggregator`: cost of one voter push (ns), n = 1..15, 15 classes, on a
 //! pseudo-random stream that is right 90% of the time. A plain binary printing medians.
 
+// A bench stops on a failed set-up: unwrap and expect say where.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::time::Instant;
 
 use aggregator::{FifoSize, Voter};
@@ -12,7 +15,7 @@ fn main() {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
-            if x % 10 == 0 {
+            if x.is_multiple_of(10) {
                 (x >> 8) as usize % 15
             } else {
                 3

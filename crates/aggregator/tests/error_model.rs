@@ -1,6 +1,9 @@
 //! The exact post-vote error probability against a Monte Carlo run of the real voter, and the
 //! table of exact vs paper values (printed with `--nocapture`).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aggregator::{exact_error, paper_error, Confusion, FifoSize, Voter};
 
 struct XorShift(u64);

@@ -1,6 +1,9 @@
 //! Property tests of the voter: the paper's rule, checked against a naive oracle and the
 //! guarantees a user relies on.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use aggregator::{FifoSize, VoteSource, Voter};
 use proptest::prelude::*;
 
@@ -113,7 +116,7 @@ proptest! {
         for k in 1..=after {
             let o = v.push(b).unwrap();
             prop_assert!(o.class == a || o.class == b, "third class {}", o.class);
-            if k >= n / 2 + 1 {
+            if k > n / 2 {
                 prop_assert_eq!(o.class, b, "not b after {} pushes of b (n = {})", k, n);
             }
         }

@@ -477,6 +477,13 @@ fn main() -> ExitCode {
     code
 }
 
+/// The closing line for frames the observer (and its recording) did not receive.
+fn frames_missing_line(frames: u64) -> String {
+    format!(
+        "the observer did not receive {frames} frames of the stream (the recording has gaps there): the source's own gaps (lost chunks) and waits longer than its buffers hold (about 2.5 s; its core was busy)"
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -498,11 +505,4 @@ mod tests {
         assert_eq!(config(&c).unwrap().hal.kind, HandKind::I2c, "--hal overrides what --sim implies");
         assert!(Cli::try_parse_from(["daemon", "--hal", "can"]).is_err());
     }
-}
-
-/// The closing line for frames the observer (and its recording) did not receive.
-fn frames_missing_line(frames: u64) -> String {
-    format!(
-        "the observer did not receive {frames} frames of the stream (the recording has gaps there): the source's own gaps (lost chunks) and waits longer than its buffers hold (about 2.5 s; its core was busy)"
-    )
 }

@@ -449,7 +449,9 @@ mod tests {
     fn the_memlock_facts_are_read_from_this_process() {
         let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
         assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut r) }, 0);
-        assert_eq!(memlock_limit(), (r.rlim_cur != libc::RLIM_INFINITY).then_some(r.rlim_cur as u64));
+        #[allow(clippy::unnecessary_cast)] // as in memlock_limit
+        let cur = r.rlim_cur as u64;
+        assert_eq!(memlock_limit(), (r.rlim_cur != libc::RLIM_INFINITY).then_some(cur));
         let caps = std::fs::read_to_string("/proc/self/status").unwrap();
         let eff = caps.lines().find(|l| l.starts_with("CapEff:")).unwrap();
         assert_eq!(has_cap_ipc_lock(), u64::from_str_radix(eff[7..].trim(), 16).unwrap() & (1 << 14) != 0, "{eff}");

@@ -4,6 +4,9 @@
 //! switches a running daemon from the network to the classical model (same classes) and
 //! refuses one whose classes differ, naming the first.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};

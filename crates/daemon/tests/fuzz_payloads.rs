@@ -105,7 +105,7 @@ fn arbitrary_payloads_are_refused_or_handled_never_a_panic() {
             pred_ok += 1;
             if p.fault == 0 {
                 let (v, fingers) = dec.decide(&p.probabilities[..classes]).unwrap();
-                assert!((v.class as usize) < classes);
+                assert!(v.class < classes);
                 assert!(fingers.iter().all(|f| (0.0..=1.0).contains(f)));
             } else {
                 dec.reset();

@@ -3,6 +3,9 @@
 //! shared memory. Each test runs the real binary (or the real pipeline) and asserts what a
 //! person wearing the hand relies on.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::io::Read;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

@@ -2,6 +2,9 @@
 //! and the liblsl that the pylsl wheel ships. `./scripts/test.sh` installs pylsl into `.venv`
 //! (requirements-test.txt); without it these tests fail saying so, they do not pass silently.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

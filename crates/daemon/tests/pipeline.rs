@@ -1,6 +1,9 @@
 //! The whole pipeline: in one process over `local` iceoryx2 services (accuracy, faults, replay)
 //! and across processes over `ipc` services (daemon + separate recorder).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::PathBuf;
 use std::time::Duration;
 

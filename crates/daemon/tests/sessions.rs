@@ -7,6 +7,9 @@
 //! Nothing here asserts a timing: runs are bounded by generous timeouts only, so a loaded
 //! 2-core machine slows them down without failing them.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};

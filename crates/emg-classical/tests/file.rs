@@ -1,6 +1,9 @@
 //! The classical model file: what is written reads back the same and predicts the same; what a
 //! hostile or broken file holds is refused naming the file and the field.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::sync::Arc;
 
 use emg_classical::{ClassicalModel, Classifier, FeatureSet, FitConfig, LoadError, ModelInfo, Runner};

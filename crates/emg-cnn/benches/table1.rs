@@ -9,6 +9,9 @@
 //! can reach on each path (the compute peak, or its weights' bytes at the measured bandwidth,
 //! whichever is lower), and the fraction of that bound the layer reached.
 
+// A bench stops on a failed set-up: unwrap and expect say where.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -289,7 +292,8 @@ mod roofline {
         pub unsafe fn dpbf16() -> f64 {
             let mut c = [_mm512_setzero_ps(); 24];
             // SAFETY: same-size bit casts.
-            let (a, b): (__m512bh, __m512bh) = unsafe { (core::mem::transmute(_mm512_set1_epi32(0x3f80_3f80)), core::mem::transmute(_mm512_set1_epi32(0x3f80_3f80))) };
+            let (a, b): (__m512bh, __m512bh) =
+                unsafe { (core::mem::transmute::<__m512i, __m512bh>(_mm512_set1_epi32(0x3f80_3f80)), core::mem::transmute::<__m512i, __m512bh>(_mm512_set1_epi32(0x3f80_3f80))) };
             let t = Instant::now();
             for _ in 0..N / 4 {
                 for v in c.iter_mut() {

@@ -1,6 +1,9 @@
 //! Weights-file loading: every broken file gives a one-line error that names the file and the
 //! tensor or field, with expected and found values. Nothing panics.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 

@@ -4,6 +4,9 @@
 //! files for each case, then a seeded fuzz of the tiny fixture (`EMG_FUZZ_CASES`, default 300):
 //! every case is `Ok` or a one-line `Err`, never a panic or an abort.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -26,7 +29,7 @@ fn write_bytes(name: &str, bytes: &[u8]) -> PathBuf {
 /// A safetensors file from a header JSON object (without the length prefix) and its data.
 fn raw_file(header: &serde_json::Value, data: &[u8]) -> Vec<u8> {
     let mut h = serde_json::to_vec(header).unwrap();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut out = (h.len() as u64).to_le_bytes().to_vec();

@@ -1,5 +1,8 @@
 //! The engine against the float64 reference: Table I and random small architectures.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 mod reference;
 
 use std::sync::Arc;

@@ -1,6 +1,8 @@
 //! A slow, obvious float64 forward pass, written from the layer definitions and nothing else,
 //! shared by the numerics tests. Returns (logits before softmax, output).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 #![allow(dead_code)]
 
 use emg_cnn::{bias_name, weight_name, Activation, LayerPlan, Model};
@@ -126,11 +128,14 @@ fn gamma(n: usize) -> f64 {
 /// K (2^-24)^2 / 3 (sum |w x|)^2) and ReLU does not increase them; the tests hold logit
 /// differences to 6 standard deviations.
 ///
-/// Returns (logits, output, logit error bound, output error bound, logit standard deviation),
-/// each per class.
-pub fn forward_bf16_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+/// Returns a [`Bounded`].
+pub fn forward_bf16_bound(model: &Model, window: &[f32]) -> Bounded {
     forward_bound(model, window, &vec![false; model.plan().len()])
 }
+
+/// (logits, output, logit error bound, output error bound, logit standard deviation), each per
+/// class.
+pub type Bounded = (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>);
 
 /// The layers `Precision::Int8` quantizes, by the rule of the crate docs: a convolution whose
 /// input is a ReLU convolution's output and which has at least 32 output rows.
@@ -160,11 +165,11 @@ pub fn int8_layers(model: &Model) -> Vec<bool> {
 /// `s = max |w| / 127` (|error| <= s / 2, variance s^2 / 12); each group's i32 sum is exact, the
 /// scaling back and the f32 sum over the groups a few roundings each.
 /// Every other convolution is bf16, as above.
-pub fn forward_int8_bound(model: &Model, window: &[f32]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+pub fn forward_int8_bound(model: &Model, window: &[f32]) -> Bounded {
     forward_bound(model, window, &int8_layers(model))
 }
 
-fn forward_bound(model: &Model, window: &[f32], int8: &[bool]) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+fn forward_bound(model: &Model, window: &[f32], int8: &[bool]) -> Bounded {
     let u3 = U_BF16 * U_BF16 / 3.0;
     let f3 = (1.0f64 / 16_777_216.0).powi(2) / 3.0;
     let u = U_BF16;

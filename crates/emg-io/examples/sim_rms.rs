@@ -16,14 +16,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut sim = Simulator::new(cfg)?;
         let c = sim.info().channels;
         let mut sums = vec![vec![0.0f64; c]; GESTURES + 1];
-        let mut counts = vec![0usize; GESTURES + 1];
+        let mut counts = [0usize; GESTURES + 1];
         let (mut buf, mut labels) = (vec![0.0f32; 200 * c], vec![None; 200]);
         while let Some(ch) = sim.read(&mut buf, &mut labels)? {
             for i in 0..ch.frames {
                 let k = labels[i].map_or(GESTURES, |g| g as usize);
                 counts[k] += 1;
-                for e in 0..c {
-                    sums[k][e] += (buf[i * c + e] as f64).powi(2);
+                for (s, &x) in sums[k].iter_mut().zip(&buf[i * c..(i + 1) * c]) {
+                    *s += (x as f64).powi(2);
                 }
             }
         }
@@ -35,8 +35,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!();
         for k in 0..=GESTURES {
             print!("{:<20}", if k < GESTURES { names[k].as_str() } else { "(rest)" });
-            for e in 0..c {
-                print!("{:>7.0}", (sums[k][e] / counts[k].max(1) as f64).sqrt() * 1000.0);
+            for s in &sums[k] {
+                print!("{:>7.0}", (s / counts[k].max(1) as f64).sqrt() * 1000.0);
             }
             println!();
         }

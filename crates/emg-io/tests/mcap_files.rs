@@ -1,6 +1,9 @@
 //! MCAP recording and reading: a round trip checked with the `mcap` crate's own reader, a
 //! truncated file recovered up to its last complete chunk, and refusals.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -27,7 +30,7 @@ fn record(path: &PathBuf, seconds: f64, compression: Compression, finish: bool) 
     while let Some(c) = sim.read(&mut buf, &mut labels).unwrap() {
         rec.raw(&info, &c, &buf, &labels).unwrap();
         all.extend_from_slice(&buf[..c.frames * 8]);
-        if k % 10 == 0 {
+        if k.is_multiple_of(10) {
             let ts = c.timestamp_ns;
             rec.prediction(&PredictionMsg { timestamp_ns: ts, window_seq: c.first_seq, class: 3, probabilities: vec![0.1; 15] }).unwrap();
             rec.vote(&VoteMsg { timestamp_ns: ts, class: 3, majority: true, uncertain: false }).unwrap();

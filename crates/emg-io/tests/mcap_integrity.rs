@@ -5,6 +5,9 @@
 //!
 //! `EMG_FUZZ_CASES` sets the number of fuzz cases (default 300), `EMG_FUZZ_SEED` the seed.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};

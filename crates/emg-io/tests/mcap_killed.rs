@@ -3,6 +3,9 @@
 //! child (`recorder_child`), so the kill is a real signal to a real process, and the torn tail is
 //! whatever the `mcap` writer had put on disk (a placeholder chunk header and part of its data).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -99,7 +102,7 @@ fn a_recorder_killed_at_any_moment_leaves_a_file_that_reads_to_its_last_chunk_an
             while let Some(c) = replay.read(&mut buf, &mut labels).unwrap() {
                 frames += c.frames;
             }
-            assert_eq!(frames as usize, seqs.len() * 20, "kill {i}: replayed frames");
+            assert_eq!(frames, seqs.len() * 20, "kill {i}: replayed frames");
         }
         let _ = std::fs::remove_file(&path);
     }

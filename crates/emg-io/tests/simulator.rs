@@ -1,6 +1,9 @@
 //! The simulator: deterministic, labelled, band-limited, and with spatial patterns that differ
 //! between gestures (learnable within a subject) and between subjects (hard across subjects).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use emg_io::sim::{LiftOff, LiftOffKind, Schedule, SimConfig, Simulator, GESTURES};
 use emg_io::Source;
 
@@ -66,16 +69,16 @@ fn features(data: &[f32], labels: &[Option<u8>], c: usize) -> Vec<(u8, Vec<f64>)
 fn centroid_accuracy(train: &[(u8, Vec<f64>)], test: &[(u8, Vec<f64>)]) -> f64 {
     let c = train[0].1.len();
     let mut cent = vec![vec![0.0; c]; GESTURES];
-    let mut n = vec![0.0; GESTURES];
+    let mut n = [0.0; GESTURES];
     for (g, f) in train {
-        for e in 0..c {
-            cent[*g as usize][e] += f[e];
+        for (s, x) in cent[*g as usize].iter_mut().zip(f) {
+            *s += x;
         }
         n[*g as usize] += 1.0;
     }
-    for g in 0..GESTURES {
-        for e in 0..c {
-            cent[g][e] /= n[g];
+    for (cg, ng) in cent.iter_mut().zip(n) {
+        for s in cg.iter_mut() {
+            *s /= ng;
         }
     }
     let ok = test

@@ -1,5 +1,8 @@
 //! One suite for the `Source` trait, run against every source.
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use emg_io::csv::{CsvOptions, CsvSource};
 use emg_io::mcap_io::{read_session, Compression, Recorder, ReplaySource};
 use emg_io::pacing::Paced;

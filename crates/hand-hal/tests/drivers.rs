@@ -48,6 +48,7 @@ fn ads112c04_rreg_wreg_and_rdata() {
 }
 
 #[test]
+#[allow(clippy::unusual_byte_groupings)] // the digits are grouped by register field
 fn ads112c04_configuration_bits_for_2000_sps() {
     // AIN0-AIN1, gain 1, PGA on; DR 110 | turbo | continuous | internal reference.
     let cfg = Config::emg_2000sps(Mux::Ain0Ain1, Gain::G1);

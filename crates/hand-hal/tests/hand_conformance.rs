@@ -1,6 +1,9 @@
 //! One test suite for the `Hand` trait, run against the simulated hand and against the I2C hand
 //! (real drivers and boards over a simulated bus of ADS112C04 and LTC2605 models).
 
+// A test fails by panicking: unwrap, expect and panic are its asserts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use std::time::Duration;
 
 use hand_hal::boards::{ActuatorBoard, AdcChannel, FlexCalibration, I2cHand, PositionBoard};

@@ -109,7 +109,13 @@ mod tests {
             let (gate, stop, ran) = (Arc::clone(&gate), Arc::clone(&stop), Arc::clone(&ran));
             std::thread::spawn(move || {
                 let connected = AtomicBool::new(false);
-                if gate.pass(&stop, || Ok(connected.store(true, Ordering::SeqCst))).unwrap() {
+                if gate
+                    .pass(&stop, || {
+                        connected.store(true, Ordering::SeqCst);
+                        Ok(())
+                    })
+                    .unwrap()
+                {
                     assert!(connected.load(Ordering::SeqCst), "a stage runs only after it connected its ports");
                     ran.store(true, Ordering::SeqCst);
                 }
@@ -143,7 +149,13 @@ mod tests {
         let second_made = Arc::new(AtomicBool::new(false));
         let first = {
             let (gate, stop, second_made) = (Arc::clone(&gate), Arc::clone(&stop), Arc::clone(&second_made));
-            std::thread::spawn(move || gate.pass(&stop, || Ok(assert!(second_made.load(Ordering::SeqCst), "connected before every port existed"))).unwrap())
+            std::thread::spawn(move || {
+                gate.pass(&stop, || {
+                    assert!(second_made.load(Ordering::SeqCst), "connected before every port existed");
+                    Ok(())
+                })
+                .unwrap()
+            })
         };
         std::thread::sleep(Duration::from_millis(50));
         let second = {
