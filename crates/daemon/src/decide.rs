@@ -311,6 +311,11 @@ impl Classifier {
         self.hop as usize
     }
 
+    /// The time this thread has slept so far waiting for the engine's other threads.
+    pub fn asleep_for_workers(&self) -> std::time::Duration {
+        self.engine.asleep_for_workers()
+    }
+
     /// Probabilities of the last classified window.
     pub fn probabilities(&self) -> &[f32] {
         &self.probs

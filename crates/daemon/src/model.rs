@@ -81,6 +81,11 @@ pub trait WindowClassifier: Send + std::fmt::Debug {
     fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool;
     /// What runs it (kernel, precision, threads; or features and discriminant), for the logs.
     fn engine(&self) -> String;
+    /// The time the calling thread has slept so far waiting for the engine's other threads,
+    /// summed over every window (zero for an engine on one thread).
+    fn asleep_for_workers(&self) -> std::time::Duration {
+        std::time::Duration::ZERO
+    }
 }
 
 /// The median time of `runs` windows of zeros (`window x channels`) on the calling thread:
@@ -104,6 +109,10 @@ pub fn time_engine(engine: &mut dyn WindowClassifier, desc: &ModelDesc, runs: us
 impl WindowClassifier for emg_cnn::Session {
     fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
         self.run_one(window, probabilities).is_ok()
+    }
+
+    fn asleep_for_workers(&self) -> std::time::Duration {
+        emg_cnn::Session::asleep_for_workers(self)
     }
 
     fn engine(&self) -> String {

@@ -61,8 +61,10 @@ pub struct Prediction {
     pub compute_ns: u64,
     /// Of that, the time the engine's thread was not running, ns ...
     pub off_cpu_ns: u64,
-    /// ... and of that, the time another thread had its core (`u64::MAX`: not known).
+    /// ... and of that, the time another thread had its core (`u64::MAX`: not known) ...
     pub preempted_ns: u64,
+    /// ... and the time it slept waiting for the engine's other threads.
+    pub asleep_ns: u64,
     /// When the prediction was published.
     pub published_ns: u64,
     /// Arg-max class.
@@ -375,9 +377,9 @@ pub struct Health {
     /// ... of these windows.
     pub hop_windows: u64,
     /// The engine's time off its CPU since start, as `stage::off_cpu::OffCpu::fields`.
-    pub off_cpu: [u64; 4],
+    pub off_cpu: [u64; 5],
     /// The same in [`Health::minute`].
-    pub minute_off_cpu: [u64; 4],
+    pub minute_off_cpu: [u64; 5],
 }
 
 impl Health {
@@ -413,8 +415,8 @@ impl Health {
             hop_engine_us: 0.0,
             hop_missed: 0,
             hop_windows: 0,
-            off_cpu: [0, 0, u64::MAX, u64::MAX],
-            minute_off_cpu: [0, 0, u64::MAX, u64::MAX],
+            off_cpu: crate::stage::off_cpu::OffCpu::UNKNOWN.fields(),
+            minute_off_cpu: crate::stage::off_cpu::OffCpu::UNKNOWN.fields(),
         }
     }
 }

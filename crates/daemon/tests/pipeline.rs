@@ -577,6 +577,8 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     // Asleep is not preempted: the ledger does not blame other threads for the engine's sleep
     // (the sum: the slowest window is the one most likely to have waited for its wake-up).
     assert!(r.totals.off_cpu.preempted_ns.is_none_or(|p| p < r.totals.off_cpu.ns / 2), "{:?}", r.totals.off_cpu);
+    // Nor the engine's other threads: the sleep was not a wait for them.
+    assert!(r.totals.off_cpu.asleep_ns < r.totals.off_cpu.ns / 2 && w.asleep_ns < w.off_ns / 2, "{:?}, slowest {w:?}", r.totals.off_cpu);
     // 7 s of 60 ms sleeps at hops of at most 120 ms: far more than 10 windows slept.
     let off = r.totals.off_cpu;
     assert!(off.windows >= 10 && off.ns >= 10 * 55_000_000, "{off:?}");

@@ -34,6 +34,9 @@ struct Shared {
     remaining: AtomicUsize,
     panicked: AtomicBool,
     shutdown: AtomicBool,
+    /// Time the caller slept waiting for the workers to finish their parts (after its spin),
+    /// ns, summed over every job; written by the caller only.
+    asleep_ns: AtomicU64,
     /// Written by the caller only while no worker runs (before `generation` moves on).
     job: UnsafeCell<Option<Job>>,
     lock: Mutex<()>,
@@ -65,6 +68,7 @@ impl Pool {
             remaining: AtomicUsize::new(0),
             panicked: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
+            asleep_ns: AtomicU64::new(0),
             job: UnsafeCell::new(None),
             lock: Mutex::new(()),
             wake: Condvar::new(),
@@ -82,6 +86,12 @@ impl Pool {
     /// Threads that take part in a job (the caller included).
     pub fn threads(&self) -> usize {
         self.workers.len() + 1
+    }
+
+    /// The time the caller has slept so far waiting for the workers to finish their parts of
+    /// a job (after a short spin; until it runs again), summed over every job.
+    pub fn asleep(&self) -> Duration {
+        Duration::from_nanos(self.shared.asleep_ns.load(Ordering::Relaxed))
     }
 
     /// Runs `f(0)` on the caller and `f(1) .. f(threads - 1)` on the workers; returns when all
@@ -124,10 +134,14 @@ impl Drop for WaitGuard<'_> {
             std::hint::spin_loop();
             spins += 1;
             if spins.is_multiple_of(64) && t0.elapsed() > SPIN {
+                let asleep = Instant::now();
                 let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
                 while s.remaining.load(Ordering::Acquire) != 0 {
                     g = s.done.wait(g).unwrap_or_else(|e| e.into_inner());
                 }
+                drop(g);
+                let ns = u64::try_from(asleep.elapsed().as_nanos()).unwrap_or(u64::MAX);
+                s.asleep_ns.store(s.asleep_ns.load(Ordering::Relaxed).saturating_add(ns), Ordering::Relaxed);
                 break;
             }
         }
@@ -202,6 +216,30 @@ mod tests {
         for h in &hits {
             assert_eq!(h.load(Ordering::Relaxed), 1000);
         }
+    }
+
+    /// A worker slower than the caller's spin puts the caller to sleep, and that time is
+    /// counted; a caller that never waits long counts none.
+    #[test]
+    fn the_callers_sleep_waiting_for_a_worker_is_counted() {
+        let pool = Pool::new(2);
+        pool.run(&|_| {});
+        let before = pool.asleep();
+        let t = Instant::now();
+        pool.run(&|i| {
+            if i == 1 {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        let (wall, asleep) = (t.elapsed(), pool.asleep() - before);
+        assert!(asleep >= Duration::from_millis(15) && asleep <= wall, "asleep {asleep:?} of {wall:?}");
+        let before = pool.asleep();
+        pool.run(&|i| {
+            if i == 0 {
+                std::thread::sleep(Duration::from_millis(50)); // the caller is the slow one
+            }
+        });
+        assert_eq!(pool.asleep(), before, "the caller never waited for the worker");
     }
 
     #[test]

@@ -261,6 +261,14 @@ impl Session {
         self.config
     }
 
+    /// The time the calling thread has slept so far waiting for the session's worker threads to
+    /// finish their parts of a layer (after a short spin), summed over every run; zero with one
+    /// thread. Its growth across a run is the part of that run's time off the CPU that the
+    /// engine's own threads account for (the daemon's per-window ledger).
+    pub fn asleep_for_workers(&self) -> std::time::Duration {
+        self.pool.as_ref().map_or(std::time::Duration::ZERO, Pool::asleep)
+    }
+
     /// The layers (indices into the model's plan) this session computes in int8: the ones
     /// [`Precision::Int8`] quantizes (Table I: `[1]`, conv2), empty at every other precision.
     pub fn int8_layers(&self) -> Vec<usize> {

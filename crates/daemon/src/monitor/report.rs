@@ -195,7 +195,7 @@ mod tests {
 
     #[test]
     fn the_last_minute_holds_the_time_off_the_cpu_that_the_complete_ones_do_not() {
-        let off = |ns, windows, stolen_ns| OffCpu { ns, windows, preempted_ns: Some(ns / 4), stolen_ns };
+        let off = |ns, windows, stolen_ns| OffCpu { ns, windows, preempted_ns: Some(ns / 4), stolen_ns, asleep_ns: ns / 8 };
         let mut rep = Report::default();
         rep.minutes.push(Minute { index: 0, counts: Totals { windows: 6000, off_cpu: off(40_000_000, 12, Some(30_000_000)), ..Totals::default() } });
         rep.close_minutes(Totals { windows: 6100, off_cpu: off(41_000_000, 13, Some(35_000_000)), ..Totals::default() });

@@ -157,7 +157,7 @@ impl<'a> Seen<'a> {
         rep.engine.add(p.compute_ns);
         if p.compute_ns > rep.slowest_window.0 {
             let preempted = (p.preempted_ns != u64::MAX).then_some(p.preempted_ns);
-            rep.slowest_window = (p.compute_ns, Window { off_ns: p.off_cpu_ns, preempted_ns: preempted });
+            rep.slowest_window = (p.compute_ns, Window { off_ns: p.off_cpu_ns, preempted_ns: preempted, asleep_ns: p.asleep_ns });
         }
         self.pred_published[(p.window_seq % PAIRED as u64) as usize] = (p.window_seq, p.published_ns);
         self.last_pred = p.class as i64;

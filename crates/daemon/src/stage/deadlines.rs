@@ -98,7 +98,7 @@ mod tests {
         // The ledger starts from nothing known to be zero, not from "not known": the first
         // minute's shares are numbers, as every later one's.
         let mut l = MinuteLedger::default();
-        let off = OffCpu { ns: 9_000_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(20_000_000) };
+        let off = OffCpu { ns: 9_000_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(20_000_000), asleep_ns: 2_000_000 };
         let m = l.update(Duration::from_secs(60), Totals { windows: 6000, off_cpu: off, ..Totals::default() }).unwrap();
         assert_eq!(m.counts.off_cpu, off);
         assert!(!m.detail().contains("not known"), "{}", m.detail());

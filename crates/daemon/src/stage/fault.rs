@@ -64,6 +64,10 @@ impl crate::model::WindowClassifier for Slowed {
     fn engine(&self) -> String {
         self.inner.engine()
     }
+
+    fn asleep_for_workers(&self) -> std::time::Duration {
+        self.inner.asleep_for_workers()
+    }
 }
 
 /// `inner` with `fault` applied while the stream time is inside its span.

@@ -158,6 +158,7 @@ pub fn inference_stage<S: Service>(
             compute_ns: 0,
             off_cpu_ns: 0,
             preempted_ns: u64::MAX,
+            asleep_ns: 0,
             published_ns: 0,
             class: 0,
             classes: classes as u32,
@@ -166,14 +167,14 @@ pub fn inference_stage<S: Service>(
             fault_channel: -1,
             probabilities: [0.0; MAX_CLASSES],
         };
-        let before = clocks.start();
+        let before = clocks.start(clf.asleep_for_workers());
         match clf.classify() {
             Classified::Ok { class } => {
-                let end = clocks.end();
+                let end = clocks.end(clf.asleep_for_workers());
                 let (compute, off) = ThreadClocks::window(before, end);
                 let t1 = end.wall_ns;
                 p.compute_ns = compute;
-                (p.off_cpu_ns, p.preempted_ns) = (off.off_ns, off.preempted_ns.unwrap_or(u64::MAX));
+                (p.off_cpu_ns, p.preempted_ns, p.asleep_ns) = (off.off_ns, off.preempted_ns.unwrap_or(u64::MAX), off.asleep_ns);
                 off_cpu.window(off);
                 counters.off_cpu.store(off_cpu);
                 if let Some(g) = governor.as_mut() {

@@ -3,9 +3,9 @@
 //! had the core (`run_delay` of `/proc/thread-self/schedstat`); per second, the time the host took
 //! from that CPU (the `steal` column of `/proc/stat`, which a guest kernel with steal accounting
 //! keeps out of every thread's CPU time). Together they tell a window that ran slow (cold caches)
-//! from one whose core was taken, and by whom, minute by minute. The rest of the time off the CPU
-//! is the host's or the thread's own waits (for the engine's other threads at a layer's end,
-//! themselves slowed by whatever took their cores).
+//! from one whose core was taken, and by whom, minute by minute. The thread's own sleep waiting
+//! for the engine's other threads at a layer's end is counted apart (the engine's pool times it);
+//! what is left was taken while the thread was running: by the host, or by an interrupt.
 
 use std::fs::File;
 use std::os::unix::fs::FileExt;
@@ -27,6 +27,9 @@ pub struct OffCpu {
     /// Time the host took from the engine's CPU (`/proc/stat` steal), `None` where it is not
     /// known (no `/proc/stat`, a kernel without the column, or the thread moved to another CPU).
     pub stolen_ns: Option<u64>,
+    /// Of `ns`, the time the thread slept waiting for the engine's other threads to finish their
+    /// parts of a layer (0 for an engine on one thread).
+    pub asleep_ns: u64,
 }
 
 impl OffCpu {
@@ -35,16 +38,17 @@ impl OffCpu {
     pub const COUNTED: Duration = Duration::from_millis(1);
 
     /// Nothing yet, every part known.
-    pub const ZERO: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: Some(0), stolen_ns: Some(0) };
+    pub const ZERO: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: Some(0), stolen_ns: Some(0), asleep_ns: 0 };
 
     /// Nothing seen yet: the parts not known.
-    pub const UNKNOWN: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: None, stolen_ns: None };
+    pub const UNKNOWN: OffCpu = OffCpu { ns: 0, windows: 0, preempted_ns: None, stolen_ns: None, asleep_ns: 0 };
 
-    /// Adds one window's time off the CPU and the part of it another thread had the core.
+    /// Adds one window's time off the CPU and its parts.
     pub fn window(&mut self, off: Window) {
         self.ns = self.ns.saturating_add(off.off_ns); // 584 years of windows
         self.windows += u64::from(off.off_ns >= Self::COUNTED.as_nanos() as u64);
         self.preempted_ns = sum(self.preempted_ns, off.preempted_ns);
+        self.asleep_ns = self.asleep_ns.saturating_add(off.asleep_ns);
     }
 
     /// What happened between `earlier` and these totals.
@@ -54,39 +58,48 @@ impl OffCpu {
             windows: self.windows.saturating_sub(earlier.windows),
             preempted_ns: difference(self.preempted_ns, earlier.preempted_ns),
             stolen_ns: difference(self.stolen_ns, earlier.stolen_ns),
+            asleep_ns: self.asleep_ns.saturating_sub(earlier.asleep_ns),
         }
     }
 
     /// Both spans together. Only a forged health message can make the sums overflow: the
     /// counts then stop at `u64::MAX` and the parts become not known.
     pub fn plus(self, o: OffCpu) -> OffCpu {
-        OffCpu { ns: self.ns.saturating_add(o.ns), windows: self.windows.saturating_add(o.windows), preempted_ns: sum(self.preempted_ns, o.preempted_ns), stolen_ns: sum(self.stolen_ns, o.stolen_ns) }
+        OffCpu {
+            ns: self.ns.saturating_add(o.ns),
+            windows: self.windows.saturating_add(o.windows),
+            preempted_ns: sum(self.preempted_ns, o.preempted_ns),
+            stolen_ns: sum(self.stolen_ns, o.stolen_ns),
+            asleep_ns: self.asleep_ns.saturating_add(o.asleep_ns),
+        }
     }
 
-    /// As message fields: `ns`, `windows`, `preempted_ns`, `stolen_ns` (`u64::MAX`: not known).
-    pub fn fields(self) -> [u64; 4] {
-        [self.ns, self.windows, self.preempted_ns.unwrap_or(u64::MAX), self.stolen_ns.unwrap_or(u64::MAX)]
+    /// As message fields: `ns`, `windows`, `preempted_ns`, `stolen_ns` (`u64::MAX`: not known),
+    /// `asleep_ns`.
+    pub fn fields(self) -> [u64; 5] {
+        [self.ns, self.windows, self.preempted_ns.unwrap_or(u64::MAX), self.stolen_ns.unwrap_or(u64::MAX), self.asleep_ns]
     }
 
     /// From the message fields.
-    pub fn from_fields([ns, windows, preempted, stolen]: [u64; 4]) -> OffCpu {
+    pub fn from_fields([ns, windows, preempted, stolen, asleep_ns]: [u64; 5]) -> OffCpu {
         let known = |v: u64| (v != u64::MAX).then_some(v);
-        OffCpu { ns, windows, preempted_ns: known(preempted), stolen_ns: known(stolen) }
+        OffCpu { ns, windows, preempted_ns: known(preempted), stolen_ns: known(stolen), asleep_ns }
     }
 
     /// Said after a minute's deadlines: how long the engine was off its CPU while classifying,
-    /// how much of that other threads had its core, and how much of its CPU the host took in the
-    /// whole span (windows or not).
+    /// how much of that it slept for its other threads, other threads had its core, and was
+    /// taken while it ran, and how much of its CPU the host took in the whole span (windows or
+    /// not).
     pub fn detail(self) -> String {
-        let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.1} ms", p as f64 / 1e6));
         let host = self
             .stolen_ns
             .map_or("what the host took from the engine's CPU is not known".to_string(), |s| format!("the host took {:.0} ms from the engine's CPU in all (10 ms ticks)", s as f64 / 1e6));
         format!(
-            "engine's first thread off its CPU while classifying {:.1} ms ({} window(s) {} ms or more), waiting for the core while runnable {other} of it; {host}",
+            "engine's first thread off its CPU while classifying {:.1} ms ({} window(s) {} ms or more): {}; {host}",
             self.ns as f64 / 1e6,
             self.windows,
             Self::COUNTED.as_millis(),
+            parts(self.ns, self.asleep_ns, self.preempted_ns, 1),
         )
     }
 }
@@ -96,6 +109,20 @@ impl Default for OffCpu {
     fn default() -> OffCpu {
         OffCpu::ZERO
     }
+}
+
+/// The parts of `off` ns off the CPU, in ms with `decimals`: asleep for the engine's other
+/// threads, waiting runnable for the core, and the rest, taken while the thread ran. The sleep
+/// is timed until the thread ran again, so a wake-up's wait for the core can be in both of the
+/// first two: the rest is then smaller than it was, never larger (and none where they exceed
+/// `off`).
+fn parts(off: u64, asleep: u64, preempted: Option<u64>, decimals: usize) -> String {
+    let ms = |ns: u64| format!("{:.*} ms", decimals, ns as f64 / 1e6);
+    let (waiting, rest) = match preempted {
+        Some(p) => (ms(p), ms(off.saturating_sub(asleep.saturating_add(p)))),
+        None => ("not known".to_string(), "not known".to_string()),
+    };
+    format!("asleep until the engine's other threads finished {}, waiting for the core while runnable {waiting}, taken while it ran (by the host or an interrupt) {rest}", ms(asleep))
 }
 
 /// `a + b`, not known where either is or the sum overflows.
@@ -114,7 +141,7 @@ fn difference(a: Option<u64>, b: Option<u64>) -> Option<u64> {
 pub struct SharedOffCpu {
     /// Odd while the writer is between its stores.
     version: AtomicU64,
-    fields: [AtomicU64; 4],
+    fields: [AtomicU64; 5],
 }
 
 impl Default for SharedOffCpu {
@@ -137,7 +164,7 @@ impl SharedOffCpu {
         self.version.store(n + 2, Ordering::Release);
     }
 
-    /// The totals last stored, all four from one store. The writer stores for nanoseconds;
+    /// The totals last stored, all from one store. The writer stores for nanoseconds;
     /// a reader that caught it preempted mid-store (sharing its CPU) yields to it.
     pub fn load(&self) -> OffCpu {
         let mut tries = 0u32;
@@ -165,6 +192,8 @@ pub struct Window {
     pub off_ns: u64,
     /// Of it, runnable while another thread had the core (`None`: not known).
     pub preempted_ns: Option<u64>,
+    /// Of it, asleep waiting for the engine's other threads.
+    pub asleep_ns: u64,
 }
 
 impl Window {
@@ -173,8 +202,7 @@ impl Window {
         if wall_ns == 0 {
             return "no window classified".to_string();
         }
-        let other = self.preempted_ns.map_or("not known".to_string(), |p| format!("{:.2} ms", p as f64 / 1e6));
-        format!("slowest window received {:.2} ms, {:.2} ms of it off its CPU ({other} waiting for the core while runnable)", wall_ns as f64 / 1e6, self.off_ns as f64 / 1e6)
+        format!("slowest window received {:.2} ms, {:.2} ms of it off its CPU ({})", wall_ns as f64 / 1e6, self.off_ns as f64 / 1e6, parts(self.off_ns, self.asleep_ns, self.preempted_ns, 2))
     }
 }
 
@@ -193,6 +221,7 @@ pub struct Reading {
     pub wall_ns: u64,
     cpu_ns: u64,
     delay_ns: Option<u64>,
+    asleep_ns: u64,
 }
 
 impl ThreadClocks {
@@ -208,19 +237,20 @@ impl ThreadClocks {
         std::str::from_utf8(fields.nth(1)?).ok()?.parse().ok()
     }
 
-    /// At a window's start: the wall clock first, so that every wait `run_delay` counts after
-    /// it lies inside the window's wall time.
-    pub fn start(&self) -> Reading {
+    /// At a window's start, with the engine's running total of sleep for its other threads:
+    /// the wall clock first, so that every wait `run_delay` counts after it lies inside the
+    /// window's wall time.
+    pub fn start(&self, asleep: Duration) -> Reading {
         let wall_ns = now_ns();
         let cpu_ns = thread_cpu_ns();
-        Reading { wall_ns, cpu_ns, delay_ns: self.run_delay() }
+        Reading { wall_ns, cpu_ns, delay_ns: self.run_delay(), asleep_ns: nanos(asleep) }
     }
 
     /// At its end: the wall clock last.
-    pub fn end(&self) -> Reading {
+    pub fn end(&self, asleep: Duration) -> Reading {
         let delay_ns = self.run_delay();
         let cpu_ns = thread_cpu_ns();
-        Reading { wall_ns: now_ns(), cpu_ns, delay_ns }
+        Reading { wall_ns: now_ns(), cpu_ns, delay_ns, asleep_ns: nanos(asleep) }
     }
 
     /// The window between two readings: the engine's wall time and its time off the CPU.
@@ -228,8 +258,12 @@ impl ThreadClocks {
         let wall = end.wall_ns.saturating_sub(start.wall_ns);
         let off_ns = wall.saturating_sub(end.cpu_ns.saturating_sub(start.cpu_ns));
         let preempted_ns = end.delay_ns.zip(start.delay_ns).map(|(e, s)| e.saturating_sub(s));
-        (wall, Window { off_ns, preempted_ns })
+        (wall, Window { off_ns, preempted_ns, asleep_ns: end.asleep_ns.saturating_sub(start.asleep_ns) })
     }
+}
+
+fn nanos(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
 /// Reads the time the host took from the calling thread's CPU, without allocating after
@@ -321,32 +355,41 @@ mod tests {
     #[test]
     fn a_minute_is_the_difference_and_an_unknown_steal_stays_unknown() {
         let mut a = OffCpu { stolen_ns: None, ..OffCpu::ZERO };
-        a.window(Window { off_ns: 300_000, preempted_ns: Some(100_000) });
-        a.window(Window { off_ns: 2_500_000, preempted_ns: Some(0) });
-        assert_eq!((a.ns, a.windows, a.preempted_ns), (2_800_000, 1, Some(100_000)));
-        let b = OffCpu { ns: 10_000_000, windows: 4, preempted_ns: Some(1_100_000), stolen_ns: Some(50_000_000) };
+        a.window(Window { off_ns: 300_000, preempted_ns: Some(100_000), asleep_ns: 0 });
+        a.window(Window { off_ns: 2_500_000, preempted_ns: Some(0), asleep_ns: 2_000_000 });
+        assert_eq!((a.ns, a.windows, a.preempted_ns, a.asleep_ns), (2_800_000, 1, Some(100_000), 2_000_000));
+        let b = OffCpu { ns: 10_000_000, windows: 4, preempted_ns: Some(1_100_000), stolen_ns: Some(50_000_000), asleep_ns: 3_000_000 };
         let m = b.minus(OffCpu { stolen_ns: Some(20_000_000), ..a });
-        assert_eq!(m, OffCpu { ns: 7_200_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(30_000_000) });
+        assert_eq!(m, OffCpu { ns: 7_200_000, windows: 3, preempted_ns: Some(1_000_000), stolen_ns: Some(30_000_000), asleep_ns: 1_000_000 });
         assert_eq!(b.minus(a).stolen_ns, None);
         assert_eq!(OffCpu::from_fields(m.fields()), m);
         assert_eq!(OffCpu::from_fields(a.fields()), a);
-        assert!(m.detail().contains("waiting for the core while runnable 1.0 ms of it; the host took 30 ms from the engine's CPU"), "{}", m.detail());
+        // 7.2 ms off: 1.0 asleep for the other threads, 1.0 waiting for the core, 5.2 taken.
+        let said = m.detail();
+        assert!(said.contains("7.2 ms (3 window(s) 1 ms or more): asleep until the engine's other threads finished 1.0 ms, waiting for the core while runnable 1.0 ms, taken while it ran (by the host or an interrupt) 5.2 ms; the host took 30 ms from the engine's CPU"), "{said}");
         assert!(a.detail().contains("what the host took from the engine's CPU is not known"), "{}", a.detail());
+        // Parts that exceed the whole (the wake-up's wait in both) leave nothing taken, and an
+        // unknown wait leaves the rest unknown.
+        let w = Window { off_ns: 2_000_000, preempted_ns: Some(500_000), asleep_ns: 1_800_000 };
+        assert!(w.detail(5_000_000).contains("taken while it ran (by the host or an interrupt) 0.00 ms"), "{}", w.detail(5_000_000));
+        let w = Window { preempted_ns: None, ..w };
+        assert!(w.detail(5_000_000).contains("waiting for the core while runnable not known, taken while it ran (by the host or an interrupt) not known"), "{}", w.detail(5_000_000));
         // A sum that overflows (only forged messages hold such values) is not known.
         let huge = OffCpu { preempted_ns: Some(u64::MAX - 1), ..OffCpu::ZERO };
         assert_eq!(huge.plus(huge).preempted_ns, None);
         assert_eq!(huge.plus(OffCpu::ZERO), huge);
         // A window whose preemption is not known makes the sum not known, not smaller.
-        a.window(Window { off_ns: 1, preempted_ns: None });
+        a.window(Window { off_ns: 1, preempted_ns: None, asleep_ns: 0 });
         assert_eq!(a.preempted_ns, None);
     }
 
     #[test]
     fn a_sleeping_thread_is_off_its_cpu_and_not_preempted_a_busy_one_is_on_it() {
         let clocks = ThreadClocks::open();
-        let r0 = clocks.start();
+        let r0 = clocks.start(Duration::ZERO);
         std::thread::sleep(Duration::from_millis(30));
-        let (wall, slept) = ThreadClocks::window(r0, clocks.end());
+        let (wall, slept) = ThreadClocks::window(r0, clocks.end(Duration::from_millis(12)));
+        assert_eq!(slept.asleep_ns, 12_000_000, "the engine's sleep for its threads, from its totals");
         assert!(wall >= 30_000_000 && slept.off_ns >= 25_000_000, "asleep 30 ms: {wall} ns wall, {slept:?}");
         // Asleep is not waiting for the core: at most the wake-up's wait counts as preempted.
         if let Some(p) = slept.preempted_ns {
@@ -354,12 +397,12 @@ mod tests {
         }
         // Busy until the thread's CPU time has grown by 30 ms (however loaded the host): its
         // clock counts what it ran, and never more than the wall time.
-        let r1 = clocks.start();
+        let r1 = clocks.start(Duration::ZERO);
         while thread_cpu_ns() - r1.cpu_ns < 30_000_000 {
             assert!(now_ns() - r1.wall_ns < 30_000_000_000, "30 s busy and the thread's CPU clock has not counted 30 ms");
             std::hint::spin_loop();
         }
-        let (wall, busy) = ThreadClocks::window(r1, clocks.end());
+        let (wall, busy) = ThreadClocks::window(r1, clocks.end(Duration::ZERO));
         assert!(wall >= 30_000_000 - slack(wall), "{wall} ns wall, {busy:?}");
         if std::path::Path::new("/proc/thread-self/schedstat").exists() {
             assert!(busy.preempted_ns.is_some() && slept.preempted_ns.is_some(), "{busy:?}");
@@ -410,11 +453,11 @@ mod tests {
             }
         });
         let clocks = ThreadClocks::open();
-        let r0 = clocks.start();
+        let r0 = clocks.start(Duration::ZERO);
         while now_ns() - r0.wall_ns < 200_000_000 {
             std::hint::spin_loop();
         }
-        let (wall, w) = ThreadClocks::window(r0, clocks.end());
+        let (wall, w) = ThreadClocks::window(r0, clocks.end(Duration::ZERO));
         stop.store(true, Ordering::Relaxed);
         hog.join().unwrap();
         // Two busy threads on one core: each runs about half the time, and the half lost is
@@ -438,18 +481,18 @@ mod tests {
     fn a_reader_sees_one_store_whole() {
         let shared = std::sync::Arc::new(SharedOffCpu::default());
         assert_eq!(shared.load(), OffCpu::UNKNOWN, "not known before the first store");
-        // A writer storing the four fields equal, a reader on another thread: never a mix.
+        // A writer storing the fields equal, a reader on another thread: never a mix.
         let w = shared.clone();
         let writer = std::thread::spawn(move || {
             for i in 1..=200_000u64 {
-                w.store(OffCpu { ns: i, windows: i, preempted_ns: Some(i), stolen_ns: Some(i) });
+                w.store(OffCpu { ns: i, windows: i, preempted_ns: Some(i), stolen_ns: Some(i), asleep_ns: i });
             }
         });
         let mut seen = 0;
         while seen < 200_000 {
             let v = shared.load();
             seen = v.ns;
-            assert!(v.windows == v.ns && v.preempted_ns.is_none_or(|p| p == v.ns) && v.stolen_ns.is_none_or(|s| s == v.ns), "{v:?}");
+            assert!(v.windows == v.ns && v.asleep_ns == v.ns && v.preempted_ns.is_none_or(|p| p == v.ns) && v.stolen_ns.is_none_or(|s| s == v.ns), "{v:?}");
             assert!(v.ns == 0 || v.preempted_ns.is_some(), "{v:?}");
         }
         writer.join().unwrap();
