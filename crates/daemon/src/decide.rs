@@ -130,6 +130,9 @@ impl WindowClassifier for NoEngine {
     fn engine(&self) -> String {
         String::new()
     }
+    fn asleep_for_workers(&self) -> std::time::Duration {
+        std::time::Duration::ZERO
+    }
 }
 
 /// Windowing, signal checks and the model (either family).

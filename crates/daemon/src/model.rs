@@ -82,10 +82,9 @@ pub trait WindowClassifier: Send + std::fmt::Debug {
     /// What runs it (kernel, precision, threads; or features and discriminant), for the logs.
     fn engine(&self) -> String;
     /// The time the calling thread has slept so far waiting for the engine's other threads,
-    /// summed over every window (zero for an engine on one thread).
-    fn asleep_for_workers(&self) -> std::time::Duration {
-        std::time::Duration::ZERO
-    }
+    /// summed over every window (zero for an engine on one thread). No default: a wrapper
+    /// that did not pass it on would hide the engine's.
+    fn asleep_for_workers(&self) -> std::time::Duration;
 }
 
 /// The median time of `runs` windows of zeros (`window x channels`) on the calling thread:
@@ -124,6 +123,10 @@ impl WindowClassifier for emg_cnn::Session {
 impl WindowClassifier for emg_classical::Runner {
     fn classify(&mut self, window: &[f32], probabilities: &mut [f32]) -> bool {
         self.run(window, probabilities)
+    }
+
+    fn asleep_for_workers(&self) -> std::time::Duration {
+        std::time::Duration::ZERO // one thread
     }
 
     fn engine(&self) -> String {

@@ -242,6 +242,10 @@ fn ten_ms_hop_runs() {
     // beside a CPU hog classified 82 and dropped 308), so only a floor that any machine meets.
     assert!(r.predictions >= 20, "{} windows classified in 4 s ({} dropped)", r.predictions, r.dropped_windows);
     assert!(r.predictions + r.dropped_windows >= 200, "{} classified + {} dropped of about 390 due", r.predictions, r.dropped_windows);
+    // Two engine threads: the first one's sleep for the second lies inside its time off the CPU
+    // (up to the microseconds of going to sleep, a few times a window).
+    let off = r.totals.off_cpu;
+    assert!(off.asleep_ns <= off.ns + r.totals.windows * 100_000, "{off:?} over {} windows", r.totals.windows);
 }
 
 #[test]
@@ -577,8 +581,8 @@ fn the_automatic_hop_lengthens_when_the_engine_slows_the_recording_says_where_an
     // Asleep is not preempted: the ledger does not blame other threads for the engine's sleep
     // (the sum: the slowest window is the one most likely to have waited for its wake-up).
     assert!(r.totals.off_cpu.preempted_ns.is_none_or(|p| p < r.totals.off_cpu.ns / 2), "{:?}", r.totals.off_cpu);
-    // Nor the engine's other threads: the sleep was not a wait for them.
-    assert!(r.totals.off_cpu.asleep_ns < r.totals.off_cpu.ns / 2 && w.asleep_ns < w.off_ns / 2, "{:?}, slowest {w:?}", r.totals.off_cpu);
+    // Nor the engine's other threads (it has none here: one engine thread sleeps for nobody).
+    assert!(r.totals.off_cpu.asleep_ns == 0 && w.asleep_ns == 0, "{:?}, slowest {w:?}", r.totals.off_cpu);
     // 7 s of 60 ms sleeps at hops of at most 120 ms: far more than 10 windows slept.
     let off = r.totals.off_cpu;
     assert!(off.windows >= 10 && off.ns >= 10 * 55_000_000, "{off:?}");

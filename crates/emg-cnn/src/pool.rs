@@ -34,14 +34,24 @@ struct Shared {
     remaining: AtomicUsize,
     panicked: AtomicBool,
     shutdown: AtomicBool,
-    /// Time the caller slept waiting for the workers to finish their parts (after its spin),
-    /// ns, summed over every job; written by the caller only.
+    /// Time the caller slept waiting for the workers to finish their parts (after its spin,
+    /// until the last one finished), ns, summed over every job.
     asleep_ns: AtomicU64,
+    /// What [`Sleep`]'s times count from.
+    epoch: Instant,
     /// Written by the caller only while no worker runs (before `generation` moves on).
     job: UnsafeCell<Option<Job>>,
-    lock: Mutex<()>,
+    lock: Mutex<Sleep>,
     wake: Condvar,
     done: Condvar,
+}
+
+/// The caller's sleep in a job, under the lock: when it went to sleep, and when the last worker
+/// finished (not when the caller ran again: that wait for the core is the scheduler's to count).
+#[derive(Default)]
+struct Sleep {
+    since: Option<Duration>,
+    done: Option<Duration>,
 }
 
 // SAFETY: `job` is written only by `Pool::run` while every worker is idle (remaining == 0) and
@@ -69,8 +79,9 @@ impl Pool {
             panicked: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
             asleep_ns: AtomicU64::new(0),
+            epoch: Instant::now(),
             job: UnsafeCell::new(None),
-            lock: Mutex::new(()),
+            lock: Mutex::new(Sleep::default()),
             wake: Condvar::new(),
             done: Condvar::new(),
         });
@@ -89,7 +100,7 @@ impl Pool {
     }
 
     /// The time the caller has slept so far waiting for the workers to finish their parts of
-    /// a job (after a short spin; until it runs again), summed over every job.
+    /// a job (after a short spin, until the last one finished), summed over every job.
     pub fn asleep(&self) -> Duration {
         Duration::from_nanos(self.shared.asleep_ns.load(Ordering::Relaxed))
     }
@@ -134,14 +145,16 @@ impl Drop for WaitGuard<'_> {
             std::hint::spin_loop();
             spins += 1;
             if spins.is_multiple_of(64) && t0.elapsed() > SPIN {
-                let asleep = Instant::now();
                 let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+                g.since = Some(s.epoch.elapsed());
                 while s.remaining.load(Ordering::Acquire) != 0 {
                     g = s.done.wait(g).unwrap_or_else(|e| e.into_inner());
                 }
-                drop(g);
-                let ns = u64::try_from(asleep.elapsed().as_nanos()).unwrap_or(u64::MAX);
-                s.asleep_ns.store(s.asleep_ns.load(Ordering::Relaxed).saturating_add(ns), Ordering::Relaxed);
+                // No `done`: the last worker finished before the caller went to sleep.
+                if let (Some(since), Some(done)) = (g.since.take(), g.done.take()) {
+                    let ns = u64::try_from(done.saturating_sub(since).as_nanos()).unwrap_or(u64::MAX);
+                    s.asleep_ns.fetch_add(ns, Ordering::Relaxed);
+                }
                 break;
             }
         }
@@ -180,7 +193,10 @@ fn worker(s: &Shared, index: usize) {
             }
         }
         if s.remaining.fetch_sub(1, Ordering::AcqRel) == 1 {
-            let _g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+            let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
+            if g.since.is_some() {
+                g.done = Some(s.epoch.elapsed());
+            }
             s.done.notify_all();
         }
     }
@@ -219,27 +235,43 @@ mod tests {
     }
 
     /// A worker slower than the caller's spin puts the caller to sleep, and that time is
-    /// counted; a caller that never waits long counts none.
+    /// counted, never more than the job took; a caller that never waits for a worker counts
+    /// none. A few tries each: a loaded machine may take the caller's core during its spin (it
+    /// then sleeps less) or the worker's between its part and its count (the caller then
+    /// waits for it).
     #[test]
     fn the_callers_sleep_waiting_for_a_worker_is_counted() {
         let pool = Pool::new(2);
         pool.run(&|_| {});
-        let before = pool.asleep();
-        let t = Instant::now();
-        pool.run(&|i| {
-            if i == 1 {
-                std::thread::sleep(Duration::from_millis(20));
-            }
+        let counted = (0..5).any(|_| {
+            let (before, t) = (pool.asleep(), Instant::now());
+            pool.run(&|i| {
+                if i == 1 {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            });
+            let (wall, asleep) = (t.elapsed(), pool.asleep() - before);
+            assert!(asleep <= wall, "asleep {asleep:?} of {wall:?}");
+            asleep >= Duration::from_millis(15)
         });
-        let (wall, asleep) = (t.elapsed(), pool.asleep() - before);
-        assert!(asleep >= Duration::from_millis(15) && asleep <= wall, "asleep {asleep:?} of {wall:?}");
-        let before = pool.asleep();
-        pool.run(&|i| {
-            if i == 0 {
-                std::thread::sleep(Duration::from_millis(50)); // the caller is the slow one
-            }
+        assert!(counted, "a 20 ms part on the worker never counted 15 ms asleep in 5 tries");
+        let none = (0..5).any(|_| {
+            let before = pool.asleep();
+            let done = AtomicBool::new(false);
+            pool.run(&|i| {
+                if i == 1 {
+                    done.store(true, Ordering::Release);
+                } else {
+                    // The caller is the slow one: its part ends after the worker's.
+                    let t = Instant::now();
+                    while !done.load(Ordering::Acquire) && t.elapsed() < Duration::from_secs(5) {
+                        std::thread::yield_now();
+                    }
+                }
+            });
+            pool.asleep() == before
         });
-        assert_eq!(pool.asleep(), before, "the caller never waited for the worker");
+        assert!(none, "a caller slower than its worker counted a sleep in each of 5 tries");
     }
 
     #[test]

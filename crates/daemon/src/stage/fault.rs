@@ -124,3 +124,34 @@ impl<S: LiveRead> Source for Faulty<S> {
         Ok(Some(c))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::WindowClassifier;
+    use std::time::Duration;
+
+    /// An engine that has slept 7 ms for its other threads.
+    #[derive(Debug)]
+    struct Pooled;
+
+    impl WindowClassifier for Pooled {
+        fn classify(&mut self, _: &[f32], _: &mut [f32]) -> bool {
+            true
+        }
+        fn engine(&self) -> String {
+            "pooled".into()
+        }
+        fn asleep_for_workers(&self) -> Duration {
+            Duration::from_millis(7)
+        }
+    }
+
+    #[test]
+    fn a_slowed_engine_passes_on_the_inner_engines_sleep_for_its_threads() {
+        let slowed = Slowed::new(Box::new(Pooled), SlowEngine { extra: Duration::from_millis(1), from_s: 0.0, to_s: 1.0, start_median: None });
+        // Its own sleep (the fault) is not the engine's threads': only the inner figure.
+        assert_eq!(slowed.asleep_for_workers(), Duration::from_millis(7));
+        assert_eq!(slowed.engine(), "pooled");
+    }
+}

@@ -5,7 +5,8 @@
 //! keeps out of every thread's CPU time). Together they tell a window that ran slow (cold caches)
 //! from one whose core was taken, and by whom, minute by minute. The thread's own sleep waiting
 //! for the engine's other threads at a layer's end is counted apart (the engine's pool times it);
-//! what is left was taken while the thread was running: by the host, or by an interrupt.
+//! what is left is the host's, an interrupt's, or another wait of the thread's own (a page
+//! fault that reads the disk, a slowed engine's sleep).
 
 use std::fs::File;
 use std::os::unix::fs::FileExt;
@@ -63,7 +64,7 @@ impl OffCpu {
     }
 
     /// Both spans together. Only a forged health message can make the sums overflow: the
-    /// counts then stop at `u64::MAX` and the parts become not known.
+    /// counts and the sleep then stop at `u64::MAX` and the other parts become not known.
     pub fn plus(self, o: OffCpu) -> OffCpu {
         OffCpu {
             ns: self.ns.saturating_add(o.ns),
@@ -112,17 +113,22 @@ impl Default for OffCpu {
 }
 
 /// The parts of `off` ns off the CPU, in ms with `decimals`: asleep for the engine's other
-/// threads, waiting runnable for the core, and the rest, taken while the thread ran. The sleep
-/// is timed until the thread ran again, so a wake-up's wait for the core can be in both of the
-/// first two: the rest is then smaller than it was, never larger (and none where they exceed
-/// `off`).
+/// threads (until the last one finished; the wait for the core after it is the scheduler's),
+/// waiting runnable for the core, and the rest. The first two are read from different clocks
+/// and can overlap by the microseconds of going to sleep: a sum over `off` is said, not hidden.
 fn parts(off: u64, asleep: u64, preempted: Option<u64>, decimals: usize) -> String {
     let ms = |ns: u64| format!("{:.*} ms", decimals, ns as f64 / 1e6);
     let (waiting, rest) = match preempted {
-        Some(p) => (ms(p), ms(off.saturating_sub(asleep.saturating_add(p)))),
+        Some(p) => {
+            let rest = match off.checked_sub(asleep.saturating_add(p)) {
+                Some(r) => ms(r),
+                None => format!("none (the two parts overlap by {})", ms(asleep.saturating_add(p) - off)),
+            };
+            (ms(p), rest)
+        }
         None => ("not known".to_string(), "not known".to_string()),
     };
-    format!("asleep until the engine's other threads finished {}, waiting for the core while runnable {waiting}, taken while it ran (by the host or an interrupt) {rest}", ms(asleep))
+    format!("asleep until the engine's other threads finished {}, waiting for the core while runnable {waiting}, the rest (the host's, an interrupt's or another wait of its own) {rest}", ms(asleep))
 }
 
 /// `a + b`, not known where either is or the sum overflows.
@@ -366,14 +372,14 @@ mod tests {
         assert_eq!(OffCpu::from_fields(a.fields()), a);
         // 7.2 ms off: 1.0 asleep for the other threads, 1.0 waiting for the core, 5.2 taken.
         let said = m.detail();
-        assert!(said.contains("7.2 ms (3 window(s) 1 ms or more): asleep until the engine's other threads finished 1.0 ms, waiting for the core while runnable 1.0 ms, taken while it ran (by the host or an interrupt) 5.2 ms; the host took 30 ms from the engine's CPU"), "{said}");
+        assert!(said.contains("7.2 ms (3 window(s) 1 ms or more): asleep until the engine's other threads finished 1.0 ms, waiting for the core while runnable 1.0 ms, the rest (the host's, an interrupt's or another wait of its own) 5.2 ms; the host took 30 ms from the engine's CPU"), "{said}");
         assert!(a.detail().contains("what the host took from the engine's CPU is not known"), "{}", a.detail());
-        // Parts that exceed the whole (the wake-up's wait in both) leave nothing taken, and an
-        // unknown wait leaves the rest unknown.
+        // Parts that exceed the whole say by how much, not a rest of 0; an unknown wait leaves
+        // the rest unknown.
         let w = Window { off_ns: 2_000_000, preempted_ns: Some(500_000), asleep_ns: 1_800_000 };
-        assert!(w.detail(5_000_000).contains("taken while it ran (by the host or an interrupt) 0.00 ms"), "{}", w.detail(5_000_000));
+        assert!(w.detail(5_000_000).contains("another wait of its own) none (the two parts overlap by 0.30 ms)"), "{}", w.detail(5_000_000));
         let w = Window { preempted_ns: None, ..w };
-        assert!(w.detail(5_000_000).contains("waiting for the core while runnable not known, taken while it ran (by the host or an interrupt) not known"), "{}", w.detail(5_000_000));
+        assert!(w.detail(5_000_000).contains("waiting for the core while runnable not known, the rest (the host's, an interrupt's or another wait of its own) not known"), "{}", w.detail(5_000_000));
         // A sum that overflows (only forged messages hold such values) is not known.
         let huge = OffCpu { preempted_ns: Some(u64::MAX - 1), ..OffCpu::ZERO };
         assert_eq!(huge.plus(huge).preempted_ns, None);
