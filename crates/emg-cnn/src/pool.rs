@@ -37,8 +37,6 @@ struct Shared {
     /// Time the caller slept waiting for the workers to finish their parts (after its spin,
     /// until the last one finished), ns, summed over every job.
     asleep_ns: AtomicU64,
-    /// What [`Sleep`]'s times count from.
-    epoch: Instant,
     /// Written by the caller only while no worker runs (before `generation` moves on).
     job: UnsafeCell<Option<Job>>,
     lock: Mutex<Sleep>,
@@ -50,8 +48,8 @@ struct Shared {
 /// finished (not when the caller ran again: that wait for the core is the scheduler's to count).
 #[derive(Default)]
 struct Sleep {
-    since: Option<Duration>,
-    done: Option<Duration>,
+    since: Option<Instant>,
+    done: Option<Instant>,
 }
 
 // SAFETY: `job` is written only by `Pool::run` while every worker is idle (remaining == 0) and
@@ -79,7 +77,6 @@ impl Pool {
             panicked: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
             asleep_ns: AtomicU64::new(0),
-            epoch: Instant::now(),
             job: UnsafeCell::new(None),
             lock: Mutex::new(Sleep::default()),
             wake: Condvar::new(),
@@ -146,13 +143,13 @@ impl Drop for WaitGuard<'_> {
             spins += 1;
             if spins.is_multiple_of(64) && t0.elapsed() > SPIN {
                 let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
-                g.since = Some(s.epoch.elapsed());
+                g.since = Some(Instant::now());
                 while s.remaining.load(Ordering::Acquire) != 0 {
                     g = s.done.wait(g).unwrap_or_else(|e| e.into_inner());
                 }
                 // No `done`: the last worker finished before the caller went to sleep.
                 if let (Some(since), Some(done)) = (g.since.take(), g.done.take()) {
-                    let ns = u64::try_from(done.saturating_sub(since).as_nanos()).unwrap_or(u64::MAX);
+                    let ns = u64::try_from(done.saturating_duration_since(since).as_nanos()).unwrap_or(u64::MAX);
                     s.asleep_ns.fetch_add(ns, Ordering::Relaxed);
                 }
                 break;
@@ -195,7 +192,7 @@ fn worker(s: &Shared, index: usize) {
         if s.remaining.fetch_sub(1, Ordering::AcqRel) == 1 {
             let mut g = s.lock.lock().unwrap_or_else(|e| e.into_inner());
             if g.since.is_some() {
-                g.done = Some(s.epoch.elapsed());
+                g.done = Some(Instant::now());
             }
             s.done.notify_all();
         }
